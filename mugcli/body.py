@@ -1,0 +1,100 @@
+"""Body assets: what inference needs of the Anny body model, loaded from one small file.
+
+Frame: camera axes (OpenCV: x right, y down, z forward), metres. Template bodies face the camera
+and are root-relative (pelvis at the origin). Anny's own frame is Z up, subject facing -Y, subject's
+left +X; ANNY_TO_CAM maps it to ours (a body standing upright, facing the camera).
+
+Built by tools/build_body_assets.py (needs the train extra); loading needs only numpy.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MugError
+from .joints import JOINT_NAMES, NUM_JOINTS
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+DEFAULT_ASSETS = MODELS_DIR / "body_assets.npz"
+
+# Anny (x = subject's left, y = behind, z = up) -> camera (x right, y down, z forward): cam = R @ anny.
+ANNY_TO_CAM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class BodyAssets:
+    """faces: (F, 3) int64 full-mesh triangles over V = 13,718 vertices;
+    coarse_index: (Vc,) int64, the full-mesh vertex each coarse vertex is; coarse_faces: (Fc, 3) int64;
+    upsample_{indices,weights}: (V, 3) int64 / float32, full vertex v = sum_k w[v, k] * coarse[idx[v, k]];
+    regressor: (J, V) float32, joints from full vertices; regressor_coarse: (J, Vc) float32 (= regressor @ U);
+    template_vertices: (T, Vc, 3) float32 m, template_joints: (T, J, 3) float32 m (root-relative, camera axes);
+    nearest_joints: (Vc, 2) int64, each coarse vertex's two nearest joints (nearest first);
+    rest_vertices: (V, 3) float32, the default body, root-relative, camera axes."""
+
+    faces: np.ndarray
+    coarse_index: np.ndarray
+    coarse_faces: np.ndarray
+    upsample_indices: np.ndarray
+    upsample_weights: np.ndarray
+    regressor: np.ndarray
+    regressor_coarse: np.ndarray
+    template_vertices: np.ndarray
+    template_joints: np.ndarray
+    nearest_joints: np.ndarray
+    rest_vertices: np.ndarray
+
+    @property
+    def num_vertices(self) -> int:
+        return len(self.upsample_indices)
+
+    @property
+    def num_coarse(self) -> int:
+        return len(self.coarse_index)
+
+    def upsample(self, coarse: np.ndarray) -> np.ndarray:
+        """(..., Vc, 3) coarse vertices -> (..., V, 3) full vertices, same frame and unit."""
+        gathered = coarse[..., self.upsample_indices, :]  # (..., V, 3, 3)
+        return np.einsum("...vkd,vk->...vd", gathered, self.upsample_weights).astype(coarse.dtype)
+
+
+def save_body_assets(path: Path, *, faces, coarse_index, coarse_faces, upsample, regressor, regressor_coarse,
+                     template_vertices, template_joints, nearest_joints, rest_vertices, upsample_error_mm) -> None:
+    """Write the assets file; `upsample` is a scipy CSR (V, Vc) with at most 3 non-zeros a row."""
+    upsample = upsample.tocsr()
+    idx = np.zeros((upsample.shape[0], 3), np.int64)
+    w = np.zeros((upsample.shape[0], 3), np.float32)
+    for v in range(upsample.shape[0]):
+        lo, hi = upsample.indptr[v], upsample.indptr[v + 1]
+        idx[v, : hi - lo] = upsample.indices[lo:hi]
+        w[v, : hi - lo] = upsample.data[lo:hi]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(
+        tmp, faces=faces.astype(np.int32), coarse_index=coarse_index.astype(np.int32),
+        coarse_faces=coarse_faces.astype(np.int32), upsample_indices=idx.astype(np.int32), upsample_weights=w,
+        regressor=regressor.astype(np.float32), regressor_coarse=regressor_coarse.astype(np.float32),
+        template_vertices=template_vertices.astype(np.float32), template_joints=template_joints.astype(np.float32),
+        nearest_joints=nearest_joints.astype(np.int32), rest_vertices=rest_vertices.astype(np.float32),
+        joint_names=np.array(JOINT_NAMES), upsample_error_mm=np.asarray(upsample_error_mm, np.float32))
+    tmp.replace(path)
+
+
+@lru_cache(maxsize=4)
+def load_body_assets(path: str | Path = DEFAULT_ASSETS) -> BodyAssets:
+    """Load (and cache) the assets file written by tools/build_body_assets.py."""
+    path = Path(path)
+    try:
+        data = np.load(path)
+    except (OSError, ValueError) as exc:
+        raise MugError(f"{path}: cannot load body assets; rebuild with python tools/build_body_assets.py") from exc
+    if tuple(str(n) for n in data["joint_names"]) != JOINT_NAMES:
+        raise MugError(f"{path}: joint order differs from this mugcli version; rebuild the body assets")
+    int64 = {"faces", "coarse_index", "coarse_faces", "upsample_indices", "nearest_joints"}
+    fields = {k: data[k].astype(np.int64 if k in int64 else np.float32) for k in BodyAssets.__dataclass_fields__}
+    assets = BodyAssets(**fields)
+    if assets.regressor.shape != (NUM_JOINTS, assets.num_vertices):
+        raise MugError(f"{path}: regressor shape {assets.regressor.shape} is wrong; rebuild the body assets")
+    return assets

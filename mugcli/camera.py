@@ -1,0 +1,95 @@
+"""Pinhole camera, the MUG depth measure, and back-projection of the root joint.
+
+Frame: OpenCV camera axes (x right, y down, z forward), metres; pixels with the origin at the
+top-left corner of the image. K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]].
+
+Depth measure (paper eq. 3): D~ = D_mm * S / (1000 * alpha * f), S the raw image's long edge in
+pixels, f the focal length in pixels (the mean of fx and fy when they differ), alpha = 200.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constants import DEFAULT_FOCAL_PX, DEPTH_ALPHA
+from .errors import MugError
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Intrinsics of one image. fx, fy, cx, cy: pixels; width, height: pixels;
+    source: "default" (f = 1500, centre), "focal" (user's focal length), "intrinsics" (user's K)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    source: str
+
+    def __post_init__(self):
+        if not (self.fx > 0 and self.fy > 0 and self.width > 0 and self.height > 0):
+            raise MugError(f"camera: focal lengths and image size must be positive, got fx={self.fx}, "
+                           f"fy={self.fy}, size={self.width}x{self.height}")
+
+    @property
+    def focal(self) -> float:
+        """The focal length the depth measure uses, pixels."""
+        return 0.5 * (self.fx + self.fy)
+
+    @property
+    def long_edge(self) -> int:
+        return max(self.width, self.height)
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) float64 intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def to_json(self) -> dict:
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "source": self.source}
+
+
+def make_camera(width: int, height: int, focal_px: float | None = None, intrinsics: dict | None = None) -> Camera:
+    """Intrinsics for an image: the user's K if given, else their focal length with the principal
+    point at the centre, else the paper's default f = 1500 px at the centre. A K without cx/cy
+    takes the centre."""
+    cx0, cy0 = width / 2.0, height / 2.0
+    if intrinsics is not None:
+        fx = float(intrinsics["fx"])
+        fy = float(intrinsics.get("fy") or fx)
+        cx = intrinsics.get("cx")
+        cy = intrinsics.get("cy")
+        return Camera(fx, fy, cx0 if cx is None else float(cx), cy0 if cy is None else float(cy),
+                      int(width), int(height), "intrinsics")
+    if focal_px is not None:
+        return Camera(float(focal_px), float(focal_px), cx0, cy0, int(width), int(height), "focal")
+    return Camera(DEFAULT_FOCAL_PX, DEFAULT_FOCAL_PX, cx0, cy0, int(width), int(height), "default")
+
+
+def depth_to_measure(depth_m: np.ndarray, long_edge_px: float, focal_px: float) -> np.ndarray:
+    """Root depth in metres -> depth measure D~ (dimensionless)."""
+    return np.asarray(depth_m) * 1000.0 * long_edge_px / (1000.0 * DEPTH_ALPHA * focal_px)
+
+
+def measure_to_depth(measure: np.ndarray, long_edge_px: float, focal_px: float) -> np.ndarray:
+    """Depth measure D~ -> root depth in metres: D = D~ * 1000 * alpha * f / S (mm), / 1000."""
+    return np.asarray(measure) * DEPTH_ALPHA * focal_px / long_edge_px
+
+
+def backproject(xy_px: np.ndarray, depth_m: np.ndarray, camera: Camera) -> np.ndarray:
+    """(N, 2) pixels and (N,) depths in metres -> (N, 3) camera-space points, metres: D [X, Y, 1] = K [x, y, D]."""
+    xy_px = np.asarray(xy_px, np.float64)
+    depth_m = np.asarray(depth_m, np.float64)
+    x = (xy_px[:, 0] - camera.cx) * depth_m / camera.fx
+    y = (xy_px[:, 1] - camera.cy) * depth_m / camera.fy
+    return np.stack([x, y, depth_m], axis=1)
+
+
+def project_points(points_m: np.ndarray, camera: Camera) -> np.ndarray:
+    """(..., 3) camera-space points, metres (z > 0) -> (..., 2) pixels."""
+    p = np.asarray(points_m, np.float64)
+    z = p[..., 2]
+    return np.stack([camera.fx * p[..., 0] / z + camera.cx, camera.fy * p[..., 1] / z + camera.cy], axis=-1)

@@ -1,0 +1,84 @@
+"""Edges of the multi-human graph (paper section 3.1) and the Chebyshev graph operators.
+
+Joint nodes of a scene are numbered person-major: node n * J + j is joint j of person n.
+Intra-human: skeleton edges between joints (joints.SKELETON_EDGES), mesh edges from the coarse faces,
+and directed joint -> mesh edges from each mesh node's two nearest joints.
+Inter-human: every pair of root joints, and any two joints of different people closer than epsilon
+pixels in the 1000-px frame (only joints that are present: score >= MIN_JOINT_SCORE).
+
+The operator given to the Chebyshev convolutions is the scaled Laplacian with lambda_max = 2:
+L~ = L - I = -D^-1/2 A D^-1/2 (an isolated node's row is zero).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..joints import NUM_JOINTS, ROOT, SKELETON_EDGES
+
+# Inter-human edge modes, for the paper's ablation: "full" = root-root + epsilon edges,
+# "root" = root-to-root only, "none" = people are disconnected.
+INTER_MODES = ("full", "root", "none")
+
+
+def skeleton_adjacency() -> np.ndarray:
+    """(J, J) float32 symmetric 0/1 adjacency of one person's skeleton."""
+    a = np.zeros((NUM_JOINTS, NUM_JOINTS), np.float32)
+    for i, j in SKELETON_EDGES:
+        a[i, j] = a[j, i] = 1.0
+    return a
+
+
+def mesh_adjacency(coarse_faces: np.ndarray, num_coarse: int) -> np.ndarray:
+    """(Vc, Vc) float32 symmetric 0/1 adjacency from the triangle edges."""
+    a = np.zeros((num_coarse, num_coarse), np.float32)
+    for k in range(3):
+        i, j = coarse_faces[:, k], coarse_faces[:, (k + 1) % 3]
+        a[i, j] = a[j, i] = 1.0
+    return a
+
+
+def joint_to_mesh(nearest_joints: np.ndarray) -> np.ndarray:
+    """(Vc, J) float32: each mesh node receives the mean of its two nearest joints (directed edges)."""
+    m = np.zeros((len(nearest_joints), NUM_JOINTS), np.float32)
+    for k in range(nearest_joints.shape[1]):
+        m[np.arange(len(nearest_joints)), nearest_joints[:, k]] += 1.0 / nearest_joints.shape[1]
+    return m
+
+
+def inter_human_edges(xy_frame: np.ndarray, present: np.ndarray, epsilon_px: float, mode: str = "full") -> np.ndarray:
+    """(E, 2) int64 node pairs (i < j) joining different people.
+
+    xy_frame: (N, J, 2) joint positions in the 1000-px frame; present: (N, J) bool.
+    """
+    if mode not in INTER_MODES:
+        raise ValueError(f"inter-human mode {mode!r}: use one of {INTER_MODES}")
+    n = len(xy_frame)
+    if n < 2 or mode == "none":
+        return np.zeros((0, 2), np.int64)
+    pa, pb = np.triu_indices(n, k=1)
+    edges = [np.stack([pa * NUM_JOINTS + ROOT, pb * NUM_JOINTS + ROOT], 1)]
+    if mode == "full" and epsilon_px > 0:
+        flat = xy_frame.reshape(-1, 2)
+        ok = present.reshape(-1)
+        person = np.repeat(np.arange(n), NUM_JOINTS)
+        d = np.linalg.norm(flat[:, None] - flat[None], axis=-1)
+        close = (d < epsilon_px) & ok[:, None] & ok[None] & (person[:, None] < person[None])
+        edges.append(np.argwhere(close))
+    e = np.unique(np.concatenate(edges).astype(np.int64), axis=0)
+    return e
+
+
+def scene_joint_adjacency(num_people: int, inter_edges: np.ndarray) -> np.ndarray:
+    """(N*J, N*J) float32 0/1 adjacency: block-diagonal skeletons plus the inter-human edges."""
+    a = np.kron(np.eye(num_people, dtype=np.float32), skeleton_adjacency())
+    if len(inter_edges):
+        a[inter_edges[:, 0], inter_edges[:, 1]] = 1.0
+        a[inter_edges[:, 1], inter_edges[:, 0]] = 1.0
+    return a
+
+
+def scaled_laplacian(adjacency: np.ndarray) -> np.ndarray:
+    """(n, n) 0/1 symmetric adjacency -> (n, n) float32 L~ = -D^-1/2 A D^-1/2."""
+    deg = adjacency.sum(1)
+    inv = np.where(deg > 0, 1.0 / np.sqrt(np.maximum(deg, 1e-12)), 0.0)
+    return (-(inv[:, None] * adjacency * inv[None, :])).astype(np.float32)

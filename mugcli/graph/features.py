@@ -1,0 +1,123 @@
+"""Node features of the multi-human graph (paper eq. 1-2) and the SceneGraph value.
+
+Per joint node (d = 2 + 2J + 2 + 3*11 = 75):
+  (a) the joint in the 1000-px frame: the image's long edge resized to 1000 px and the image centred
+      in a 1000 x 1000 square, then mapped linearly to [-1, 1] (x / 500 - 1), so features stay O(1);
+  (b) the person's whole pose in that frame (2J values, same scaling);
+  (c) the joint of the person's standardised pose: minus the pose mean, divided by its standard
+      deviation (one scalar for both axes, so the pose keeps its aspect);
+  (d) the joint in the 11 template bodies (root-relative metres, camera axes).
+Per mesh node: (a) and (c) of its nearest joint, (b), and the vertex in the 11 templates.
+
+Missing joints: a joint whose confidence is below MIN_JOINT_SCORE is "absent". Its position is filled
+with that of its nearest present ancestor in the kinematic tree (joints.PARENTS), or with the mean of the
+person's present joints if no ancestor is present. Training applies the same rule to simulated misses,
+so the network sees filled joints as it will at run time. Absent joints make no epsilon edges.
+A person needs at least MIN_PRESENT_JOINTS present joints; the pipeline drops others before this stage.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..body import BodyAssets
+from ..constants import EPSILON_PX, FRAME_PX, MIN_JOINT_SCORE
+from ..joints import NUM_JOINTS, PARENTS, ROOT
+from . import edges
+
+MIN_PRESENT_JOINTS = 4
+FEATURE_DIM = 2 + 2 * NUM_JOINTS + 2 + 3 * 11
+
+
+@dataclass(frozen=True)
+class SceneGraph:
+    """The graph of one scene with N people.
+    joint_features: (N, J, 75) float32; mesh_features: (N, Vc, 75) float32;
+    joint_laplacian: (N*J, N*J) float32 scaled Laplacian of the joint graph (see edges.py);
+    inter_edges: (E, 2) int64 joint-node pairs across people; xy_px: (N, J, 2) float32 filled 2D joints,
+    pixels, image frame; present: (N, J) bool."""
+
+    joint_features: np.ndarray
+    mesh_features: np.ndarray
+    joint_laplacian: np.ndarray
+    inter_edges: np.ndarray
+    xy_px: np.ndarray
+    present: np.ndarray
+
+    def __post_init__(self):
+        n = len(self.joint_features)
+        if self.joint_features.shape[1:] != (NUM_JOINTS, FEATURE_DIM) or len(self.mesh_features) != n:
+            raise ValueError(f"SceneGraph: bad feature shapes {self.joint_features.shape}, {self.mesh_features.shape}")
+        if self.joint_laplacian.shape != (n * NUM_JOINTS, n * NUM_JOINTS):
+            raise ValueError(f"SceneGraph: joint_laplacian shape {self.joint_laplacian.shape} for {n} people")
+
+    @property
+    def num_people(self) -> int:
+        return len(self.joint_features)
+
+
+def to_frame(xy_px: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Pixels of a width x height image -> pixels of the centred 1000 x 1000 frame (same shape)."""
+    s = FRAME_PX / max(width, height)
+    offset = np.array([(FRAME_PX - width * s) / 2.0, (FRAME_PX - height * s) / 2.0], np.float32)
+    return (np.asarray(xy_px, np.float32) * s + offset).astype(np.float32)
+
+
+def fill_missing(xy: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """(N, J, 2) positions, (N, J) bool -> positions with absent joints filled (module docstring rule)."""
+    out = np.array(xy, np.float32, copy=True)
+    for n in range(len(out)):
+        if present[n].all():
+            continue
+        mean = out[n][present[n]].mean(0) if present[n].any() else out[n].mean(0)
+        for j in range(NUM_JOINTS):
+            if present[n, j]:
+                continue
+            a = PARENTS[j]
+            while a >= 0 and not present[n, a]:
+                a = PARENTS[a]
+            out[n, j] = xy[n, a] if a >= 0 else mean
+    return out
+
+
+def template_features(assets: BodyAssets) -> tuple[np.ndarray, np.ndarray]:
+    """(J, 33) joint and (Vc, 33) vertex template features (11 templates x xyz, metres)."""
+    tj = assets.template_joints.transpose(1, 0, 2).reshape(NUM_JOINTS, -1)
+    tv = assets.template_vertices.transpose(1, 0, 2).reshape(assets.num_coarse, -1)
+    return tj.astype(np.float32), tv.astype(np.float32)
+
+
+def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets) -> tuple[np.ndarray, np.ndarray]:
+    """Filled (N, J, 2) pixels -> (N, J, 75) joint and (N, Vc, 75) mesh features."""
+    n = len(xy_px)
+    frame = to_frame(xy_px, width, height) / (FRAME_PX / 2.0) - 1.0  # (N, J, 2) in [-1, 1]
+    whole = frame.reshape(n, 1, -1)  # (N, 1, 2J)
+    centred = xy_px - xy_px.mean(1, keepdims=True)
+    std = np.maximum(np.sqrt((centred ** 2).mean(axis=(1, 2), keepdims=True)), 1e-3)
+    standard = (centred / std).astype(np.float32)  # (N, J, 2)
+    tj, tv = template_features(assets)
+    joint = np.concatenate([frame, np.repeat(whole, NUM_JOINTS, 1), standard,
+                            np.broadcast_to(tj, (n,) + tj.shape)], axis=-1)
+    near = assets.nearest_joints[:, 0]
+    mesh = np.concatenate([frame[:, near], np.repeat(whole, assets.num_coarse, 1), standard[:, near],
+                           np.broadcast_to(tv, (n,) + tv.shape)], axis=-1)
+    return joint.astype(np.float32), mesh.astype(np.float32)
+
+
+def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: int, assets: BodyAssets,
+                      epsilon_px: float = EPSILON_PX, inter: str = "full") -> SceneGraph:
+    """(N, J, 2) pixels and (N, J) confidences of one image -> its SceneGraph.
+
+    epsilon_px is in the 1000-px frame (0 disables epsilon edges); inter is one of edges.INTER_MODES.
+    """
+    present = np.asarray(score) >= MIN_JOINT_SCORE
+    xy = fill_missing(np.asarray(xy_px, np.float32), present)
+    jf, mf = node_features(xy, width, height, assets)
+    inter_e = edges.inter_human_edges(to_frame(xy, width, height), present, epsilon_px, inter)
+    lap = edges.scaled_laplacian(edges.scene_joint_adjacency(len(xy), inter_e))
+    return SceneGraph(jf, mf, lap, inter_e, xy, present)
+
+
+__all__ = ["FEATURE_DIM", "MIN_PRESENT_JOINTS", "ROOT", "SceneGraph", "build_scene_graph", "fill_missing",
+           "node_features", "to_frame"]

@@ -1,0 +1,178 @@
+"""The MUG network in torch (training and ONNX export only; inference runs the ONNX file).
+
+Dual branch over the multi-human graph (paper section 3.3 and supplementary):
+  joint branch: 2 GCN blocks -> (a) connection block into the mesh branch,
+                                (b) 1 block -> 1 channel, root node's value = depth measure D~,
+                                (c) 1 block -> 3 channels = root-relative 3D joints (metres, camera axes);
+  mesh branch:  1 block, + connection output, 3 blocks -> 3 channels = root-relative coarse vertices.
+A GCN block is a residual block of two Chebyshev graph convolutions with GroupNorm (per person).
+
+People of one batch are stacked: P people, node tensors (P, n, C). The joint graph operator is per
+batch, (P*J, P*J) (block-diagonal over scenes, inter-human edges inside each); the mesh operator is a
+constant (Vc, Vc). Both are scaled Laplacians (graph/edges.py).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .body import BodyAssets
+from .graph import edges
+from .graph.features import FEATURE_DIM
+from .joints import JOINT_NAMES, NUM_JOINTS, ROOT
+
+
+@dataclass
+class MugConfig:
+    hidden: int = 192  # channels of every GCN block
+    cheb_k: int = 3  # Chebyshev order (T0, T1, T2)
+    groups: int = 8  # GroupNorm groups
+    feature_dim: int = FEATURE_DIM  # node feature size (75)
+    num_joints: int = NUM_JOINTS
+    num_coarse: int = 431
+
+
+class GroupNorm(nn.Module):
+    """GroupNorm over (nodes, channels of a group) of each person; x (P, n, C)."""
+
+    def __init__(self, channels: int, groups: int, eps: float = 1e-5):
+        super().__init__()
+        self.groups, self.eps = groups, eps
+        self.weight = nn.Parameter(torch.ones(channels))
+        self.bias = nn.Parameter(torch.zeros(channels))
+
+    def forward(self, x):
+        p, n, c = x.shape
+        g = x.reshape(p, n, self.groups, c // self.groups)  # (P, n, G, C/G)
+        mean = g.mean(dim=(1, 3), keepdim=True)
+        var = ((g - mean) ** 2).mean(dim=(1, 3), keepdim=True)
+        g = (g - mean) / torch.sqrt(var + self.eps)
+        return g.reshape(p, n, c) * self.weight + self.bias
+
+
+class ChebConv(nn.Module):
+    """Chebyshev graph convolution: sum_k T_k(L~) x W_k, with T0 = x, T1 = L~x, Tk = 2 L~ T(k-1) - T(k-2)."""
+
+    def __init__(self, cin: int, cout: int, k: int):
+        super().__init__()
+        self.k = k
+        self.lin = nn.Linear(k * cin, cout)
+
+    def forward(self, x, op):
+        terms = [x]
+        if self.k > 1:
+            terms.append(op(x))
+        for _ in range(2, self.k):
+            terms.append(2.0 * op(terms[-1]) - terms[-2])
+        return self.lin(torch.cat(terms, dim=-1))  # (P, n, K*Cin) -> (P, n, Cout)
+
+
+class GCNBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, cfg: MugConfig):
+        super().__init__()
+        self.conv1 = ChebConv(cin, cout, cfg.cheb_k)
+        self.norm1 = GroupNorm(cout, cfg.groups)
+        self.conv2 = ChebConv(cout, cout, cfg.cheb_k)
+        self.norm2 = GroupNorm(cout, cfg.groups)
+        self.skip = nn.Identity() if cin == cout else nn.Linear(cin, cout)
+
+    def forward(self, x, op):
+        h = F.relu(self.norm1(self.conv1(x, op)))
+        h = self.norm2(self.conv2(h, op))
+        return F.relu(h + self.skip(x))
+
+
+class MugNet(nn.Module):
+    def __init__(self, cfg: MugConfig, mesh_laplacian: np.ndarray, joint_to_mesh: np.ndarray):
+        super().__init__()
+        self.cfg = cfg
+        h = cfg.hidden
+        self.register_buffer("mesh_laplacian", torch.as_tensor(mesh_laplacian, dtype=torch.float32))
+        self.register_buffer("joint_to_mesh", torch.as_tensor(joint_to_mesh, dtype=torch.float32))
+        self.joint1 = GCNBlock(cfg.feature_dim, h, cfg)
+        self.joint2 = GCNBlock(h, h, cfg)
+        self.depth_block = GCNBlock(h, h, cfg)
+        self.depth_out = nn.Linear(h, 1)
+        self.joints_block = GCNBlock(h, h, cfg)
+        self.joints_out = nn.Linear(h, 3)
+        self.connect = GCNBlock(h, h, cfg)
+        self.mesh1 = GCNBlock(cfg.feature_dim, h, cfg)
+        self.mesh_blocks = nn.ModuleList([GCNBlock(h, h, cfg) for _ in range(3)])
+        self.mesh_out = ChebConv(h, 3, cfg.cheb_k)
+        self.sparse_mesh = None  # set by use_sparse_mesh() for faster CPU training
+
+    @classmethod
+    def from_assets(cls, assets: BodyAssets, cfg: MugConfig | None = None) -> "MugNet":
+        cfg = cfg or MugConfig(num_coarse=assets.num_coarse)
+        lap = edges.scaled_laplacian(edges.mesh_adjacency(assets.coarse_faces, assets.num_coarse))
+        return cls(cfg, lap, edges.joint_to_mesh(assets.nearest_joints))
+
+    def use_sparse_mesh(self, on: bool = True) -> None:
+        """Apply the mesh operator as a sparse matrix (training); ONNX export uses the dense one."""
+        self.sparse_mesh = self.mesh_laplacian.to_sparse() if on else None
+
+    def mesh_op(self, x):  # x (P, Vc, C)
+        if self.sparse_mesh is None:
+            return torch.matmul(self.mesh_laplacian, x)
+        p, v, c = x.shape
+        flat = x.transpose(0, 1).reshape(v, p * c)  # (Vc, P*C)
+        return torch.sparse.mm(self.sparse_mesh, flat).reshape(v, p, c).transpose(0, 1)
+
+    def forward(self, joint_features, mesh_features, joint_laplacian):
+        """joint_features (P, J, 75), mesh_features (P, Vc, 75), joint_laplacian (P*J, P*J) dense or sparse.
+        Returns depth measure (P,), joints (P, J, 3) m and coarse vertices (P, Vc, 3) m, root-relative."""
+        p = joint_features.shape[0]
+        j = self.cfg.num_joints
+
+        def joint_op(x):  # x (P, J, C)
+            flat = x.reshape(p * j, x.shape[-1])  # (P*J, C)
+            return torch.matmul(joint_laplacian, flat).reshape(x.shape)
+
+        hj = self.joint2(self.joint1(joint_features, joint_op), joint_op)  # (P, J, H)
+        depth = self.depth_out(self.depth_block(hj, joint_op))[:, ROOT, 0]  # (P,)
+        joints = self.joints_out(self.joints_block(hj, joint_op))  # (P, J, 3)
+        conn = self.connect(torch.matmul(self.joint_to_mesh, hj), self.mesh_op)  # (P, Vc, H)
+        hm = self.mesh1(mesh_features, self.mesh_op) + conn
+        for block in self.mesh_blocks:
+            hm = block(hm, self.mesh_op)
+        vertices = self.mesh_out(hm, self.mesh_op)  # (P, Vc, 3)
+        return depth, joints, vertices
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def export_onnx(model: MugNet, path, *, trained: bool, step: int, assets_sha256: str) -> None:
+    """Write the network as ONNX with a variable number of people, and its metadata:
+    joint order, feature size, coarse vertex count, whether it is trained, step, body-assets hash."""
+    import os
+
+    import onnx
+
+    model = model.eval()
+    model.use_sparse_mesh(False)
+    cfg = model.cfg
+    p = 2
+    args = (torch.zeros(p, cfg.num_joints, cfg.feature_dim), torch.zeros(p, cfg.num_coarse, cfg.feature_dim),
+            torch.zeros(p * cfg.num_joints, p * cfg.num_joints))
+    tmp = str(path) + ".tmp"
+    torch.onnx.export(
+        model, args, tmp, input_names=["joint_features", "mesh_features", "joint_laplacian"],
+        output_names=["depth_measure", "joints", "vertices"], opset_version=17, dynamo=False,
+        dynamic_axes={"joint_features": {0: "people"}, "mesh_features": {0: "people"},
+                      "joint_laplacian": {0: "nodes", 1: "nodes"}, "depth_measure": {0: "people"},
+                      "joints": {0: "people"}, "vertices": {0: "people"}})
+    m = onnx.load(tmp)
+    meta = {"mug.joint_names": ",".join(JOINT_NAMES), "mug.feature_dim": str(cfg.feature_dim),
+            "mug.num_coarse": str(cfg.num_coarse), "mug.trained": "1" if trained else "0", "mug.step": str(step),
+            "mug.body_assets_sha256": assets_sha256, "mug.config": str(asdict(cfg))}
+    for k, v in meta.items():
+        entry = m.metadata_props.add()
+        entry.key, entry.value = k, v
+    onnx.save(m, tmp)
+    os.replace(tmp, path)
