@@ -1,0 +1,177 @@
+"""2D-stage accuracy and speed on the real photos with ground truth in ../shared/data/images.
+
+    .venv/bin/python benchmarks/bench_2d.py [--data ../shared/data/images] [--threads 2] [--min-score 0.3]
+
+Per folder and in total: person recall (a GT person is found when a predicted person box overlaps its
+GT box with IoU >= 0.5, one-to-one, greedy by IoU), false positives (predicted people matching no GT
+person), PCK@0.2 over all GT people (a visible GT joint is correct when the matched person's joint is
+within 0.2 x max(GT box width, height), as mmpose's PCKAccuracy with bbox normalisation; joints of
+missed people count as wrong), and ms per image (the whole 2D stage, after one warm-up call).
+Then the time of the whole 2D stage on a 640 x 480 image with 4 people (OCHuman 003799 letterboxed).
+
+Each dataset's joints are mapped to COCO-17 (only the joints COCO has are scored):
+CrowdPose 14 (COCO order shoulders..ankles, + head, neck), AI Challenger 14 (right/left shoulder..ankle,
+head top, neck), MPII / MHP 16 (ankles..hips, pelvis, thorax, neck, head top, wrists..shoulders), OCHuman 17.
+MPII has no boxes: its GT box is the joints' extent grown by 15 % of its size on each side.
+Caveat: these samples annotate only some of the people in a photo (MPII here: one per image), so a correct
+detection of an unannotated person counts as a false positive.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from mugcli.images import ImageTo2D, read_image  # noqa: E402
+
+# COCO-17 index of each dataset joint, -1 when COCO has no such joint.
+TO_COCO = {
+    "crowdpose": [5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, -1, -1],
+    "aic": [6, 8, 10, 5, 7, 9, 12, 14, 16, 11, 13, 15, -1, -1],
+    "mpii": [16, 14, 12, 11, 13, 15, -1, -1, -1, -1, 10, 8, 6, 5, 7, 9],
+    "mhp": [16, 14, 12, 11, 13, 15, -1, -1, -1, -1, 10, 8, 6, 5, 7, 9],
+    "ochuman": list(range(17)),
+}
+PCK_THRESHOLD = 0.2
+MATCH_IOU = 0.5
+
+
+def to_coco(kps: np.ndarray, mapping: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """(J, 3) dataset joints -> (17, 2) COCO xy and (17,) visible mask."""
+    xy, vis = np.zeros((17, 2)), np.zeros(17, bool)
+    for j, c in enumerate(mapping):
+        if c >= 0 and kps[j, 2] > 0:
+            xy[c], vis[c] = kps[j, :2], True
+    return xy, vis
+
+
+def load_folder(folder: Path) -> list[tuple[Path, list[tuple[np.ndarray, np.ndarray, np.ndarray]]]]:
+    """[(image path, [(GT box xyxy, COCO xy (17, 2), visible (17,)), ...]), ...]"""
+    name = folder.name
+    ann = json.loads(next(folder.glob("*.json")).read_text())
+    out = []
+    if isinstance(ann, list):  # MPII: one entry per annotated person
+        by_image: dict[str, list] = {}
+        for a in ann:
+            kps = np.concatenate([np.asarray(a["joints"], float), np.asarray(a["joints_vis"], float)[:, None]], 1)
+            kps[:, 2] *= (kps[:, 0] > 0) | (kps[:, 1] > 0)
+            xy, vis = to_coco(kps, TO_COCO[name])
+            pts = kps[kps[:, 2] > 0, :2]
+            lo, hi = pts.min(0), pts.max(0)
+            pad = 0.15 * (hi - lo)
+            by_image.setdefault(a["image"], []).append((np.r_[lo - pad, hi + pad], xy, vis))
+        return [(folder / k, v) for k, v in sorted(by_image.items())]
+    for img in ann["images"]:
+        people = []
+        for a in ann["annotations"]:
+            if a["image_id"] != img["id"] or a.get("iscrowd", 0):
+                continue
+            kps = np.asarray(a["keypoints"], float).reshape(-1, 3)
+            xy, vis = to_coco(kps, TO_COCO[name])
+            x, y, w, h = a["bbox"]
+            people.append((np.array([x, y, x + w, y + h], float), xy, vis))
+        out.append((folder / img["file_name"], people))
+    return out
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = ix * iy
+    area = lambda z: (z[:, 2] - z[:, 0]) * (z[:, 3] - z[:, 1])  # noqa: E731
+    return inter / np.maximum(area(a)[:, None] + area(b)[None, :] - inter, 1e-9)
+
+
+def evaluate(gts, pred_boxes: np.ndarray, pred_xy: np.ndarray) -> tuple[int, int, int, int]:
+    """-> (GT found, false positives, correct joints, visible GT joints) for one image."""
+    gt_boxes = np.array([g[0] for g in gts]).reshape(-1, 4)
+    match = {}
+    if len(gt_boxes) and len(pred_boxes):
+        iou = iou_matrix(gt_boxes, pred_boxes)
+        for flat in np.argsort(-iou, axis=None):
+            g, p = np.unravel_index(flat, iou.shape)
+            if iou[g, p] < MATCH_IOU:
+                break
+            if g not in match and p not in match.values():
+                match[g] = p
+    correct = total = 0
+    for g, (box, xy, vis) in enumerate(gts):
+        total += int(vis.sum())
+        if g in match:
+            size = max(box[2] - box[0], box[3] - box[1])
+            d = np.linalg.norm(pred_xy[match[g], :17] - xy, axis=1)
+            correct += int(((d <= PCK_THRESHOLD * size) & vis).sum())
+    return len(match), len(pred_boxes) - len(match), correct, total
+
+
+def four_people_640x480(data: Path) -> np.ndarray:
+    img = read_image(data / "ochuman" / "003799.jpg")
+    s = min(640 / img.shape[1], 480 / img.shape[0])
+    small = cv2.resize(img, (round(img.shape[1] * s), round(img.shape[0] * s)), interpolation=cv2.INTER_AREA)
+    canvas = np.full((480, 640, 3), 114, np.uint8)
+    y0, x0 = (480 - small.shape[0]) // 2, (640 - small.shape[1]) // 2
+    canvas[y0:y0 + small.shape[0], x0:x0 + small.shape[1]] = small
+    return canvas
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "images")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--min-score", type=float, default=0.3)
+    ap.add_argument("--max-people", type=int, default=20)
+    ap.add_argument("--no-tiles", action="store_true")
+    ap.add_argument("--no-second-pass", action="store_true")
+    ap.add_argument("--detector-model", type=Path)
+    ap.add_argument("--pose-model", type=Path)
+    ap.add_argument("--repeat", type=int, default=10, help="timed runs of the 640x480 image")
+    args = ap.parse_args(argv)
+    if not args.data.is_dir():
+        print(f"no data at {args.data}")
+        return 1
+    stage = ImageTo2D(args.detector_model, args.pose_model, min_score=args.min_score, max_people=args.max_people,
+                      tiles=not args.no_tiles, second_pass=not args.no_second_pass, threads=args.threads)
+    print(f"{'folder':10s} {'images':>6s} {'GT':>4s} {'found':>5s} {'recall':>7s} {'pred':>5s} {'FP':>4s} "
+          f"{'FP/pred':>7s} {'PCK@0.2':>8s} {'ms/img':>7s}")
+    rows = []
+    for folder in sorted(p for p in args.data.iterdir() if p.is_dir() and p.name in TO_COCO):
+        stats = np.zeros(6)  # images, GT, found, FP, correct joints, visible joints
+        ms = []
+        for path, gts in load_folder(folder):
+            image = read_image(path)
+            stage(image)  # warm-up
+            t = time.perf_counter()
+            kp = stage(image)
+            ms.append((time.perf_counter() - t) * 1e3)
+            found, fp, correct, total = evaluate(gts, kp.box_xyxy, kp.xy)
+            stats += [1, len(gts), found, fp, correct, total]
+        rows.append((folder.name, stats, ms))
+    total_stats = sum(r[1] for r in rows)
+    all_ms = [m for r in rows for m in r[2]]
+    for name, s, ms in rows + [("total", total_stats, all_ms)]:
+        n, gt, found, fp, correct, vis = s
+        pred = found + fp
+        print(f"{name:10s} {int(n):6d} {int(gt):4d} {int(found):5d} {found / max(gt, 1):7.1%} {int(pred):5d} "
+              f"{int(fp):4d} {fp / max(pred, 1):7.1%} {correct / max(vis, 1):8.3f} {np.mean(ms):7.1f}")
+    image = four_people_640x480(args.data)
+    kp = stage(image)
+    times = []
+    for _ in range(args.repeat):
+        t = time.perf_counter()
+        stage(image)
+        times.append((time.perf_counter() - t) * 1e3)
+    print(f"640x480, {kp.num_people} people found, {args.threads} threads: median {np.median(times):.1f} ms, "
+          f"min {np.min(times):.1f} ms over {args.repeat} runs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,201 @@
+"""Reading photos safely, listing a folder of them, and the whole 2D stage on one image (ImageTo2D).
+
+Images are (H, W, 3) uint8 BGR arrays (OpenCV's order), EXIF orientation applied.
+read_image checks the file before decoding: it must be a JPEG, PNG, BMP or WEBP by its first bytes, its
+header-declared size must be at most MAX_IMAGE_PIXELS (a small file can declare a huge image: a
+decompression bomb), and its structure must be complete (a truncated file is refused, not decoded to grey).
+"""
+from __future__ import annotations
+
+import logging
+import os
+import struct
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import MugError
+from .poses import Keypoints2D
+from .runtime import DEFAULT_THREADS
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
+MAX_IMAGE_PIXELS = 150_000_000  # 150 Mpx (~450 MB decoded): more than any phone camera takes
+MAX_FILE_BYTES = 512 * 1024 * 1024
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+_WHAT_TO_DO = "pass a JPEG, PNG, BMP or WEBP photo"
+
+
+def _u16be(b: bytes, i: int) -> int:
+    return struct.unpack_from(">H", b, i)[0]
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int, bool]:
+    """(width, height, complete) from the first SOF marker; complete when an EOI follows the scan data."""
+    i, w, h = 2, 0, 0
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            raise ValueError("bad JPEG marker")
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        length = _u16be(data, i + 2)
+        if length < 2:
+            raise ValueError("bad JPEG segment length")
+        if marker in _JPEG_SOF:
+            if i + 9 > len(data):
+                break
+            h, w = _u16be(data, i + 5), _u16be(data, i + 7)
+        if marker == 0xDA:  # start of scan: entropy-coded data follows; 0xFF bytes in it are stuffed
+            return w, h, data.find(b"\xff\xd9", i + 2 + length) != -1
+        i += 2 + length
+    return w, h, False
+
+
+def _png_size(data: bytes) -> tuple[int, int, bool]:
+    if data[12:16] != b"IHDR" or len(data) < 24:
+        raise ValueError("no IHDR")
+    w, h = struct.unpack_from(">II", data, 16)
+    return w, h, data.rfind(b"IEND", max(0, len(data) - 64)) != -1
+
+
+def _bmp_size(data: bytes) -> tuple[int, int, bool]:
+    offset, header = struct.unpack_from("<II", data, 10)
+    if header == 12:
+        w, h = struct.unpack_from("<HH", data, 18)
+        bpp, compression = struct.unpack_from("<H", data, 24)[0], 0
+    else:
+        w, h = struct.unpack_from("<ii", data, 18)
+        bpp, compression = struct.unpack_from("<HI", data, 28)
+    h = abs(h)
+    complete = True
+    if compression in (0, 3) and w > 0 and bpp > 0:  # uncompressed rows, 4-byte aligned
+        complete = offset + (w * bpp + 31) // 32 * 4 * h <= len(data)
+    return w, h, complete
+
+
+def _webp_size(data: bytes) -> tuple[int, int, bool]:
+    riff_size = struct.unpack_from("<I", data, 4)[0]
+    chunk = data[12:16]
+    p = 20
+    if chunk == b"VP8 ":
+        if data[p + 3:p + 6] != b"\x9d\x01\x2a":
+            raise ValueError("bad VP8 start code")
+        w, h = struct.unpack_from("<HH", data, p + 6)
+        w, h = w & 0x3FFF, h & 0x3FFF
+    elif chunk == b"VP8L":
+        if data[p] != 0x2F:
+            raise ValueError("bad VP8L signature")
+        bits = struct.unpack_from("<I", data, p + 1)[0]
+        w, h = (bits & 0x3FFF) + 1, ((bits >> 14) & 0x3FFF) + 1
+    elif chunk == b"VP8X":
+        w = int.from_bytes(data[p + 4:p + 7], "little") + 1
+        h = int.from_bytes(data[p + 7:p + 10], "little") + 1
+    else:
+        raise ValueError("unknown WEBP chunk")
+    return w, h, riff_size + 8 <= len(data)
+
+
+def image_header(data: bytes) -> tuple[str, int, int, bool]:
+    """(format, width, height, complete) from an image file's bytes, without decoding its pixels.
+
+    Raises ValueError when the bytes are not a JPEG, PNG, BMP or WEBP file or its header is malformed."""
+    try:
+        if data[:3] == b"\xff\xd8\xff":
+            return ("JPEG",) + _jpeg_size(data)
+        if data[:8] == b"\x89PNG\r\n\x1a\n":
+            return ("PNG",) + _png_size(data)
+        if data[:2] == b"BM" and len(data) >= 26:
+            return ("BMP",) + _bmp_size(data)
+        if data[:4] == b"RIFF" and data[8:12] == b"WEBP" and len(data) >= 30:
+            return ("WEBP",) + _webp_size(data)
+    except (struct.error, IndexError) as exc:
+        raise ValueError("header cut short") from exc
+    raise ValueError("unknown format")
+
+
+def read_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """A photo as (H, W, 3) uint8 BGR. Raises MugError (one line) for anything that is not a complete,
+    decodable JPEG/PNG/BMP/WEBP of at most max_pixels pixels, before decoding where the header tells."""
+    path = Path(path)
+    try:
+        if not path.is_file():
+            raise MugError(f"{path}: not a file; {_WHAT_TO_DO}")
+        nbytes = path.stat().st_size
+        if nbytes == 0:
+            raise MugError(f"{path}: empty file (0 bytes); {_WHAT_TO_DO}")
+        if nbytes > MAX_FILE_BYTES:
+            raise MugError(f"{path}: file is {nbytes / 2**20:.0f} MiB, over the {MAX_FILE_BYTES // 2**20} MiB limit; "
+                           "pass a smaller photo")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MugError(f"{path}: cannot read ({exc.strerror or exc}); check the path and its permissions") from exc
+    try:
+        fmt, w, h, complete = image_header(data)
+    except ValueError as exc:
+        what = "not an image" if str(exc) == "unknown format" else f"corrupt image header ({exc})"
+        raise MugError(f"{path}: {what}; {_WHAT_TO_DO}") from exc
+    if w <= 0 or h <= 0:
+        raise MugError(f"{path}: corrupt {fmt} header (size {w} x {h}); {_WHAT_TO_DO}")
+    if w * h > max_pixels:
+        raise MugError(f"{path}: {fmt} header declares {w} x {h} = {w * h / 1e6:.0f} Mpx, over the "
+                       f"{max_pixels / 1e6:.0f} Mpx limit (not decoded); resize the photo")
+    if not complete:
+        raise MugError(f"{path}: truncated {fmt} file ({len(data)} bytes); re-export or re-copy the photo")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None or image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
+        raise MugError(f"{path}: cannot decode {fmt} data (corrupt file); {_WHAT_TO_DO}")
+    return image
+
+
+def list_images(folder: str | Path, recursive: bool = False) -> list[Path]:
+    """Image files (by suffix: jpg, jpeg, png, bmp, webp, any case) in a folder, sorted; hidden files skipped."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise MugError(f"{folder}: not a folder; pass a folder of photos or one photo")
+    found = []
+    for root, dirs, files in os.walk(folder):
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".")) if recursive else []
+        for name in files:
+            if not name.startswith(".") and Path(name).suffix.lower() in IMAGE_SUFFIXES:
+                found.append(Path(root) / name)
+    return sorted(found)
+
+
+class ImageTo2D:
+    """The 2D stage: BGR image -> Keypoints2D (person boxes by Detector, then 2D joints by the pose model).
+
+    detector_model / pose_model: None for the bundled models, or a user's ONNX file (see detect.py and
+    pose2d.py for the accepted shapes)."""
+
+    def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
+                 min_score: float = 0.3, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
+                 threads: int = DEFAULT_THREADS):
+        from .detect import SSDLITE_PATH, Detector
+        from .pose2d import PoseEstimator, load_pose_estimator
+
+        self.detector = Detector(detector_model or SSDLITE_PATH, min_score=min_score, max_people=max_people,
+                                 tiles=tiles, threads=threads)
+        if pose_model is None:
+            self.pose = PoseEstimator(second_pass=second_pass, threads=threads)
+        else:
+            self.pose = load_pose_estimator(pose_model, threads=threads)
+        self.max_people = max_people
+
+    def __call__(self, image: np.ndarray) -> Keypoints2D:
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
+        detections = self.detector(image)
+        people = self.pose(image, detections)
+        log.debug("%d boxes -> %d people", len(detections.score), people.num_people)
+        if people.num_people > self.max_people:
+            order = np.argsort(-people.person_score, kind="stable")[: self.max_people]
+            people = Keypoints2D(people.xy[order], people.score[order], people.person_score[order],
+                                 people.box_xyxy[order])
+        return people
