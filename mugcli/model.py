@@ -36,6 +36,12 @@ class MugConfig:
     num_coarse: int = 431
 
 
+def _sparse_mm(op, x):
+    """op (n, n) sparse float32 @ x (n, m); sparse kernels have no bfloat16, so this runs outside autocast."""
+    with torch.autocast(x.device.type, enabled=False):
+        return torch.sparse.mm(op, x.float()).to(x.dtype)
+
+
 class GroupNorm(nn.Module):
     """GroupNorm over (nodes, channels of a group) of each person; x (P, n, C)."""
 
@@ -45,13 +51,9 @@ class GroupNorm(nn.Module):
         self.weight = nn.Parameter(torch.ones(channels))
         self.bias = nn.Parameter(torch.zeros(channels))
 
-    def forward(self, x):
-        p, n, c = x.shape
-        g = x.reshape(p, n, self.groups, c // self.groups)  # (P, n, G, C/G)
-        mean = g.mean(dim=(1, 3), keepdim=True)
-        var = ((g - mean) ** 2).mean(dim=(1, 3), keepdim=True)
-        g = (g - mean) / torch.sqrt(var + self.eps)
-        return g.reshape(p, n, c) * self.weight + self.bias
+    def forward(self, x):  # (P, n, C)
+        y = F.group_norm(x.transpose(1, 2), self.groups, self.weight, self.bias, self.eps)  # (P, C, n)
+        return y.transpose(1, 2)
 
 
 class ChebConv(nn.Module):
@@ -120,7 +122,7 @@ class MugNet(nn.Module):
             return torch.matmul(self.mesh_laplacian, x)
         p, v, c = x.shape
         flat = x.transpose(0, 1).reshape(v, p * c)  # (Vc, P*C)
-        return torch.sparse.mm(self.sparse_mesh, flat).reshape(v, p, c).transpose(0, 1)
+        return _sparse_mm(self.sparse_mesh, flat).reshape(v, p, c).transpose(0, 1)
 
     def forward(self, joint_features, mesh_features, joint_laplacian):
         """joint_features (P, J, 75), mesh_features (P, Vc, 75), joint_laplacian (P*J, P*J) dense or sparse.
@@ -130,6 +132,8 @@ class MugNet(nn.Module):
 
         def joint_op(x):  # x (P, J, C)
             flat = x.reshape(p * j, x.shape[-1])  # (P*J, C)
+            if joint_laplacian.is_sparse:  # training batches; sparse kernels are float32 only
+                return _sparse_mm(joint_laplacian, flat).reshape(x.shape)
             return torch.matmul(joint_laplacian, flat).reshape(x.shape)
 
         hj = self.joint2(self.joint1(joint_features, joint_op), joint_op)  # (P, J, H)

@@ -8,7 +8,8 @@ people), then a second crop aligned with the first pass' hips and shoulders (Med
 the pass with the higher pose score is kept. All crops of one pass go through one model call. The 33
 BlazePose landmarks become COCO-17 + pelvis + neck; a joint's confidence is visibility x presence.
 TopDownEstimator runs a user's own COCO-17 top-down model (heatmaps with DARK decoding, or SimCC).
-Both drop people whose pose score is low and people found twice (see remove_duplicates).
+Both drop people whose pose score is low and people found twice (see remove_duplicates); a person's box
+is the detection joined with the extent of its joints (see person_boxes).
 """
 from __future__ import annotations
 
@@ -37,22 +38,35 @@ BOX_SCALE = 1.5  # first-pass crop side / long side of the person box
 ROI_SCALE = 1.25  # second pass: MediaPipe PoseLandmarksToRoi scale of the aligned ROI
 HEATMAP_KERNEL = 7  # MediaPipe RefineLandmarksFromHeatmap window (cells of the 64 x 64 heatmap)
 HEATMAP_MIN_CONF = 0.5
-# Duplicate test on nose, shoulders .. ankles (COCO indices): the same person when at least half of them
-# lie within 10 % of the smaller person's size of each other.
+# Duplicate test on nose, shoulders .. ankles (COCO indices): the same person when at least 30 % of them
+# lie within 10 % of the smaller person's size of each other (a part-body box gives a pose that differs
+# from the whole-body one in the limbs it did not see). Of duplicates the larger person box is kept.
 DUPLICATE_JOINTS = (0, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16)
 DUPLICATE_DIST = 0.1
-DUPLICATE_FRACTION = 0.5
+DUPLICATE_FRACTION = 0.3
+BOX_PAD = 0.1  # person box: the joints' extent grown by 10 % of its size on each side, joined with the detection
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.clip(x, -80.0, 80.0)))
 
 
-def remove_duplicates(xy: np.ndarray, person_score: np.ndarray, size_px: np.ndarray) -> np.ndarray:
-    """Indices of the people to keep, best person score first. xy (N, >=17, 2) COCO-ordered pixels;
-    size_px (N,) each person's scale (crop or box size) in pixels."""
+def person_boxes(det_xyxy: np.ndarray, points_xy: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
+    """(N, 4) person boxes: the detection box joined with the extent of the person's points (N, P, 2),
+    grown by BOX_PAD, clipped to the image. A part-body detection (upper body only) so becomes a
+    whole-body box once the pose model has seen the rest."""
+    lo, hi = points_xy.min(axis=1), points_xy.max(axis=1)
+    pad = BOX_PAD * (hi - lo)
+    box = np.concatenate([np.minimum(lo - pad, det_xyxy[:, :2]), np.maximum(hi + pad, det_xyxy[:, 2:])], axis=1)
+    return np.clip(box, 0.0, np.tile(np.asarray(image_wh, float), 2))
+
+
+def remove_duplicates(xy: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Indices of the people to keep, largest box first. xy (N, >=17, 2) COCO-ordered pixels; boxes (N, 4)."""
+    size_px = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
     kept: list[int] = []
-    for i in np.argsort(-person_score, kind="stable"):
+    for i in np.argsort(-area, kind="stable"):
         dup = False
         for j in kept:
             d = np.linalg.norm(xy[i, DUPLICATE_JOINTS] - xy[j, DUPLICATE_JOINTS], axis=1)
@@ -150,7 +164,6 @@ class PoseEstimator:
         rois = [(0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3]), BOX_SCALE * max(b[2] - b[0], b[3] - b[1]), 0.0)
                 for b in boxes]
         xy, conf, flag = self.run_rois(image, rois)
-        sizes = np.array([r[2] for r in rois])
         if self.second_pass:
             rois2 = [aligned_roi(p[33], p[34]) for p in xy]
             ok = np.array([r[2] >= 8.0 for r in rois2])
@@ -160,11 +173,11 @@ class PoseEstimator:
                 better = flag2 >= flag[idx]
                 take = idx[better]
                 xy[take], conf[take], flag[take] = xy2[better], conf2[better], flag2[better]
-                sizes[take] = [rois2[i][2] for i in take]
         coco_xy = xy[:, BLAZE_TO_COCO17]
         coco_conf = conf[:, BLAZE_TO_COCO17]
+        boxes = person_boxes(boxes, xy[:, :33], (image.shape[1], image.shape[0]))
         good = np.flatnonzero(flag >= self.min_pose_score)
-        keep = good[remove_duplicates(coco_xy[good], flag[good], sizes[good])]
+        keep = good[remove_duplicates(coco_xy[good], boxes[good])]
         xy19, s19 = coco17_to_19(coco_xy[keep], coco_conf[keep])
         return Keypoints2D(xy19, s19, flag[keep].astype(np.float32), boxes[keep].astype(np.float32))
 
@@ -223,9 +236,9 @@ class TopDownEstimator:
         batch, affines = self.preprocess(image, boxes)
         xy, score = self.postprocess(self.infer(batch), affines)
         person = score.mean(axis=1)
+        boxes = person_boxes(boxes, xy, (image.shape[1], image.shape[0]))
         good = np.flatnonzero(person >= self.min_pose_score)
-        sizes = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
-        keep = good[remove_duplicates(xy[good], person[good], sizes[good])]
+        keep = good[remove_duplicates(xy[good], boxes[good])]
         xy19, s19 = coco17_to_19(xy[keep], score[keep])
         return Keypoints2D(xy19, s19, person[keep].astype(np.float32), boxes[keep].astype(np.float32))
 

@@ -1,11 +1,18 @@
 """onnxruntime sessions: created in one place, plus MugNet, the MUG network at run time."""
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from .body import MODELS_DIR
 from .errors import MugError
+from .graph.features import FEATURE_DIM, SceneGraph
+from .joints import JOINT_NAMES, NUM_JOINTS
 
 log = logging.getLogger(__name__)
 
@@ -33,3 +40,56 @@ def create_session(path: str | Path, threads: int = DEFAULT_THREADS, rebuild_hin
     except Exception as exc:  # onnxruntime raises its own untyped errors on a corrupt file
         raise MugError(f"{path}: cannot load ONNX model ({str(exc).splitlines()[0][:120]}); "
                        f"{rebuild_hint or 'reinstall mugcli'}") from exc
+
+DEFAULT_MODEL = MODELS_DIR / "mug.onnx"
+MODEL_HINT = "export one with `mug export CHECKPOINT` or pass --model"
+
+
+@dataclass(frozen=True)
+class NetOutput:
+    """What the network predicts for N people.
+    depth_measure: (N,) float32 D~ (camera.py); joints: (N, J, 3) float32 m, root-relative, camera axes;
+    vertices: (N, Vc, 3) float32 m, root-relative coarse mesh, camera axes."""
+
+    depth_measure: np.ndarray
+    joints: np.ndarray
+    vertices: np.ndarray
+
+
+def file_sha256(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+class MugNet:
+    """The MUG network under onnxruntime: SceneGraph -> NetOutput.
+
+    The ONNX file carries its joint order, feature size, coarse vertex count, whether it is trained and
+    the sha256 of the body assets it was trained with; all are checked here at load.
+    """
+
+    def __init__(self, path: str | Path = DEFAULT_MODEL, assets_path: str | Path | None = None,
+                 threads: int = DEFAULT_THREADS):
+        self.path = Path(path)
+        self.session = create_session(self.path, threads, MODEL_HINT)
+        meta = self.session.get_modelmeta().custom_metadata_map
+        names = tuple(meta.get("mug.joint_names", "").split(","))
+        if names != JOINT_NAMES or int(meta.get("mug.feature_dim", -1)) != FEATURE_DIM:
+            raise MugError(f"{self.path}: not a MUG network for this mugcli (joint order or feature size differ); "
+                           f"{MODEL_HINT}")
+        self.trained = meta.get("mug.trained") == "1"
+        self.step = int(meta.get("mug.step", 0))
+        self.num_coarse = int(meta["mug.num_coarse"])
+        self.assets_sha256 = meta.get("mug.body_assets_sha256", "")
+        if assets_path is not None and self.assets_sha256 and file_sha256(assets_path) != self.assets_sha256:
+            raise MugError(f"{self.path}: trained with other body assets than {assets_path}; "
+                           "use the matching models/body_assets.npz")
+
+    def __call__(self, graph: SceneGraph) -> NetOutput:
+        n = graph.num_people
+        if n == 0:
+            return NetOutput(np.zeros(0, np.float32), np.zeros((0, NUM_JOINTS, 3), np.float32),
+                             np.zeros((0, self.num_coarse, 3), np.float32))
+        depth, joints, verts = self.session.run(None, {
+            "joint_features": graph.joint_features, "mesh_features": graph.mesh_features,
+            "joint_laplacian": graph.joint_laplacian})
+        return NetOutput(depth.astype(np.float32), joints.astype(np.float32), verts.astype(np.float32))

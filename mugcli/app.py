@@ -1,0 +1,167 @@
+"""Batch jobs behind `mug infer` and `mug export`: inputs in, per-image result folders out.
+
+A job goes on past a bad input and reports it; an image whose result.json exists is skipped unless
+overwrite is set, so an interrupted folder run resumes where it stopped.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import export
+from .camera import make_camera
+from .errors import MugError
+from .pipeline import Reconstructor, output_dir_for, write_result
+from .poses import ImagePoses, load_poses, poses_to_json
+from .runtime import DEFAULT_THREADS
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class InferJob:
+    out: Path
+    fmt: str = "obj"
+    focal: float | None = None
+    intrinsics: dict | None = None  # applies to images without their own intrinsics
+    epsilon: float = 200.0
+    inter: str = "full"
+    axes: str = "opencv"
+    model: Path | None = None
+    assets: Path | None = None
+    overwrite: bool = False
+    threads: int | None = None
+    progress: bool = True
+
+
+@dataclass
+class Report:
+    done: int = 0
+    skipped: int = 0
+    people: int = 0
+    failures: list = field(default_factory=list)
+    seconds: float = 0.0
+
+    def summary(self) -> str:
+        s = f"{self.done} images done ({self.people} people), {self.skipped} skipped (already done)"
+        if self.failures:
+            s += f", {len(self.failures)} failed"
+        return s + f" in {self.seconds:.1f} s"
+
+
+def make_reconstructor(job: InferJob) -> Reconstructor:
+    kw = {"epsilon_px": job.epsilon, "inter": job.inter, "threads": job.threads or DEFAULT_THREADS}
+    if job.model is not None:
+        kw["model"] = job.model
+    if job.assets is not None:
+        kw["assets"] = job.assets
+    return Reconstructor(**kw)
+
+
+def _progress(items, job: InferJob, unit: str):
+    if not job.progress or len(items) < 2:
+        return items
+    from tqdm import tqdm
+
+    return tqdm(items, unit=unit, leave=False)
+
+
+def _done_already(job: InferJob, name: str) -> bool:
+    return not job.overwrite and (output_dir_for(job.out, name) / "result.json").is_file()
+
+
+def _reconstruct_one(job: InferJob, recon: Reconstructor, entry: ImagePoses, report: Report) -> None:
+    camera = make_camera(entry.width, entry.height, job.focal, entry.intrinsics or job.intrinsics)
+    result = recon.reconstruct(entry.name, entry.keypoints, camera)
+    write_result(job.out, result, recon.assets.faces, job.fmt, job.axes)
+    report.done += 1
+    report.people += len(result.people)
+
+
+def run_poses(job: InferJob, recon: Reconstructor, poses: Path, coco_images: Path | None = None) -> Report:
+    """Every image of a poses file -> its result folder."""
+    t0 = time.time()
+    report = Report()
+    entries = load_poses(poses, coco_images)
+    seen: set = set()
+    for entry in _progress(entries, job, "image"):
+        key = output_dir_for(job.out, entry.name)
+        if key in seen:
+            report.failures.append(f"{entry.name}: appears twice in {poses}; give each image a distinct name")
+            continue
+        seen.add(key)
+        if _done_already(job, entry.name):
+            report.skipped += 1
+            continue
+        try:
+            _reconstruct_one(job, recon, entry, report)
+        except MugError as exc:
+            report.failures.append(str(exc))
+    report.seconds = time.time() - t0
+    return report
+
+
+def collect_images(inputs: list[Path], recursive: bool) -> list[tuple[Path, str]]:
+    """(path, name) of every image to process; a folder's images are named by their path inside it."""
+    from .images import list_images
+
+    out = []
+    for p in inputs:
+        if p.is_dir():
+            out += [(f, f.relative_to(p).as_posix()) for f in list_images(p, recursive)]
+        elif p.exists():
+            out.append((p, p.name))
+        else:
+            raise MugError(f"{p}: no such file or folder")
+    return out
+
+
+def run_images(job: InferJob, recon: Reconstructor, inputs: list[Path], recursive: bool = False,
+               save_poses: Path | None = None, front=None) -> Report:
+    """Photos -> 2D people (detector + pose model) -> result folders; `front` defaults to the bundled models."""
+    from .images import read_image
+
+    t0 = time.time()
+    report = Report()
+    items = collect_images(list(inputs), recursive)
+    if front is None:
+        from .images import ImageTo2D
+
+        front = ImageTo2D(threads=job.threads or DEFAULT_THREADS)
+    saved: list[ImagePoses] = []
+    for path, name in _progress(items, job, "image"):
+        if _done_already(job, name) and save_poses is None:
+            report.skipped += 1
+            continue
+        try:
+            image = read_image(path)
+            kp = front(image)
+            entry = ImagePoses(name, image.shape[1], image.shape[0], kp, None)
+            saved.append(entry)
+            if _done_already(job, name):
+                report.skipped += 1
+                continue
+            _reconstruct_one(job, recon, entry, report)
+        except MugError as exc:
+            report.failures.append(str(exc))
+    if save_poses is not None:
+        export.write_atomic(save_poses, export.json_bytes(poses_to_json(saved)))
+    report.seconds = time.time() - t0
+    return report
+
+
+def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None) -> None:
+    """A training checkpoint -> the ONNX network, with its metadata (needs the train extra)."""
+    try:
+        from .model import export_onnx
+        from .train.loop import load_model
+    except ImportError as exc:
+        raise MugError("exporting needs torch: pip install torch==2.13.0 && pip install mugcli[train]") from exc
+    from .body import DEFAULT_ASSETS, load_body_assets
+    from .runtime import file_sha256
+
+    assets = assets or DEFAULT_ASSETS
+    model, ck = load_model(Path(checkpoint), load_body_assets(assets))
+    export_onnx(model, out, trained=ck["step"] > 0, step=ck["step"], assets_sha256=file_sha256(assets))

@@ -1,0 +1,149 @@
+"""`mug`: the command line. Parses flags, calls the library, reports; nothing else lives here."""
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+import click
+
+from .body import DEFAULT_ASSETS
+from .constants import EPSILON_PX
+from .errors import MugError
+from .graph.edges import INTER_MODES
+from .runtime import DEFAULT_MODEL
+
+FORMATS = ("obj", "ply", "glb")
+
+
+def _fail(msg: str) -> None:
+    click.echo(f"error: {msg}", err=True)
+
+
+def _read_intrinsics(path: Path | None) -> dict | None:
+    if path is None:
+        return None
+    from .poses import parse_intrinsics
+
+    try:
+        return parse_intrinsics(json.loads(Path(path).read_text()), str(path))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise MugError(f"{path}: cannot read intrinsics JSON ({exc}); give {{\"fx\", \"fy\", \"cx\", \"cy\"}}") from exc
+
+
+@click.group()
+@click.option("-v", "--verbose", is_flag=True, help="Log what each stage does.")
+def main(verbose: bool) -> None:
+    """mugcli: 3D body meshes of everyone in a photo, in camera space, on a CPU, offline."""
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(message)s")
+
+
+@main.command()
+@click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--poses", type=click.Path(path_type=Path), help="2D poses JSON (our schema or COCO results) instead of images.")
+@click.option("--coco-images", type=click.Path(path_type=Path), help="COCO-style file with image sizes, for COCO results.")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder (one sub-folder per image).")
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="obj", show_default=True)
+@click.option("--focal", type=float, help="Focal length in pixels (default 1500, principal point at the centre).")
+@click.option("--intrinsics", type=click.Path(path_type=Path), help='JSON {"fx", "fy", "cx", "cy"} in pixels.')
+@click.option("--epsilon", type=float, default=EPSILON_PX, show_default=True, help="Inter-human edge threshold, px in the 1000-px frame; 0 = root edges only.")
+@click.option("--inter", type=click.Choice(INTER_MODES), default="full", show_default=True, help="Inter-human edges.")
+@click.option("--axes", type=click.Choice(["opencv", "opengl"]), default="opencv", show_default=True, help="opencv: y down, z forward; opengl: y up, z backward (Blender-friendly).")
+@click.option("--model", type=click.Path(path_type=Path), default=DEFAULT_MODEL, help="MUG network (.onnx).")
+@click.option("--overwrite", is_flag=True, help="Redo images whose result.json already exists (default: skip them).")
+@click.option("--recursive", is_flag=True, help="Look for images in sub-folders too.")
+@click.option("--save-poses", type=click.Path(path_type=Path), help="Also write the detected 2D poses in the poses schema.")
+@click.option("--threads", type=int, default=0, help="CPU threads for onnxruntime (0: up to 4).")
+def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inter, axes, model, overwrite, recursive,
+          save_poses, threads):
+    """Reconstruct everyone in photos (INPUTS: images or folders) or in a poses JSON (--poses)."""
+    from . import app
+
+    try:
+        if bool(inputs) == bool(poses):
+            raise click.UsageError("give images/folders or --poses FILE (one of them)")
+        if focal is not None and focal <= 0:
+            raise click.UsageError("--focal must be a positive number of pixels")
+        job = app.InferJob(out=out, fmt=fmt, focal=focal, intrinsics=_read_intrinsics(intrinsics), epsilon=epsilon,
+                           inter=inter, axes=axes, model=model, assets=DEFAULT_ASSETS, overwrite=overwrite,
+                           threads=threads or None)
+        recon = app.make_reconstructor(job)
+        if not recon.net.trained:
+            click.echo(f"warning: {model} is an UNTRAINED network (initial weights): its meshes are not results. "
+                       "Train one with `mug train` and export it with `mug export`.", err=True)
+        if poses:
+            report = app.run_poses(job, recon, poses, coco_images)
+        else:
+            report = app.run_images(job, recon, list(inputs), recursive, save_poses)
+    except MugError as exc:
+        _fail(str(exc))
+        sys.exit(1)
+    for line in report.failures:
+        _fail(line)
+    click.echo(report.summary(), err=True)
+    sys.exit(1 if report.failures else 0)
+
+
+@main.command()
+@click.argument("checkpoint", type=click.Path(exists=True, path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_MODEL, show_default=True)
+def export(checkpoint, out):
+    """Export a training checkpoint (.pt) to the ONNX network `mug infer` runs."""
+    from . import app
+
+    try:
+        app.export_checkpoint(checkpoint, out)
+    except MugError as exc:
+        _fail(str(exc))
+        sys.exit(1)
+    click.echo(f"wrote {out}", err=True)
+
+
+def _train_options(f):
+    from .train.loop import TrainConfig
+
+    defaults = TrainConfig()
+    for name in ("out", "init", "pose_bank", "seed", "device", "threads", "hidden", "batch_scenes", "max_steps", "lr",
+                 "minutes", "pool_size", "eval_every", "ckpt_every", "noise_frac"):
+        value = getattr(defaults, name)
+        kind = Path if name in ("out", "init", "pose_bank") else type(value) if value is not None else str
+        f = click.option(f"--{name.replace('_', '-')}", name, type=kind, default=value, show_default=True)(f)
+    f = click.option("--no-amp", "no_amp", is_flag=True, help="Train in float32 instead of bfloat16 autocast.")(f)
+    return f
+
+
+@main.command()
+@_train_options
+def train(no_amp, **kw):
+    """Train the MUG network on synthetic scenes (needs the train extra). Resumes from OUT/ckpt.pt."""
+    from .train.loop import TrainConfig, main as train_main
+
+    logging.getLogger().setLevel(logging.INFO)
+    cfg = TrainConfig(**kw, amp=not no_amp)
+    result = train_main(cfg)
+    click.echo(json.dumps(result), err=True)
+
+
+@main.command(name="eval")
+@click.option("--model", type=click.Path(path_type=Path), default=DEFAULT_MODEL, show_default=True)
+@click.option("--scenes", type=int, default=400, show_default=True, help="Held-out synthetic scenes.")
+@click.option("--real", type=click.Path(path_type=Path), default=Path("../shared/data/real3d/h36m"),
+              show_default=True, help="Folder of the real Human3.6M frames (skipped when absent).")
+@click.option("--json-out", type=click.Path(path_type=Path), help="Also write the metrics here.")
+def evaluate(model, scenes, real, json_out):
+    """Accuracy of a network on the held-out synthetic set and on real frames (needs the train extra)."""
+    from .train import evaluate as ev
+
+    try:
+        report = ev.run(model, scenes, real)
+    except MugError as exc:
+        _fail(str(exc))
+        sys.exit(1)
+    click.echo(ev.format_report(report))
+    if json_out:
+        Path(json_out).write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,301 @@
+"""Synthetic multi-person scenes with exact ground truth, built with the Anny body model.
+
+World frame: camera axes of an upright, level camera (x right, y down, z forward), metres; the ground
+is the plane y = 0. A body at yaw 0 faces the camera (-z). The camera sits at height h above the ground,
+pitched down by `pitch`, rolled slightly; its intrinsics and image size are random.
+
+Targets (per person, camera frame): root-relative coarse vertices and 19 joints in metres, the depth
+measure D~ of the root (camera.py). Inputs: 2D joints, clean or with simulated detector errors.
+Everything is deterministic given the np.random.Generator passed in.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body import ANNY_TO_CAM, BodyAssets
+from ..camera import Camera, depth_to_measure, project_points
+from ..constants import EPSILON_PX
+from ..graph.features import MIN_PRESENT_JOINTS, SceneGraph, build_scene_graph
+from ..joints import FLIP_INDEX, NUM_JOINTS, ROOT, coco17_to_19
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SceneConfig:
+    max_people: int = 8  # people per scene: uniform in 1..max_people
+    distance_m: tuple[float, float] = (2.0, 20.0)  # horizontal distance to the camera, log-uniform
+    long_edge_px: tuple[int, int] = (480, 1920)  # image long edge
+    aspects: tuple[float, ...] = (4 / 3, 3 / 2, 16 / 9, 1.0, 3 / 4, 2 / 3, 9 / 16)  # width / height choices
+    fov_deg: tuple[float, float] = (35.0, 85.0)  # field of view across the long edge
+    camera_height_m: tuple[float, float] = (0.4, 3.0)
+    pitch_deg: tuple[float, float] = (-8.0, 30.0)  # positive looks down
+    roll_deg: float = 4.0  # |roll| bound
+    min_spacing_m: float = 0.55  # roots at least this far apart on the ground
+    outside_frac: float = 0.15  # how far past the image edge (fraction of the half FOV) a root may be
+    noise: bool = True  # simulate 2D detector errors
+    epsilon_px: float = EPSILON_PX
+    inter: str = "full"
+
+
+@dataclass
+class BodyPool:
+    """Posed, shaped bodies in the world frame at yaw 0, root-relative.
+    coarse: (M, Vc, 3) float32 m; joints: (M, J, 3) float32 m; floor: (M,) float32, the largest y
+    (lowest point) of each body relative to its root."""
+
+    coarse: np.ndarray
+    joints: np.ndarray
+    floor: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        self.floor = self.coarse[..., 1].max(1)
+
+
+class BodyMaker:
+    """Runs Anny on sampled shapes and poses; pose_sampler(rng, n) -> (n, 104, 3, 3) local-ref rotations."""
+
+    def __init__(self, assets: BodyAssets, pose_sampler, device: str = "cpu"):
+        import anny
+
+        self.model = anny.Anny().to(torch.float32).to(device)
+        self.device = device
+        self.assets = assets
+        self.pose_sampler = pose_sampler
+        self.regressor = torch.as_tensor(assets.regressor, device=device)
+        self.coarse_index = torch.as_tensor(assets.coarse_index, device=device)
+        self.to_cam = torch.as_tensor(ANNY_TO_CAM, dtype=torch.float32, device=device)
+
+    @torch.no_grad()
+    def make(self, rng: np.random.Generator, n: int, chunk: int = 128) -> BodyPool:
+        from anny.shape_distribution import SimpleShapeDistribution
+
+        coarse, joints = [], []
+        for s in range(0, n, chunk):
+            b = min(chunk, n - s)
+            torch.manual_seed(int(rng.integers(2**31)))
+            _, pheno = SimpleShapeDistribution(self.model).sample(b)
+            rot = torch.as_tensor(self.pose_sampler(rng, b), dtype=torch.float32)
+            pose = torch.eye(4).repeat(b, rot.shape[1], 1, 1)
+            pose[:, :, :3, :3] = rot
+            out = self.model(pose_parameters=pose.to(self.device),
+                             phenotype_kwargs={k: v.to(self.device) for k, v in pheno.items()})
+            v = out["vertices"] @ self.to_cam.T  # (b, V, 3) world frame
+            j = torch.einsum("jv,bvd->bjd", self.regressor, v)
+            root = j[:, ROOT:ROOT + 1]
+            coarse.append((v[:, self.coarse_index] - root).cpu().numpy())
+            joints.append((j - root).cpu().numpy())
+        return BodyPool(np.concatenate(coarse).astype(np.float32), np.concatenate(joints).astype(np.float32))
+
+
+def rest_pose_sampler(rng: np.random.Generator, n: int, num_bones: int = 104, sigma: float = 0.12) -> np.ndarray:
+    """Fallback pose source: small random rotations of every non-root bone around the rest pose."""
+    from scipy.spatial.transform import Rotation
+
+    rot = np.tile(np.eye(3, dtype=np.float32), (n, num_bones, 1, 1))
+    rv = rng.normal(0.0, sigma, (n * (num_bones - 1), 3))
+    rot[:, 1:] = Rotation.from_rotvec(rv).as_matrix().reshape(n, num_bones - 1, 3, 3)
+    return rot
+
+
+def pose_bank_sampler(path: Path):
+    """The mixed pose source of train/poses.py, from a bank built by tools/build_pose_bank.py."""
+    from . import poses
+
+    bank = poses.load_pose_bank(path)
+    return lambda rng, n: poses.sample_poses(bank, rng, n)
+
+
+def _rot_x(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _rot_y(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One synthetic image. graph: its SceneGraph (from the 2D input); camera: Camera;
+    vertices: (N, Vc, 3) and joints: (N, J, 3) root-relative, camera frame, m; root_cam: (N, 3) m;
+    depth_measure: (N,); xy_true: (N, J, 2) exact projections, pixels."""
+
+    graph: SceneGraph
+    camera: Camera
+    vertices: np.ndarray
+    joints: np.ndarray
+    root_cam: np.ndarray
+    depth_measure: np.ndarray
+    xy_true: np.ndarray
+
+
+def sample_camera(rng: np.random.Generator, cfg: SceneConfig) -> tuple[Camera, np.ndarray, np.ndarray]:
+    """Random intrinsics and pose. Returns (camera, R world->camera (3, 3), camera centre (3,) world)."""
+    long_edge = int(rng.integers(cfg.long_edge_px[0], cfg.long_edge_px[1] + 1))
+    aspect = float(rng.choice(cfg.aspects))
+    w, h = (long_edge, round(long_edge / aspect)) if aspect >= 1 else (round(long_edge * aspect), long_edge)
+    fov = np.radians(rng.uniform(*cfg.fov_deg))
+    f = long_edge / (2 * np.tan(fov / 2))
+    cx, cy = w / 2 * (1 + rng.uniform(-0.03, 0.03)), h / 2 * (1 + rng.uniform(-0.03, 0.03))
+    cam = Camera(float(f), float(f), float(cx), float(cy), int(w), int(h), "synthetic")
+    pitch = np.radians(rng.uniform(*cfg.pitch_deg))
+    roll = np.radians(rng.uniform(-cfg.roll_deg, cfg.roll_deg))
+    # Looking down by `pitch` turns the optical axis toward +y: rotate world into camera about x by -pitch.
+    r = _rot_z(roll) @ _rot_x(-pitch)
+    centre = np.array([0.0, -rng.uniform(*cfg.camera_height_m), 0.0])
+    return cam, r, centre
+
+
+def place_people(rng, cfg: SceneConfig, pool: BodyPool, cam: Camera, r: np.ndarray, centre: np.ndarray, n: int):
+    """Pick n bodies, yaw them, and stand them on the ground inside the view. Returns world joints and
+    vertices (k, J, 3), (k, Vc, 3) and the camera-frame rotated bodies; k <= n when placement fails."""
+    half_fov_x = np.arctan(cam.width / 2 / cam.fx)
+    placed, out = [], []
+    for _ in range(n * 12):
+        if len(out) == n:
+            break
+        i = int(rng.integers(len(pool.coarse)))
+        dist = float(np.exp(rng.uniform(np.log(cfg.distance_m[0]), np.log(cfg.distance_m[1]))))
+        ang = rng.uniform(-1.0 - cfg.outside_frac, 1.0 + cfg.outside_frac) * half_fov_x
+        ground = np.array([dist * np.tan(ang), 0.0, dist])
+        if any(np.linalg.norm(ground[[0, 2]] - p[[0, 2]]) < cfg.min_spacing_m for p in placed):
+            continue
+        yaw = _rot_y(rng.uniform(0, 2 * np.pi))
+        root_w = ground - np.array([0.0, pool.floor[i], 0.0])
+        joints_w = pool.joints[i] @ yaw.T + root_w
+        root_c = r @ (root_w - centre)
+        if not (1.0 < root_c[2] < cfg.distance_m[1] * 1.2):
+            continue
+        placed.append(ground)
+        out.append((i, yaw, root_w, joints_w))
+    return out
+
+
+def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Detector-like errors on (N, 17, 2) exact COCO joints; size_px (N,) person size. Returns xy, score."""
+    n = len(xy)
+    xy = xy.copy()
+    score = rng.uniform(0.45, 1.0, (n, 17))
+    for p in range(n):
+        s = size_px[p]
+        xy[p] += rng.normal(0.0, rng.uniform(0.004, 0.03) * s, (17, 2))
+        bad = rng.random(17) < 0.04  # outliers
+        xy[p, bad] += rng.normal(0.0, 0.12 * s, (bad.sum(), 2))
+        score[p, bad] = rng.uniform(0.1, 0.6, bad.sum())
+        if rng.random() < 0.04:  # whole-body left/right inversion (front/back confusion)
+            xy[p] = xy[p, list(FLIP_INDEX[:17])]
+        for pair in ((7, 9), (13, 15)):  # one arm or one leg mirrored onto the other side
+            if rng.random() < 0.02:
+                a = list(pair)
+                b = [FLIP_INDEX[k] for k in a]
+                xy[p, a + b] = xy[p, b + a]
+        if n > 1 and rng.random() < 0.15:  # joints taken from a nearby person
+            d = np.linalg.norm(xy[p, None] - xy[:, :], axis=-1).mean(1)
+            d[p] = np.inf
+            q = int(np.argmin(d))
+            if d[q] < 0.6 * s:
+                steal = rng.random(17) < 0.25
+                xy[p, steal] = xy[q, steal]
+                score[p, steal] *= 0.6
+        miss = rng.random(17) < 0.05
+        if rng.random() < 0.05:  # a whole limb missed
+            limb = [[5, 7, 9], [6, 8, 10], [11, 13, 15], [12, 14, 16]][int(rng.integers(4))]
+            miss[limb] = True
+        score[p, miss] = rng.uniform(0.0, 0.09, miss.sum())
+    return xy, score
+
+
+def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, assets: BodyAssets,
+               num_people: int | None = None, noise: bool | None = None) -> Scene | None:
+    """One synthetic scene; None when no person ends up visible (rare; the caller draws again).
+    noise overrides cfg.noise; the 2D errors come from their own generator spawned from rng, so the
+    same rng state gives the same 3D scene with and without noise."""
+    noise_rng = np.random.default_rng(rng.integers(2**63))
+    cam, r, centre = sample_camera(rng, cfg)
+    n = int(num_people or rng.integers(1, cfg.max_people + 1))
+    people = place_people(rng, cfg, pool, cam, r, centre, n)
+    verts_c, joints_c, roots_c, xy_true = [], [], [], []
+    for i, yaw, root_w, joints_w in people:
+        root_c = r @ (root_w - centre)
+        jc = (pool.joints[i] @ yaw.T) @ r.T
+        vc = (pool.coarse[i] @ yaw.T) @ r.T
+        verts_c.append(vc)
+        joints_c.append(jc)
+        roots_c.append(root_c)
+        xy_true.append(project_points(jc + root_c, cam))
+    if not people:
+        return None
+    xy_true = np.stack(xy_true)  # (N, J, 2)
+    xy17 = xy_true[:, :17]
+    inside = (xy17[..., 0] >= 0) & (xy17[..., 0] < cam.width) & (xy17[..., 1] >= 0) & (xy17[..., 1] < cam.height)
+    size = np.linalg.norm(xy17.max(1) - xy17.min(1), axis=-1)
+    if cfg.noise if noise is None else noise:
+        xy_in, score = simulate_detector(noise_rng, xy17, size)
+    else:
+        xy_in, score = xy17.copy(), np.ones(xy17.shape[:2])
+    score = np.where(inside, score, 0.0)  # truncated joints are missing
+    xy19, s19 = coco17_to_19(xy_in.astype(np.float32), score.astype(np.float32))
+    keep = (s19 >= 0.1).sum(1) >= MIN_PRESENT_JOINTS
+    if not keep.any():
+        return None
+    order = rng.permutation(np.flatnonzero(keep))
+    graph = build_scene_graph(xy19[order], s19[order], cam.width, cam.height, assets, cfg.epsilon_px, cfg.inter)
+    roots = np.stack(roots_c)[order]
+    return Scene(graph, cam, np.stack(verts_c)[order].astype(np.float32), np.stack(joints_c)[order].astype(np.float32),
+                 roots.astype(np.float32),
+                 depth_to_measure(roots[:, 2], cam.long_edge, cam.focal).astype(np.float32),
+                 xy_true[order].astype(np.float32))
+
+
+def collate(scenes: list[Scene], device: str = "cpu") -> dict:
+    """Stack scenes into one batch of P people: features, a sparse block-diagonal joint operator,
+    targets, and scene_id (P,) for the pairwise depth loss."""
+    lap_idx, lap_val, off = [], [], 0
+    for s in scenes:
+        nz = np.nonzero(s.graph.joint_laplacian)
+        lap_idx.append(np.stack(nz) + off)
+        lap_val.append(s.graph.joint_laplacian[nz])
+        off += s.graph.joint_laplacian.shape[0]
+    idx = torch.as_tensor(np.concatenate(lap_idx, 1), dtype=torch.long)
+    lap = torch.sparse_coo_tensor(idx, torch.as_tensor(np.concatenate(lap_val)), (off, off),
+                                  check_invariants=False).coalesce()
+
+    def cat(get):
+        return torch.as_tensor(np.concatenate([get(s) for s in scenes]), device=device)
+
+    return {
+        "joint_features": cat(lambda s: s.graph.joint_features),
+        "mesh_features": cat(lambda s: s.graph.mesh_features),
+        "joint_laplacian": lap.to(device),
+        "vertices": cat(lambda s: s.vertices),
+        "joints": cat(lambda s: s.joints),
+        "depth_measure": cat(lambda s: s.depth_measure),
+        "scene_id": torch.as_tensor(np.concatenate([np.full(s.graph.num_people, k) for k, s in enumerate(scenes)]),
+                                    device=device),
+    }
+
+
+def make_scenes(rng, cfg: SceneConfig, pool: BodyPool, assets: BodyAssets, count: int,
+                num_people: int | None = None, noise: bool | None = None) -> list[Scene]:
+    out = []
+    while len(out) < count:
+        s = make_scene(rng, cfg, pool, assets, num_people, noise)
+        if s is not None:
+            out.append(s)
+    return out
+
+
+__all__ = ["BodyMaker", "BodyPool", "Scene", "SceneConfig", "collate", "make_scene", "make_scenes",
+           "pose_bank_sampler", "rest_pose_sampler", "NUM_JOINTS"]

@@ -1,0 +1,200 @@
+"""Training loop for the MUG network on synthetic scenes. Reads top to bottom (nanoGPT style):
+config, setup (seed, device, assets, bodies, model, optimizer, resume), estimate_loss, get_lr, loop.
+
+    mug train --out runs/main --minutes 90          # resumes from runs/main/ckpt.pt when present
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body import DEFAULT_ASSETS, load_body_assets
+from ..joints import JOINT_NAMES
+from ..model import MugConfig, MugNet, count_parameters
+from . import data as D
+from .losses import PAPER_WEIGHTS, mug_losses
+
+log = logging.getLogger(__name__)
+
+DEFAULT_POSE_BANK = Path("cache/pose_bank.npz")
+
+
+@dataclass
+class TrainConfig:
+    out: Path = Path("runs/main")  # checkpoints and log.jsonl go here
+    init: Path | None = None  # start from these weights (a checkpoint .pt) when out has no checkpoint
+    assets: Path = DEFAULT_ASSETS
+    pose_bank: Path = DEFAULT_POSE_BANK  # tools/build_pose_bank.py; falls back to rest-pose noise if absent
+    seed: int = 1
+    device: str = "auto"  # auto: cuda when available
+    threads: int = 0  # torch CPU threads, 0 = all cores
+    hidden: int = 192  # GCN channels (MugConfig)
+    batch_scenes: int = 12  # scenes per step (about 4.5 people each)
+    max_steps: int = 20000  # learning-rate schedule length
+    lr: float = 1e-3  # Adam, paper
+    lr_drop_at: float = 0.7  # fraction of max_steps where lr drops by 10x (paper: epoch 10 of 15)
+    warmup_steps: int = 100
+    minutes: float = 0.0  # stop after this wall time (0 = run to max_steps)
+    pool_size: int = 4096  # posed bodies kept in memory
+    refresh_every: int = 20  # steps between pool refreshes
+    refresh_count: int = 256  # bodies replaced per refresh
+    eval_every: int = 200
+    eval_scenes: int = 96  # held-out scenes for the running estimate (mug eval uses more)
+    ckpt_every: int = 100
+    amp: bool = True  # bfloat16 autocast (1.35x faster on CPUs with AMX/AVX-512 BF16; CUDA too)
+    noise_frac: float = 0.8  # share of training scenes with simulated detector errors
+    weights: dict = field(default_factory=lambda: dict(PAPER_WEIGHTS))
+    scene: D.SceneConfig = field(default_factory=D.SceneConfig)
+
+
+HELDOUT_SEED = 777_000  # held-out scenes: own seed, own bodies
+
+
+def pose_sampler(cfg: TrainConfig):
+    if Path(cfg.pose_bank).is_file():
+        log.info("poses from %s", cfg.pose_bank)
+        return D.pose_bank_sampler(cfg.pose_bank)
+    log.warning("no pose bank at %s: using rest-pose noise (build one with tools/build_pose_bank.py)", cfg.pose_bank)
+    return D.rest_pose_sampler
+
+
+def heldout_scenes(maker: D.BodyMaker, assets, scene_cfg: D.SceneConfig, count: int, noise: bool) -> list:
+    """The fixed held-out set: bodies and scenes from HELDOUT_SEED (same 3D scenes with and without noise)."""
+    rng = np.random.default_rng(HELDOUT_SEED)
+    pool = maker.make(rng, max(256, 2 * count))
+    return D.make_scenes(rng, scene_cfg, pool, assets, count, noise=noise)
+
+
+def save_checkpoint(path: Path, model: MugNet, opt, step: int, cfg: TrainConfig, best: float, with_optimizer: bool):
+    ck = {"model": model.state_dict(), "model_config": asdict(model.cfg), "joint_names": list(JOINT_NAMES),
+          "step": step, "best": best, "train_config": {k: str(v) for k, v in asdict(cfg).items()}}
+    if with_optimizer:
+        ck["optimizer"] = opt.state_dict()
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(ck, tmp)
+    os.replace(tmp, path)
+
+
+def load_model(path: Path, assets, device="cpu") -> tuple[MugNet, dict]:
+    ck = torch.load(path, map_location=device, weights_only=False)
+    if ck["joint_names"] != list(JOINT_NAMES):
+        raise ValueError(f"{path}: joint order differs from this mugcli")
+    model = MugNet.from_assets(assets, MugConfig(**ck["model_config"])).to(device)
+    model.load_state_dict(ck["model"])
+    return model, ck
+
+
+def main(cfg: TrainConfig) -> dict:
+    t_start = time.time()
+    cfg.out = Path(cfg.out)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    device = ("cuda" if torch.cuda.is_available() else "cpu") if cfg.device == "auto" else cfg.device
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    assets = load_body_assets(cfg.assets)
+    faces = torch.as_tensor(assets.coarse_faces, device=device)
+    reg_c = torch.as_tensor(assets.regressor_coarse, device=device)
+    maker = D.BodyMaker(assets, pose_sampler(cfg), device=device)
+
+    ckpt = cfg.out / "ckpt.pt"
+    step, best = 0, math.inf
+    model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse)).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    source = ckpt if ckpt.is_file() else cfg.init
+    if source is not None and Path(source).is_file():
+        model, ck = load_model(Path(source), assets, device)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        if source == ckpt:
+            step, best = ck["step"], ck.get("best", math.inf)
+            if "optimizer" in ck:
+                opt.load_state_dict(ck["optimizer"])
+        log.info("resumed from %s at step %d", source, step)
+    if device == "cpu":
+        model.use_sparse_mesh(True)
+    log.info("MugNet: %d parameters, device %s", count_parameters(model), device)
+
+    # Each run (and each resume) draws fresh bodies and scenes from a seed mixed with the step.
+    rng = np.random.default_rng([cfg.seed, step])
+    pool = maker.make(rng, cfg.pool_size)
+    held = heldout_scenes(maker, assets, cfg.scene, cfg.eval_scenes, noise=True)
+
+    def get_lr(it: int) -> float:
+        if it < cfg.warmup_steps:
+            return cfg.lr * (it + 1) / cfg.warmup_steps
+        return cfg.lr * (0.1 if it >= cfg.lr_drop_at * cfg.max_steps else 1.0)
+
+    @torch.no_grad()
+    def estimate_loss() -> dict:
+        model.eval()
+        sums: dict = {}
+        for k in range(0, len(held), cfg.batch_scenes):
+            batch = D.collate(held[k:k + cfg.batch_scenes], device)
+            out = model(batch["joint_features"], batch["mesh_features"], batch["joint_laplacian"])
+            total, terms = mug_losses(out, batch, faces, reg_c, cfg.weights)
+            terms["total"] = float(total)
+            for name, v in terms.items():
+                sums[name] = sums.get(name, 0.0) + v
+        model.train()
+        n = math.ceil(len(held) / cfg.batch_scenes)
+        return {k: v / n for k, v in sums.items()}
+
+    logf = open(cfg.out / "log.jsonl", "a")
+    model.train()
+    t_last, seen = time.time(), 0
+    while step < cfg.max_steps:
+        if cfg.minutes and (time.time() - t_start) / 60 > cfg.minutes:
+            break
+        if step % cfg.eval_every == 0:
+            ev = estimate_loss()
+            rec = {"step": step, "heldout": ev, "time": time.time()}
+            logf.write(json.dumps(rec) + "\n")
+            logf.flush()
+            log.info("step %d held-out %s", step, {k: round(v, 5) for k, v in ev.items()})
+            if ev["total"] < best:
+                best = ev["total"]
+                save_checkpoint(cfg.out / "best.pt", model, opt, step, cfg, best, with_optimizer=False)
+        if step % cfg.refresh_every == 0 and step > 0:
+            new = maker.make(rng, cfg.refresh_count)
+            at = rng.choice(len(pool.coarse), cfg.refresh_count, replace=False)
+            pool.coarse[at], pool.joints[at] = new.coarse, new.joints
+            pool.floor[at] = new.floor
+        noisy = rng.random(cfg.batch_scenes) < cfg.noise_frac
+        scenes = [D.make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z))[0] for z in noisy]
+        batch = D.collate(scenes, device)
+        for g in opt.param_groups:
+            g["lr"] = get_lr(step)
+        with torch.autocast(device, dtype=torch.bfloat16, enabled=cfg.amp):
+            out = model(batch["joint_features"], batch["mesh_features"], batch["joint_laplacian"])
+        loss, terms = mug_losses(tuple(o.float() for o in out), batch, faces, reg_c, cfg.weights)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+        opt.step()
+        step += 1
+        seen += len(scenes)
+        if step % 10 == 0:
+            dt = time.time() - t_last
+            rec = {"step": step, "loss": float(loss.detach()), "terms": terms, "lr": get_lr(step - 1),
+                   "scenes_per_s": seen / dt, "time": time.time()}
+            logf.write(json.dumps(rec) + "\n")
+            logf.flush()
+            log.info("step %d loss %.4f mesh %.4f depth %.4f (%.1f scenes/s)", step, rec["loss"], terms["mesh"],
+                     terms["depth"], seen / dt)
+            t_last, seen = time.time(), 0
+        if step % cfg.ckpt_every == 0:
+            save_checkpoint(ckpt, model, opt, step, cfg, best, with_optimizer=True)
+    save_checkpoint(ckpt, model, opt, step, cfg, best, with_optimizer=True)
+    ev = estimate_loss()
+    logf.write(json.dumps({"step": step, "heldout": ev, "time": time.time()}) + "\n")
+    logf.close()
+    if ev["total"] < best:
+        save_checkpoint(cfg.out / "best.pt", model, opt, step, cfg, ev["total"], with_optimizer=False)
+    return {"step": step, "heldout": ev}

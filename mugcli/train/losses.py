@@ -1,0 +1,68 @@
+"""The paper's training losses (section 3.5 and supplementary), pure functions on torch tensors.
+
+Shapes: P people, Vc coarse vertices, J joints, Fc coarse faces. Positions in metres (camera frame,
+root-relative); the depth measure is dimensionless.
+"""
+from __future__ import annotations
+
+import torch
+
+# Paper eq. 7: L = L_M + l1 L_J + l2 L_JM + l3 L_N + l4 L_E + l5 L_D + l6 L_rD.
+PAPER_WEIGHTS = {"mesh": 1.0, "joints": 1e-3, "regressed": 1e-3, "normal": 0.1, "edge": 20.0, "depth": 1.0,
+                 "rel_depth": 20.0}
+
+
+def l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean absolute error over all elements."""
+    return (pred - target).abs().mean()
+
+
+def face_edges(faces: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(Fc, 3) long -> the three edges of each face as index pairs a, b: (Fc, 3) each."""
+    return faces, faces[:, [1, 2, 0]]
+
+
+def normal_loss(pred: torch.Tensor, target: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """Mean over faces and their edges of |<unit(pred_a - pred_b), n*_f>| (n* the target face normal).
+    pred, target: (P, Vc, 3); faces: (Fc, 3)."""
+    a, b = face_edges(faces)
+    tri = target[:, faces]  # (P, Fc, 3, 3)
+    n = torch.linalg.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0], dim=-1)
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)  # (P, Fc, 3)
+    e = pred[:, a] - pred[:, b]  # (P, Fc, 3, 3)
+    e = e / e.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return (e * n[:, :, None]).sum(-1).abs().mean()
+
+
+def edge_loss(pred: torch.Tensor, target: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """Mean over faces and their edges of | |pred_a - pred_b| - |target_a - target_b| | (metres)."""
+    a, b = face_edges(faces)
+    return ((pred[:, a] - pred[:, b]).norm(dim=-1) - (target[:, a] - target[:, b]).norm(dim=-1)).abs().mean()
+
+
+def relative_depth_loss(pred: torch.Tensor, target: torch.Tensor, scene_id: torch.Tensor) -> torch.Tensor:
+    """Mean over ordered pairs (m, n) of people in the same scene of |(D_m - D_n) - (D*_m - D*_n)|.
+    pred, target: (P,); scene_id: (P,) long. Zero when no scene has two people."""
+    same = (scene_id[:, None] == scene_id[None, :]) & ~torch.eye(len(pred), dtype=torch.bool, device=pred.device)
+    if not same.any():
+        return pred.sum() * 0.0
+    diff = (pred[:, None] - pred[None, :]) - (target[:, None] - target[None, :])
+    return diff.abs()[same].mean()
+
+
+def mug_losses(out: tuple, batch: dict, faces: torch.Tensor, regressor_coarse: torch.Tensor,
+               weights: dict | None = None) -> tuple[torch.Tensor, dict]:
+    """Weighted total and the named terms. out = (depth (P,), joints (P, J, 3), vertices (P, Vc, 3))."""
+    w = weights or PAPER_WEIGHTS
+    depth, joints, verts = out
+    terms = {
+        "mesh": l1(verts, batch["vertices"]),
+        "joints": l1(joints, batch["joints"]),
+        "regressed": l1(torch.einsum("jv,pvd->pjd", regressor_coarse, verts), batch["joints"]),
+        "normal": normal_loss(verts, batch["vertices"], faces),
+        "edge": edge_loss(verts, batch["vertices"], faces),
+        "depth": l1(depth, batch["depth_measure"]),
+        "rel_depth": relative_depth_loss(depth, batch["depth_measure"], batch["scene_id"]),
+    }
+    total = sum(w[k] * v for k, v in terms.items())
+    return total, {k: float(v.detach()) for k, v in terms.items()}

@@ -1,0 +1,287 @@
+"""The pose source for training: a bank of Anny poses (retargeted mocap + procedural families) and the sampler.
+
+Pose bank (.npz): `rotations` (M, 104, 3, 3) float32 and `family` (M,) str, plus `bone_labels` (104,) str to check
+the rig. rotations[m, c] is the pose parameter of Anny bone c for `anny.Anny()` (default rig,
+pose_parameterization="local-ref"): build P (M, 104, 4, 4) with P[..., :3, :3] = rotations, P[..., :3, 3] = 0 and
+call model(pose_parameters=P). The root rotation carries the body's tilt (lying, bending) but no heading about +Z:
+the scene sampler adds a yaw. With zero root translation the root (mid-pelvis) is at the origin; a standing body's
+lowest vertex is then ~0.87 m below it (scale with height), a lying one's ~0.1-0.2 m: put the lowest vertex on the
+ground. Axes and the world-delta convention are those of train/bvh.py.
+
+sample_poses mixes families with FAMILY_MIX: 35 % mocap (CMU Daz 15 %, CMU iClone 15 %, MakeHuman 5 %), 45 %
+procedural (split evenly over its families), 20 % recombined (upper body of one bank pose, legs and root of another,
+each drawn with the same mix); then mirrors half of the poses and perturbs 70 % of them within PERTURB_RAD.
+"""
+from __future__ import annotations
+
+import functools
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import MugError
+from .bvh import (AnnyRig, bone_heads, bvh_keypoints, detect_skeleton, local_to_world, matrix_to_rotvec, read_bvh,
+                  rotvec_to_matrix, solve_world_deltas, world_to_local)
+
+log = logging.getLogger(__name__)
+
+MOCAP_FAMILY = {"cmu-daz": "mocap-cmu-daz", "cmu-iclone": "mocap-cmu-iclone", "makehuman": "makehuman"}
+FAMILY_MIX = {"mocap-cmu-daz": 0.15, "mocap-cmu-iclone": 0.15, "makehuman": 0.05, "procedural": 0.45,
+              "recombined": 0.20}
+MIRROR_PROB = 0.5
+PERTURB_PROB = 0.7
+# Bounded per-joint noise (radians, largest rotation angle) by bone-name prefix; knees and elbows turn about
+# their hinge only. Bones not listed are not perturbed.
+PERTURB_RAD = {"spine": 0.06, "neck01": 0.15, "head": 0.2, "clavicle": 0.08, "upperarm01": 0.25,
+               "lowerarm01": 0.25, "wrist": 0.3, "upperleg01": 0.15, "lowerleg01": 0.15, "foot": 0.2, "root": 0.05}
+LOWER_PREFIXES = ("root", "pelvis", "upperleg", "lowerleg", "foot", "toe")
+# Joints compared when dropping near-duplicate frames (metres, Anny default body, root-aligned, no heading).
+DEDUP_BONES = ("lowerleg01", "foot", "toe3-1", "lowerarm01", "wrist", "finger3-1", "upperarm01")
+DEDUP_CENTRAL = ("neck01", "head")
+DEDUP_RADIUS_M = 0.04
+MAX_FPS = 30.0
+
+
+@functools.lru_cache(maxsize=1)
+def load_rig() -> AnnyRig:
+    """Anny's default rig (reference bone heads from an identity pose). Needs torch and anny; honours
+    ANNY_CACHE_DIR."""
+    try:
+        import anny
+        import torch
+    except ImportError as exc:
+        raise MugError(f"pose bank needs the train extra ({exc.name} missing); pip install mugcli[train]") from exc
+    with torch.no_grad():
+        model = anny.Anny()
+        out = model()
+    return AnnyRig(tuple(model.bone_labels), np.asarray(model.bone_parents, dtype=np.int64),
+                   out["bone_poses"][0, :, :3, 3].double().numpy())
+
+
+def remove_heading(D: np.ndarray) -> np.ndarray:
+    """Take the yaw about +Z out of the root rotation: R_root = Rz(yaw) R_tilt, keep R_tilt (R_tilt's axis is
+    horizontal). (..., 104, 3, 3) -> same."""
+    R = D[..., 0, :, :]
+    w = 0.5 * np.sqrt(np.maximum(1.0 + R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2], 0.0))
+    z4 = R[..., 1, 0] - R[..., 0, 1]                       # 4 w z
+    yaw = 2.0 * np.arctan2(z4, 4.0 * w)
+    out = D.copy()
+    out[..., 0, :, :] = rotvec_to_matrix(-yaw[..., None] * np.array([0.0, 0.0, 1.0])) @ R
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def _mirror_index(labels: tuple[str, ...]) -> np.ndarray:
+    swap = {".L": ".R", ".R": ".L"}
+    return np.array([labels.index(n[:-2] + swap[n[-2:]]) if n[-2:] in swap else i for i, n in enumerate(labels)])
+
+
+def mirror_poses(D: np.ndarray, rig: AnnyRig) -> np.ndarray:
+    """Left/right mirror image (x -> -x) of local-ref rotations: D'_c = M D_swap(c) M, M = diag(-1, 1, 1)."""
+    M = np.diag([-1.0, 1.0, 1.0]).astype(D.dtype)
+    return M @ D[..., _mirror_index(rig.labels), :, :] @ M
+
+
+def _dedup_features(rig: AnnyRig, D: np.ndarray) -> np.ndarray:
+    heads = bone_heads(rig, local_to_world(rig, D.astype(np.float64)))
+    idx = [rig.index(b + s) for b in DEDUP_BONES for s in (".L", ".R")] + [rig.index(b) for b in DEDUP_CENTRAL]
+    return heads[:, idx].reshape(len(D), -1)
+
+
+def dedup_poses(rig: AnnyRig, D: np.ndarray, radius_m: float = DEDUP_RADIUS_M, kept: np.ndarray | None = None):
+    """Greedy near-duplicate removal: a pose is dropped when every compared joint coordinate is within radius_m of
+    an earlier kept pose (or of a row of `kept` features). Returns (indices kept, their features)."""
+    from scipy.spatial import cKDTree
+    X = _dedup_features(rig, D)
+    if kept is not None and len(kept):
+        near = cKDTree(kept).query(X, k=1, distance_upper_bound=radius_m, p=np.inf)[0]
+        fresh = np.flatnonzero(~np.isfinite(near))
+    else:
+        fresh = np.arange(len(X))
+    tree = cKDTree(X[fresh])
+    alive = np.ones(len(fresh), bool)
+    keep = []
+    for k in range(len(fresh)):
+        if alive[k]:
+            keep.append(fresh[k])
+            alive[tree.query_ball_point(X[fresh[k]], radius_m, p=np.inf)] = False
+    keep = np.array(keep, dtype=np.int64)
+    return keep, X[keep]
+
+
+def retarget_bvh(path: Path, rig: AnnyRig, max_fps: float = MAX_FPS) -> tuple[np.ndarray, str]:
+    """Retarget one BVH file onto Anny: frames at <= max_fps (a leading T-pose frame skipped), local-ref rotations
+    (F, 104, 3, 3) float64 without heading, and the skeleton kind."""
+    bvh = read_bvh(path)
+    kind = detect_skeleton(bvh, str(path))
+    step = max(1, int(round(1.0 / (max_fps * bvh.frame_time)))) if bvh.frame_time > 0 else 1
+    first = 1 if SKELETON_NEUTRAL[kind] == "frame0" and len(bvh.motion) > 1 else 0
+    frames = np.arange(first, len(bvh.motion), step)
+    kp, neutral = bvh_keypoints(bvh, kind, frames, str(path))
+    G = solve_world_deltas(rig, kp, neutral)
+    return remove_heading(world_to_local(rig, G)), kind
+
+
+def read_mocap(mocap_dir: Path, rig: AnnyRig, radius_m: float = DEDUP_RADIUS_M) -> tuple[np.ndarray, np.ndarray]:
+    """All *.bvh under mocap_dir (recursively, sorted), retargeted and without near-duplicates.
+    Returns rotations (M, 104, 3, 3) float32 and family (M,) str. Unreadable files are skipped with a warning."""
+    paths = sorted(Path(mocap_dir).rglob("*.bvh"))
+    if not paths:
+        raise MugError(f"{mocap_dir}: no .bvh files found; pass a folder of BVH motion files")
+    rots, fams, feats = [], [], np.zeros((0, 3 * (2 * len(DEDUP_BONES) + len(DEDUP_CENTRAL))))
+    for path in paths:
+        try:
+            D, kind = retarget_bvh(path, rig)
+        except MugError as exc:
+            log.warning("skipping %s", exc)
+            continue
+        keep, X = dedup_poses(rig, D, radius_m, feats)
+        feats = np.concatenate([feats, X])
+        rots.append(D[keep].astype(np.float32))
+        fams += [MOCAP_FAMILY[kind]] * len(keep)
+        log.info("%s: %d frames retargeted, %d kept", path, len(D), len(keep))
+    if not rots:
+        raise MugError(f"{mocap_dir}: none of {len(paths)} BVH files could be read")
+    return np.concatenate(rots), np.array(fams)
+
+
+SKELETON_NEUTRAL = {"cmu-daz": "rest", "cmu-iclone": "frame0", "makehuman": "rest"}
+
+
+def build_pose_bank(mocap_dir: Path, rng: np.random.Generator, n_procedural: int,
+                    families: tuple[str, ...] | None = None, radius_m: float = DEDUP_RADIUS_M) -> dict:
+    """Mocap under mocap_dir plus n_procedural poses split evenly over the procedural `families` (all if None).
+    Returns {"rotations": (M, 104, 3, 3) float32, "family": (M,) str, "bone_labels": (104,) str}."""
+    from .pose_families import FAMILIES, sample_family
+    rig = load_rig()
+    rots, fams = read_mocap(mocap_dir, rig, radius_m)
+    names = tuple(FAMILIES) if families is None else families
+    unknown = [f for f in names if f not in FAMILIES]
+    if unknown:
+        raise MugError(f"unknown pose families {unknown}; choose from {sorted(FAMILIES)}")
+    parts, labels = [rots], [fams]
+    for k, name in enumerate(names):
+        n = n_procedural // len(names) + (k < n_procedural % len(names))
+        if n:
+            parts.append(sample_family(name, rng, n, rig).astype(np.float32))
+            labels.append(np.full(n, name))
+    return {"rotations": np.concatenate(parts), "family": np.concatenate(labels).astype(str),
+            "bone_labels": np.array(rig.labels)}
+
+
+def save_pose_bank(bank: dict, path: Path) -> None:
+    """Write the bank as .npz, atomically (temp file beside the target, then os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, rotations=bank["rotations"].astype(np.float32), family=np.asarray(bank["family"], str),
+                        bone_labels=np.asarray(bank["bone_labels"], str))
+    os.replace(tmp, path)
+
+
+def load_pose_bank(path: Path) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            bank = {k: z[k] for k in ("rotations", "family", "bone_labels")}
+    except (OSError, KeyError, ValueError) as exc:
+        raise MugError(f"{path}: not a pose bank ({exc}); build one with tools/build_pose_bank.py") from exc
+    if bank["rotations"].shape[1:] != (len(bank["bone_labels"]), 3, 3) or len(bank["family"]) != len(
+            bank["rotations"]):
+        raise MugError(f"{path}: pose bank arrays disagree in shape; rebuild it with tools/build_pose_bank.py")
+    return bank
+
+
+def recombine(upper: np.ndarray, lower: np.ndarray, rig: AnnyRig) -> np.ndarray:
+    """Upper body (spine, arms, neck, head) of `upper` with root and legs of `lower`, (..., 104, 3, 3)."""
+    is_lower = np.array([n.startswith(LOWER_PREFIXES) for n in rig.labels])
+    return np.where(is_lower[:, None, None], lower, upper)
+
+
+@functools.lru_cache(maxsize=4)
+def _perturb_table(rig: AnnyRig):
+    bones, radius, hinge = [], [], []
+    for i, n in enumerate(rig.labels):
+        r = next((v for k, v in PERTURB_RAD.items() if n.startswith(k)), None)
+        if r is None:
+            continue
+        axis = None
+        if n.startswith(("lowerarm01", "lowerleg01")):
+            # hinge: normal of the reference bend plane (parent bone and this bone), in world axes at reference
+            q, p = rig.ref_heads, rig.parents
+            child = next(j for j in range(len(rig.labels)) if p[j] == i)
+            grand = p[p[i]]
+            axis = np.cross(q[i] - q[grand], q[child] - q[i])
+            if n.startswith("lowerleg01"):
+                axis = np.array([1.0, 0.0, 0.0])          # the reference knee is nearly straight: use left-right
+            axis = axis / np.linalg.norm(axis)
+        bones.append(i)
+        radius.append(r)
+        hinge.append(axis)
+    return bones, radius, hinge
+
+
+def perturb(D: np.ndarray, rig: AnnyRig, rng: np.random.Generator, scale: float = 1.0) -> np.ndarray:
+    """Bounded per-joint noise: each bone in PERTURB_RAD is turned by a random rotation of angle <= scale * its
+    radius (uniform direction, uniform angle); knees and elbows only about their hinge axis."""
+    out = D.copy()
+    n = D.shape[0]
+    for i, r, axis in zip(*_perturb_table(rig)):
+        angle = rng.uniform(-1.0, 1.0, n) * r * scale
+        if axis is None:
+            v = rng.normal(size=(n, 3))
+            v /= np.linalg.norm(v, axis=-1, keepdims=True)
+        else:
+            v = np.broadcast_to(axis, (n, 3))
+        out[:, i] = out[:, i] @ rotvec_to_matrix(v * angle[:, None]).astype(D.dtype)
+    return out
+
+
+def _draw(bank: dict, rng: np.random.Generator, n: int, groups: dict) -> np.ndarray:
+    """Indices of n bank poses drawn with the mocap/procedural weights of FAMILY_MIX (recombined excluded)."""
+    names = [g for g in FAMILY_MIX if g != "recombined" and len(groups.get(g, ()))]
+    p = np.array([FAMILY_MIX[g] for g in names])
+    pick = rng.choice(len(names), size=n, p=p / p.sum())
+    idx = np.empty(n, dtype=np.int64)
+    for k, g in enumerate(names):
+        sel = np.flatnonzero(pick == k)
+        members = groups[g]
+        if g == "procedural":                      # even over families, then uniform within one
+            fam = rng.integers(len(members), size=len(sel))
+            idx[sel] = [m[rng.integers(len(m))] for m in (members[f] for f in fam)]
+        else:
+            idx[sel] = members[rng.integers(len(members), size=len(sel))]
+    return idx
+
+
+@functools.lru_cache(maxsize=8)
+def _groups(family_key: tuple) -> dict:
+    family = np.array(family_key)
+    groups = {g: np.flatnonzero(family == g) for g in FAMILY_MIX if g not in ("procedural", "recombined")}
+    proc = sorted(set(family) - set(groups))
+    groups["procedural"] = [np.flatnonzero(family == f) for f in proc]
+    return groups
+
+
+def sample_poses(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig | None = None) -> np.ndarray:
+    """n poses (n, 104, 3, 3) float32 from the bank, mixed, recombined, mirrored and perturbed as the module
+    docstring says; deterministic given rng. rig defaults to load_rig() (needs anny)."""
+    rig = load_rig() if rig is None else rig
+    groups = _groups(tuple(np.asarray(bank["family"]).tolist()))
+    R = bank["rotations"]
+    recombined = rng.random(n) < FAMILY_MIX["recombined"]
+    out = R[_draw(bank, rng, n, groups)].astype(np.float64)
+    k = int(recombined.sum())
+    if k:
+        out[recombined] = recombine(out[recombined], R[_draw(bank, rng, k, groups)].astype(np.float64), rig)
+    flip = rng.random(n) < MIRROR_PROB
+    out[flip] = mirror_poses(out[flip], rig)
+    noisy = rng.random(n) < PERTURB_PROB
+    out[noisy] = perturb(out[noisy], rig, rng)
+    return out.astype(np.float32)
+
+
+def pose_joint_angles(D: np.ndarray) -> np.ndarray:
+    """Rotation angles (..., 104) radians of local-ref rotations, for checks and statistics."""
+    return np.linalg.norm(matrix_to_rotvec(D), axis=-1)
