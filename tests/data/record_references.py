@@ -1,0 +1,40 @@
+"""Record the shipped models' outputs on fixed inputs (run again after re-converting a model).
+
+    .venv/bin/python tests/data/record_references.py
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path[:0] = [str(HERE.parent), str(HERE.parents[1])]
+
+from test_detect import make_detector_input  # noqa: E402
+from test_pose2d import make_landmark_input  # noqa: E402
+
+from mugcli.detect import SSDLITE_PATH, Detector  # noqa: E402
+from mugcli.pose2d import LANDMARK_PATH, PoseEstimator  # noqa: E402
+from mugcli.runtime import create_session  # noqa: E402
+
+
+def main() -> None:
+    det = Detector(SSDLITE_PATH, threads=1)
+    enc, logits = det.session.run(["box_encodings", "class_logits"], {"image": make_detector_input()})
+    index = np.argsort(-logits[0, :, 1])[:20]
+    np.savez_compressed(HERE / "ssdlite_reference.npz", index=index, class_logits=logits[0, index],
+                        box_encodings=enc[0, index])
+    est = PoseEstimator(LANDMARK_PATH, threads=1)
+    lm, flag, heat = est.session.run(["landmarks", "pose_flag", "heatmap"], {"image": make_landmark_input()})
+    np.savez_compressed(HERE / "landmark_reference.npz", landmarks=lm[0], pose_flag=flag[0],
+                        heatmap_mean=heat[0].mean(axis=(0, 1)))
+    bp = create_session(SSDLITE_PATH.parent / "pose_detection.onnx", threads=1)
+    x = make_detector_input()[:, 38:262, 38:262]
+    boxes, scores = bp.run(["box_regressors", "scores"], {"image": x})
+    index = np.argsort(-scores[0, :, 0])[:20]
+    np.savez_compressed(HERE / "pose_detection_reference.npz", index=index, scores=scores[0, index, 0],
+                        box_regressors=boxes[0, index])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,168 @@
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from test_detect import constant_model
+
+from mugcli.decoders import box_affine, decode_heatmaps, decode_simcc, square_affine, to_image_px
+from mugcli.errors import MugError
+from mugcli.joints import JOINT_INDEX, NUM_JOINTS
+from mugcli.pose2d import (
+    LANDMARK_PATH,
+    PoseEstimator,
+    TopDownEstimator,
+    aligned_roi,
+    load_pose_estimator,
+    person_boxes,
+    refine_from_heatmap,
+    remove_duplicates,
+)
+from mugcli.poses import Detections
+
+DATA = Path(__file__).parent / "data"
+SHARED_IMAGES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "images"
+
+# 17 known sub-pixel peaks in input pixels of a 192 x 256 (W x H) crop.
+PEAKS = np.stack([21.0 + 8.3 * np.arange(17), 31.0 + 11.7 * np.arange(17)], axis=1)
+# A box centred at (96, 128), 153.6 x 204.8, padded 1.25x is 192 x 256: its crop is the identity map.
+BOX = np.array([[19.2, 25.6, 172.8, 230.4]])
+
+
+def gaussian_heatmaps(peaks_cells: np.ndarray, h: int = 64, w: int = 48, sigma: float = 2.0) -> np.ndarray:
+    ys, xs = np.mgrid[0:h, 0:w]
+    hm = [np.exp(-((xs - x) ** 2 + (ys - y) ** 2) / (2 * sigma**2)) for x, y in peaks_cells]
+    return np.stack(hm)[None].astype(np.float32)
+
+
+def test_box_affine_centres_and_scales():
+    m = box_affine(BOX[0], (192, 256))
+    np.testing.assert_allclose(m, [[1, 0, 0], [0, 1, 0]], atol=1e-9)
+    # a wide box is heightened to the input aspect: 100 x 10 -> 125 wide -> 125 x 166.7, scale 192 / 125
+    m = box_affine(np.array([0, 0, 100, 10]), (192, 256))
+    np.testing.assert_allclose(m @ [50, 5, 1], [96, 128])
+    np.testing.assert_allclose(m[0, 0], 192 / 125)
+
+
+def test_heatmap_dark_decoding_recovers_subpixel_peaks():
+    hm = gaussian_heatmaps(PEAKS / 4.0)
+    xy, score = decode_heatmaps(hm, (256, 192), dark=True)
+    np.testing.assert_allclose(xy[0], PEAKS, atol=0.05)
+    assert score.shape == (1, 17) and np.all(score > 0.8)
+    xy_int, _ = decode_heatmaps(hm, (256, 192), dark=False)
+    np.testing.assert_allclose(xy_int[0], np.round(PEAKS / 4.0) * 4.0, atol=1e-9)
+
+
+def test_simcc_decoding():
+    sx, sy = np.zeros((1, 17, 384), np.float32), np.zeros((1, 17, 512), np.float32)
+    bins = np.round(PEAKS * 2).astype(int)
+    sx[0, np.arange(17), bins[:, 0]] = 0.9
+    sy[0, np.arange(17), bins[:, 1]] = 0.7
+    xy, score = decode_simcc(sx, sy, (256, 192))
+    np.testing.assert_allclose(xy[0], bins / 2.0)
+    np.testing.assert_allclose(score, 0.7)
+
+
+def test_heatmap_model_end_to_end(tmp_path):
+    path = constant_model(tmp_path / "hrnet.onnx", ["N", 3, 256, 192], {"heatmaps": gaussian_heatmaps(PEAKS / 4.0)})
+    est = load_pose_estimator(path, threads=1)
+    assert isinstance(est, TopDownEstimator) and est.kind == "heatmap" and est.input_hw == (256, 192)
+    kp = est(np.zeros((300, 300, 3), np.uint8), Detections(BOX.astype(np.float32), np.ones(1, np.float32)))
+    assert kp.xy.shape == (1, NUM_JOINTS, 2)
+    np.testing.assert_allclose(kp.xy[0, :17], PEAKS, atol=0.05)
+    ls, rs = JOINT_INDEX["left_shoulder"], JOINT_INDEX["right_shoulder"]
+    np.testing.assert_allclose(kp.xy[0, JOINT_INDEX["neck"]], 0.5 * (PEAKS[ls] + PEAKS[rs]), atol=0.05)
+
+
+def test_simcc_model_end_to_end_batched(tmp_path):
+    sx, sy = np.zeros((1, 17, 384), np.float32), np.zeros((1, 17, 512), np.float32)
+    bins = np.round(PEAKS * 2).astype(int)
+    sx[0, np.arange(17), bins[:, 0]] = 0.9
+    sy[0, np.arange(17), bins[:, 1]] = 0.9
+    path = constant_model(tmp_path / "rtmpose.onnx", ["N", 3, 256, 192], {"simcc_x": sx, "simcc_y": sy})
+    est = TopDownEstimator(path, threads=1)
+    assert est.kind == "simcc"
+    # two boxes: the second twice as large and shifted; its joints scale and shift with it
+    boxes = np.concatenate([BOX, 2 * BOX + [100, 50, 100, 50]]).astype(np.float32)
+    kp = est(np.zeros((800, 800, 3), np.uint8), Detections(boxes, np.ones(2, np.float32)))
+    got = kp.xy[np.argsort(kp.box_xyxy[:, 0]), :17]
+    np.testing.assert_allclose(got[0], bins / 2.0, atol=1e-4)
+    np.testing.assert_allclose(got[1], 2 * (bins / 2.0) + [100, 50], atol=1e-4)
+
+
+def test_top_down_rejects_other_shapes(tmp_path):
+    path = constant_model(tmp_path / "k21.onnx", ["N", 3, 64, 48], {"heatmaps": np.zeros((1, 21, 16, 12), np.float32)})
+    with pytest.raises(MugError, match="COCO-17"):
+        TopDownEstimator(path)
+    path = constant_model(tmp_path / "flat.onnx", ["N", 3, 64, 48], {"x": np.zeros((1, 17), np.float32)})
+    with pytest.raises(MugError, match="neither heatmaps"):
+        TopDownEstimator(path)
+
+
+def test_square_affine_and_aligned_roi():
+    m = square_affine(100.0, 200.0, 50.0, 0.0, 256)
+    np.testing.assert_allclose(m @ [100, 200, 1], [128, 128])
+    np.testing.assert_allclose(m @ [100, 175, 1], [128, 0])  # 25 px up is the crop's top edge
+    # upright person: scale point straight above the hips -> no rotation, side 2 x 100 x 1.25
+    cx, cy, size, rot = aligned_roi(np.array([100.0, 200.0]), np.array([100.0, 100.0]))
+    assert (cx, cy) == (100.0, 200.0) and size == pytest.approx(250.0) and rot == pytest.approx(0.0)
+    # lying with the head to the right: turned by 90 degrees; the scale point lands straight above the centre
+    cx, cy, size, rot = aligned_roi(np.array([100.0, 200.0]), np.array([200.0, 200.0]))
+    assert rot == pytest.approx(np.pi / 2)
+    m = square_affine(cx, cy, size, rot, 256)
+    np.testing.assert_allclose(m @ [200, 200, 1], [128, 128 - 100 * 256 / 250], atol=1e-9)
+    np.testing.assert_allclose(to_image_px((m @ [200, 200, 1])[None, None], m[None])[0, 0], [200, 200], atol=1e-9)
+
+
+def test_refine_from_heatmap():
+    heat = np.full((1, 64, 64, 2), -20.0, np.float32)
+    heat[0, 10, 20, 0] = 20.0  # landmark 0: one confident cell (row 10, col 20)
+    heat[0, 10, 21, 0] = 20.0  # and its right neighbour: the mean column is 20.5
+    xy = np.array([[[21.3 / 64, 10.2 / 64], [0.5, 0.5]]])  # landmark 1 has no confident cell: unchanged
+    out = refine_from_heatmap(xy, heat)
+    np.testing.assert_allclose(out[0, 0], [20.5 / 64, 10 / 64], atol=1e-6)
+    np.testing.assert_allclose(out[0, 1], [0.5, 0.5])
+
+
+def test_remove_duplicates_and_person_boxes():
+    a = np.tile(np.array([[50.0, 50.0]]), (17, 1)) + np.arange(17)[:, None] * [0, 10]
+    b = a + 3.0  # the same person, 3 px away
+    c = a + 200.0  # someone else
+    boxes = np.array([[40, 40, 60, 220], [0, 0, 100, 300], [240, 240, 260, 420]], float)
+    keep = remove_duplicates(np.stack([a, b, c]), boxes)
+    np.testing.assert_array_equal(keep, [1, 2])  # of the duplicates the larger box stays
+    got = person_boxes(np.array([[40.0, 40.0, 60.0, 60.0]]), a[None], (1000, 1000))
+    np.testing.assert_allclose(got, [[40, 50 - 16, 60, 210 + 16]])  # extent 50..210 grown by 10 %
+
+
+def make_landmark_input() -> np.ndarray:
+    """A fixed cv2-drawn 256 x 256 RGB input in [0, 1]: a stick figure on a grey background."""
+    img = np.full((256, 256, 3), 110, np.uint8)
+    for a, b in [((128, 40), (128, 130)), ((128, 60), (80, 120)), ((128, 60), (176, 120)),
+                 ((128, 130), (100, 220)), ((128, 130), (156, 220))]:
+        cv2.line(img, a, b, (200, 160, 120), 14)
+    cv2.circle(img, (128, 35), 20, (180, 150, 130), -1)
+    return (img.astype(np.float32) / 255.0)[None]
+
+
+@pytest.mark.slow
+def test_shipped_landmark_model_matches_reference():
+    ref = np.load(DATA / "landmark_reference.npz")
+    est = PoseEstimator(LANDMARK_PATH, threads=1)
+    assert est.batch_dynamic
+    x = make_landmark_input()
+    lm, flag, heat = est.session.run(["landmarks", "pose_flag", "heatmap"], {"image": np.concatenate([x, x])})
+    np.testing.assert_allclose(lm[0], ref["landmarks"], atol=0.05)  # crop pixels (0..256)
+    np.testing.assert_allclose(lm[1], lm[0], atol=1e-4)  # a batch of two gives the same twice
+    np.testing.assert_allclose(flag[0], ref["pose_flag"], atol=1e-3)
+    np.testing.assert_allclose(heat[0].mean(axis=(0, 1)), ref["heatmap_mean"], atol=1e-2)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SHARED_IMAGES.is_dir(), reason="../shared/data/images is absent")
+def test_two_people_in_a_real_photo():
+    from mugcli.images import ImageTo2D, read_image
+
+    kp = ImageTo2D(threads=1)(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
+    assert kp.num_people == 2
+    assert np.all(kp.score >= 0) and np.all(kp.score <= 1)
