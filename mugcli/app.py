@@ -14,7 +14,7 @@ from . import export
 from .camera import make_camera
 from .errors import MugError
 from .pipeline import Reconstructor, output_dir_for, write_result
-from .poses import ImagePoses, load_poses, poses_to_json
+from .poses import ImagePoses, poses_to_json
 from .runtime import DEFAULT_THREADS
 
 log = logging.getLogger(__name__)
@@ -80,16 +80,15 @@ def _reconstruct_one(job: InferJob, recon: Reconstructor, entry: ImagePoses, rep
     report.people += len(result.people)
 
 
-def run_poses(job: InferJob, recon: Reconstructor, poses: Path, coco_images: Path | None = None) -> Report:
-    """Every image of a poses file -> its result folder."""
+def run_poses(job: InferJob, recon: Reconstructor, entries: list[ImagePoses], source: str = "the poses file") -> Report:
+    """Every image of a poses file (read with poses.load_poses) -> its result folder."""
     t0 = time.time()
     report = Report()
-    entries = load_poses(poses, coco_images)
     seen: set = set()
     for entry in _progress(entries, job, "image"):
         key = output_dir_for(job.out, entry.name)
         if key in seen:
-            report.failures.append(f"{entry.name}: appears twice in {poses}; give each image a distinct name")
+            report.failures.append(f"{entry.name}: appears twice in {source}; give each image a distinct name")
             continue
         seen.add(key)
         if _done_already(job, entry.name):

@@ -59,6 +59,7 @@ def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inte
           save_poses, threads):
     """Reconstruct everyone in photos (INPUTS: images or folders) or in a poses JSON (--poses)."""
     from . import app
+    from .poses import load_poses
 
     try:
         if bool(inputs) == bool(poses):
@@ -68,12 +69,15 @@ def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inte
         job = app.InferJob(out=out, fmt=fmt, focal=focal, intrinsics=_read_intrinsics(intrinsics), epsilon=epsilon,
                            inter=inter, axes=axes, model=model, assets=DEFAULT_ASSETS, overwrite=overwrite,
                            threads=threads or None)
+        bad_entries: list = []
+        entries = load_poses(poses, coco_images, bad_entries.append) if poses else None  # before models load
         recon = app.make_reconstructor(job)
         if not recon.net.trained:
             click.echo(f"warning: {model} is an UNTRAINED network (initial weights): its meshes are not results. "
                        "Train one with `mug train` and export it with `mug export`.", err=True)
         if poses:
-            report = app.run_poses(job, recon, poses, coco_images)
+            report = app.run_poses(job, recon, entries, str(poses))
+            report.failures[:0] = [str(e) for e in bad_entries]
         else:
             report = app.run_images(job, recon, list(inputs), recursive, save_poses)
     except MugError as exc:

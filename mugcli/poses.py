@@ -155,33 +155,41 @@ def parse_intrinsics(obj, where: str) -> dict | None:
     return out
 
 
-def _parse_ours(data: dict, path: Path) -> list[ImagePoses]:
+def _parse_ours(data: dict, path: Path, on_error) -> list[ImagePoses]:
     images = data.get("images")
     if not isinstance(images, list):
         raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
     out = []
     for i, img in enumerate(images):
-        where = f"{path}: images[{i}]"
-        if not isinstance(img, dict) or not isinstance(img.get("name"), str) or not img["name"]:
-            raise MugError(f'{where}: needs a "name" string')
-        w = _positive_int(img.get("width"), f"{where}.width")
-        h = _positive_int(img.get("height"), f"{where}.height")
-        people_in = img.get("people", [])
-        if not isinstance(people_in, list):
-            raise MugError(f'{where}.people: must be a list of {{"keypoints": [...]}}')
-        people = []
-        for k, person in enumerate(people_in):
-            pw = f"{where}.people[{k}]"
-            if not isinstance(person, dict) or "keypoints" not in person:
-                raise MugError(f'{pw}: needs "keypoints"')
-            xy, score = keypoints_from_rows(person["keypoints"], pw)
-            bbox = person.get("bbox")
-            box = np.full(4, np.nan, np.float32) if bbox is None else _parse_box(bbox, pw)
-            pscore = float(person.get("score", float(score.mean())))
-            people.append((xy, score, pscore, box))
-        out.append(ImagePoses(img["name"], w, h, _stack_people(people),
-                              parse_intrinsics(img.get("intrinsics"), where)))
+        try:
+            out.append(_parse_image(img, f"{path}: images[{i}]"))
+        except MugError as exc:
+            if on_error is None:
+                raise
+            on_error(exc)
     return out
+
+
+def _parse_image(img, where: str) -> ImagePoses:
+    if not isinstance(img, dict) or not isinstance(img.get("name"), str) or not img["name"]:
+        raise MugError(f'{where}: needs a "name" string')
+    where = f"{where} ({img['name']})"
+    w = _positive_int(img.get("width"), f"{where}.width")
+    h = _positive_int(img.get("height"), f"{where}.height")
+    people_in = img.get("people", [])
+    if not isinstance(people_in, list):
+        raise MugError(f'{where}.people: must be a list of {{"keypoints": [...]}}')
+    people = []
+    for k, person in enumerate(people_in):
+        pw = f"{where}.people[{k}]"
+        if not isinstance(person, dict) or "keypoints" not in person:
+            raise MugError(f'{pw}: needs "keypoints"')
+        xy, score = keypoints_from_rows(person["keypoints"], pw)
+        bbox = person.get("bbox")
+        box = np.full(4, np.nan, np.float32) if bbox is None else _parse_box(bbox, pw)
+        pscore = float(person.get("score", float(score.mean())))
+        people.append((xy, score, pscore, box))
+    return ImagePoses(img["name"], w, h, _stack_people(people), parse_intrinsics(img.get("intrinsics"), where))
 
 
 def _parse_box(bbox, where: str) -> np.ndarray:
@@ -222,14 +230,17 @@ def _parse_coco_results(results: list, images_path: Path | None, path: Path) -> 
     return [ImagePoses(by_id[i][0], by_id[i][1], by_id[i][2], _stack_people(by_id[i][3])) for i in order]
 
 
-def load_poses(path: str | Path, coco_images: str | Path | None = None) -> list[ImagePoses]:
-    """Read a poses file in our schema, or COCO keypoint results plus a COCO-style image list."""
+def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error=None) -> list[ImagePoses]:
+    """Read a poses file in our schema, or COCO keypoint results plus a COCO-style image list.
+
+    A malformed image entry raises MugError, or, when on_error is given, is passed to on_error(MugError)
+    and left out so the other images go on (our schema only; a bad COCO file fails whole)."""
     path = Path(path)
     data = _read_json(path)
     if isinstance(data, list):
         return _parse_coco_results(data, None if coco_images is None else Path(coco_images), path)
     if isinstance(data, dict):
-        return _parse_ours(data, path)
+        return _parse_ours(data, path, on_error)
     raise MugError(f'{path}: expected {{"images": [...]}} or a list of COCO keypoint results')
 
 

@@ -111,6 +111,11 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
 
     epsilon_px is in the 1000-px frame (0 disables epsilon edges); inter is one of edges.INTER_MODES.
     """
+    if len(xy_px) == 0:
+        return SceneGraph(np.zeros((0, NUM_JOINTS, FEATURE_DIM), np.float32),
+                          np.zeros((0, assets.num_coarse, FEATURE_DIM), np.float32), np.zeros((0, 0), np.float32),
+                          np.zeros((0, 2), np.int64), np.zeros((0, NUM_JOINTS, 2), np.float32),
+                          np.zeros((0, NUM_JOINTS), bool))
     present = np.asarray(score) >= MIN_JOINT_SCORE
     xy = fill_missing(np.asarray(xy_px, np.float32), present)
     jf, mf = node_features(xy, width, height, assets)

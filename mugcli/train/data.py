@@ -51,6 +51,7 @@ class BodyPool:
 
     coarse: np.ndarray
     joints: np.ndarray
+    full: np.ndarray | None = None  # (M, V, 3) full meshes, root-relative; kept only for evaluation
     floor: np.ndarray = field(init=False)
 
     def __post_init__(self):
@@ -72,10 +73,10 @@ class BodyMaker:
         self.to_cam = torch.as_tensor(ANNY_TO_CAM, dtype=torch.float32, device=device)
 
     @torch.no_grad()
-    def make(self, rng: np.random.Generator, n: int, chunk: int = 128) -> BodyPool:
+    def make(self, rng: np.random.Generator, n: int, chunk: int = 128, keep_full: bool = False) -> BodyPool:
         from anny.shape_distribution import SimpleShapeDistribution
 
-        coarse, joints = [], []
+        coarse, joints, full = [], [], []
         for s in range(0, n, chunk):
             b = min(chunk, n - s)
             torch.manual_seed(int(rng.integers(2**31)))
@@ -90,7 +91,10 @@ class BodyMaker:
             root = j[:, ROOT:ROOT + 1]
             coarse.append((v[:, self.coarse_index] - root).cpu().numpy())
             joints.append((j - root).cpu().numpy())
-        return BodyPool(np.concatenate(coarse).astype(np.float32), np.concatenate(joints).astype(np.float32))
+            if keep_full:
+                full.append((v - root).cpu().numpy().astype(np.float32))
+        return BodyPool(np.concatenate(coarse).astype(np.float32), np.concatenate(joints).astype(np.float32),
+                        np.concatenate(full) if keep_full else None)
 
 
 def rest_pose_sampler(rng: np.random.Generator, n: int, num_bones: int = 104, sigma: float = 0.12) -> np.ndarray:
@@ -139,6 +143,7 @@ class Scene:
     root_cam: np.ndarray
     depth_measure: np.ndarray
     xy_true: np.ndarray
+    vertices_full: np.ndarray | None = None  # (N, V, 3) root-relative, camera frame; evaluation pools only
 
 
 def sample_camera(rng: np.random.Generator, cfg: SceneConfig) -> tuple[Camera, np.ndarray, np.ndarray]:
@@ -226,7 +231,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
     cam, r, centre = sample_camera(rng, cfg)
     n = int(num_people or rng.integers(1, cfg.max_people + 1))
     people = place_people(rng, cfg, pool, cam, r, centre, n)
-    verts_c, joints_c, roots_c, xy_true = [], [], [], []
+    verts_c, joints_c, roots_c, xy_true, full_c = [], [], [], [], []
     for i, yaw, root_w, joints_w in people:
         root_c = r @ (root_w - centre)
         jc = (pool.joints[i] @ yaw.T) @ r.T
@@ -234,6 +239,8 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
         verts_c.append(vc)
         joints_c.append(jc)
         roots_c.append(root_c)
+        if pool.full is not None:
+            full_c.append(((pool.full[i] @ yaw.T) @ r.T).astype(np.float32))
         xy_true.append(project_points(jc + root_c, cam))
     if not people:
         return None
@@ -256,7 +263,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
     return Scene(graph, cam, np.stack(verts_c)[order].astype(np.float32), np.stack(joints_c)[order].astype(np.float32),
                  roots.astype(np.float32),
                  depth_to_measure(roots[:, 2], cam.long_edge, cam.focal).astype(np.float32),
-                 xy_true[order].astype(np.float32))
+                 xy_true[order].astype(np.float32), np.stack(full_c)[order] if full_c else None)
 
 
 def collate(scenes: list[Scene], device: str = "cpu") -> dict:

@@ -66,10 +66,11 @@ def pose_sampler(cfg: TrainConfig):
     return D.rest_pose_sampler
 
 
-def heldout_scenes(maker: D.BodyMaker, assets, scene_cfg: D.SceneConfig, count: int, noise: bool) -> list:
+def heldout_scenes(maker: D.BodyMaker, assets, scene_cfg: D.SceneConfig, count: int, noise: bool,
+                   keep_full: bool = False) -> list:
     """The fixed held-out set: bodies and scenes from HELDOUT_SEED (same 3D scenes with and without noise)."""
     rng = np.random.default_rng(HELDOUT_SEED)
-    pool = maker.make(rng, max(256, 2 * count))
+    pool = maker.make(rng, max(256, 2 * count), keep_full=keep_full)
     return D.make_scenes(rng, scene_cfg, pool, assets, count, noise=noise)
 
 

@@ -1,0 +1,155 @@
+"""`mug eval`: accuracy of a shipped (ONNX) network, on the held-out synthetic set and on real frames.
+
+Synthetic: the fixed held-out scenes of train/loop.py (HELDOUT_SEED, own bodies), run through the same
+path as `mug infer` (graph -> ONNX network -> depth -> back-projected root), with clean 2D input and with
+simulated detector errors. Joints are the regressor applied to the output mesh (what result.json holds).
+Real: the four Human3.6M frames in ../shared/data/real3d/h36m with their ground-truth 2D as input and
+their own intrinsics; limbs compared after mid-hip alignment (evaluation only, never training).
+"""
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from ..body import DEFAULT_ASSETS, load_body_assets
+from ..camera import Camera, backproject, measure_to_depth
+from ..errors import MugError
+from ..graph.features import build_scene_graph
+from ..joints import JOINT_INDEX, ROOT
+from ..metrics import depth_order_correct, mpjpe, pa_mpjpe
+from ..runtime import MugNet
+
+PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
+
+# Human3.6M 17-joint order of the real3d file -> our joint names (None: not compared / not given).
+H36M_TO_OURS = ["pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle", None,
+                "neck", "nose", None, "left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_elbow",
+                "right_wrist"]
+LIMB_NAMES = ["left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+              "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle"]
+
+
+def _predict(net: MugNet, graph, camera: Camera, reg_coarse: np.ndarray):
+    out = net(graph)
+    depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
+    root = backproject(graph.xy_px[:, ROOT], depth, camera)
+    joints = np.einsum("jv,nvd->njd", reg_coarse, out.vertices)
+    return out, root, joints
+
+
+def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
+    rows = []
+    order_ok = order_n = 0
+    for s in scenes:
+        out, root, joints = _predict(net, s.graph, s.camera, assets.regressor_coarse)
+        gt_joints = s.joints
+        full = assets.upsample(out.vertices)
+        for n in range(s.graph.num_people):
+            rows.append({
+                "people": s.graph.num_people,
+                "mpjpe": float(mpjpe(joints[n], gt_joints[n])),
+                "pa_mpjpe": float(pa_mpjpe(joints[n], gt_joints[n])),
+                "mpvpe": float(mpjpe(full[n], s.vertices_full[n])) if s.vertices_full is not None else np.nan,
+                "depth_abs": float(abs(root[n, 2] - s.root_cam[n, 2])),
+                "depth_rel": float(abs(root[n, 2] - s.root_cam[n, 2]) / s.root_cam[n, 2]),
+            })
+        ok, tot = depth_order_correct(root[:, 2], s.root_cam[:, 2])
+        order_ok, order_n = order_ok + ok, order_n + tot
+
+    def summary(sel):
+        if not sel:
+            return {}
+        return {"persons": len(sel), "mpjpe_mm": np.mean([r["mpjpe"] for r in sel]),
+                "pa_mpjpe_mm": np.mean([r["pa_mpjpe"] for r in sel]), "mpvpe_mm": np.mean([r["mpvpe"] for r in sel]),
+                "root_depth_err_m": np.mean([r["depth_abs"] for r in sel]),
+                "root_depth_err_pct": 100 * np.mean([r["depth_rel"] for r in sel])}
+
+    res = {"all": summary(rows), "depth_order_pct": 100.0 * order_ok / max(order_n, 1), "pairs": order_n}
+    for lo, hi in PEOPLE_BINS:
+        res[f"people_{lo}-{hi}"] = summary([r for r in rows if lo <= r["people"] <= hi])
+    return {k: ({a: float(b) for a, b in v.items()} if isinstance(v, dict) else float(v)) for k, v in res.items()}
+
+
+def evaluate_h36m(net: MugNet, folder: Path, assets) -> dict | None:
+    """Per-frame limb MPJPE (mid-hip aligned) and PA-MPJPE on the four real frames; None if absent."""
+    npz, cams = folder / "test_h36m_body3d.npz", folder / "cameras.pkl"
+    if not npz.is_file() or not cams.is_file():
+        return None
+    d = np.load(npz)
+    cameras = pickle.load(open(cams, "rb"))
+    ours = [JOINT_INDEX[n] for n in LIMB_NAMES]
+    theirs = [H36M_TO_OURS.index(n) for n in LIMB_NAMES]
+    frames = {}
+    for k, name in enumerate(d["imgname"]):
+        stem = Path(str(name)).name
+        subject, cam_id = stem.split("_")[0], stem.split(".")[1].split("_")[0]
+        c = cameras[(subject, cam_id)]
+        f, cc = np.asarray(c["f"]).ravel(), np.asarray(c["c"]).ravel()
+        cam = Camera(float(f[0]), float(f[1]), float(cc[0]), float(cc[1]), int(c["w"]), int(c["h"]), "intrinsics")
+        xy = np.zeros((1, 19, 2), np.float32)
+        score = np.zeros((1, 19), np.float32)
+        for i, n in enumerate(H36M_TO_OURS):
+            if n is not None and n not in ("pelvis", "neck"):
+                xy[0, JOINT_INDEX[n]] = d["part"][k, i, :2]
+                score[0, JOINT_INDEX[n]] = 1.0
+        for mid, (a, b) in {"pelvis": ("left_hip", "right_hip"), "neck": ("left_shoulder", "right_shoulder")}.items():
+            xy[0, JOINT_INDEX[mid]] = 0.5 * (xy[0, JOINT_INDEX[a]] + xy[0, JOINT_INDEX[b]])
+            score[0, JOINT_INDEX[mid]] = 1.0
+        graph = build_scene_graph(xy, score, cam.width, cam.height, assets)
+        out, root, joints = _predict(net, graph, cam, assets.regressor_coarse)
+        pred = joints[0][ours]
+        gt = d["S"][k, theirs, :3]
+        hip_p = 0.5 * (joints[0][JOINT_INDEX["left_hip"]] + joints[0][JOINT_INDEX["right_hip"]])
+        hip_g = 0.5 * (d["S"][k, 4, :3] + d["S"][k, 1, :3])
+        frames[stem.split(".")[0]] = {
+            "limb_mpjpe_mm": float(mpjpe(pred - hip_p, gt - hip_g)),
+            "limb_pa_mpjpe_mm": float(pa_mpjpe(pred, gt)),
+            "root_depth_m": float(root[0, 2]), "true_depth_m": float(d["S"][k, 0, 2]),
+        }
+    mean = {m: float(np.mean([f[m] for f in frames.values()])) for m in ("limb_mpjpe_mm", "limb_pa_mpjpe_mm")}
+    return {"frames": frames, "mean": mean}
+
+
+def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS) -> dict:
+    try:
+        from . import data as D
+        from .loop import TrainConfig, heldout_scenes, pose_sampler
+    except ImportError as exc:
+        raise MugError("mug eval builds scenes with Anny: pip install torch==2.13.0 && pip install mugcli[train]") from exc
+    assets = load_body_assets(assets_path)
+    net = MugNet(model, assets_path)
+    cfg = TrainConfig()
+    maker = D.BodyMaker(assets, pose_sampler(cfg))
+    report = {"model": str(model), "trained": net.trained, "step": net.step, "scenes": scenes}
+    for noise in (False, True):
+        held = heldout_scenes(maker, assets, cfg.scene, scenes, noise=noise, keep_full=True)
+        report["synthetic_noisy" if noise else "synthetic_clean"] = evaluate_synthetic(net, held, assets)
+    report["h36m"] = evaluate_h36m(net, Path(real), assets)
+    return report
+
+
+def format_report(r: dict) -> str:
+    lines = [f"model {r['model']} (trained: {r['trained']}, step {r['step']}), {r['scenes']} held-out scenes"]
+    head = "| 2D input | people | persons | MPJPE | PA-MPJPE | MPVPE | root depth err | depth order |"
+    lines += [head, "|---|---|---|---|---|---|---|---|"]
+    for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", "detector noise")):
+        s = r[key]
+        for bin_ in ["all"] + [f"people_{lo}-{hi}" for lo, hi in PEOPLE_BINS]:
+            m = s.get(bin_) or {}
+            if not m:
+                continue
+            order = f"{s['depth_order_pct']:.1f} % of {s['pairs']:.0f}" if bin_ == "all" else ""
+            lines.append(f"| {label} | {bin_.replace('people_', '')} | {m['persons']:.0f} | {m['mpjpe_mm']:.1f} | "
+                         f"{m['pa_mpjpe_mm']:.1f} | {m['mpvpe_mm']:.1f} | {m['root_depth_err_m']:.2f} m "
+                         f"({m['root_depth_err_pct']:.1f} %) | {order} |")
+    if r.get("h36m"):
+        lines += ["", "| Human3.6M frame (GT 2D) | limb MPJPE (mid-hip) | limb PA-MPJPE | root depth / true |",
+                  "|---|---|---|---|"]
+        for name, f in r["h36m"]["frames"].items():
+            lines.append(f"| {name} | {f['limb_mpjpe_mm']:.1f} | {f['limb_pa_mpjpe_mm']:.1f} | "
+                         f"{f['root_depth_m']:.2f} / {f['true_depth_m']:.2f} m |")
+        m = r["h36m"]["mean"]
+        lines.append(f"| mean | {m['limb_mpjpe_mm']:.1f} | {m['limb_pa_mpjpe_mm']:.1f} | |")
+    return "\n".join(lines)

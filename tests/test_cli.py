@@ -1,0 +1,110 @@
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from click.testing import CliRunner
+
+from mugcli.camera import make_camera, project_points
+from mugcli.cli import main
+from mugcli.joints import JOINT_NAMES, ROOT
+from tests.conftest import REPO
+
+EXAMPLE = REPO / "examples" / "three_people.json"
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_infer_poses_writes_everything(tmp_path):
+    r = run("infer", "--poses", EXAMPLE, "--out", tmp_path)
+    assert r.exit_code == 0, r.output
+    folder = tmp_path / "three_people"
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == ["person_00.obj", "person_01.obj", "person_02.obj", "result.json", "scene.obj"]
+    res = json.loads((folder / "result.json").read_text())
+    assert res["joints"] == list(JOINT_NAMES) and res["axes"] == "opencv" and res["units"] == "m"
+    assert res["camera"]["source"] == "intrinsics"
+    src = json.loads(EXAMPLE.read_text())["images"][0]
+    cam = make_camera(src["width"], src["height"], intrinsics=src["intrinsics"])
+    for person in res["people"]:
+        mesh = trimesh.load(folder / person["mesh"], process=False)
+        assert mesh.vertices.shape == (13718, 3) and mesh.faces.shape == (27420, 3)
+        # the root lies on the ray of the pelvis pixel, in front of the camera
+        root = np.array(person["root_cam"])
+        assert root[2] > 0
+        np.testing.assert_allclose(project_points(root, cam), person["keypoints_2d"][ROOT][:2], atol=0.05)
+        assert len(person["joints_3d_cam"]) == 19
+
+
+def test_untrained_model_is_announced(tmp_path):
+    r = run("infer", "--poses", EXAMPLE, "--out", tmp_path)
+    trained = json.loads((tmp_path / "three_people" / "result.json").read_text())["model"]["trained"]
+    assert ("UNTRAINED" in r.output) == (not trained)
+
+
+@pytest.mark.parametrize("fmt", ["ply", "glb"])
+def test_formats_and_axes(tmp_path, fmt):
+    r = run("infer", "--poses", EXAMPLE, "--out", tmp_path, "--format", fmt, "--axes", "opengl")
+    assert r.exit_code == 0, r.output
+    res = json.loads((tmp_path / "three_people" / "result.json").read_text())
+    assert res["axes"] == "opengl" and all(p["root_cam"][2] < 0 for p in res["people"])  # opengl looks down -z
+    assert (tmp_path / "three_people" / f"scene.{fmt}").is_file()
+
+
+def test_second_run_skips_done_images(tmp_path):
+    assert run("infer", "--poses", EXAMPLE, "--out", tmp_path).exit_code == 0
+    r = run("infer", "--poses", EXAMPLE, "--out", tmp_path)
+    assert r.exit_code == 0 and "1 skipped" in r.output
+
+
+def test_bad_poses_file_one_line_and_exit_1(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{oops")
+    r = run("infer", "--poses", bad, "--out", tmp_path / "out")
+    assert r.exit_code == 1
+    assert r.output.strip().startswith("error:") and len(r.output.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_image_entry_does_not_stop_the_others(tmp_path):
+    doc = json.loads(EXAMPLE.read_text())
+    broken = dict(doc["images"][0], name="broken.jpg", people=[{"keypoints": [[0, 0, 1]] * 3}])
+    doc["images"].append(broken)
+    p = tmp_path / "poses.json"
+    p.write_text(json.dumps(doc))
+    r = run("infer", "--poses", p, "--out", tmp_path / "out")
+    assert r.exit_code == 1
+    assert "broken" in r.output and "1 images done" in r.output
+    assert (tmp_path / "out" / "three_people" / "result.json").is_file()
+    assert not (tmp_path / "out" / "broken").exists()
+
+
+def test_zero_people_is_a_result(tmp_path):
+    p = tmp_path / "poses.json"
+    p.write_text(json.dumps({"images": [{"name": "empty.png", "width": 64, "height": 48, "people": []}]}))
+    r = run("infer", "--poses", p, "--out", tmp_path / "out", "--focal", 900)
+    assert r.exit_code == 0, r.output
+    res = json.loads((tmp_path / "out" / "empty" / "result.json").read_text())
+    assert res["people"] == [] and res["camera"]["fx"] == 900
+
+
+def test_usage_errors_exit_2(tmp_path):
+    assert run("infer", "--out", tmp_path).exit_code == 2
+    assert run("infer", "--poses", EXAMPLE, "--out", tmp_path, "--format", "stl").exit_code == 2
+
+
+def test_intrinsics_file(tmp_path):
+    k = tmp_path / "K.json"
+    k.write_text(json.dumps({"fx": 1000, "fy": 1000, "cx": 10, "cy": 20}))
+    p = tmp_path / "poses.json"
+    doc = json.loads(EXAMPLE.read_text())
+    del doc["images"][0]["intrinsics"]
+    p.write_text(json.dumps(doc))
+    assert run("infer", "--poses", p, "--out", tmp_path / "o", "--intrinsics", k).exit_code == 0
+    cam = json.loads((tmp_path / "o" / "three_people" / "result.json").read_text())["camera"]
+    assert (cam["fx"], cam["cx"], cam["cy"], cam["source"]) == (1000, 10, 20, "intrinsics")
+    k.write_text("[1, 2]")
+    r = run("infer", "--poses", p, "--out", tmp_path / "o2", "--intrinsics", k)
+    assert r.exit_code == 1 and "intrinsics" in r.output

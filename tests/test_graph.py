@@ -1,0 +1,80 @@
+import numpy as np
+
+from mugcli.graph import edges
+from mugcli.graph.features import FEATURE_DIM, build_scene_graph, fill_missing, to_frame
+from mugcli.joints import JOINT_INDEX, NUM_JOINTS, ROOT, SKELETON_EDGES
+
+
+def test_letterbox_frame():
+    # 2000 x 1000 image: scale 0.5, centred vertically (offset 250 px)
+    np.testing.assert_allclose(to_frame(np.array([[0, 0], [2000, 1000]]), 2000, 1000), [[0, 250], [1000, 750]])
+
+
+def test_features_shape_and_values(two_people, assets):
+    xy, score = two_people
+    g = build_scene_graph(xy, score, 1280, 720, assets)
+    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 75
+    assert g.mesh_features.shape == (2, assets.num_coarse, FEATURE_DIM)
+    # (a) frame coordinates in [-1, 1]: pelvis of person 0 at (320, 260) px -> frame (250, 343.75)
+    s = 1000 / 1280
+    expect = (np.array([320, 260]) * s + [0, (1000 - 720 * s) / 2]) / 500 - 1
+    np.testing.assert_allclose(g.joint_features[0, ROOT, :2], expect, atol=1e-6)
+    # (c) the standardised pose is scale and translation invariant: person 1 is person 0 scaled and moved
+    np.testing.assert_allclose(g.joint_features[0, :, 40:42], g.joint_features[1, :, 40:42], atol=1e-5)
+    # (d) template joints are the same for everyone; the default body's pelvis is at the origin
+    np.testing.assert_allclose(g.joint_features[0, ROOT, 42:45], 0.0, atol=1e-6)
+    # mesh nodes carry their nearest joint's (a) features
+    near = assets.nearest_joints[:, 0]
+    np.testing.assert_allclose(g.mesh_features[1, :, :2], g.joint_features[1, near, :2])
+
+
+def test_inter_human_edges_root_pairs_and_epsilon():
+    xy = np.zeros((3, NUM_JOINTS, 2), np.float32)
+    xy[1] = 100  # person 1: every joint 141 px from every joint of person 0 (< 200)
+    xy[2] = 900  # person 2: far from both
+    present = np.ones((3, NUM_JOINTS), bool)
+    full = edges.inter_human_edges(xy, present, 200.0, "full")
+    roots = edges.inter_human_edges(xy, present, 200.0, "root")
+    assert {tuple(e) for e in roots} == {(ROOT, NUM_JOINTS + ROOT), (ROOT, 2 * NUM_JOINTS + ROOT),
+                                         (NUM_JOINTS + ROOT, 2 * NUM_JOINTS + ROOT)}
+    # every joint of person 0 is within epsilon of every joint of person 1, none of person 2
+    assert len(full) == NUM_JOINTS * NUM_JOINTS + 2
+    assert len(edges.inter_human_edges(xy, present, 200.0, "none")) == 0
+    present[1, 3] = False  # an absent joint makes no epsilon edges
+    assert len(edges.inter_human_edges(xy, present, 200.0, "full")) == NUM_JOINTS * (NUM_JOINTS - 1) + 2
+
+
+def test_scaled_laplacian_of_a_path():
+    a = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], np.float32)
+    lap = edges.scaled_laplacian(a)
+    np.testing.assert_allclose(lap[0, 1], -1 / np.sqrt(2), rtol=1e-6)
+    assert lap[0, 0] == 0 and lap[0, 2] == 0
+    assert np.linalg.eigvalsh(lap).min() >= -1 - 1e-6  # spectrum of L - I lies in [-1, 1]
+
+
+def test_scene_adjacency_blocks(two_people, assets):
+    xy, score = two_people
+    g = build_scene_graph(xy, score, 1280, 720, assets, inter="none")
+    block = g.joint_laplacian[:NUM_JOINTS, NUM_JOINTS:]
+    assert not block.any()
+    assert (g.joint_laplacian[:NUM_JOINTS, :NUM_JOINTS] != 0).sum() == 2 * len(SKELETON_EDGES)
+
+
+def test_missing_joints_filled_from_ancestors():
+    xy = np.arange(NUM_JOINTS * 2, dtype=np.float32).reshape(1, NUM_JOINTS, 2)
+    present = np.ones((1, NUM_JOINTS), bool)
+    lw, le, ls = JOINT_INDEX["left_wrist"], JOINT_INDEX["left_elbow"], JOINT_INDEX["left_shoulder"]
+    present[0, [lw, le]] = False
+    out = fill_missing(xy, present)
+    np.testing.assert_array_equal(out[0, lw], xy[0, ls])
+    np.testing.assert_array_equal(out[0, le], xy[0, ls])
+    present[0, ROOT] = False  # the root has no ancestor: mean of the present joints
+    out = fill_missing(xy, present)
+    np.testing.assert_allclose(out[0, ROOT], xy[0][present[0]].mean(0))
+
+
+def test_mesh_graph_constants(assets):
+    a = edges.mesh_adjacency(assets.coarse_faces, assets.num_coarse)
+    assert (a == a.T).all() and a.sum(1).min() >= 3  # closed mesh: every vertex has >= 3 neighbours
+    m = edges.joint_to_mesh(assets.nearest_joints)
+    np.testing.assert_allclose(m.sum(1), 1.0)
