@@ -134,8 +134,8 @@ def bvh_forward_kinematics(bvh: BvhMotion, joints: list[str] | None = None, fram
 
 
 # Canonical keypoints: name -> per-skeleton source joint. Paired ones list (left, right).
-PAIRED = ("hip", "knee", "ankle", "toe", "clav", "shoulder", "elbow", "wrist", "hand", "eye")
-CENTRAL = ("spine", "chest", "neck", "head")
+PAIRED = ("hip", "knee", "ankle", "toe", "clav", "shoulder", "elbow", "wrist", "hand", "eye")  # eye: optional
+CENTRAL = ("spine", "chest", "neck", "head", "head_top")  # head_top: only for skeletons without eyes
 _ANNY_NAMES = {
     "hip": "upperleg01.{S}", "knee": "lowerleg01.{S}", "ankle": "foot.{S}", "toe": "toe3-1.{S}",
     "clav": "clavicle.{S}", "shoulder": "upperarm01.{S}", "elbow": "lowerarm01.{S}", "wrist": "wrist.{S}",
@@ -155,6 +155,16 @@ SKELETONS = {
         "eye": "CC_Base_{S}_Eye", "spine": "CC_Base_Waist", "chest": "CC_Base_Spine02",
         "neck": "CC_Base_NeckTwist01", "head": "CC_Base_Head"}),
     "makehuman": ("upperarm01.L", "rest", _ANNY_NAMES),
+    # the original CMU ASF/AMC bone names (amc2bvh-style conversions), and CMU MotionBuilder-style ones
+    "cmu-asf": ("lhumerus", "rest", {
+        "hip": "{s}femur", "knee": "{s}tibia", "ankle": "{s}foot", "toe": "{s}toes", "clav": "{s}clavicle",
+        "shoulder": "{s}humerus", "elbow": "{s}radius", "wrist": "{s}wrist", "hand": "{s}fingers",
+        "spine": "upperback", "chest": "upperback", "neck": "lowerneck", "head": "head", "head_top": "head_end"}),
+    "cmu-mb": ("LeftForeArm", "rest", {
+        "hip": "{Side}UpLeg", "knee": "{Side}Leg", "ankle": "{Side}Foot", "toe": "{Side}ToeBase",
+        "clav": "{Side}Shoulder", "shoulder": "{Side}Arm", "elbow": "{Side}ForeArm", "wrist": "{Side}Hand",
+        "hand": "{Side}FingerBase", "spine": "Spine", "chest": "Spine1", "neck": "Neck", "head": "Head",
+        "head_top": "Head_end"}),
 }
 
 
@@ -164,7 +174,7 @@ def keypoint_names(template: dict[str, str]) -> dict[str, str]:
     for key, pattern in template.items():
         if key in PAIRED:
             for side, s, S, full in (("l", "l", "L", "left"), ("r", "r", "R", "right")):
-                out[f"{key}_{side}"] = pattern.format(s=s, S=S, side=full)
+                out[f"{key}_{side}"] = pattern.format(s=s, S=S, side=full, Side=full.capitalize())
         else:
             out[key] = pattern
     return out
@@ -315,8 +325,12 @@ def solve_world_deltas(rig: AnnyRig, kp: dict, neutral: dict) -> np.ndarray:
                                                                      if base + "_l" in d else d[base]))
 
     pelvis = torso_frame(kp, "hip", "hip", "spine") @ np.swapaxes(torso_frame(neutral, "hip", "hip", "spine"), -1, -2)
-    chest = torso_frame(kp, "clav", "chest", "neck") @ np.swapaxes(
-        torso_frame(neutral, "clav", "chest", "neck"), -1, -2)
+    # chest left-right axis from the collar joints, or from the shoulders where the collars sit together (CMU ASF)
+    width = np.linalg.norm(neutral["clav_l"] - neutral["clav_r"]) / np.linalg.norm(
+        neutral["shoulder_l"] - neutral["shoulder_r"])
+    lateral = "clav" if width > 0.3 else "shoulder"
+    chest = torso_frame(kp, lateral, "chest", "neck") @ np.swapaxes(
+        torso_frame(neutral, lateral, "chest", "neck"), -1, -2)
     solved["root"] = pelvis
     rel = matrix_to_rotvec(np.swapaxes(pelvis, -1, -2) @ chest)
     spine = ["spine05", "spine04", "spine03", "spine02", "spine01"]
@@ -327,9 +341,13 @@ def solve_world_deltas(rig: AnnyRig, kp: dict, neutral: dict) -> np.ndarray:
         return swing_rotation(_apply(G_parent, neutral[b] - neutral[a]), kp[b] - kp[a]) @ G_parent
 
     solved["neck01"] = calibrated(chest, "neck", "head")
-    head_frame = frame_matrix(kp["eye_l"] - kp["eye_r"], mid(kp, "eye_l", "eye_r") - kp["head"])
-    head_neutral = frame_matrix(neutral["eye_l"] - neutral["eye_r"], mid(neutral, "eye_l", "eye_r") - neutral["head"])
-    solved["head"] = head_frame @ np.swapaxes(head_neutral, -1, -2)
+    if "eye_l" in kp:
+        head_frame = frame_matrix(kp["eye_l"] - kp["eye_r"], mid(kp, "eye_l", "eye_r") - kp["head"])
+        head_neutral = frame_matrix(neutral["eye_l"] - neutral["eye_r"],
+                                    mid(neutral, "eye_l", "eye_r") - neutral["head"])
+        solved["head"] = head_frame @ np.swapaxes(head_neutral, -1, -2)
+    else:                                      # no eyes: the head bone's direction, twisting with the neck
+        solved["head"] = calibrated(solved["neck01"], "head", "head_top")
     for s, S in (("l", "L"), ("r", "R")):
         clav = calibrated(chest, "clav_" + s, "shoulder_" + s)
         solved["clavicle." + S] = clav

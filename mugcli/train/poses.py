@@ -8,9 +8,10 @@ the scene sampler adds a yaw. With zero root translation the root (mid-pelvis) i
 lowest vertex is then ~0.87 m below it (scale with height), a lying one's ~0.1-0.2 m: put the lowest vertex on the
 ground. Axes and the world-delta convention are those of train/bvh.py.
 
-sample_poses mixes families with FAMILY_MIX: 35 % mocap (CMU Daz 15 %, CMU iClone 15 %, MakeHuman 5 %), 45 %
-procedural (split evenly over its families), 20 % recombined (upper body of one bank pose, legs and root of another,
-each drawn with the same mix); then mirrors half of the poses and perturbs 70 % of them within PERTURB_RAD.
+sample_poses mixes with FAMILY_MIX: 30 % mocap (uniform over all retargeted CMU frames, whatever the conversion),
+5 % MakeHuman poses, 45 % procedural (even over its families, uniform within one), 20 % recombined (upper body of one
+pose, root and legs of another, each drawn with the weights above); then mirrors half of all poses and perturbs 70 %
+of them with bounded per-joint noise (PERTURB_RAD).
 """
 from __future__ import annotations
 
@@ -22,14 +23,24 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MugError
-from .bvh import (AnnyRig, bone_heads, bvh_keypoints, detect_skeleton, local_to_world, matrix_to_rotvec, read_bvh,
-                  rotvec_to_matrix, solve_world_deltas, world_to_local)
+from .bvh import (
+    AnnyRig,
+    bone_heads,
+    bvh_keypoints,
+    detect_skeleton,
+    local_to_world,
+    matrix_to_rotvec,
+    read_bvh,
+    rotvec_to_matrix,
+    solve_world_deltas,
+    world_to_local,
+)
 
 log = logging.getLogger(__name__)
 
-MOCAP_FAMILY = {"cmu-daz": "mocap-cmu-daz", "cmu-iclone": "mocap-cmu-iclone", "makehuman": "makehuman"}
-FAMILY_MIX = {"mocap-cmu-daz": 0.15, "mocap-cmu-iclone": 0.15, "makehuman": 0.05, "procedural": 0.45,
-              "recombined": 0.20}
+MOCAP_FAMILY = {"cmu-daz": "mocap-cmu-daz", "cmu-iclone": "mocap-cmu-iclone", "cmu-asf": "mocap-cmu-asf",
+                "cmu-mb": "mocap-cmu-mb", "makehuman": "makehuman"}
+FAMILY_MIX = {"mocap": 0.30, "makehuman": 0.05, "procedural": 0.45, "recombined": 0.20}
 MIRROR_PROB = 0.5
 PERTURB_PROB = 0.7
 # Bounded per-joint noise (radians, largest rotation angle) by bone-name prefix; knees and elbows turn about
@@ -63,10 +74,10 @@ def load_rig() -> AnnyRig:
 def remove_heading(D: np.ndarray) -> np.ndarray:
     """Take the yaw about +Z out of the root rotation: R_root = Rz(yaw) R_tilt, keep R_tilt (R_tilt's axis is
     horizontal). (..., 104, 3, 3) -> same."""
+    from scipy.spatial.transform import Rotation
     R = D[..., 0, :, :]
-    w = 0.5 * np.sqrt(np.maximum(1.0 + R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2], 0.0))
-    z4 = R[..., 1, 0] - R[..., 0, 1]                       # 4 w z
-    yaw = 2.0 * np.arctan2(z4, 4.0 * w)
+    x, y, z, w = np.moveaxis(Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat().reshape(R.shape[:-2] + (4,)), -1, 0)
+    yaw = 2.0 * np.arctan2(z, w)                      # 0 where z = w = 0 (a half turn about a level axis)
     out = D.copy()
     out[..., 0, :, :] = rotvec_to_matrix(-yaw[..., None] * np.array([0.0, 0.0, 1.0])) @ R
     return out
@@ -117,7 +128,7 @@ def retarget_bvh(path: Path, rig: AnnyRig, max_fps: float = MAX_FPS) -> tuple[np
     bvh = read_bvh(path)
     kind = detect_skeleton(bvh, str(path))
     step = max(1, int(round(1.0 / (max_fps * bvh.frame_time)))) if bvh.frame_time > 0 else 1
-    first = 1 if SKELETON_NEUTRAL[kind] == "frame0" and len(bvh.motion) > 1 else 0
+    first = 1 if kind.startswith("cmu") and len(bvh.motion) > 1 else 0     # CMU files open with a T-pose
     frames = np.arange(first, len(bvh.motion), step)
     kp, neutral = bvh_keypoints(bvh, kind, frames, str(path))
     G = solve_world_deltas(rig, kp, neutral)
@@ -147,7 +158,6 @@ def read_mocap(mocap_dir: Path, rig: AnnyRig, radius_m: float = DEDUP_RADIUS_M) 
     return np.concatenate(rots), np.array(fams)
 
 
-SKELETON_NEUTRAL = {"cmu-daz": "rest", "cmu-iclone": "frame0", "makehuman": "rest"}
 
 
 def build_pose_bank(mocap_dir: Path, rng: np.random.Generator, n_procedural: int,
@@ -227,7 +237,7 @@ def perturb(D: np.ndarray, rig: AnnyRig, rng: np.random.Generator, scale: float 
     radius (uniform direction, uniform angle); knees and elbows only about their hinge axis."""
     out = D.copy()
     n = D.shape[0]
-    for i, r, axis in zip(*_perturb_table(rig)):
+    for i, r, axis in zip(*_perturb_table(rig), strict=True):
         angle = rng.uniform(-1.0, 1.0, n) * r * scale
         if axis is None:
             v = rng.normal(size=(n, 3))
@@ -257,9 +267,11 @@ def _draw(bank: dict, rng: np.random.Generator, n: int, groups: dict) -> np.ndar
 
 @functools.lru_cache(maxsize=8)
 def _groups(family_key: tuple) -> dict:
+    """Bank row indices per FAMILY_MIX group; "procedural" holds one index array per procedural family."""
     family = np.array(family_key)
-    groups = {g: np.flatnonzero(family == g) for g in FAMILY_MIX if g not in ("procedural", "recombined")}
-    proc = sorted(set(family) - set(groups))
+    is_mocap = np.char.startswith(family, "mocap-")
+    groups = {"mocap": np.flatnonzero(is_mocap), "makehuman": np.flatnonzero(family == "makehuman")}
+    proc = sorted(set(family[~is_mocap].tolist()) - {"makehuman"})
     groups["procedural"] = [np.flatnonzero(family == f) for f in proc]
     return groups
 
