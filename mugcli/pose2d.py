@@ -117,7 +117,7 @@ def aligned_roi(hips_xy: np.ndarray, scale_xy: np.ndarray) -> tuple[float, float
 class PoseEstimator:
     """BlazePose landmarks for every person box of an image."""
 
-    def __init__(self, model_path: str | Path = LANDMARK_PATH, min_pose_score: float = 0.5,
+    def __init__(self, model_path: str | Path = LANDMARK_PATH, min_pose_score: float = 0.7,
                  second_pass: bool = True, heatmap_refine: bool = True, threads: int = DEFAULT_THREADS):
         hint = REBUILD_BLAZEPOSE if Path(model_path) == LANDMARK_PATH else "check the --pose-model path"
         self.session = create_session(model_path, threads, hint)
