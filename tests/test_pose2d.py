@@ -3,7 +3,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from test_detect import constant_model
 
 from mugcli.decoders import box_affine, decode_heatmaps, decode_simcc, square_affine, to_image_px
 from mugcli.errors import MugError
@@ -19,6 +18,7 @@ from mugcli.pose2d import (
     remove_duplicates,
 )
 from mugcli.poses import Detections
+from tests.test_detect import constant_model
 
 DATA = Path(__file__).parent / "data"
 SHARED_IMAGES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "images"

@@ -8,14 +8,13 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-sys.path[:0] = [str(HERE.parent), str(HERE.parents[1])]
-
-from test_detect import make_detector_input  # noqa: E402
-from test_pose2d import make_landmark_input  # noqa: E402
+sys.path.insert(0, str(HERE.parents[1]))
 
 from mugcli.detect import SSDLITE_PATH, Detector  # noqa: E402
 from mugcli.pose2d import LANDMARK_PATH, PoseEstimator  # noqa: E402
 from mugcli.runtime import create_session  # noqa: E402
+from tests.test_detect import make_detector_input  # noqa: E402
+from tests.test_pose2d import make_landmark_input  # noqa: E402
 
 
 def main() -> None:
