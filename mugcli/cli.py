@@ -41,19 +41,25 @@ def main(verbose: bool) -> None:
 
 @main.command()
 @click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
-@click.option("--poses", type=click.Path(path_type=Path), help="2D poses JSON (our schema or COCO results) instead of images.")
-@click.option("--coco-images", type=click.Path(path_type=Path), help="COCO-style file with image sizes, for COCO results.")
+@click.option("--poses", type=click.Path(path_type=Path),
+              help="2D poses JSON (our schema or COCO results) instead of images.")
+@click.option("--coco-images", type=click.Path(path_type=Path),
+              help="COCO-style file with image sizes, for COCO results.")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder (one sub-folder per image).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="obj", show_default=True)
 @click.option("--focal", type=float, help="Focal length in pixels (default 1500, principal point at the centre).")
 @click.option("--intrinsics", type=click.Path(path_type=Path), help='JSON {"fx", "fy", "cx", "cy"} in pixels.')
-@click.option("--epsilon", type=float, default=EPSILON_PX, show_default=True, help="Inter-human edge threshold, px in the 1000-px frame; 0 = root edges only.")
+@click.option("--epsilon", type=float, default=EPSILON_PX, show_default=True,
+              help="Inter-human edge threshold, px in the 1000-px frame; 0 = root edges only.")
 @click.option("--inter", type=click.Choice(INTER_MODES), default="full", show_default=True, help="Inter-human edges.")
-@click.option("--axes", type=click.Choice(["opencv", "opengl"]), default="opencv", show_default=True, help="opencv: y down, z forward; opengl: y up, z backward (Blender-friendly).")
+@click.option("--axes", type=click.Choice(["opencv", "opengl"]), default="opencv", show_default=True,
+              help="opencv: y down, z forward; opengl: y up, z backward (Blender-friendly).")
 @click.option("--model", type=click.Path(path_type=Path), default=DEFAULT_MODEL, help="MUG network (.onnx).")
-@click.option("--overwrite", is_flag=True, help="Redo images whose result.json already exists (default: skip them).")
+@click.option("--overwrite", is_flag=True,
+              help="Redo images whose result.json already exists (default: skip them).")
 @click.option("--recursive", is_flag=True, help="Look for images in sub-folders too.")
-@click.option("--save-poses", type=click.Path(path_type=Path), help="Also write the detected 2D poses in the poses schema.")
+@click.option("--save-poses", type=click.Path(path_type=Path),
+              help="Also write the detected 2D poses in the poses schema.")
 @click.option("--threads", type=int, default=0, help="CPU threads for onnxruntime (0: up to 4).")
 def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inter, axes, model, overwrite, recursive,
           save_poses, threads):
@@ -121,7 +127,8 @@ def _train_options(f):
 @_train_options
 def train(no_amp, **kw):
     """Train the MUG network on synthetic scenes (needs the train extra). Resumes from OUT/ckpt.pt."""
-    from .train.loop import TrainConfig, main as train_main
+    from .train.loop import TrainConfig
+    from .train.loop import main as train_main
 
     logging.getLogger().setLevel(logging.INFO)
     cfg = TrainConfig(**kw, amp=not no_amp)

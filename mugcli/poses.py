@@ -204,13 +204,15 @@ def _parse_coco_results(results: list, images_path: Path | None, path: Path) -> 
         raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
     meta = _read_json(images_path)
     if not isinstance(meta, dict) or not isinstance(meta.get("images"), list):
-        raise MugError(f'{images_path}: expected a COCO-style file with "images": [{{"id", "file_name", "width", "height"}}]')
+        raise MugError(f'{images_path}: expected a COCO-style file with '
+                       '"images": [{"id", "file_name", "width", "height"}]')
     by_id: dict = {}
     order = []
     for img in meta["images"]:
         try:
-            by_id[img["id"]] = (str(img["file_name"]), _positive_int(img["width"], f"{images_path}: image {img['id']} width"),
-                                _positive_int(img["height"], f"{images_path}: image {img['id']} height"), [])
+            where = f"{images_path}: image {img['id']}"
+            by_id[img["id"]] = (str(img["file_name"]), _positive_int(img["width"], f"{where} width"),
+                                _positive_int(img["height"], f"{where} height"), [])
             order.append(img["id"])
         except (KeyError, TypeError) as exc:
             raise MugError(f"{images_path}: each image needs id, file_name, width, height") from exc

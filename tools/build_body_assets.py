@@ -68,7 +68,8 @@ def upsampling_matrix(vertices: np.ndarray, coarse_index: np.ndarray, coarse_fac
     bary = np.clip(bary, 0.0, 1.0)
     bary /= bary.sum(1, keepdims=True)
     rows = np.repeat(np.arange(len(vertices)), 3)
-    u = sp.csr_matrix((bary.reshape(-1), (rows, coarse_faces[tri].reshape(-1))), shape=(len(vertices), len(coarse_index)))
+    u = sp.csr_matrix((bary.reshape(-1), (rows, coarse_faces[tri].reshape(-1))),
+                      shape=(len(vertices), len(coarse_index)))
     u.sum_duplicates()
     return u
 
@@ -136,7 +137,6 @@ def measure_upsampling(model, u, coarse_index, n: int) -> np.ndarray:
     """Per-vertex error (mm) of U @ coarse vs the full mesh over n random shapes and poses."""
     import torch
     from anny.shape_distribution import SimpleShapeDistribution
-
     from scipy.spatial.transform import Rotation
 
     torch.manual_seed(0)

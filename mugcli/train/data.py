@@ -164,8 +164,8 @@ def sample_camera(rng: np.random.Generator, cfg: SceneConfig) -> tuple[Camera, n
 
 
 def place_people(rng, cfg: SceneConfig, pool: BodyPool, cam: Camera, r: np.ndarray, centre: np.ndarray, n: int):
-    """Pick n bodies, yaw them, and stand them on the ground inside the view. Returns world joints and
-    vertices (k, J, 3), (k, Vc, 3) and the camera-frame rotated bodies; k <= n when placement fails."""
+    """Pick n bodies, yaw them, and stand them on the ground inside the view.
+    Returns [(pool index, yaw (3, 3), root in the world (3,))] for k <= n people (fewer when placement fails)."""
     half_fov_x = np.arctan(cam.width / 2 / cam.fx)
     placed, out = [], []
     for _ in range(n * 12):
@@ -179,12 +179,11 @@ def place_people(rng, cfg: SceneConfig, pool: BodyPool, cam: Camera, r: np.ndarr
             continue
         yaw = _rot_y(rng.uniform(0, 2 * np.pi))
         root_w = ground - np.array([0.0, pool.floor[i], 0.0])
-        joints_w = pool.joints[i] @ yaw.T + root_w
         root_c = r @ (root_w - centre)
         if not (1.0 < root_c[2] < cfg.distance_m[1] * 1.2):
             continue
         placed.append(ground)
-        out.append((i, yaw, root_w, joints_w))
+        out.append((i, yaw, root_w))
     return out
 
 
@@ -232,7 +231,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
     n = int(num_people or rng.integers(1, cfg.max_people + 1))
     people = place_people(rng, cfg, pool, cam, r, centre, n)
     verts_c, joints_c, roots_c, xy_true, full_c = [], [], [], [], []
-    for i, yaw, root_w, joints_w in people:
+    for i, yaw, root_w in people:
         root_c = r @ (root_w - centre)
         jc = (pool.joints[i] @ yaw.T) @ r.T
         vc = (pool.coarse[i] @ yaw.T) @ r.T

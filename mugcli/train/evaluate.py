@@ -117,7 +117,8 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
         from . import data as D
         from .loop import TrainConfig, heldout_scenes, pose_sampler
     except ImportError as exc:
-        raise MugError("mug eval builds scenes with Anny: pip install torch==2.13.0 && pip install mugcli[train]") from exc
+        raise MugError("mug eval builds scenes with Anny: "
+                       "pip install torch==2.13.0 && pip install mugcli[train]") from exc
     assets = load_body_assets(assets_path)
     net = MugNet(model, assets_path)
     cfg = TrainConfig()

@@ -1,0 +1,58 @@
+"""A few CPU training steps on a handful of scenes: the loop runs, checkpoints, resumes, and learns."""
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("anny")
+
+from mugcli.train import data as D  # noqa: E402
+from mugcli.train.loop import TrainConfig, main  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def maker(assets):
+    return D.BodyMaker(assets, D.rest_pose_sampler)
+
+
+def test_scene_is_deterministic_and_consistent(maker, assets):
+    cfg = D.SceneConfig(noise=False)
+    pool = maker.make(np.random.default_rng(0), 32)
+    a = D.make_scenes(np.random.default_rng(5), cfg, pool, assets, 3)
+    b = D.make_scenes(np.random.default_rng(5), cfg, pool, assets, 3)
+    for s, t in zip(a, b):
+        np.testing.assert_array_equal(s.graph.joint_features, t.graph.joint_features)
+    s = a[0]
+    # clean 2D input is the projection of root + root-relative joints (pelvis/neck as 2D midpoints)
+    from mugcli.camera import depth_to_measure, project_points
+
+    proj = project_points(s.joints + s.root_cam[:, None], s.camera)
+    np.testing.assert_allclose(s.graph.xy_px[:, :17][s.graph.present[:, :17]], proj[:, :17][s.graph.present[:, :17]],
+                               atol=1e-2)
+    np.testing.assert_allclose(s.depth_measure, depth_to_measure(s.root_cam[:, 2], s.camera.long_edge, s.camera.focal),
+                               rtol=1e-5)
+    assert (s.root_cam[:, 2] > 1.0).all()
+    np.testing.assert_allclose(s.joints[:, 17], 0.0, atol=1e-6)  # root-relative
+
+
+def test_noise_keeps_the_3d_scene(maker, assets):
+    pool = maker.make(np.random.default_rng(0), 32)
+    seed = next(k for k in range(100) if D.make_scene(np.random.default_rng(k), D.SceneConfig(), pool, assets, 3))
+    clean = D.make_scene(np.random.default_rng(seed), D.SceneConfig(), pool, assets, 3, noise=False)
+    noisy = D.make_scene(np.random.default_rng(seed), D.SceneConfig(), pool, assets, 3, noise=True)
+    np.testing.assert_array_equal(clean.xy_true, noisy.xy_true)
+    assert not np.allclose(clean.graph.xy_px, noisy.graph.xy_px)
+
+
+def test_three_steps_learn_and_resume(tmp_path):
+    cfg = dict(out=tmp_path / "run", max_steps=6, batch_scenes=3, pool_size=48, eval_every=3, eval_scenes=6,
+               ckpt_every=3, warmup_steps=1, refresh_every=2, refresh_count=8, hidden=32, lr=3e-3)
+    main(TrainConfig(**cfg))
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    held = [r["heldout"]["total"] for r in log if "heldout" in r]
+    assert held[-1] < held[0]  # held-out loss goes down
+    assert torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["step"] == 6
+    cfg["max_steps"] = 8
+    out = main(TrainConfig(**cfg))  # resumes at step 6
+    assert out["step"] == 8
