@@ -241,6 +241,8 @@ def perturb(D: np.ndarray, rig: AnnyRig, rng: np.random.Generator, scale: float 
         angle = rng.uniform(-1.0, 1.0, n) * r * scale
         if axis is None:
             v = rng.normal(size=(n, 3))
+            if i == 0:
+                v[:, 2] = 0.0                              # the root only tilts: no heading
             v /= np.linalg.norm(v, axis=-1, keepdims=True)
         else:
             v = np.broadcast_to(axis, (n, 3))
@@ -291,7 +293,7 @@ def sample_poses(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig | No
     out[flip] = mirror_poses(out[flip], rig)
     noisy = rng.random(n) < PERTURB_PROB
     out[noisy] = perturb(out[noisy], rig, rng)
-    return out.astype(np.float32)
+    return remove_heading(out).astype(np.float32)
 
 
 def pose_joint_angles(D: np.ndarray) -> np.ndarray:
