@@ -34,6 +34,7 @@ class InferJob:
     overwrite: bool = False
     threads: int | None = None
     progress: bool = True
+    preview: bool = False  # also write preview.jpg (meshes over the photo + bird's-eye view)
 
 
 @dataclass
@@ -72,10 +73,13 @@ def _done_already(job: InferJob, name: str) -> bool:
     return not job.overwrite and (output_dir_for(job.out, name) / "result.json").is_file()
 
 
-def _reconstruct_one(job: InferJob, recon: Reconstructor, entry: ImagePoses, report: Report) -> None:
+def _reconstruct_one(job: InferJob, recon: Reconstructor, entry: ImagePoses, report: Report, image=None) -> None:
+    from .pipeline import preview_jpeg
+
     camera = make_camera(entry.width, entry.height, job.focal, entry.intrinsics or job.intrinsics)
     result = recon.reconstruct(entry.name, entry.keypoints, camera)
-    write_result(job.out, result, recon.assets.faces, job.fmt, job.axes)
+    extra = {"preview.jpg": preview_jpeg(result, recon.assets.faces, image)} if job.preview else None
+    write_result(job.out, result, recon.assets.faces, job.fmt, job.axes, extra)
     report.done += 1
     report.people += len(result.people)
 
@@ -142,7 +146,7 @@ def run_images(job: InferJob, recon: Reconstructor, inputs: list[Path], recursiv
             if _done_already(job, name):
                 report.skipped += 1
                 continue
-            _reconstruct_one(job, recon, entry, report)
+            _reconstruct_one(job, recon, entry, report, image)
         except MugError as exc:
             report.failures.append(str(exc))
     if save_poses is not None:

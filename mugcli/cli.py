@@ -60,9 +60,10 @@ def main(verbose: bool) -> None:
 @click.option("--recursive", is_flag=True, help="Look for images in sub-folders too.")
 @click.option("--save-poses", type=click.Path(path_type=Path),
               help="Also write the detected 2D poses in the poses schema.")
+@click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view.")
 @click.option("--threads", type=int, default=0, help="CPU threads for onnxruntime (0: up to 4).")
 def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inter, axes, model, overwrite, recursive,
-          save_poses, threads):
+          save_poses, preview, threads):
     """Reconstruct everyone in photos (INPUTS: images or folders) or in a poses JSON (--poses)."""
     from . import app
     from .poses import load_poses
@@ -74,7 +75,7 @@ def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inte
             raise click.UsageError("--focal must be a positive number of pixels")
         job = app.InferJob(out=out, fmt=fmt, focal=focal, intrinsics=_read_intrinsics(intrinsics), epsilon=epsilon,
                            inter=inter, axes=axes, model=model, assets=DEFAULT_ASSETS, overwrite=overwrite,
-                           threads=threads or None)
+                           threads=threads or None, preview=preview)
         bad_entries: list = []
         entries = load_poses(poses, coco_images, bad_entries.append) if poses else None  # before models load
         recon = app.make_reconstructor(job)

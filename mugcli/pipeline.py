@@ -115,9 +115,24 @@ def output_dir_for(out_root: Path, name: str) -> Path:
     return Path(out_root, *parts)
 
 
+def preview_jpeg(res: SceneResult, faces: np.ndarray, image: np.ndarray | None = None, max_side: int = 1600) -> bytes:
+    """preview.jpg: the meshes over the photo (grey when none) beside a bird's-eye view of the scene."""
+    import cv2
+
+    from . import render
+
+    roots = np.array([p.root for p in res.people]).reshape(-1, 3)
+    pic = render.preview(image, roots, [p.vertices for p in res.people], faces, res.camera)
+    s = max_side / max(pic.shape[:2])
+    if s < 1:
+        pic = cv2.resize(pic, (round(pic.shape[1] * s), round(pic.shape[0] * s)), interpolation=cv2.INTER_AREA)
+    return render.encode_jpeg(pic)
+
+
 def write_result(out_root: Path, res: SceneResult, faces: np.ndarray, fmt: str = "obj",
-                 axes: str = "opencv") -> Path:
-    """Write person_XX.<fmt>, scene.<fmt> and result.json into DIR/<name>/ atomically; returns the folder."""
+                 axes: str = "opencv", extra_files: dict[str, bytes] | None = None) -> Path:
+    """Write person_XX.<fmt>, scene.<fmt>, result.json (and extra_files, e.g. preview.jpg) into DIR/<name>/
+    atomically; returns the folder."""
     if fmt not in export.EXPORTERS:
         raise MugError(f"format {fmt!r}: use one of {', '.join(export.EXPORTERS)}")
     t = export.AXES[axes]
@@ -126,6 +141,7 @@ def write_result(out_root: Path, res: SceneResult, faces: np.ndarray, fmt: str =
     files = {n: export.EXPORTERS[fmt](v, f) for n, (_, v, f) in zip(names, meshes)}
     files[f"scene.{fmt}"] = export.export_scene(meshes, fmt)
     files["result.json"] = export.json_bytes(result_to_json(res, names, axes))
+    files.update(extra_files or {})
     target = output_dir_for(out_root, res.name)
     export.write_directory_atomic(target, files)
     return target
