@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -163,13 +164,16 @@ def main(argv=None) -> int:
               f"{int(fp):4d} {fp / max(pred, 1):7.1%} {correct / max(vis, 1):8.3f} {np.mean(ms):7.1f}")
     image = four_people_640x480(args.data)
     kp = stage(image)
-    times = []
+    times, cpu = [], []
     for _ in range(args.repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         stage(image)
         times.append((time.perf_counter() - t) * 1e3)
+        cpu.append((time.process_time() - c) * 1e3)
+    load = os.getloadavg()[0]
     print(f"640x480, {kp.num_people} people found, {args.threads} threads: median {np.median(times):.1f} ms, "
-          f"min {np.min(times):.1f} ms over {args.repeat} runs")
+          f"min {np.min(times):.1f} ms over {args.repeat} runs; CPU time {np.median(cpu):.1f} ms a run; "
+          f"load average {load:.1f} on {os.cpu_count()} cores (other work inflates the wall time)")
     return 0
 
 

@@ -44,6 +44,7 @@ HEATMAP_MIN_CONF = 0.5
 DUPLICATE_JOINTS = (0, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16)
 DUPLICATE_DIST = 0.1
 DUPLICATE_FRACTION = 0.3
+PRE_DUPLICATE_FRACTION = 0.6  # stricter test between the passes: only clear duplicates skip the second pass
 BOX_PAD = 0.1  # person box: the joints' extent grown by 10 % of its size on each side, joined with the detection
 
 
@@ -61,7 +62,7 @@ def person_boxes(det_xyxy: np.ndarray, points_xy: np.ndarray, image_wh: tuple[in
     return np.clip(box, 0.0, np.tile(np.asarray(image_wh, float), 2))
 
 
-def remove_duplicates(xy: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+def remove_duplicates(xy: np.ndarray, boxes: np.ndarray, fraction: float = DUPLICATE_FRACTION) -> np.ndarray:
     """Indices of the people to keep, largest box first. xy (N, >=17, 2) COCO-ordered pixels; boxes (N, 4)."""
     size_px = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
     area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
@@ -70,7 +71,7 @@ def remove_duplicates(xy: np.ndarray, boxes: np.ndarray) -> np.ndarray:
         dup = False
         for j in kept:
             d = np.linalg.norm(xy[i, DUPLICATE_JOINTS] - xy[j, DUPLICATE_JOINTS], axis=1)
-            if (d < DUPLICATE_DIST * min(size_px[i], size_px[j])).mean() >= DUPLICATE_FRACTION:
+            if (d < DUPLICATE_DIST * min(size_px[i], size_px[j])).mean() >= fraction:
                 dup = True
                 break
         if not dup:
@@ -164,6 +165,11 @@ class PoseEstimator:
         rois = [(0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3]), BOX_SCALE * max(b[2] - b[0], b[3] - b[1]), 0.0)
                 for b in boxes]
         xy, conf, flag = self.run_rois(image, rois)
+        # Clear duplicates after the first pass need no second one (saves crops when boxes overlap).
+        first = remove_duplicates(xy[:, BLAZE_TO_COCO17], person_boxes(boxes, xy[:, :33], image.shape[1::-1]),
+                                  PRE_DUPLICATE_FRACTION)
+        first.sort()
+        boxes, xy, conf, flag = boxes[first], xy[first], conf[first], flag[first]
         if self.second_pass:
             rois2 = [aligned_roi(p[33], p[34]) for p in xy]
             ok = np.array([r[2] >= 8.0 for r in rois2])
