@@ -5,8 +5,9 @@ Image frame as in poses.py; images are (H, W, 3) uint8 BGR. Crop geometry and de
 PoseEstimator runs MediaPipe's BlazePose landmark model (models/pose_landmark_full.onnx, converted by
 tools/convert_blazepose.py): an upright square crop 1.5x the person box (1.25x cuts sitting and crouching
 people), then a second crop aligned with the first pass' hips and shoulders (MediaPipe's PoseLandmarksToRoi);
-the pass with the higher pose score is kept. All crops of one pass go through one model call. The 33
-BlazePose landmarks become COCO-17 + pelvis + neck; a joint's confidence is visibility x presence.
+the pass whose COCO joints have the higher mean confidence is kept. All crops of one pass go through one
+model call. The 33 BlazePose landmarks become COCO-17 + pelvis + neck; a joint's confidence is
+visibility x presence.
 TopDownEstimator runs a user's own COCO-17 top-down model (heatmaps with DARK decoding, or SimCC).
 Both drop people whose pose score is low and people found twice (see remove_duplicates); a person's box
 is the detection joined with the extent of its joints (see person_boxes).
@@ -176,7 +177,8 @@ class PoseEstimator:
             if ok.any():
                 idx = np.flatnonzero(ok)
                 xy2, conf2, flag2 = self.run_rois(image, [rois2[i] for i in idx])
-                better = flag2 >= flag[idx]
+                # The pose flag saturates near 1 for both passes; the joints' confidences tell them apart.
+                better = conf2[:, BLAZE_TO_COCO17].mean(axis=1) >= conf[idx][:, BLAZE_TO_COCO17].mean(axis=1)
                 take = idx[better]
                 xy[take], conf[take], flag[take] = xy2[better], conf2[better], flag2[better]
         coco_xy = xy[:, BLAZE_TO_COCO17]
