@@ -166,6 +166,7 @@ class Detector:
         inp = self.session.get_inputs()[0]
         self.input_name = inp.name
         self.batch_dynamic = not isinstance(inp.shape[0], int)
+        self.input_uint8 = inp.type == "tensor(uint8)"
         self.input_hw = tuple(inp.shape[1:3]) if self.kind in ("ssd-raw", "tfod") else tuple(inp.shape[2:4])
         if self.kind == "ssd-raw":
             self.input_hw = (SSD_INPUT_PX, SSD_INPUT_PX)
@@ -198,10 +199,13 @@ class Detector:
                 crop[:, int(np.ceil((x1 - x0) * r)):] = YOLOX_PAD
                 batch.append(crop.transpose(2, 0, 1).astype(np.float32))
                 back.append(np.array([[1 / r, 0, x0], [0, 1 / r, y0]]))
-            else:  # tfod: uint8 RGB at the window's own size, boxes normalised
+            else:  # tfod: uint8 RGB at the window's own size (or the model's fixed size), boxes normalised
                 crop = image[int(y0):int(np.ceil(y1)), int(x0):int(np.ceil(x1))]
-                batch.append(cv2.cvtColor(crop, cv2.COLOR_BGR2RGB))
                 back.append(np.array([[crop.shape[1], 0, int(x0)], [0, crop.shape[0], int(y0)]], float))
+                if all(isinstance(v, int) for v in self.input_hw):
+                    crop = cv2.resize(crop, self.input_hw[::-1], interpolation=cv2.INTER_LINEAR)
+                crop = cv2.cvtColor(crop, cv2.COLOR_BGR2RGB)
+                batch.append(crop if self.input_uint8 else crop.astype(np.float32))
         return batch, back
 
     def infer(self, batch: list[np.ndarray]) -> list[list[np.ndarray]]:

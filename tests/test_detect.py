@@ -183,3 +183,16 @@ def test_shipped_blazepose_detector_matches_reference():
     boxes, scores = sess.run(["box_regressors", "scores"], {"image": make_detector_input()[:, 38:262, 38:262]})
     np.testing.assert_allclose(scores[0, ref["index"], 0], ref["scores"], atol=2e-3)
     np.testing.assert_allclose(boxes[0, ref["index"]], ref["box_regressors"], atol=2e-2)
+
+
+def test_tf_object_detection_api_export(tmp_path):
+    outputs = {"detection_boxes": np.array([[[0.1, 0.2, 0.5, 0.6], [0.0, 0.0, 0.1, 0.1]]], np.float32),  # y0 x0 y1 x1
+               "detection_scores": np.array([[0.9, 0.95]], np.float32),
+               "detection_classes": np.array([[1, 3]], np.float32),  # person, car
+               "num_detections": np.array([2], np.float32)}
+    path = constant_model(tmp_path / "tfod.onnx", [1, "H", "W", 3], outputs)
+    det = Detector(path, tiles=False, threads=1)
+    assert det.kind == "tfod"
+    out = det(np.zeros((100, 200, 3), np.uint8))
+    np.testing.assert_allclose(out.box_xyxy, [[40, 10, 120, 50]], atol=1e-3)
+    np.testing.assert_allclose(out.score, [0.9])

@@ -116,3 +116,13 @@ def test_reads_real_photos():
     for path in sorted(SHARED_IMAGES.glob("*/*.jpg"))[:5]:
         img = read_image(path)
         assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
+
+
+@pytest.mark.slow
+def test_image_to_2d_finds_nobody_in_a_blank_or_tiny_image():
+    from mugcli.images import ImageTo2D
+
+    stage = ImageTo2D(threads=1)
+    for img in (np.full((480, 640, 3), 127, np.uint8), np.zeros((7, 5, 3), np.uint8), _photo()):
+        kp = stage(img)
+        assert kp.num_people == 0 and kp.xy.shape == (0, 19, 2)
