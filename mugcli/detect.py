@@ -29,13 +29,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .body import MODELS_DIR
 from .errors import MugError
 from .poses import Detections
 from .runtime import DEFAULT_THREADS, create_session
 
 log = logging.getLogger(__name__)
 
-MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 SSDLITE_PATH = MODELS_DIR / "ssdlite_person.onnx"
 REBUILD_SSDLITE = "rebuild it with tools/convert_ssdlite.py (see tools/README.md)"
 

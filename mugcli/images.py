@@ -180,7 +180,8 @@ class ImageTo2D:
         from .detect import SSDLITE_PATH, Detector
         from .pose2d import PoseEstimator, load_pose_estimator
 
-        self.detector = Detector(detector_model or SSDLITE_PATH, min_score=min_score, max_people=max_people,
+        # Twice as many boxes as people may come out: part-body boxes of one person merge in the pose stage.
+        self.detector = Detector(detector_model or SSDLITE_PATH, min_score=min_score, max_people=2 * max_people,
                                  tiles=tiles, threads=threads)
         if pose_model is None:
             self.pose = PoseEstimator(second_pass=second_pass, threads=threads)

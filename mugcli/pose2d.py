@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .body import MODELS_DIR
 from .decoders import box_affine, decode_heatmaps, decode_simcc, normalize_nchw, square_affine, to_image_px, warp_crops
 from .errors import MugError
 from .joints import coco17_to_19
@@ -28,7 +29,6 @@ from .runtime import DEFAULT_THREADS, create_session
 
 log = logging.getLogger(__name__)
 
-MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 LANDMARK_PATH = MODELS_DIR / "pose_landmark_full.onnx"
 REBUILD_BLAZEPOSE = "rebuild it with tools/convert_blazepose.py (see tools/README.md)"
 
