@@ -176,7 +176,7 @@ class Detector:
         log.debug("detector %s kind %s input %s", model_path, self.kind, inp.shape)
 
     # -- one batch of windows -------------------------------------------------------------------------
-    def preprocess(self, image: np.ndarray, windows: list) -> tuple[np.ndarray, list[np.ndarray]]:
+    def preprocess(self, image: np.ndarray, windows: list) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Windows (x0, y0, x1, y1) of a BGR image -> the model's input batch and, per window, the 2x3
         affine map from input pixels back to image pixels."""
         batch, back = [], []
@@ -234,6 +234,7 @@ class Detector:
 
     # -- whole image ------------------------------------------------------------------------------------
     def __call__(self, image: np.ndarray) -> Detections:
+        """Person boxes of a BGR image, best score first, at most max_people."""
         h, w = image.shape[:2]
         shrink = min(1.0, DETECT_MAX_SIDE / max(h, w))
         small = image if shrink == 1.0 else cv2.resize(image, (round(w * shrink), round(h * shrink)),
