@@ -14,7 +14,10 @@ CrowdPose 14 (COCO order shoulders..ankles, + head, neck), AI Challenger 14 (rig
 head top, neck), MPII / MHP 16 (ankles..hips, pelvis, thorax, neck, head top, wrists..shoulders), OCHuman 17.
 MPII has no boxes: its GT box is the joints' extent grown by 15 % of its size on each side.
 Caveat: these samples annotate only some of the people in a photo (MPII here: one per image), so a correct
-detection of an unannotated person counts as a false positive.
+detection of an unannotated person counts as a false positive. Checked by eye (2026-12-13, default settings):
+all 7 false positives were real people without annotation (3 footballers in ochuman/003799, 2 shoppers in
+ochuman/000817, a man in a wheelchair in mpii/052475643, a man in the background of aic/ff945ae2...).
+The sample is small (28 people): one person more or less moves recall by 3.6 points.
 """
 from __future__ import annotations
 
