@@ -178,15 +178,12 @@ class ImageTo2D:
                  min_score: float = 0.3, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
                  threads: int = DEFAULT_THREADS):
         from .detect import SSDLITE_PATH, Detector
-        from .pose2d import PoseEstimator, load_pose_estimator
+        from .pose2d import load_pose_estimator
 
         # Twice as many boxes as people may come out: part-body boxes of one person merge in the pose stage.
         self.detector = Detector(detector_model or SSDLITE_PATH, min_score=min_score, max_people=2 * max_people,
                                  tiles=tiles, threads=threads)
-        if pose_model is None:
-            self.pose = PoseEstimator(second_pass=second_pass, threads=threads)
-        else:
-            self.pose = load_pose_estimator(pose_model, threads=threads)
+        self.pose = load_pose_estimator(pose_model, second_pass=second_pass, threads=threads)
         self.max_people = max_people
 
     def __call__(self, image: np.ndarray) -> Keypoints2D:

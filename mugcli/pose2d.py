@@ -251,11 +251,13 @@ class TopDownEstimator:
         return Keypoints2D(xy19, s19, person[keep].astype(np.float32), boxes[keep].astype(np.float32))
 
 
-def load_pose_estimator(model_path: str | Path | None = None, threads: int = DEFAULT_THREADS):
-    """The bundled BlazePose PoseEstimator, or for a user's model file the estimator its outputs call for."""
+def load_pose_estimator(model_path: str | Path | None = None, second_pass: bool = True,
+                        threads: int = DEFAULT_THREADS) -> PoseEstimator | TopDownEstimator:
+    """The bundled BlazePose PoseEstimator, or for a user's model file the estimator its outputs call for
+    (a BlazePose model from tools/convert_blazepose.py, else a heatmap or SimCC top-down model)."""
     if model_path is None or Path(model_path) == LANDMARK_PATH:
-        return PoseEstimator(threads=threads)
+        return PoseEstimator(second_pass=second_pass, threads=threads)
     sess = create_session(model_path, threads, "check the --pose-model path")
     if {"landmarks", "pose_flag"} <= {o.name for o in sess.get_outputs()}:
-        return PoseEstimator(model_path, threads=threads)
+        return PoseEstimator(model_path, second_pass=second_pass, threads=threads)
     return TopDownEstimator(model_path, threads=threads)
