@@ -15,7 +15,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .detect import SSDLITE_PATH, Detector
 from .errors import MugError
+from .pose2d import load_pose_estimator
 from .poses import Keypoints2D
 from .runtime import DEFAULT_THREADS
 
@@ -177,9 +179,6 @@ class ImageTo2D:
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
                  min_score: float = 0.3, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
                  threads: int = DEFAULT_THREADS):
-        from .detect import SSDLITE_PATH, Detector
-        from .pose2d import load_pose_estimator
-
         # Twice as many boxes as people may come out: part-body boxes of one person merge in the pose stage.
         self.detector = Detector(detector_model or SSDLITE_PATH, min_score=min_score, max_people=2 * max_people,
                                  tiles=tiles, threads=threads)
