@@ -178,7 +178,10 @@ class PoseEstimator:
                 idx = np.flatnonzero(ok)
                 xy2, conf2, flag2 = self.run_rois(image, [rois2[i] for i in idx])
                 # The pose flag saturates near 1 for both passes; the joints' confidences tell them apart.
-                better = conf2[:, BLAZE_TO_COCO17].mean(axis=1) >= conf[idx][:, BLAZE_TO_COCO17].mean(axis=1)
+                # A pass that loses the person (flag below the minimum) never replaces one that keeps it.
+                f1, ok1, ok2 = flag[idx], flag[idx] >= self.min_pose_score, flag2 >= self.min_pose_score
+                surer = conf2[:, BLAZE_TO_COCO17].mean(axis=1) >= conf[idx][:, BLAZE_TO_COCO17].mean(axis=1)
+                better = (surer & ok2) | (~ok1 & (flag2 > f1))
                 take = idx[better]
                 xy[take], conf[take], flag[take] = xy2[better], conf2[better], flag2[better]
         coco_xy = xy[:, BLAZE_TO_COCO17]
