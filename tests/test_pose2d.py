@@ -166,3 +166,50 @@ def test_two_people_in_a_real_photo():
     kp = ImageTo2D(threads=1)(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
     assert kp.num_people == 2
     assert np.all(kp.score >= 0) and np.all(kp.score <= 1)
+
+
+def fake_blazepose(path: Path, lm_crop_px: np.ndarray, vis_logit: float = 2.0, pres_logit: float = 3.0,
+                   flag: float = 0.9) -> Path:
+    """A constant 'BlazePose' model: the same 39 landmarks (crop pixels) for every crop, no heatmap peak."""
+    lm = np.zeros((1, 39, 5), np.float32)
+    lm[0, :, :2] = lm_crop_px
+    lm[0, :, 3], lm[0, :, 4] = vis_logit, pres_logit
+    outputs = {"landmarks": lm.reshape(1, 195), "pose_flag": np.array([[flag]], np.float32),
+               "heatmap": np.full((1, 64, 64, 39), -20.0, np.float32)}
+    return constant_model(path, ["N", 256, 256, 3], outputs)
+
+
+def test_blazepose_logic_with_a_fake_model(tmp_path):
+    rng = np.random.default_rng(0)
+    lm = rng.uniform(60, 196, (39, 2))
+    lm[33], lm[34] = (128, 160), (128, 60)  # hips centre below the crop centre, scale point above: upright
+    est = PoseEstimator(fake_blazepose(tmp_path / "bp.onnx", lm), threads=1)
+    box = np.array([[100.0, 100.0, 200.0, 300.0]], np.float32)
+    # two copies of one box: the same person twice -> one person
+    kp = est(np.zeros((400, 400, 3), np.uint8), Detections(np.concatenate([box, box]), np.ones(2, np.float32)))
+    assert kp.num_people == 1
+    # pass 1: square of 1.5 x 200 px centred on the box; pass 2 (kept: equal confidence) aligned on 33 -> 34
+    k1 = 300 / 256
+    hips, top = np.array([150, 200]) + (lm[33] - 128) * k1, np.array([150, 200]) + (lm[34] - 128) * k1
+    cx, cy, size, rot = aligned_roi(hips, top)
+    assert rot == pytest.approx(0.0) and size == pytest.approx(2 * 100 * k1 * 1.25)
+    expected = np.array([cx, cy]) + (lm - 128) * size / 256
+    coco = [0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28]
+    np.testing.assert_allclose(kp.xy[0, :17], expected[coco], atol=1e-3)
+    sig = lambda v: 1 / (1 + np.exp(-v))  # noqa: E731
+    np.testing.assert_allclose(kp.score[0], sig(2.0) * sig(3.0), rtol=1e-5)
+    np.testing.assert_allclose(kp.person_score, [0.9], rtol=1e-6)
+    # the box is the detection joined with the landmarks' extent (grown 10 %)
+    lo, hi = expected[:33].min(0), expected[:33].max(0)
+    pad = 0.1 * (hi - lo)
+    want = np.r_[np.minimum(lo - pad, [100, 100]), np.maximum(hi + pad, [200, 300])]
+    np.testing.assert_allclose(kp.box_xyxy[0], want, atol=1e-3)
+
+
+def test_blazepose_low_flag_drops_the_person(tmp_path):
+    lm = np.full((39, 2), 128.0)
+    lm[34] = (128, 60)
+    est = PoseEstimator(fake_blazepose(tmp_path / "bp.onnx", lm, flag=0.2), threads=1)
+    kp = est(np.zeros((400, 400, 3), np.uint8), Detections(np.array([[100, 100, 200, 300]], np.float32),
+                                                           np.ones(1, np.float32)))
+    assert kp.num_people == 0
