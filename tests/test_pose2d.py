@@ -169,14 +169,14 @@ def test_two_people_in_a_real_photo():
 
 
 def fake_blazepose(path: Path, lm_crop_px: np.ndarray, vis_logit: float = 2.0, pres_logit: float = 3.0,
-                   flag: float = 0.9) -> Path:
+                   flag: float = 0.9, batch="N") -> Path:
     """A constant 'BlazePose' model: the same 39 landmarks (crop pixels) for every crop, no heatmap peak."""
     lm = np.zeros((1, 39, 5), np.float32)
     lm[0, :, :2] = lm_crop_px
     lm[0, :, 3], lm[0, :, 4] = vis_logit, pres_logit
     outputs = {"landmarks": lm.reshape(1, 195), "pose_flag": np.array([[flag]], np.float32),
                "heatmap": np.full((1, 64, 64, 39), -20.0, np.float32)}
-    return constant_model(path, ["N", 256, 256, 3], outputs)
+    return constant_model(path, [batch, 256, 256, 3], outputs)
 
 
 def test_blazepose_logic_with_a_fake_model(tmp_path):
@@ -213,3 +213,13 @@ def test_blazepose_low_flag_drops_the_person(tmp_path):
     kp = est(np.zeros((400, 400, 3), np.uint8), Detections(np.array([[100, 100, 200, 300]], np.float32),
                                                            np.ones(1, np.float32)))
     assert kp.num_people == 0
+
+
+def test_blazepose_model_with_batch_fixed_at_one(tmp_path):
+    lm = np.random.default_rng(1).uniform(60, 196, (39, 2))
+    lm[33], lm[34] = (128, 160), (128, 60)
+    est = PoseEstimator(fake_blazepose(tmp_path / "bp1.onnx", lm, batch=1), threads=1)
+    assert not est.batch_dynamic
+    boxes = np.array([[10, 10, 60, 110], [250, 200, 350, 400]], np.float32)  # two people far apart
+    kp = est(np.zeros((500, 500, 3), np.uint8), Detections(boxes, np.ones(2, np.float32)))
+    assert kp.num_people == 2
