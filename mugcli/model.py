@@ -106,6 +106,11 @@ class MugNet(nn.Module):
         self.mesh_blocks = nn.ModuleList([GCNBlock(h, h, cfg) for _ in range(3)])
         self.mesh_out = ChebConv(h, 3, cfg.cheb_k)
         self.sparse_mesh = None  # set by use_sparse_mesh() for faster CPU training
+        # Outputs start at zero offsets (and a typical depth measure), not at the random scale of a deep stack.
+        for head in (self.depth_out, self.joints_out, self.mesh_out.lin):
+            nn.init.zeros_(head.weight)
+            nn.init.zeros_(head.bias)
+        nn.init.constant_(self.depth_out.bias, 0.04)
 
     @classmethod
     def from_assets(cls, assets: BodyAssets, cfg: MugConfig | None = None) -> "MugNet":

@@ -20,7 +20,7 @@ from ..body import DEFAULT_ASSETS, load_body_assets
 from ..joints import JOINT_NAMES
 from ..model import MugConfig, MugNet, count_parameters
 from . import data as D
-from .losses import PAPER_WEIGHTS, mug_losses
+from .losses import DEFAULT_WEIGHTS, mug_losses
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +51,7 @@ class TrainConfig:
     ckpt_every: int = 100
     amp: bool = True  # bfloat16 autocast (1.35x faster on CPUs with AMX/AVX-512 BF16; CUDA too)
     noise_frac: float = 0.8  # share of training scenes with simulated detector errors
-    weights: dict = field(default_factory=lambda: dict(PAPER_WEIGHTS))
+    weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     scene: D.SceneConfig = field(default_factory=D.SceneConfig)
 
 
