@@ -12,7 +12,7 @@ from .body import DEFAULT_ASSETS
 from .constants import EPSILON_PX
 from .errors import MugError
 from .graph.edges import INTER_MODES
-from .runtime import DEFAULT_MODEL
+from .runtime import DEFAULT_MODEL, DEFAULT_THREADS
 
 FORMATS = ("obj", "ply", "glb")
 
@@ -60,10 +60,17 @@ def main(verbose: bool) -> None:
 @click.option("--recursive", is_flag=True, help="Look for images in sub-folders too.")
 @click.option("--save-poses", type=click.Path(path_type=Path),
               help="Also write the detected 2D poses in the poses schema.")
+@click.option("--detector-model", type=click.Path(path_type=Path),
+              help="Your own person detector (.onnx, SSD- or YOLOX-style; see mugcli/detect.py).")
+@click.option("--pose-model", type=click.Path(path_type=Path),
+              help="Your own top-down 2D pose model (.onnx, heatmap or SimCC; see mugcli/pose2d.py).")
+@click.option("--min-score", type=float, default=0.3, show_default=True, help="Person detection threshold.")
+@click.option("--max-people", type=int, default=20, show_default=True, help="At most this many people per image.")
+@click.option("--no-tiles", is_flag=True, help="Detect on the whole image only (faster, misses small people).")
 @click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view.")
 @click.option("--threads", type=int, default=0, help="CPU threads for onnxruntime (0: up to 4).")
 def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inter, axes, model, overwrite, recursive,
-          save_poses, preview, threads):
+          save_poses, detector_model, pose_model, min_score, max_people, no_tiles, preview, threads):
     """Reconstruct everyone in photos (INPUTS: images or folders) or in a poses JSON (--poses)."""
     from . import app
     from .poses import load_poses
@@ -86,7 +93,11 @@ def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inte
             report = app.run_poses(job, recon, entries, str(poses))
             report.failures[:0] = [str(e) for e in bad_entries]
         else:
-            report = app.run_images(job, recon, list(inputs), recursive, save_poses)
+            from .images import ImageTo2D
+
+            front = ImageTo2D(detector_model, pose_model, min_score=min_score, max_people=max_people,
+                              tiles=not no_tiles, threads=job.threads or DEFAULT_THREADS)
+            report = app.run_images(job, recon, list(inputs), recursive, save_poses, front)
     except MugError as exc:
         _fail(str(exc))
         sys.exit(1)

@@ -108,3 +108,32 @@ def test_intrinsics_file(tmp_path):
     k.write_text("[1, 2]")
     r = run("infer", "--poses", p, "--out", tmp_path / "o2", "--intrinsics", k)
     assert r.exit_code == 1 and "intrinsics" in r.output
+
+
+def test_folder_of_images_goes_on_past_bad_files(tmp_path):
+    import cv2
+
+    photos = tmp_path / "photos"
+    (photos / "sub").mkdir(parents=True)
+    blank = np.full((120, 160, 3), 200, np.uint8)
+    cv2.circle(blank, (80, 60), 20, (0, 0, 255), -1)
+    cv2.imwrite(str(photos / "blank.png"), blank)  # a real image with nobody in it
+    cv2.imwrite(str(photos / "sub" / "deep.jpg"), blank)
+    (photos / "empty.png").write_bytes(b"")
+    (photos / "notes.jpg").write_text("not an image")
+    good = (photos / "blank.png").read_bytes()
+    (photos / "cut.png").write_bytes(good[: len(good) // 2])
+    (photos / "readme.txt").write_text("ignored: not an image suffix")
+    r = run("infer", photos, "--out", tmp_path / "out", "--save-poses", tmp_path / "poses.json")
+    assert r.exit_code == 1
+    errors = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 3 and all(n in r.output for n in ("empty.png", "notes.jpg", "cut.png"))
+    assert "Traceback" not in r.output
+    res = json.loads((tmp_path / "out" / "blank" / "result.json").read_text())
+    assert res["people"] == [] and res["image"]["width"] == 160
+    assert not (tmp_path / "out" / "sub").exists()  # not recursive
+    saved = json.loads((tmp_path / "poses.json").read_text())
+    assert [i["name"] for i in saved["images"]] == ["blank.png"]
+    r = run("infer", photos, "--out", tmp_path / "out", "--recursive")
+    assert (tmp_path / "out" / "sub" / "deep" / "result.json").is_file() and "1 skipped" in r.output
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["blank", "sub"]  # no temporaries left

@@ -8,10 +8,25 @@ from mugcli.model import MugConfig, MugNet, count_parameters, export_onnx  # noq
 from mugcli.runtime import MugNet as OnnxMugNet  # noqa: E402
 
 
+def randomise_heads(net):
+    """The output heads start at zero; give them random weights so comparisons see real values."""
+    for head in (net.depth_out, net.joints_out, net.mesh_out.lin):
+        torch.nn.init.normal_(head.weight, std=0.05)
+    return net
+
+
 @pytest.fixture(scope="module")
 def net(assets):
     torch.manual_seed(0)
-    return MugNet.from_assets(assets).eval()
+    return randomise_heads(MugNet.from_assets(assets)).eval()
+
+
+def test_fresh_network_predicts_zero_offsets(assets):
+    with torch.no_grad():
+        g = random_graph(np.random.default_rng(2), 2, assets)
+        d, j, v = MugNet.from_assets(assets)(*(torch.as_tensor(a) for a in (g.joint_features, g.mesh_features,
+                                                                            g.joint_laplacian)))
+    assert float(v.abs().max()) == 0.0 and np.allclose(d.numpy(), 0.04)
 
 
 def random_graph(rng, n, assets):
@@ -52,12 +67,13 @@ def test_torch_and_onnx_agree_for_1_2_and_7_people(net, assets, tmp_path):
             ref = net(*(torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)))
         assert out.vertices.shape == (n, 431, 3) and out.joints.shape == (n, 19, 3) and out.depth_measure.shape == (n,)
         for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):
+            assert np.abs(b.numpy()).max() > 1e-3  # real values, not the zero-initialised heads
             np.testing.assert_allclose(a, b.numpy(), atol=2e-4, rtol=1e-3)
 
 
 def test_people_do_not_leak_without_inter_edges(assets):
     torch.manual_seed(0)
-    net = MugNet.from_assets(assets, MugConfig(hidden=32)).eval()
+    net = randomise_heads(MugNet.from_assets(assets, MugConfig(hidden=32))).eval()
     rng = np.random.default_rng(3)
     xy = rng.uniform(0, 1000, (2, 19, 2)).astype(np.float32)
     g2 = build_scene_graph(xy, np.ones((2, 19), np.float32), 1000, 1000, assets, inter="none")
@@ -65,4 +81,10 @@ def test_people_do_not_leak_without_inter_edges(assets):
     with torch.no_grad():
         a = net(*(torch.as_tensor(x) for x in (g2.joint_features, g2.mesh_features, g2.joint_laplacian)))
         b = net(*(torch.as_tensor(x) for x in (g1.joint_features, g1.mesh_features, g1.joint_laplacian)))
+    assert np.abs(a[2][0].numpy()).max() > 1e-3
     np.testing.assert_allclose(a[2][0].numpy(), b[2][0].numpy(), atol=1e-5)
+    # with root-to-root edges, person 1 changes person 0's result
+    g2r = build_scene_graph(xy, np.ones((2, 19), np.float32), 1000, 1000, assets, inter="root")
+    with torch.no_grad():
+        c = net(*(torch.as_tensor(x) for x in (g2r.joint_features, g2r.mesh_features, g2r.joint_laplacian)))
+    assert np.abs(c[2][0].numpy() - b[2][0].numpy()).max() > 1e-4
