@@ -94,7 +94,7 @@ def main() -> None:
             members = np.flatnonzero(fam == name)
             k = args.per_family or args.n
             idx += list(rng.choice(members, size=min(k, len(members)), replace=False))
-        rots, labels = bank["rotations"][idx], [f"{fam[i]} {i}" for i in idx]
+        rots, labels = bank["rotations"][idx], [str(fam[i]) for i in idx]
     V, F = posed_vertices(rots)
     images, names = [], []
     for v, lab in zip(V, labels, strict=True):

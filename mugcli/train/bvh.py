@@ -208,8 +208,13 @@ def bvh_keypoints(bvh: BvhMotion, kind: str, frames: np.ndarray, source: str) ->
                                                        + rest[0, joints.index(names["hip_r"])])
     axis = int(np.argmax(np.abs(up)))
     to_anny = swing_rotation(np.eye(3)[axis] * np.sign(up[axis]), np.array([0.0, 0.0, 1.0]))
+    # The neutral pose must face Anny's forward (-Y): turn it about +Z so its hips' left-right axis is +X
+    # (iClone files start in a T-pose facing wherever the actor stood).
+    lat = rest[0, joints.index(names["hip_l"])] @ to_anny.T - rest[0, joints.index(names["hip_r"])] @ to_anny.T
+    heading = np.arctan2(lat[1], lat[0])
+    to_neutral = rotvec_to_matrix(np.array([0.0, 0.0, -heading])) @ to_anny
     kp = {k: pos[:, i] @ to_anny.T for i, k in enumerate(names)}
-    neutral = {k: rest[:, i] @ to_anny.T for i, k in enumerate(names)}
+    neutral = {k: rest[:, i] @ to_neutral.T for i, k in enumerate(names)}
     return kp, neutral
 
 

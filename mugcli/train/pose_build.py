@@ -1,4 +1,4 @@
-"""Building blocks for procedural poses on Anny's rig (used by train/pose_families.py).
+"""Building blocks for procedural poses on Anny's rig (train/pose_families.py), and a self-overlap check for any pose.
 
 A pose under construction is a dict `sv`: Anny bone name -> (n, 3, 3) world delta (train/bvh.py conventions); bones
 left out follow their parent. Helpers set the torso from rotations, legs and arms from bone directions (or a hand
@@ -18,6 +18,7 @@ from .bvh import (
     bone_heads,
     fill_world_deltas,
     leg_bend,
+    local_to_world,
     rotvec_to_matrix,
     solve_limb,
     swing_rotation,
@@ -213,3 +214,52 @@ def standing(rng, n, rig, u):
                 (u(-10, 20), u(-10, 10), u(-35, 35)))
     stand_legs(rig, sv, u)
     return sv
+
+
+# Capsules approximating the default Anny body: (name, from bone head, to bone head, radius m, skipped start share).
+CAPSULES = (
+    ("torso", "spine05", "neck01", 0.10, 0.0), ("head", "head", "eye.L", 0.09, 0.0),
+    ("uarm.L", "upperarm01.L", "lowerarm01.L", 0.045, 0.35), ("uarm.R", "upperarm01.R", "lowerarm01.R", 0.045, 0.35),
+    ("farm.L", "lowerarm01.L", "wrist.L", 0.035, 0.0), ("farm.R", "lowerarm01.R", "wrist.R", 0.035, 0.0),
+    ("hand.L", "wrist.L", "finger3-1.L", 0.03, 0.0), ("hand.R", "wrist.R", "finger3-1.R", 0.03, 0.0),
+    ("thigh.L", "upperleg01.L", "lowerleg01.L", 0.065, 0.3), ("thigh.R", "upperleg01.R", "lowerleg01.R", 0.065, 0.3),
+    ("shin.L", "lowerleg01.L", "foot.L", 0.045, 0.0), ("shin.R", "lowerleg01.R", "foot.R", 0.045, 0.0),
+    ("foot.L", "foot.L", "toe3-1.L", 0.035, 0.0), ("foot.R", "foot.R", "toe3-1.R", 0.035, 0.0))
+_LIMB_PARTS = ("farm", "hand", "uarm")
+CONTACT_PAIRS = tuple(
+    [(f"{p}.{s}", o) for p in _LIMB_PARTS for s in "LR" for o in ("torso", "head", "thigh.L", "thigh.R")]
+    + [(f"{p}.L", f"{q}.R") for p, q in (("farm", "farm"), ("farm", "hand"), ("hand", "farm"))]   # clasping is fine
+    + [("thigh.L", "thigh.R"), ("shin.L", "shin.R"), ("foot.L", "foot.R"), ("shin.L", "thigh.R"), ("shin.R", "thigh.L"),
+       ("foot.L", "shin.R"), ("foot.R", "shin.L"), ("shin.L", "torso"), ("shin.R", "torso")])
+MAX_PENETRATION_M = 0.04          # deepest overlap a pose may have, unless its family says otherwise
+MOCAP_MAX_PENETRATION_M = 0.06    # retargeted mocap frames deeper than this are dropped
+# families whose bodies rest on themselves by design (folded arms, hands at the head, shins crossed)
+CONTACT_ALLOWANCE_M = {"arms-crossed": 0.09, "hands-together": 0.06, "phone": 0.06, "hands-on-head": 0.06,
+                       "sit-cross-legged": 0.08, "lie-side": 0.06}
+
+
+def _segment_distance(p1, q1, p2, q2):
+    """Closest distance (n,) between segments p1-q1 and p2-q2, each (n, 3) (Ericson, Real-Time Collision Detection)."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e = np.sum(d1 * d1, -1), np.sum(d2 * d2, -1)
+    b, c, f = np.sum(d1 * d2, -1), np.sum(d1 * r, -1), np.sum(d2 * r, -1)
+    denom = np.maximum(a * e - b * b, 1e-12)
+    s = np.clip((b * f - c * e) / denom, 0.0, 1.0)
+    t = np.clip((b * s + f) / np.maximum(e, 1e-12), 0.0, 1.0)
+    s = np.clip((b * t - c) / np.maximum(a, 1e-12), 0.0, 1.0)
+    return np.linalg.norm(p1 + d1 * s[:, None] - p2 - d2 * t[:, None], axis=-1)
+
+
+def self_penetration_m(rig: AnnyRig, D: np.ndarray) -> np.ndarray:
+    """Deepest overlap (n,) metres between non-neighbouring body parts (CAPSULES, CONTACT_PAIRS) of poses D
+    (n, 104, 3, 3) on the default body; <= 0 where no parts overlap, a few cm for parts resting on each other."""
+    H = bone_heads(rig, local_to_world(rig, np.asarray(D, np.float64)))
+    caps = {}
+    for name, a, b, radius, skip in CAPSULES:
+        pa, pb = H[:, rig.index(a)], H[:, rig.index(b)]
+        caps[name] = (pa + skip * (pb - pa), pb, radius)
+    depth = np.full(len(D), -np.inf)
+    for x, y in CONTACT_PAIRS:
+        (p1, q1, r1), (p2, q2, r2) = caps[x], caps[y]
+        depth = np.maximum(depth, r1 + r2 - _segment_distance(p1, q1, p2, q2))
+    return depth

@@ -33,7 +33,7 @@ def _sit_chair(rng, n, rig):
     on_thighs = u.pick(0.4)
     for s, S, _ in pb.SIDES:
         knee = pb.heads_of(rig, sv)[:, rig.index("lowerleg01." + S)]
-        target = knee + pb.apply(sv["upperleg01." + S], pb.vec(s, 0, 0, 1) * u(0.08, 0.22)[:, None]) + [0, 0, 0.06]
+        target = knee + pb.apply(sv["upperleg01." + S], pb.vec(s, 0, 0, 1) * u(0.08, 0.22)[:, None]) + [0, 0, 0.1]
         pb.either(sv, S, pb.ARM, on_thighs, lambda s=s, t=target: pb.arm_to(rig, sv, s, t, pb.vec(s, 0.0, 1.0, -0.5)),
                 lambda s=s: pb.free_arms(rig, sv, u, sides=(s,)))
     return sv
@@ -53,7 +53,7 @@ def _sit_floor(rng, n, rig):
         hip = pb.heads_of(rig, sv)[:, rig.index("upperleg01." + S)]
         knee = pb.heads_of(rig, sv)[:, rig.index("lowerleg01." + S)]
         floor = hip + np.stack([s * u(0.12, 0.25), u(0.15, 0.3), u(-0.1, -0.04)], -1)
-        on_knee = knee + np.stack([0 * knee[:, 0], u(-0.1, 0.05), u(-0.05, 0.05)], -1)
+        on_knee = knee + np.stack([0 * knee[:, 0], -u(0.06, 0.1), u(0.04, 0.08)], -1)
         pb.either(sv, S, pb.ARM, behind,
                 lambda s=s, t=floor: pb.arm_to(rig, sv, s, t, pb.vec(s, -1.0, 0.3, 0.0), wrist=(u(-60, -30), 0, 0)),
                 lambda s=s, t=on_knee: pb.arm_to(rig, sv, s, t, pb.vec(s, 0, 1, -0.3)))
@@ -72,7 +72,7 @@ def _cross_legged(rng, n, rig):
         pb.leg(rig, sv, s, u(65, 90) + pitch, u(35, 55), 0, shin=shin, ankle=u(0, 30))
     for s, S, _ in pb.SIDES:
         knee = pb.heads_of(rig, sv)[:, rig.index("lowerleg01." + S)]
-        lap = knee + np.stack([-s * u(0.05, 0.25), u(-0.12, 0.0), u(0.0, 0.08)], -1)
+        lap = knee + np.stack([-s * u(0.05, 0.25), u(-0.12, 0.0), u(0.08, 0.12)], -1)
         pb.arm_to(rig, sv, s, lap, pb.vec(s, 0, 1, -0.2))
     return sv
 
@@ -88,7 +88,7 @@ def _crouch(rng, n, rig):
     on_knees = u.pick(0.4)
     for s, S, _ in pb.SIDES:
         knee = pb.heads_of(rig, sv)[:, rig.index("lowerleg01." + S)]
-        t = knee + np.stack([0 * knee[:, 0], u(-0.12, -0.02), u(0.0, 0.1)], -1)
+        t = knee + np.stack([0 * knee[:, 0], -u(0.08, 0.12), u(0.03, 0.08)], -1)
         pb.either(sv, S, pb.ARM, on_knees, lambda s=s, t=t: pb.arm_to(rig, sv, s, t, pb.vec(s, 0, 1, 0)),
                 lambda s=s: pb.free_arms(rig, sv, u, sides=(s,)))
     return sv
@@ -127,7 +127,7 @@ def _bend_forward(rng, n, rig):
     for s, S, _ in pb.SIDES:
         down = pb.vec(s, u(-0.2, 0.8), u(-0.2, 0.3), -1.0)
         knee = pb.heads_of(rig, sv)[:, rig.index("lowerleg01." + S)]
-        t = knee + np.stack([0 * knee[:, 0], u(-0.1, 0.0), u(0.0, 0.12)], -1)
+        t = knee + np.stack([0 * knee[:, 0], -u(0.08, 0.12), u(0.0, 0.1)], -1)
         pb.either(sv, S, pb.ARM, on_knees, lambda s=s, t=t: pb.arm_to(rig, sv, s, t, pb.vec(s, 0, 1, 0)),
                 lambda s=s, d=down: pb.arm(rig, sv, s, d, pb.bend_dir(d, u(0, 40), pb.vec(s, 1, -0.3, 0)), world=True))
     return sv
@@ -192,8 +192,8 @@ def _arms_crossed(rng, n, rig):
     left_top = u.pick(0.5)
     for s in (1.0, -1.0):
         top = left_top if s > 0 else ~left_top
-        off = np.stack([-s * u(0.02, 0.09), -np.where(top, u(0.2, 0.25), u(0.15, 0.19)),
-                        np.where(top, u(-0.09, -0.05), u(-0.14, -0.1))], -1)
+        off = np.stack([-s * u(0.02, 0.09), -np.where(top, u(0.22, 0.27), u(0.16, 0.19)),
+                        np.where(top, u(-0.05, -0.01), u(-0.14, -0.1))], -1)
         wrap = pb.apply(sv["spine01"], pb.vec(s, u(-0.8, -0.3), -1.0, u(-0.3, 0.2)))
         pb.arm_to(rig, sv, s, pb.point(rig, sv, "spine01", off, "spine01"), pb.vec(s, -0.3, 0.5, -1.0), hand_dir=wrap)
     return sv
@@ -265,7 +265,7 @@ def _gesture(rng, n, rig, kind: str):
                 ua = pb.limb_dir(s, u(50, 120), u(-10, 70))
                 pb.arm(rig, sv, s, ua, pb.bend_dir(ua, u(0, 15), pb.vec(s, 0, -0.3, 1.0)))
             else:
-                ear = pb.point(rig, sv, "head", pb.offset_m(s, u(0.02, 0.07), u(0.07, 0.1), u(-0.06, -0.02)), "head")
+                ear = pb.point(rig, sv, "head", pb.offset_m(s, u(0.03, 0.08), u(0.1, 0.13), u(-0.1, -0.05)), "head")
                 pb.arm_to(rig, sv, s, ear, pb.vec(s, 0.4, 0.5, -1.0),
                           hand_dir=pb.apply(sv["head"], pb.vec(s, 0.2, -0.2, 1.0)))
 
@@ -339,7 +339,7 @@ def _hands_head(rng, n, rig):
     u = pb.Uniform(rng, n)
     sv = pb.standing(rng, n, rig, u)
     for s in (1.0, -1.0):
-        target = pb.point(rig, sv, "head", pb.offset_m(s, u(-0.12, 0.02), u(0.02, 0.08), u(0.04, 0.12)), "head")
+        target = pb.point(rig, sv, "head", pb.offset_m(s, -u(0.09, 0.15), u(0.03, 0.08), u(0.06, 0.15)), "head")
         pb.arm_to(rig, sv, s, target, pb.vec(s, u(-0.3, 0.5), 1.0, 0.3))
     return sv
 
@@ -376,7 +376,17 @@ FAMILIES = {
 
 
 def sample_family(name: str, rng: np.random.Generator, n: int, rig: AnnyRig) -> np.ndarray:
-    """n poses of one family as local-ref rotations (n, 104, 3, 3) float64 (root without heading)."""
+    """n poses of one family as local-ref rotations (n, 104, 3, 3) float64 (root without heading); draws whose body
+    parts overlap deeper than the family allows (pose_build.self_penetration_m) are replaced by new draws."""
     from .poses import remove_heading
-    sv = FAMILIES[name](rng, n, rig)
-    return remove_heading(world_to_local(rig, fill_world_deltas(rig, sv, n)))
+    limit = pb.CONTACT_ALLOWANCE_M.get(name, pb.MAX_PENETRATION_M)
+    parts, need = [], n
+    for _ in range(50):
+        k = need + need // 2 + 4
+        D = world_to_local(rig, fill_world_deltas(rig, FAMILIES[name](rng, k, rig), k))
+        D = D[pb.self_penetration_m(rig, D) <= limit][:need]
+        parts.append(D)
+        need -= len(D)
+        if need <= 0:
+            return remove_heading(np.concatenate(parts))
+    raise RuntimeError(f"pose family {name}: fewer than {n} draws free of self-overlap; widen its ranges")

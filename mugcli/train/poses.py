@@ -35,6 +35,7 @@ from .bvh import (
     solve_world_deltas,
     world_to_local,
 )
+from .pose_build import CONTACT_ALLOWANCE_M, MAX_PENETRATION_M, MOCAP_MAX_PENETRATION_M, self_penetration_m
 
 log = logging.getLogger(__name__)
 
@@ -148,11 +149,13 @@ def read_mocap(mocap_dir: Path, rig: AnnyRig, radius_m: float = DEDUP_RADIUS_M) 
         except MugError as exc:
             log.warning("skipping %s", exc)
             continue
-        keep, X = dedup_poses(rig, D, radius_m, feats)
+        clean = self_penetration_m(rig, D) <= MOCAP_MAX_PENETRATION_M       # retargeting onto other proportions
+        keep, X = dedup_poses(rig, D[clean], radius_m, feats)
         feats = np.concatenate([feats, X])
-        rots.append(D[keep].astype(np.float32))
+        rots.append(D[clean][keep].astype(np.float32))
         fams += [MOCAP_FAMILY[kind]] * len(keep)
-        log.info("%s: %d frames retargeted, %d kept", path, len(D), len(keep))
+        log.info("%s: %d frames retargeted, %d overlapping dropped, %d kept", path, len(D), int((~clean).sum()),
+                 len(keep))
     if not rots:
         raise MugError(f"{mocap_dir}: none of {len(paths)} BVH files could be read")
     return np.concatenate(rots), np.array(fams)
@@ -278,21 +281,41 @@ def _groups(family_key: tuple) -> dict:
     return groups
 
 
-def sample_poses(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig | None = None) -> np.ndarray:
-    """n poses (n, 104, 3, 3) float32 from the bank, mixed, recombined, mirrored and perturbed as the module
-    docstring says; deterministic given rng. rig defaults to load_rig() (needs anny)."""
-    rig = load_rig() if rig is None else rig
-    groups = _groups(tuple(np.asarray(bank["family"]).tolist()))
-    R = bank["rotations"]
+def _sample_once(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig, groups: dict):
+    """n mixed / recombined / mirrored / perturbed poses (float64) and the overlap each may have (metres)."""
+    R, allow = bank["rotations"], _allowance(tuple(np.asarray(bank["family"]).tolist()))
     recombined = rng.random(n) < FAMILY_MIX["recombined"]
-    out = R[_draw(bank, rng, n, groups)].astype(np.float64)
+    first = _draw(bank, rng, n, groups)
+    out, limit = R[first].astype(np.float64), allow[first]
     k = int(recombined.sum())
     if k:
-        out[recombined] = recombine(out[recombined], R[_draw(bank, rng, k, groups)].astype(np.float64), rig)
+        second = _draw(bank, rng, k, groups)
+        out[recombined] = recombine(out[recombined], R[second].astype(np.float64), rig)
+        limit[recombined] = np.maximum(limit[recombined], allow[second])
     flip = rng.random(n) < MIRROR_PROB
     out[flip] = mirror_poses(out[flip], rig)
     noisy = rng.random(n) < PERTURB_PROB
     out[noisy] = perturb(out[noisy], rig, rng)
+    return out, limit
+
+
+@functools.lru_cache(maxsize=8)
+def _allowance(family_key: tuple) -> np.ndarray:
+    return np.array([CONTACT_ALLOWANCE_M.get(f, MAX_PENETRATION_M) for f in family_key])
+
+
+def sample_poses(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig | None = None) -> np.ndarray:
+    """n poses (n, 104, 3, 3) float32 from the bank, mixed, recombined, mirrored and perturbed as the module
+    docstring says; a result whose body parts overlap deeper than its source family allows (pose_build.
+    self_penetration_m) is drawn again (up to 5 rounds). Deterministic given rng. rig defaults to load_rig()."""
+    rig = load_rig() if rig is None else rig
+    groups = _groups(tuple(np.asarray(bank["family"]).tolist()))
+    out, limit = _sample_once(bank, rng, n, rig, groups)
+    for _ in range(5):
+        bad = np.flatnonzero(self_penetration_m(rig, out) > limit)
+        if not len(bad):
+            break
+        out[bad], limit[bad] = _sample_once(bank, rng, len(bad), rig, groups)
     return remove_heading(out).astype(np.float32)
 
 
