@@ -2,12 +2,13 @@
 
     python benchmarks/pose_coverage.py --bank cache/pose_bank.npz
 
-Distance: PA-MPJPE (mm) on the 12 limb joints (shoulders, elbows, wrists, hips, knees, ankles): both skeletons
-are centred (at the mid-hip, then at their centroid: Procrustes fits the translation) and the training one is
-rotated and scaled by least squares onto the real one. Training joints are Anny's COCO-17 keypoints (anny.KeypointsRegressor.coco) on the
-default body. Rows add the pose sources one by one; mirror images are always included, since the sampler mirrors.
-The four frames are for evaluation only (never training); Human3.6M's joint definitions differ from COCO's
-(hips ~0.27 m vs ~0.2 m apart), which alone leaves a floor of roughly 30 mm.
+Distance: PA-MPJPE (mm) on the 12 limb joints (shoulders, elbows, wrists, hips, knees, ankles): the training
+skeleton is translated, rotated and scaled by least squares (similarity Procrustes) onto the real one, so the
+mid-hip alignment is implied. Training joints are Anny's COCO-17 keypoints (anny.KeypointsRegressor.coco) on the
+default body. Rows add the pose sources one by one; mirror images are always included, since the sampler mirrors;
+the last row is what training actually draws (sample_poses alone). The four frames are for evaluation only (never
+training); Human3.6M's joint definitions differ from COCO's (hips ~0.27 m vs ~0.18 m apart, shoulders lower and
+narrower), which alone leaves a floor of several centimetres.
 """
 from __future__ import annotations
 
@@ -95,7 +96,8 @@ def main() -> None:
             ("(a) + MakeHuman poses", X[bvh], fam2[bvh]),
             ("(a) + (b) procedural families", X, fam2),
             (f"(a)+(b) + (c) {args.samples} sampled", np.concatenate([X, samples]),
-             np.concatenate([fam2, np.full(len(samples), "sampled")]))]
+             np.concatenate([fam2, np.full(len(samples), "sampled")])),
+            (f"sample_poses alone ({args.samples})", samples, np.full(len(samples), "sampled"))]
     n_cmu, n_mh = int(cmu.sum() // 2), int((fam == "makehuman").sum())
     print(f"bank {args.bank}: {n_cmu} CMU frames, {n_mh} MakeHuman, {len(fam) - n_cmu - n_mh} procedural "
           f"(x2 mirrored); {args.samples} sampled; PA-MPJPE mm, 12 limb joints")
