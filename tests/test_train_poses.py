@@ -191,3 +191,20 @@ def test_retarget_shared_cmu_files(rig):
         D, kind = retarget_bvh(SHARED / rel, rig)
         assert np.isfinite(D).all() and D.shape[1:] == (len(rig.labels), 3, 3)
         np.testing.assert_allclose(D[:, 0, 1, 0], D[:, 0, 0, 1], atol=1e-9)
+
+
+def test_perturb_is_bounded_and_never_hyperextends(rig):
+    from mugcli.train.bvh import matrix_to_rotvec
+    from mugcli.train.poses import PERTURB_RAD, _perturb_table, perturb
+    D = np.tile(np.eye(3), (300, len(rig.labels), 1, 1))      # reference pose: straight-ish knees
+    out = perturb(D, rig, np.random.default_rng(3), scale=2.0)
+    bones, radius, hinge, straight = _perturb_table(rig)
+    for i, r, axis, limit in zip(bones, radius, hinge, straight, strict=True):
+        rv = matrix_to_rotvec(out[:, i])
+        assert np.linalg.norm(rv, axis=-1).max() <= 2.0 * r + 1e-9, rig.labels[i]
+        if axis is not None:                                  # hinge only, and not past straight
+            np.testing.assert_allclose(np.cross(rv, axis), 0.0, atol=1e-9)
+            assert (rv @ axis).min() >= limit
+    untouched = [i for i, n in enumerate(rig.labels) if not n.startswith(tuple(PERTURB_RAD))]
+    np.testing.assert_array_equal(out[:, untouched], D[:, untouched])
+    np.testing.assert_allclose(matrix_to_rotvec(out[:, 0])[:, 2], 0.0, atol=1e-12)   # the root only tilts

@@ -48,6 +48,7 @@ PERTURB_PROB = 0.7
 # their hinge only. Bones not listed are not perturbed.
 PERTURB_RAD = {"spine": 0.06, "neck01": 0.15, "head": 0.2, "clavicle": 0.08, "upperarm01": 0.25,
                "lowerarm01": 0.25, "wrist": 0.3, "upperleg01": 0.15, "lowerleg01": 0.15, "foot": 0.2, "root": 0.05}
+MAX_FLEXION_DEG = 150.0        # perturbed knees and elbows stay between straight and this much bent
 LOWER_PREFIXES = ("root", "pelvis", "upperleg", "lowerleg", "foot", "toe")
 # Joints compared when dropping near-duplicate frames (metres, Anny default body, root-aligned, no heading).
 DEDUP_BONES = ("lowerleg01", "foot", "toe3-1", "lowerarm01", "wrist", "finger3-1", "upperarm01")
@@ -214,33 +215,37 @@ def recombine(upper: np.ndarray, lower: np.ndarray, rig: AnnyRig) -> np.ndarray:
 
 @functools.lru_cache(maxsize=4)
 def _perturb_table(rig: AnnyRig):
-    bones, radius, hinge = [], [], []
+    """Perturbed bones: (indices, radii, hinge axes or None, straight-limb hinge angles)."""
+    bones, radius, hinge, straight = [], [], [], []
+    q, p = rig.ref_heads, rig.parents
     for i, n in enumerate(rig.labels):
         r = next((v for k, v in PERTURB_RAD.items() if n.startswith(k)), None)
         if r is None:
             continue
-        axis = None
+        axis, limit = None, None
         if n.startswith(("lowerarm01", "lowerleg01")):
-            # hinge: normal of the reference bend plane (parent bone and this bone), in world axes at reference
-            q, p = rig.ref_heads, rig.parents
+            # hinge axis (turning about it by + flexes), in world axes at reference: the normal of the reference
+            # bend plane for the elbow; left-right for the nearly straight reference knee
             child = next(j for j in range(len(rig.labels)) if p[j] == i)
-            grand = p[p[i]]
-            axis = np.cross(q[i] - q[grand], q[child] - q[i])
-            if n.startswith("lowerleg01"):
-                axis = np.array([1.0, 0.0, 0.0])          # the reference knee is nearly straight: use left-right
+            upper, lower = q[i] - q[p[p[i]]], q[child] - q[i]
+            axis = np.cross(upper, lower) if n.startswith("lowerarm01") else np.array([1.0, 0.0, 0.0])
             axis = axis / np.linalg.norm(axis)
+            u, f = upper - (upper @ axis) * axis, lower - (lower @ axis) * axis
+            limit = -np.arctan2(axis @ np.cross(u, f), u @ f)      # the hinge angle that makes the limb straight
         bones.append(i)
         radius.append(r)
         hinge.append(axis)
-    return bones, radius, hinge
+        straight.append(limit)
+    return bones, radius, hinge, straight
 
 
 def perturb(D: np.ndarray, rig: AnnyRig, rng: np.random.Generator, scale: float = 1.0) -> np.ndarray:
     """Bounded per-joint noise: each bone in PERTURB_RAD is turned by a random rotation of angle <= scale * its
-    radius (uniform direction, uniform angle); knees and elbows only about their hinge axis."""
+    radius (uniform direction, uniform angle); knees and elbows only about their hinge axis, kept between
+    straight and MAX_FLEXION_DEG."""
     out = D.copy()
     n = D.shape[0]
-    for i, r, axis in zip(*_perturb_table(rig), strict=True):
+    for i, r, axis, straight in zip(*_perturb_table(rig), strict=True):
         angle = rng.uniform(-1.0, 1.0, n) * r * scale
         if axis is None:
             v = rng.normal(size=(n, 3))
@@ -249,6 +254,8 @@ def perturb(D: np.ndarray, rig: AnnyRig, rng: np.random.Generator, scale: float 
             v /= np.linalg.norm(v, axis=-1, keepdims=True)
         else:
             v = np.broadcast_to(axis, (n, 3))
+            now = matrix_to_rotvec(D[:, i].astype(np.float64)) @ axis
+            angle = np.clip(now + angle, straight + np.radians(0.5), straight + np.radians(MAX_FLEXION_DEG)) - now
         out[:, i] = out[:, i] @ rotvec_to_matrix(v * angle[:, None]).astype(D.dtype)
     return out
 
