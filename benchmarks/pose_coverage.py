@@ -72,6 +72,32 @@ def pa_mpjpe_mm(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return 1000 * np.linalg.norm(Xa - Y, axis=-1).mean(1)
 
 
+def h36m_on_anny(S: np.ndarray) -> np.ndarray:
+    """The real frames themselves retargeted onto Anny (local-ref rotations (4, 104, 3, 3)) with the mocap direction
+    solver; limbs match exactly, so their PA-MPJPE is the floor set by joint definitions and body proportions.
+    S: (4, 17, 3) Human3.6M joints (camera frame; the solver needs no particular axes)."""
+    from mugcli.train.bvh import solve_world_deltas, world_to_local
+    from mugcli.train.poses import load_rig
+    rig = load_rig()
+    j = {n: S[:, i] for i, n in enumerate(["pelvis", "hip_r", "knee_r", "ankle_r", "hip_l", "knee_l", "ankle_l",
+                                           "spine", "thorax", "nose", "head_top", "shoulder_l", "elbow_l", "wrist_l",
+                                           "shoulder_r", "elbow_r", "wrist_r"])}
+
+    def unit(v):
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    lateral, up = unit(j["shoulder_l"] - j["shoulder_r"]), unit(j["thorax"] - j["pelvis"])
+    forward = unit(np.cross(lateral, up))
+    kp = {k: j[k] for k in ("hip_l", "hip_r", "knee_l", "knee_r", "ankle_l", "ankle_r", "shoulder_l", "shoulder_r",
+                            "elbow_l", "elbow_r", "wrist_l", "wrist_r")}
+    for s in "lr":                                   # points Human3.6M lacks, placed where they would be
+        kp["toe_" + s] = j["ankle_" + s] + 0.13 * forward - 0.04 * up
+        kp["hand_" + s] = j["wrist_" + s] + 0.08 * unit(j["wrist_" + s] - j["elbow_" + s])
+        kp["clav_" + s] = j["thorax"] + 0.15 * (j["shoulder_" + s] - j["thorax"])
+        kp["eye_" + s] = j["nose"] + (0.03 if s == "l" else -0.03) * lateral
+    kp.update(spine=j["spine"], chest=j["spine"], neck=j["thorax"], head=j["nose"] - 0.08 * forward)
+    return world_to_local(rig, solve_world_deltas(rig, kp, rig.keypoints())).astype(np.float32)
+
+
 def main() -> None:
     from mugcli.train.poses import load_pose_bank, sample_poses
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -104,6 +130,10 @@ def main() -> None:
     print(f"| poses | {' | '.join(frames)} | mean |")
     print("|---" * (len(frames) + 2) + "|")
     nearest = []
+    floor = coco_limb_joints(h36m_on_anny(h36m["S"][..., :3]))
+    vals = np.array([pa_mpjpe_mm(floor[i:i + 1], y)[0] for i, y in enumerate(real)])
+    print("| floor: the frame itself retargeted onto Anny | " + " | ".join(f"{v:.0f}" for v in vals)
+          + f" | {vals.mean():.0f} |")
     for name, cand, labels in rows:
         d = np.stack([pa_mpjpe_mm(cand, y) for y in real])   # (4, M)
         best = d.argmin(1)

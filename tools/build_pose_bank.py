@@ -30,7 +30,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--mocap", type=Path, required=True, help="folder of .bvh files (recursive)")
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--procedural", type=int, default=12000, help="procedural poses, split evenly over families")
+    ap.add_argument("--per-family", type=int, default=1000, help="procedural poses drawn per family")
     ap.add_argument("--families", default="", help=f"comma-separated subset of: {','.join(FAMILIES)}")
     ap.add_argument("--dedup-cm", type=float, default=DEDUP_RADIUS_M * 100,
                     help="drop a mocap frame whose joints are all within this of a kept frame")
@@ -42,8 +42,9 @@ def main() -> None:
     torch.set_num_threads(1)
     t0 = time.time()
     families = tuple(f for f in args.families.split(",") if f) or None
+    n_procedural = args.per_family * len(families or FAMILIES)
     try:
-        bank = build_pose_bank(args.mocap, np.random.default_rng(args.seed), args.procedural, families=families,
+        bank = build_pose_bank(args.mocap, np.random.default_rng(args.seed), n_procedural, families=families,
                                radius_m=args.dedup_cm / 100)
         save_pose_bank(bank, args.out)
     except MugError as exc:

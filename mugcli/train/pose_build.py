@@ -235,7 +235,7 @@ MAX_PENETRATION_M = 0.04          # deepest overlap a pose may have, unless its 
 MOCAP_MAX_PENETRATION_M = 0.06    # retargeted mocap frames deeper than this are dropped
 # families whose bodies rest on themselves by design (folded arms, hands at the head, shins crossed)
 CONTACT_ALLOWANCE_M = {"arms-crossed": 0.09, "hands-together": 0.06, "phone": 0.06, "hands-on-head": 0.06,
-                       "sit-cross-legged": 0.08, "lie-side": 0.06}
+                       "sit-cross-legged": 0.08, "lie-side": 0.06, "touch-body": 0.06}
 
 
 def _segment_distance(p1, q1, p2, q2):

@@ -274,6 +274,29 @@ def _gesture(rng, n, rig, kind: str):
     return sv
 
 
+def _touch_body(rng, n, rig):
+    """Self-touch: each hand on the chest, belly, chin, the other shoulder or the hip, or gesturing freely."""
+    u = pb.Uniform(rng, n)
+    sv = pb.torso(rig, n, pb.pitch_roll(n, u(-12, 10), u(-5, 5)), (u(-10, 15), u(-10, 10), u(-30, 30)),
+                  (u(-15, 20), u(-10, 10), u(-35, 35)))
+    pb.stand_legs(rig, sv, u)
+    for s, S, _ in pb.SIDES:
+        other = "upperarm01." + ("R" if s > 0 else "L")
+        spots = [pb.point(rig, sv, "spine01", pb.offset_m(s, u(0.13, 0.17), u(-0.06, 0.1), u(0.0, 0.1)), "spine01"),
+                 pb.point(rig, sv, "spine03", pb.offset_m(s, u(0.13, 0.17), u(-0.06, 0.1), u(-0.05, 0.08)),
+                          "spine03"),
+                 pb.point(rig, sv, "head", pb.offset_m(s, u(0.11, 0.15), u(-0.02, 0.05), u(-0.06, 0.0)), "head"),
+                 pb.point(rig, sv, other, pb.offset_m(s, u(0.04, 0.08), u(0.0, 0.03), u(0.03, 0.07)), "spine01"),
+                 pb.point(rig, sv, "upperleg01." + S, pb.offset_m(s, u(0.0, 0.06), u(0.05, 0.09), u(-0.04, 0.06)))]
+        which = rng.integers(len(spots) + 1, size=n)          # the last choice: free gesturing
+        target = np.stack(spots)[np.minimum(which, len(spots) - 1), np.arange(n)]
+        inward = pb.apply(sv["spine01"], pb.vec(s, u(-0.5, 0.2), -1.0, u(-0.3, 0.6)))
+        pb.either(sv, S, pb.ARM, which < len(spots),
+                  lambda s=s, t=target, h=inward: pb.arm_to(rig, sv, s, t, pb.vec(s, -0.3, 0.6, -1.0), hand_dir=h),
+                  lambda s=s: pb.free_arms(rig, sv, u, sides=(s,)))
+    return sv
+
+
 def _gait(rng, n, rig, run: bool):
     u = pb.Uniform(rng, n)
     lean = u(5, 18) if run else u(-3, 6)
@@ -362,6 +385,7 @@ FAMILIES = {
     "recline": _recline,
     "arms-crossed": _arms_crossed,
     "hands-together": _hands_together,
+    "touch-body": _touch_body,
     "hands-on-hips": _hands_on_hips,
     "hands-on-head": _hands_head,
     "wave": lambda rng, n, rig: _gesture(rng, n, rig, "wave"),
