@@ -5,13 +5,15 @@ the rig. rotations[m, c] is the pose parameter of Anny bone c for `anny.Anny()` 
 pose_parameterization="local-ref"): build P (M, 104, 4, 4) with P[..., :3, :3] = rotations, P[..., :3, 3] = 0 and
 call model(pose_parameters=P). The root rotation carries the body's tilt (lying, bending) but no heading about +Z:
 the scene sampler adds a yaw. With zero root translation the root (mid-pelvis) is at the origin; a standing body's
-lowest vertex is then ~0.87 m below it (scale with height), a lying one's ~0.1-0.2 m: put the lowest vertex on the
-ground. Axes and the world-delta convention are those of train/bvh.py.
+lowest vertex is then ~0.83 m below it for the default 1.63 m body (it scales with height), sitting on a chair ~0.53,
+crouching ~0.41, kneeling ~0.48, lying ~0.15: put each body's lowest vertex on the ground. Axes and the world-delta
+convention are those of train/bvh.py.
 
 sample_poses mixes with FAMILY_MIX: 30 % mocap (uniform over all retargeted CMU frames, whatever the conversion),
 5 % MakeHuman poses, 45 % procedural (even over its families, uniform within one), 20 % recombined (upper body of one
 pose, root and legs of another, each drawn with the weights above); then mirrors half of all poses and perturbs 70 %
-of them with bounded per-joint noise (PERTURB_RAD).
+of them with bounded per-joint noise (PERTURB_RAD). A result whose body parts overlap more than its source allows
+(pose_build.self_penetration_m) is drawn again.
 """
 from __future__ import annotations
 
@@ -162,8 +164,6 @@ def read_mocap(mocap_dir: Path, rig: AnnyRig, radius_m: float = DEDUP_RADIUS_M) 
     return np.concatenate(rots), np.array(fams)
 
 
-
-
 def build_pose_bank(mocap_dir: Path, rng: np.random.Generator, n_procedural: int,
                     families: tuple[str, ...] | None = None, radius_m: float = DEDUP_RADIUS_M) -> dict:
     """Mocap under mocap_dir plus n_procedural poses split evenly over the procedural `families` (all if None).
@@ -196,6 +196,7 @@ def save_pose_bank(bank: dict, path: Path) -> None:
 
 
 def load_pose_bank(path: Path) -> dict:
+    """Read a bank written by save_pose_bank: {"rotations", "family", "bone_labels"} as documented above."""
     try:
         with np.load(path, allow_pickle=False) as z:
             bank = {k: z[k] for k in ("rotations", "family", "bone_labels")}
@@ -262,7 +263,7 @@ def perturb(D: np.ndarray, rig: AnnyRig, rng: np.random.Generator, scale: float 
 
 def _draw(bank: dict, rng: np.random.Generator, n: int, groups: dict) -> np.ndarray:
     """Indices of n bank poses drawn with the mocap/procedural weights of FAMILY_MIX (recombined excluded)."""
-    names = [g for g in FAMILY_MIX if g != "recombined" and len(groups.get(g, ()))]
+    names = [g for g in FAMILY_MIX if g != "recombined" and len(groups[g])]
     p = np.array([FAMILY_MIX[g] for g in names])
     pick = rng.choice(len(names), size=n, p=p / p.sum())
     idx = np.empty(n, dtype=np.int64)
@@ -277,20 +278,34 @@ def _draw(bank: dict, rng: np.random.Generator, n: int, groups: dict) -> np.ndar
     return idx
 
 
-@functools.lru_cache(maxsize=8)
-def _groups(family_key: tuple) -> dict:
-    """Bank row indices per FAMILY_MIX group; "procedural" holds one index array per procedural family."""
-    family = np.array(family_key)
+def _groups(family: np.ndarray) -> dict:
+    """Bank row indices per FAMILY_MIX group ("procedural": one index array per procedural family) and "allow",
+    the overlap (metres) each row's family allows."""
     is_mocap = np.char.startswith(family, "mocap-")
     groups = {"mocap": np.flatnonzero(is_mocap), "makehuman": np.flatnonzero(family == "makehuman")}
     proc = sorted(set(family[~is_mocap].tolist()) - {"makehuman"})
     groups["procedural"] = [np.flatnonzero(family == f) for f in proc]
+    groups["allow"] = np.array([CONTACT_ALLOWANCE_M.get(f, MAX_PENETRATION_M) for f in family.tolist()])
     return groups
+
+
+_GROUPS_CACHE: dict = {}
+
+
+def _bank_groups(bank: dict) -> dict:
+    """_groups of the bank's family array, computed once per array (kept alive by the cache, so ids stay unique)."""
+    family = bank["family"]
+    hit = _GROUPS_CACHE.get(id(family))
+    if hit is None or hit[0] is not family:
+        if len(_GROUPS_CACHE) > 8:
+            _GROUPS_CACHE.clear()
+        hit = _GROUPS_CACHE[id(family)] = (family, _groups(np.asarray(family)))
+    return hit[1]
 
 
 def _sample_once(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig, groups: dict):
     """n mixed / recombined / mirrored / perturbed poses (float64) and the overlap each may have (metres)."""
-    R, allow = bank["rotations"], _allowance(tuple(np.asarray(bank["family"]).tolist()))
+    R, allow = bank["rotations"], groups["allow"]
     recombined = rng.random(n) < FAMILY_MIX["recombined"]
     first = _draw(bank, rng, n, groups)
     out, limit = R[first].astype(np.float64), allow[first]
@@ -306,17 +321,14 @@ def _sample_once(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig, gro
     return out, limit
 
 
-@functools.lru_cache(maxsize=8)
-def _allowance(family_key: tuple) -> np.ndarray:
-    return np.array([CONTACT_ALLOWANCE_M.get(f, MAX_PENETRATION_M) for f in family_key])
-
-
 def sample_poses(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig | None = None) -> np.ndarray:
     """n poses (n, 104, 3, 3) float32 from the bank, mixed, recombined, mirrored and perturbed as the module
     docstring says; a result whose body parts overlap deeper than its source family allows (pose_build.
     self_penetration_m) is drawn again (up to 5 rounds). Deterministic given rng. rig defaults to load_rig()."""
     rig = load_rig() if rig is None else rig
-    groups = _groups(tuple(np.asarray(bank["family"]).tolist()))
+    if tuple(np.asarray(bank["bone_labels"]).tolist()) != rig.labels:
+        raise MugError("pose bank was built for another Anny rig; rebuild it with tools/build_pose_bank.py")
+    groups = _bank_groups(bank)
     out, limit = _sample_once(bank, rng, n, rig, groups)
     for _ in range(5):
         bad = np.flatnonzero(self_penetration_m(rig, out) > limit)
@@ -324,8 +336,3 @@ def sample_poses(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig | No
             break
         out[bad], limit[bad] = _sample_once(bank, rng, len(bad), rig, groups)
     return remove_heading(out).astype(np.float32)
-
-
-def pose_joint_angles(D: np.ndarray) -> np.ndarray:
-    """Rotation angles (..., 104) radians of local-ref rotations, for checks and statistics."""
-    return np.linalg.norm(matrix_to_rotvec(D), axis=-1)
