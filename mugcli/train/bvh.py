@@ -10,13 +10,14 @@ Conventions (owned here, used by train/poses.py):
   channels give a joint's translation in its parent's frame. Units are the converter's own and never used:
   the retargeting reads only directions, so no scale is derived or assumed.
 
-Retargeting: each source skeleton (Daz, iClone CC_Base_*, MakeHuman/Anny names) is reduced to the same named
-keypoints (hips, knees, ankles, toes, collars, shoulders, elbows, wrists, hands, spine, chest, neck, head, eyes).
-Limbs (upper/lower arms, hands, thighs, shins) take their direction from the source in absolute terms (Anny's
-reference A-pose direction is turned onto the source bone); the twist of the upper arm and thigh comes from the
-elbow/knee plane (and, for a straight knee, the foot). Pelvis, chest, head, collars, neck and feet are matched
-relative to the source's own neutral pose (its rest pose, or frame 0 for files that start in a T-pose), since
-their bone geometry differs between skeletons while their neutral orientation is the same (upright, forward).
+Retargeting: each source skeleton (CMU conversions with Daz, iClone CC_Base_*, ASF or MotionBuilder bone names;
+MakeHuman/Anny names) is reduced to the same named keypoints (hips, knees, ankles, toes, collars, shoulders, elbows,
+wrists, hands, spine, chest, neck, head, eyes). Limbs (upper/lower arms, hands, thighs, shins) take their direction
+from the source in absolute terms (Anny's reference A-pose direction is turned onto the source bone); the twist of
+the upper arm and thigh comes from the elbow/knee plane (and, for a straight knee, the foot). Pelvis, chest, head,
+collars, neck and feet are matched relative to the source's own neutral pose (its rest pose, or frame 0 for files
+that start in a T-pose; turned to face Anny's forward), since their bone geometry differs between skeletons while
+their neutral orientation is the same (upright, forward).
 """
 from __future__ import annotations
 
@@ -133,7 +134,8 @@ def bvh_forward_kinematics(bvh: BvhMotion, joints: list[str] | None = None, fram
     return np.stack([pos[j] for j in want], 1)
 
 
-# Canonical keypoints: name -> per-skeleton source joint. Paired ones list (left, right).
+# Canonical keypoints; PAIRED ones exist per side as <name>_l / <name>_r. SKELETONS name their source joints with
+# {s} = l/r, {S} = L/R, {side} = left/right, {Side} = Left/Right.
 PAIRED = ("hip", "knee", "ankle", "toe", "clav", "shoulder", "elbow", "wrist", "hand", "eye")  # eye: optional
 CENTRAL = ("spine", "chest", "neck", "head", "head_top")  # head_top: only for skeletons without eyes
 _ANNY_NAMES = {
@@ -184,8 +186,9 @@ def detect_skeleton(bvh: BvhMotion, source: str) -> str:
     for kind, (marker, _, _) in SKELETONS.items():
         if marker in bvh.names:
             return kind
-    raise MugError(f"{source}: unknown skeleton (root {bvh.names[0]!r}); expected Daz (lShldr), iClone "
-                   "(CC_Base_*) or MakeHuman (upperarm01.L) bone names")
+    raise MugError(f"{source}: unknown skeleton (root {bvh.names[0]!r}); expected CMU bone names of the Daz "
+                   "(lShldr), iClone (CC_Base_*), ASF (lhumerus) or MotionBuilder (LeftForeArm) conversions, or "
+                   "MakeHuman's (upperarm01.L)")
 
 
 def bvh_keypoints(bvh: BvhMotion, kind: str, frames: np.ndarray, source: str) -> tuple[dict, dict]:
