@@ -208,3 +208,32 @@ def test_perturb_is_bounded_and_never_hyperextends(rig):
     untouched = [i for i, n in enumerate(rig.labels) if not n.startswith(tuple(PERTURB_RAD))]
     np.testing.assert_array_equal(out[:, untouched], D[:, untouched])
     np.testing.assert_allclose(matrix_to_rotvec(out[:, 0])[:, 2], 0.0, atol=1e-12)   # the root only tilts
+
+
+def test_self_penetration_flags_an_arm_through_the_chest(rig):
+    from mugcli.train import pose_build as pb
+    from mugcli.train.bvh import fill_world_deltas, world_to_local
+    n = 2
+    rest = np.tile(np.eye(3), (n, len(rig.labels), 1, 1))
+    assert (pb.self_penetration_m(rig, rest) < 0).all()           # the reference A-pose touches nothing
+    sv = pb.torso(rig, n, np.tile(np.eye(3), (n, 1, 1)))
+    inside = pb.point(rig, sv, "spine02", np.zeros((n, 3)), "spine02")   # the wrist on the spine axis
+    pb.arm_to(rig, sv, 1.0, inside, pb.vec(1.0, 0.0, 1.0, -1.0))
+    D = world_to_local(rig, fill_world_deltas(rig, sv, n))
+    assert (pb.self_penetration_m(rig, D) > 0.08).all()
+
+
+def test_build_pose_bank_from_a_folder(rig, tmp_path):
+    from mugcli.train.bvh import local_to_world
+    from mugcli.train.pose_families import sample_family
+    from mugcli.train.poses import build_pose_bank
+    D = sample_family("walk", np.random.default_rng(4), 2, rig)
+    G = local_to_world(rig, D[[0, 0, 0, 1, 1]])                     # 5 frames, 2 distinct
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "walk.bvh").write_text(_synthetic_bvh(rig, G))
+    (tmp_path / "broken.bvh").write_text("HIERARCHY\nROOT x\n{\n")     # skipped with a warning
+    bank = build_pose_bank(tmp_path, np.random.default_rng(0), 3, families=("sit-chair",))
+    assert bank["rotations"].shape == (5, len(rig.labels), 3, 3) and bank["rotations"].dtype == np.float32
+    assert bank["family"].tolist() == ["makehuman"] * 2 + ["sit-chair"] * 3
+    with pytest.raises(MugError, match="no .bvh files"):
+        build_pose_bank(tmp_path / "sub" / "none", np.random.default_rng(0), 0)
