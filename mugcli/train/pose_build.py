@@ -216,9 +216,12 @@ def standing(rng, n, rig, u):
     return sv
 
 
-# Capsules approximating the default Anny body: (name, from bone head, to bone head, radius m, skipped start share).
+# Capsules approximating the default Anny body: (name, from, to, radius m, skipped start share); an end is a bone's
+# head, or (bone, offset m in the reference pose's axes, turned with the bone).
 CAPSULES = (
-    ("torso", "spine05", "neck01", 0.10, 0.0), ("head", "head", "eye.L", 0.09, 0.0),
+    # torso and skull centred on the default mesh (the spine bones run ~2.5 cm behind the torso's middle)
+    ("torso", ("spine05", (0, -0.025, 0)), ("neck01", (0, -0.025, -0.06)), 0.10, 0.0),
+    ("head", ("head", (0, -0.03, 0.07)), ("head", (0, 0.01, 0.07)), 0.085, 0.0),
     ("uarm.L", "upperarm01.L", "lowerarm01.L", 0.045, 0.35), ("uarm.R", "upperarm01.R", "lowerarm01.R", 0.045, 0.35),
     ("farm.L", "lowerarm01.L", "wrist.L", 0.035, 0.0), ("farm.R", "lowerarm01.R", "wrist.R", 0.035, 0.0),
     ("hand.L", "wrist.L", "finger3-1.L", 0.03, 0.0), ("hand.R", "wrist.R", "finger3-1.R", 0.03, 0.0),
@@ -253,10 +256,17 @@ def _segment_distance(p1, q1, p2, q2):
 def self_penetration_m(rig: AnnyRig, D: np.ndarray) -> np.ndarray:
     """Deepest overlap (n,) metres between non-neighbouring body parts (CAPSULES, CONTACT_PAIRS) of poses D
     (n, 104, 3, 3) on the default body; <= 0 where no parts overlap, a few cm for parts resting on each other."""
-    H = bone_heads(rig, local_to_world(rig, np.asarray(D, np.float64)))
+    G = local_to_world(rig, np.asarray(D, np.float64))
+    H = bone_heads(rig, G)
+
+    def end(spec):
+        bone, offset = (spec, (0.0, 0.0, 0.0)) if isinstance(spec, str) else spec
+        i = rig.index(bone)
+        return H[:, i] + apply(G[:, i], np.asarray(offset, float))
+
     caps = {}
     for name, a, b, radius, skip in CAPSULES:
-        pa, pb = H[:, rig.index(a)], H[:, rig.index(b)]
+        pa, pb = end(a), end(b)
         caps[name] = (pa + skip * (pb - pa), pb, radius)
     depth = np.full(len(D), -np.inf)
     for x, y in CONTACT_PAIRS:

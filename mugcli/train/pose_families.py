@@ -192,7 +192,7 @@ def _arms_crossed(rng, n, rig):
     left_top = u.pick(0.5)
     for s in (1.0, -1.0):
         top = left_top if s > 0 else ~left_top
-        off = np.stack([-s * u(0.02, 0.09), -np.where(top, u(0.22, 0.27), u(0.16, 0.19)),
+        off = np.stack([-s * u(0.02, 0.09), -np.where(top, u(0.24, 0.29), u(0.18, 0.21)),
                         np.where(top, u(-0.05, -0.01), u(-0.14, -0.1))], -1)
         wrap = pb.apply(sv["spine01"], pb.vec(s, u(-0.8, -0.3), -1.0, u(-0.3, 0.2)))
         pb.arm_to(rig, sv, s, pb.point(rig, sv, "spine01", off, "spine01"), pb.vec(s, -0.3, 0.5, -1.0), hand_dir=wrap)
@@ -282,17 +282,19 @@ def _touch_body(rng, n, rig):
     pb.stand_legs(rig, sv, u)
     for s, S, _ in pb.SIDES:
         other = "upperarm01." + ("R" if s > 0 else "L")
-        spots = [pb.point(rig, sv, "spine01", pb.offset_m(s, u(0.13, 0.17), u(-0.06, 0.1), u(0.0, 0.1)), "spine01"),
-                 pb.point(rig, sv, "spine03", pb.offset_m(s, u(0.13, 0.17), u(-0.06, 0.1), u(-0.05, 0.08)),
+        spots = [pb.point(rig, sv, "spine01", pb.offset_m(s, u(0.17, 0.21), u(-0.06, 0.1), u(0.0, 0.1)), "spine01"),
+                 pb.point(rig, sv, "spine03", pb.offset_m(s, u(0.16, 0.2), u(-0.06, 0.1), u(-0.05, 0.08)),
                           "spine03"),
                  pb.point(rig, sv, "head", pb.offset_m(s, u(0.11, 0.15), u(-0.02, 0.05), u(-0.06, 0.0)), "head"),
                  pb.point(rig, sv, other, pb.offset_m(s, u(0.04, 0.08), u(0.0, 0.03), u(0.03, 0.07)), "spine01"),
                  pb.point(rig, sv, "upperleg01." + S, pb.offset_m(s, u(0.0, 0.06), u(0.05, 0.09), u(-0.04, 0.06)))]
         which = rng.integers(len(spots) + 1, size=n)          # the last choice: free gesturing
         target = np.stack(spots)[np.minimum(which, len(spots) - 1), np.arange(n)]
-        inward = pb.apply(sv["spine01"], pb.vec(s, u(-0.5, 0.2), -1.0, u(-0.3, 0.6)))
+        # elbow forward and out for the front of the body, back and out for the hip
+        pole = np.where((which == 4)[:, None], pb.vec(s, -0.4, 0.8, -0.5), pb.vec(s, u(0.3, 0.8), u(0.4, 0.8), -1.0))
+        inward = pb.apply(sv["spine01"], pb.vec(s, u(0.0, 0.3), -1.0, u(-0.3, 0.6)))
         pb.either(sv, S, pb.ARM, which < len(spots),
-                  lambda s=s, t=target, h=inward: pb.arm_to(rig, sv, s, t, pb.vec(s, -0.3, 0.6, -1.0), hand_dir=h),
+                  lambda s=s, t=target, h=inward, p=pole: pb.arm_to(rig, sv, s, t, p, hand_dir=h),
                   lambda s=s: pb.free_arms(rig, sv, u, sides=(s,)))
     return sv
 
