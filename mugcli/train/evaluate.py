@@ -72,15 +72,38 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
     return {k: ({a: float(b) for a, b in v.items()} if isinstance(v, dict) else float(v)) for k, v in res.items()}
 
 
-def evaluate_h36m(net: MugNet, folder: Path, assets) -> dict | None:
-    """Per-frame limb MPJPE (mid-hip aligned) and PA-MPJPE on the four real frames; None if absent."""
+def _limb_errors(joints: np.ndarray, gt17: np.ndarray) -> tuple[float, float]:
+    """(limb MPJPE after mid-hip alignment, limb PA-MPJPE), mm; joints (J, 3) ours, gt17 (17, 3) Human3.6M."""
+    ours = [JOINT_INDEX[n] for n in LIMB_NAMES]
+    theirs = [H36M_TO_OURS.index(n) for n in LIMB_NAMES]
+    pred, gt = joints[ours], gt17[theirs]
+    hip_p = 0.5 * (joints[JOINT_INDEX["left_hip"]] + joints[JOINT_INDEX["right_hip"]])
+    hip_g = 0.5 * (gt17[4] + gt17[1])
+    return float(mpjpe(pred - hip_p, gt - hip_g)), float(pa_mpjpe(pred, gt))
+
+
+def _photo_person(front, image_path: Path, gt_xy: np.ndarray):
+    """The detected person whose joints best match the GT 2D (mean distance), or None."""
+    from ..images import read_image
+
+    kp = front(read_image(image_path))
+    if kp.num_people == 0:
+        return None
+    cols = [JOINT_INDEX[n] for n in H36M_TO_OURS if n is not None]
+    rows = [i for i, n in enumerate(H36M_TO_OURS) if n is not None]
+    d = np.linalg.norm(kp.xy[:, cols] - gt_xy[None, rows], axis=-1).mean(1)
+    k = int(np.argmin(d))
+    return kp.xy[k:k + 1], kp.score[k:k + 1]
+
+
+def evaluate_h36m(net: MugNet, folder: Path, assets, front=None) -> dict | None:
+    """Per-frame limb MPJPE (mid-hip aligned) and PA-MPJPE on the four real frames; None if absent.
+    With `front` (an images.ImageTo2D), also from the photos through the image path."""
     npz, cams = folder / "test_h36m_body3d.npz", folder / "cameras.pkl"
     if not npz.is_file() or not cams.is_file():
         return None
     d = np.load(npz)
     cameras = pickle.load(open(cams, "rb"))
-    ours = [JOINT_INDEX[n] for n in LIMB_NAMES]
-    theirs = [H36M_TO_OURS.index(n) for n in LIMB_NAMES]
     frames = {}
     for k, name in enumerate(d["imgname"]):
         stem = Path(str(name)).name
@@ -98,17 +121,22 @@ def evaluate_h36m(net: MugNet, folder: Path, assets) -> dict | None:
             xy[0, JOINT_INDEX[mid]] = 0.5 * (xy[0, JOINT_INDEX[a]] + xy[0, JOINT_INDEX[b]])
             score[0, JOINT_INDEX[mid]] = 1.0
         graph = build_scene_graph(xy, score, cam.width, cam.height, assets)
-        out, root, joints = _predict(net, graph, cam, assets.regressor_coarse)
-        pred = joints[0][ours]
-        gt = d["S"][k, theirs, :3]
-        hip_p = 0.5 * (joints[0][JOINT_INDEX["left_hip"]] + joints[0][JOINT_INDEX["right_hip"]])
-        hip_g = 0.5 * (d["S"][k, 4, :3] + d["S"][k, 1, :3])
-        frames[stem.split(".")[0]] = {
-            "limb_mpjpe_mm": float(mpjpe(pred - hip_p, gt - hip_g)),
-            "limb_pa_mpjpe_mm": float(pa_mpjpe(pred, gt)),
-            "root_depth_m": float(root[0, 2]), "true_depth_m": float(d["S"][k, 0, 2]),
-        }
-    mean = {m: float(np.mean([f[m] for f in frames.values()])) for m in ("limb_mpjpe_mm", "limb_pa_mpjpe_mm")}
+        _, root, joints = _predict(net, graph, cam, assets.regressor_coarse)
+        gt = d["S"][k, :, :3]
+        mp, pa = _limb_errors(joints[0], gt)
+        row = {"limb_mpjpe_mm": mp, "limb_pa_mpjpe_mm": pa, "root_depth_m": float(root[0, 2]),
+               "true_depth_m": float(gt[0, 2])}
+        if front is not None and (folder / stem).is_file():
+            found = _photo_person(front, folder / stem, d["part"][k, :, :2])
+            if found is not None:
+                g = build_scene_graph(found[0], found[1], cam.width, cam.height, assets)
+                _, root_p, joints_p = _predict(net, g, cam, assets.regressor_coarse)
+                row["photo_limb_mpjpe_mm"], row["photo_limb_pa_mpjpe_mm"] = _limb_errors(joints_p[0], gt)
+                row["photo_root_depth_m"] = float(root_p[0, 2])
+        frames[stem.split(".")[0]] = row
+    keys = ("limb_mpjpe_mm", "limb_pa_mpjpe_mm", "photo_limb_mpjpe_mm", "photo_limb_pa_mpjpe_mm")
+    mean = {m: float(np.mean([f[m] for f in frames.values() if m in f])) for m in keys
+            if any(m in f for f in frames.values())}
     return {"frames": frames, "mean": mean}
 
 
@@ -127,7 +155,9 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
     for noise in (False, True):
         held = heldout_scenes(maker, assets, cfg.scene, scenes, noise=noise, keep_full=True)
         report["synthetic_noisy" if noise else "synthetic_clean"] = evaluate_synthetic(net, held, assets)
-    report["h36m"] = evaluate_h36m(net, Path(real), assets)
+    from ..images import ImageTo2D
+
+    report["h36m"] = evaluate_h36m(net, Path(real), assets, ImageTo2D())
     return report
 
 
@@ -146,11 +176,18 @@ def format_report(r: dict) -> str:
                          f"{m['pa_mpjpe_mm']:.1f} | {m['mpvpe_mm']:.1f} | {m['root_depth_err_m']:.2f} m "
                          f"({m['root_depth_err_pct']:.1f} %) | {order} |")
     if r.get("h36m"):
-        lines += ["", "| Human3.6M frame (GT 2D) | limb MPJPE (mid-hip) | limb PA-MPJPE | root depth / true |",
-                  "|---|---|---|---|"]
+        lines += ["", "| Human3.6M frame | GT 2D: limb MPJPE (mid-hip) | PA-MPJPE | root depth / true | "
+                  "photo: limb MPJPE | PA-MPJPE | root depth |", "|---|---|---|---|---|---|---|"]
+
+        def cell(f, key, fmt="{:.1f}"):
+            return fmt.format(f[key]) if key in f else "not found"
+
         for name, f in r["h36m"]["frames"].items():
             lines.append(f"| {name} | {f['limb_mpjpe_mm']:.1f} | {f['limb_pa_mpjpe_mm']:.1f} | "
-                         f"{f['root_depth_m']:.2f} / {f['true_depth_m']:.2f} m |")
+                         f"{f['root_depth_m']:.2f} / {f['true_depth_m']:.2f} m | {cell(f, 'photo_limb_mpjpe_mm')} | "
+                         f"{cell(f, 'photo_limb_pa_mpjpe_mm')} | {cell(f, 'photo_root_depth_m', '{:.2f} m')} |")
         m = r["h36m"]["mean"]
-        lines.append(f"| mean | {m['limb_mpjpe_mm']:.1f} | {m['limb_pa_mpjpe_mm']:.1f} | |")
+        lines.append(f"| mean | {m['limb_mpjpe_mm']:.1f} | {m['limb_pa_mpjpe_mm']:.1f} | | "
+                     f"{m.get('photo_limb_mpjpe_mm', float('nan')):.1f} | "
+                     f"{m.get('photo_limb_pa_mpjpe_mm', float('nan')):.1f} | |")
     return "\n".join(lines)
