@@ -294,14 +294,16 @@ class AnnyRig:
 def solve_limb(G_parent, r_upper, r_lower, d_upper, d_lower, s_ref, s_src, s_scale):
     """Upper and lower limb world deltas: the upper bone turned from its reference direction r_upper onto d_upper
     (smallest turn from the parent's), then twisted so the bend-plane vector s_ref points like s_src, weighted by
-    how well s_src is defined (|s_src perpendicular| / s_scale); the lower bone turned from there onto d_lower."""
+    how well s_src is defined (|s_src perpendicular| / s_scale); the lower bone turned from there onto d_lower.
+    Returns (upper with half of that twist, upper, lower): a twist bone along the upper limb can take the rest."""
     G0 = swing_rotation(_apply(G_parent, r_upper), d_upper) @ G_parent
     a = _unit(d_upper)
     s_perp = s_src - np.sum(s_src * a, -1, keepdims=True) * a
     weight = np.clip(np.linalg.norm(s_perp, axis=-1) / s_scale, 0.0, 1.0)
     G_up = _twist_to(G0, d_upper, _apply(G0, s_ref), s_src, weight)
+    G_half = _twist_to(G0, d_upper, _apply(G0, s_ref), s_src, 0.5 * weight)
     G_low = swing_rotation(_apply(G_up, r_lower), d_lower) @ G_up
-    return G_up, G_low
+    return G_half, G_up, G_low
 
 
 def leg_bend(kp, s):
@@ -359,15 +361,18 @@ def solve_world_deltas(rig: AnnyRig, kp: dict, neutral: dict) -> np.ndarray:
     for s, S in (("l", "L"), ("r", "R")):
         clav = calibrated(chest, "clav_" + s, "shoulder_" + s)
         solved["clavicle." + S] = clav
-        G_ua, G_fa = solve_limb(clav, ref["elbow_" + s] - ref["shoulder_" + s], ref["wrist_" + s] - ref["elbow_" + s],
-                           kp["elbow_" + s] - kp["shoulder_" + s], kp["wrist_" + s] - kp["elbow_" + s],
-                           _unit(_arm_bend(ref, s)), _unit(_arm_bend(kp, s)), np.sin(np.radians(25)))
-        solved["upperarm01." + S], solved["lowerarm01." + S] = G_ua, G_fa
+        G_half, G_ua, G_fa = solve_limb(
+            clav, ref["elbow_" + s] - ref["shoulder_" + s], ref["wrist_" + s] - ref["elbow_" + s],
+            kp["elbow_" + s] - kp["shoulder_" + s], kp["wrist_" + s] - kp["elbow_" + s],
+            _unit(_arm_bend(ref, s)), _unit(_arm_bend(kp, s)), np.sin(np.radians(25)))
+        # the shoulder takes half the twist, the upper-arm twist bone (its head lies on the arm's axis) the rest
+        solved["upperarm01." + S], solved["upperarm02." + S], solved["lowerarm01." + S] = G_half, G_ua, G_fa
         solved["wrist." + S] = swing_rotation(_apply(G_fa, ref["hand_" + s] - ref["wrist_" + s]),
                                               kp["hand_" + s] - kp["wrist_" + s]) @ G_fa
-        G_th, G_sh = solve_limb(pelvis, ref["knee_" + s] - ref["hip_" + s], ref["ankle_" + s] - ref["knee_" + s],
-                           kp["knee_" + s] - kp["hip_" + s], kp["ankle_" + s] - kp["knee_" + s],
-                           leg_bend(ref, s), leg_bend(kp, s), 0.3)
+        _, G_th, G_sh = solve_limb(
+            pelvis, ref["knee_" + s] - ref["hip_" + s], ref["ankle_" + s] - ref["knee_" + s],
+            kp["knee_" + s] - kp["hip_" + s], kp["ankle_" + s] - kp["knee_" + s],
+            leg_bend(ref, s), leg_bend(kp, s), 0.3)
         solved["upperleg01." + S], solved["lowerleg01." + S] = G_th, G_sh
         solved["foot." + S] = calibrated(G_sh, "ankle_" + s, "toe_" + s)
     return fill_world_deltas(rig, solved, n)

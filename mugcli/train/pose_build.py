@@ -113,7 +113,7 @@ def leg(rig, sv, s, flex, abd, knee, rot=0.0, ankle=0.0, shin=None, flat=False):
     back = apply(rotvec_to_matrix(t * np.radians(-s * np.asarray(rot, float))[..., None]), back)
     d_shin = bend_dir(t, np.asarray(knee, float), back) if shin is None else shin
     knee_fwd = -unit(d_shin - np.sum(d_shin * t, -1, keepdims=True) * t) if shin is not None else -back
-    G_th, G_sh = solve_limb(G_root, ref["knee_" + side] - ref["hip_" + side],
+    _, G_th, G_sh = solve_limb(G_root, ref["knee_" + side] - ref["hip_" + side],
                             ref["ankle_" + side] - ref["knee_" + side], apply(G_root, t), apply(G_root, d_shin),
                             leg_bend(ref, side), apply(G_root, knee_fwd), 0.3)
     sv["upperleg01." + S], sv["lowerleg01." + S] = G_th, G_sh
@@ -134,10 +134,10 @@ def arm(rig, sv, s, u, f, world=False, wrist=None, hand_dir=None):
     chest = sv["spine01"]
     if not world:
         u, f = apply(chest, u), apply(chest, f)
-    G_ua, G_fa = solve_limb(sv["clavicle." + S], ref["elbow_" + side] - ref["shoulder_" + side],
+    G_half, G_ua, G_fa = solve_limb(sv["clavicle." + S], ref["elbow_" + side] - ref["shoulder_" + side],
                             ref["wrist_" + side] - ref["elbow_" + side], u, f,
                             unit(ref["wrist_" + side] - ref["elbow_" + side]), unit(f), np.sin(np.radians(25)))
-    sv["upperarm01." + S], sv["lowerarm01." + S] = G_ua, G_fa
+    sv["upperarm01." + S], sv["upperarm02." + S], sv["lowerarm01." + S] = G_half, G_ua, G_fa   # twist shared
     if hand_dir is not None:
         sv["wrist." + S] = swing_rotation(apply(G_fa, ref["hand_" + side][0] - ref["wrist_" + side][0]),
                                           hand_dir) @ G_fa

@@ -157,31 +157,45 @@ def _reach(rng, n, rig, where: str):
 
 
 def _lie(rng, n, rig, on: str):
+    """Lying on the back, front or a side. Limbs never push into the floor: flexing goes towards the sky on the
+    back and away from the floor on the front; on a side, only the upper limbs lift outwards."""
     u = pb.Uniform(rng, n)
+    left_down = u.pick(0.5)
     if on == "back":
         root = pb.rot_deg(-90 + u(-10, 10), u(-10, 10), 0, n=n)
     elif on == "front":
         root = pb.rot_deg(90 + u(-10, 5), u(-10, 10), 0, n=n)
-    else:
-        root = pb.rot_deg(u(-10, 20), np.where(u.pick(0.5), 90, -90) + u(-10, 10), 0, n=n)
-    curl = u(0, 35) if on == "side" else u(-10, 10)
-    sv = pb.torso(rig, n, root, (curl, u(-8, 8), u(-15, 15)), (u(-20, 30), u(-20, 20), u(-40, 40)))
-    for s in (1.0, -1.0):
+    else:                                                   # +90 about Y puts the left side down
+        root = pb.rot_deg(u(-10, 20), np.where(left_down, 90, -90) + u(-10, 10), 0, n=n)
+    sphinx = u.pick(0.35) if on == "front" else np.zeros(n, bool)   # prone, propped on the forearms
+    curl = u(0, 35) if on == "side" else np.where(sphinx, u(-35, -15), u(-10, 10))
+    sv = pb.torso(rig, n, root, (curl, u(-8, 8), u(-15, 15)),
+                  (np.where(sphinx, u(-40, -10), u(-20, 30)), u(-20, 20), u(-40, 40)))
+    for s, S, _ in pb.SIDES:
+        lower = left_down if s > 0 else ~left_down          # the side on the floor (lying on a side)
         if on == "side":
-            pb.leg(rig, sv, s, u(10, 95), u(0, 15), u(20, 110), ankle=u(0, 30))
+            pb.leg(rig, sv, s, u(10, 95), np.where(lower, u(0, 5), u(0, 25)), u(20, 110), ankle=u(0, 30))
         elif on == "back":
             kind = rng.integers(3, size=n)          # flat, knee up, raised straight
-            pb.leg(rig, sv, s, np.select([kind == 0, kind == 1], [u(-5, 10), u(40, 80)], u(30, 95)), u(0, 20),
-                 np.select([kind == 0, kind == 1], [u(0, 10), u(60, 110)], u(0, 20)), ankle=u(0, 35))
+            pb.leg(rig, sv, s, np.select([kind == 0, kind == 1], [u(0, 10), u(40, 80)], u(30, 95)), u(0, 20),
+                   np.select([kind == 0, kind == 1], [u(0, 10), u(60, 110)], u(0, 20)), ankle=u(0, 35))
         else:
-            pb.leg(rig, sv, s, u(-10, 5), u(0, 20), np.where(u.pick(0.3), u(30, 100), u(0, 15)), ankle=u(20, 50))
-    side_abd = 30 if on == "side" else 80
-    for s in (1.0, -1.0):
-        kind = rng.integers(3, size=n)               # along the body, overhead, in front
-        flex = np.select([kind == 0, kind == 1], [u(-10, 30), u(140, 180)], u(40, 110))
-        abd = np.select([kind == 0, kind == 1], [u(5, 25), u(0, 40)], u(0, side_abd))
+            pb.leg(rig, sv, s, u(-10, 3), u(0, 20), np.where(u.pick(0.3), u(30, 100), u(0, 15)), ankle=u(20, 50))
+        # arms: along the body, overhead, or in front (up to the sky on the back, forward on a side)
+        kind = rng.integers(2 if on == "front" else 3, size=n)
+        if on == "front":
+            flex = np.where(kind == 0, u(-25, 3), u(170, 195))
+        else:
+            flex = np.select([kind == 0, kind == 1], [u(0, 30), u(140, 180)], u(40, 110))
+        abd = np.select([kind == 0, kind == 1], [u(5, 25), u(0, 40)], u(0, 80))
+        if on == "side":
+            abd = np.where(lower, u(0, 5), np.minimum(abd, 40))
         ua = pb.limb_dir(s, flex, abd)
-        pb.arm(rig, sv, s, ua, pb.bend_dir(ua, u(0, 120), pb.vec(s, 0.5, -0.5, 0.5)))
+        elbows = pb.vec(s, 1.0, u(0.1, 0.3), u(0.2, 0.5))           # sphinx: upper arm to the floor,
+        forearm = pb.vec(s, u(0.0, 0.2), u(-0.3, 0.0), 1.0)         # forearm along it towards the head
+        hint = pb.vec(s, np.where(on == "front", -0.5, 0.5), -0.5, 0.5)
+        pb.either(sv, S, pb.ARM, sphinx, lambda s=s, a=elbows, f=forearm: pb.arm(rig, sv, s, a, f),
+                  lambda s=s, a=ua, h=hint: pb.arm(rig, sv, s, a, pb.bend_dir(a, u(0, 120), h)))
     return sv
 
 
