@@ -237,3 +237,21 @@ def test_build_pose_bank_from_a_folder(rig, tmp_path):
     assert bank["family"].tolist() == ["makehuman"] * 2 + ["sit-chair"] * 3
     with pytest.raises(MugError, match="no .bvh files"):
         build_pose_bank(tmp_path / "sub" / "none", np.random.default_rng(0), 0)
+
+
+def test_every_family_keeps_its_arm_twist_on_the_arm_axis(rig):
+    """Splitting the upper-arm twist with its twist bone must not move elbows or wrists (one variant's bones never
+    mix with another's)."""
+    from mugcli.train.bvh import bone_heads, local_to_world
+    from mugcli.train.pose_families import FAMILIES, sample_family
+    rng = np.random.default_rng(5)
+    for name in FAMILIES:
+        D = sample_family(name, rng, 6, rig)
+        merged = D.copy()
+        for S in "LR":
+            a, b = rig.index("upperarm01." + S), rig.index("upperarm02." + S)
+            merged[:, a], merged[:, b] = D[:, a] @ D[:, b], np.eye(3)
+        H, Hm = bone_heads(rig, local_to_world(rig, D)), bone_heads(rig, local_to_world(rig, merged))
+        for bone in ("lowerarm01.L", "wrist.L", "lowerarm01.R", "wrist.R"):
+            err = np.linalg.norm(H[:, rig.index(bone)] - Hm[:, rig.index(bone)], axis=-1)
+            assert err.max() < 0.002, (name, bone, err.max())

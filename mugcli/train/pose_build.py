@@ -196,7 +196,7 @@ def pitch_roll(n, pitch, roll=0.0):
     return rot_deg(pitch, roll, 0.0, n=n)
 
 
-ARM = ("upperarm01.", "lowerarm01.", "wrist.")
+ARM = ("upperarm01.", "upperarm02.", "lowerarm01.", "wrist.")
 LEG = ("upperleg01.", "lowerleg01.", "foot.")
 
 
