@@ -132,6 +132,8 @@ def _train_options(f):
         kind = Path if name in ("out", "init", "pose_bank") else type(value) if value is not None else str
         f = click.option(f"--{name.replace('_', '-')}", name, type=kind, default=value, show_default=True)(f)
     f = click.option("--no-amp", "no_amp", is_flag=True, help="Train in float32 instead of bfloat16 autocast.")(f)
+    f = click.option("--loss-weights", "loss_weights", default="", show_default=False,
+                     help="Override loss weights, e.g. 'joints=1,regressed=1' (see mugcli/train/losses.py).")(f)
     return f
 
 
