@@ -50,8 +50,8 @@ def test_three_steps_learn_and_resume(tmp_path):
                ckpt_every=3, warmup_steps=1, refresh_every=2, refresh_count=8, hidden=32, lr=3e-3)
     main(TrainConfig(**cfg))
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
-    held = [r["heldout"]["total"] for r in log if "heldout" in r]
-    assert held[-1] < held[0]  # held-out loss goes down
+    held = [r["heldout"]["mesh"] for r in log if "heldout" in r]
+    assert held[-1] < 0.9 * held[0]  # the held-out mesh error goes down (the normal term starts at 0 by design)
     assert torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["step"] == 6
     cfg["max_steps"] = 8
     out = main(TrainConfig(**cfg))  # resumes at step 6
