@@ -139,13 +139,23 @@ def _train_options(f):
 
 @main.command()
 @_train_options
-def train(no_amp, **kw):
+def train(no_amp, loss_weights, **kw):
     """Train the MUG network on synthetic scenes (needs the train extra). Resumes from OUT/ckpt.pt."""
+    from .train.losses import DEFAULT_WEIGHTS
     from .train.loop import TrainConfig
     from .train.loop import main as train_main
 
     logging.getLogger().setLevel(logging.INFO)
-    cfg = TrainConfig(**kw, amp=not no_amp)
+    weights = dict(DEFAULT_WEIGHTS)
+    for item in filter(None, loss_weights.split(",")):
+        key, _, value = item.partition("=")
+        if key.strip() not in weights:
+            raise click.BadParameter(f"{key!r}: not a loss term ({', '.join(weights)})", param_hint="--loss-weights")
+        try:
+            weights[key.strip()] = float(value)
+        except ValueError as exc:
+            raise click.BadParameter(f"{item!r}: give term=number", param_hint="--loss-weights") from exc
+    cfg = TrainConfig(**kw, amp=not no_amp, weights=weights)
     result = train_main(cfg)
     click.echo(json.dumps(result), err=True)
 

@@ -137,3 +137,10 @@ def test_folder_of_images_goes_on_past_bad_files(tmp_path):
     r = run("infer", photos, "--out", tmp_path / "out", "--recursive")
     assert (tmp_path / "out" / "sub" / "deep" / "result.json").is_file() and "1 skipped" in r.output
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["blank", "sub"]  # no temporaries left
+
+
+def test_train_rejects_unknown_loss_terms():
+    r = run("train", "--loss-weights", "bogus=1")
+    assert r.exit_code == 2 and "not a loss term" in r.output
+    r = run("train", "--loss-weights", "edge=abc")
+    assert r.exit_code == 2 and "term=number" in r.output
