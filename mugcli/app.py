@@ -156,7 +156,8 @@ def run_images(job: InferJob, recon: Reconstructor, inputs: list[Path], recursiv
 
 
 def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None) -> None:
-    """A training checkpoint -> the ONNX network, with its metadata (needs the train extra)."""
+    """A training checkpoint -> the ONNX network with its metadata, plus its weights (no optimizer) as
+    <out>.pt for resuming elsewhere (needs the train extra)."""
     try:
         from .model import export_onnx
         from .train.loop import load_model
@@ -165,6 +166,14 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None) -
     from .body import DEFAULT_ASSETS, load_body_assets
     from .runtime import file_sha256
 
+    import torch
+
     assets = assets or DEFAULT_ASSETS
     model, ck = load_model(Path(checkpoint), load_body_assets(assets))
     export_onnx(model, out, trained=ck["step"] > 0, step=ck["step"], assets_sha256=file_sha256(assets))
+    # Beside the ONNX file, the same weights without optimizer state: `mug train --init` resumes from it
+    # on a fresh machine.
+    weights = {k: v for k, v in ck.items() if k != "optimizer"}
+    tmp = Path(out).with_suffix(".pt.tmp")
+    torch.save(weights, tmp)
+    tmp.replace(Path(out).with_suffix(".pt"))

@@ -56,3 +56,19 @@ def test_three_steps_learn_and_resume(tmp_path):
     cfg["max_steps"] = 8
     out = main(TrainConfig(**cfg))  # resumes at step 6
     assert out["step"] == 8
+
+
+def test_export_cli_writes_a_trained_onnx_and_weights(tmp_path):
+    from click.testing import CliRunner
+
+    from mugcli.cli import main as cli
+    from mugcli.runtime import MugNet
+
+    main(TrainConfig(out=tmp_path / "run", max_steps=2, batch_scenes=2, pool_size=16, eval_every=100, eval_scenes=2,
+                     warmup_steps=1, hidden=16))
+    r = CliRunner().invoke(cli, ["export", str(tmp_path / "run" / "ckpt.pt"), "--out", str(tmp_path / "m.onnx")])
+    assert r.exit_code == 0, r.output
+    net = MugNet(tmp_path / "m.onnx")
+    assert net.trained and net.step == 2
+    weights = torch.load(tmp_path / "m.pt", weights_only=False)
+    assert "optimizer" not in weights and weights["step"] == 2
