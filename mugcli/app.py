@@ -163,10 +163,10 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None) -
         from .train.loop import load_model
     except ImportError as exc:
         raise MugError("exporting needs torch: pip install torch==2.13.0 && pip install mugcli[train]") from exc
+    import torch
+
     from .body import DEFAULT_ASSETS, load_body_assets
     from .runtime import file_sha256
-
-    import torch
 
     assets = assets or DEFAULT_ASSETS
     model, ck = load_model(Path(checkpoint), load_body_assets(assets))

@@ -123,7 +123,7 @@ def export(checkpoint, out):
 
 
 def _train_options(f):
-    from .train.loop import TrainConfig
+    from .train.config import TrainConfig
 
     defaults = TrainConfig()
     for name in ("out", "init", "pose_bank", "seed", "device", "threads", "hidden", "batch_scenes", "max_steps", "lr",
@@ -141,8 +141,7 @@ def _train_options(f):
 @_train_options
 def train(no_amp, loss_weights, **kw):
     """Train the MUG network on synthetic scenes (needs the train extra). Resumes from OUT/ckpt.pt."""
-    from .train.losses import DEFAULT_WEIGHTS
-    from .train.loop import TrainConfig
+    from .train.config import DEFAULT_WEIGHTS, TrainConfig
     from .train.loop import main as train_main
 
     logging.getLogger().setLevel(logging.INFO)

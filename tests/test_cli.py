@@ -144,3 +144,15 @@ def test_train_rejects_unknown_loss_terms():
     assert r.exit_code == 2 and "not a loss term" in r.output
     r = run("train", "--loss-weights", "edge=abc")
     assert r.exit_code == 2 and "term=number" in r.output
+
+
+def test_inference_needs_neither_torch_nor_anny(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['torch'] = None; sys.modules['anny'] = None\n"
+            "from mugcli.cli import main\n"
+            f"main(['infer', '--poses', {str(EXAMPLE)!r}, '--out', {str(tmp_path)!r}])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "three_people" / "result.json").is_file()

@@ -19,28 +19,11 @@ import torch
 
 from ..body import ANNY_TO_CAM, BodyAssets
 from ..camera import Camera, depth_to_measure, project_points
-from ..constants import EPSILON_PX
 from ..graph.features import MIN_PRESENT_JOINTS, SceneGraph, build_scene_graph
 from ..joints import FLIP_INDEX, NUM_JOINTS, ROOT, coco17_to_19
+from .config import SceneConfig
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class SceneConfig:
-    max_people: int = 8  # people per scene: uniform in 1..max_people
-    distance_m: tuple[float, float] = (2.0, 20.0)  # horizontal distance to the camera, log-uniform
-    long_edge_px: tuple[int, int] = (480, 1920)  # image long edge
-    aspects: tuple[float, ...] = (4 / 3, 3 / 2, 16 / 9, 1.0, 3 / 4, 2 / 3, 9 / 16)  # width / height choices
-    fov_deg: tuple[float, float] = (35.0, 85.0)  # field of view across the long edge
-    camera_height_m: tuple[float, float] = (0.4, 3.0)
-    pitch_deg: tuple[float, float] = (-8.0, 30.0)  # positive looks down
-    roll_deg: float = 4.0  # |roll| bound
-    min_spacing_m: float = 0.55  # roots at least this far apart on the ground
-    outside_frac: float = 0.15  # how far past the image edge (fraction of the half FOV) a root may be
-    noise: bool = True  # simulate 2D detector errors
-    epsilon_px: float = EPSILON_PX
-    inter: str = "full"
 
 
 @dataclass

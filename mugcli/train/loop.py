@@ -10,50 +10,20 @@ import logging
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from ..body import DEFAULT_ASSETS, load_body_assets
+from ..body import load_body_assets
 from ..joints import JOINT_NAMES
 from ..model import MugConfig, MugNet, count_parameters
 from . import data as D
-from .losses import DEFAULT_WEIGHTS, mug_losses
+from .config import TrainConfig
+from .losses import mug_losses
 
 log = logging.getLogger(__name__)
-
-DEFAULT_POSE_BANK = Path("cache/pose_bank.npz")
-
-
-@dataclass
-class TrainConfig:
-    out: Path = Path("runs/main")  # checkpoints and log.jsonl go here
-    init: Path | None = None  # start from these weights (a checkpoint .pt) when out has no checkpoint
-    assets: Path = DEFAULT_ASSETS
-    pose_bank: Path = DEFAULT_POSE_BANK  # tools/build_pose_bank.py; falls back to rest-pose noise if absent
-    seed: int = 1
-    device: str = "auto"  # auto: cuda when available
-    threads: int = 0  # torch CPU threads, 0 = all cores
-    hidden: int = 192  # GCN channels (MugConfig)
-    batch_scenes: int = 12  # scenes per step (about 4.5 people each)
-    max_steps: int = 20000  # learning-rate schedule length
-    lr: float = 1e-3  # Adam, paper
-    lr_drop_at: float = 0.7  # fraction of max_steps where lr drops by 10x (paper: epoch 10 of 15)
-    warmup_steps: int = 100
-    minutes: float = 0.0  # stop after this wall time (0 = run to max_steps)
-    pool_size: int = 4096  # posed bodies kept in memory
-    refresh_every: int = 20  # steps between pool refreshes
-    refresh_count: int = 256  # bodies replaced per refresh
-    eval_every: int = 200
-    eval_scenes: int = 96  # held-out scenes for the running estimate (mug eval uses more)
-    ckpt_every: int = 100
-    amp: bool = True  # bfloat16 autocast (1.35x faster on CPUs with AMX/AVX-512 BF16; CUDA too)
-    noise_frac: float = 0.8  # share of training scenes with simulated detector errors
-    weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
-    scene: D.SceneConfig = field(default_factory=D.SceneConfig)
-
 
 HELDOUT_SEED = 777_000  # held-out scenes: own seed, own bodies
 

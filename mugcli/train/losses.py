@@ -7,12 +7,7 @@ from __future__ import annotations
 
 import torch
 
-# Paper eq. 7: L = L_M + l1 L_J + l2 L_JM + l3 L_N + l4 L_E + l5 L_D + l6 L_rD.
-PAPER_WEIGHTS = {"mesh": 1.0, "joints": 1e-3, "regressed": 1e-3, "normal": 0.1, "edge": 20.0, "depth": 1.0,
-                 "rel_depth": 20.0}
-# Ours: the edge term at 20 dominates our mean-normalised losses and stalls the mesh. Fitting 13 people
-# (hidden 64, 120 Adam steps): mesh L1 0.137 m with the paper's weights, 0.057 m with edge = 1.
-DEFAULT_WEIGHTS = dict(PAPER_WEIGHTS, edge=1.0)
+from .config import DEFAULT_WEIGHTS, PAPER_WEIGHTS  # noqa: F401  (re-exported)
 
 
 def l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,63 @@
+"""Training and scene settings: plain dataclasses, importable without torch (the CLI builds its flags from them)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..body import DEFAULT_ASSETS
+from ..constants import EPSILON_PX
+
+# Paper eq. 7: L = L_M + l1 L_J + l2 L_JM + l3 L_N + l4 L_E + l5 L_D + l6 L_rD.
+PAPER_WEIGHTS = {"mesh": 1.0, "joints": 1e-3, "regressed": 1e-3, "normal": 0.1, "edge": 20.0, "depth": 1.0,
+                 "rel_depth": 20.0}
+# Ours: the edge term at 20 dominates our mean-normalised losses and stalls the mesh. Fitting 13 people
+# (hidden 64, 120 Adam steps): mesh L1 0.137 m with the paper's weights, 0.057 m with edge = 1.
+DEFAULT_WEIGHTS = dict(PAPER_WEIGHTS, edge=1.0)
+
+
+DEFAULT_POSE_BANK = Path("cache/pose_bank.npz")
+
+
+@dataclass
+class SceneConfig:
+    max_people: int = 8  # people per scene: uniform in 1..max_people
+    distance_m: tuple[float, float] = (2.0, 20.0)  # horizontal distance to the camera, log-uniform
+    long_edge_px: tuple[int, int] = (480, 1920)  # image long edge
+    aspects: tuple[float, ...] = (4 / 3, 3 / 2, 16 / 9, 1.0, 3 / 4, 2 / 3, 9 / 16)  # width / height choices
+    fov_deg: tuple[float, float] = (35.0, 85.0)  # field of view across the long edge
+    camera_height_m: tuple[float, float] = (0.4, 3.0)
+    pitch_deg: tuple[float, float] = (-8.0, 30.0)  # positive looks down
+    roll_deg: float = 4.0  # |roll| bound
+    min_spacing_m: float = 0.55  # roots at least this far apart on the ground
+    outside_frac: float = 0.15  # how far past the image edge (fraction of the half FOV) a root may be
+    noise: bool = True  # simulate 2D detector errors
+    epsilon_px: float = EPSILON_PX
+    inter: str = "full"
+
+
+@dataclass
+class TrainConfig:
+    out: Path = Path("runs/main")  # checkpoints and log.jsonl go here
+    init: Path | None = None  # start from these weights (a checkpoint .pt) when out has no checkpoint
+    assets: Path = DEFAULT_ASSETS
+    pose_bank: Path = DEFAULT_POSE_BANK  # tools/build_pose_bank.py; falls back to rest-pose noise if absent
+    seed: int = 1
+    device: str = "auto"  # auto: cuda when available
+    threads: int = 0  # torch CPU threads, 0 = all cores
+    hidden: int = 192  # GCN channels (MugConfig)
+    batch_scenes: int = 12  # scenes per step (about 4.5 people each)
+    max_steps: int = 20000  # learning-rate schedule length
+    lr: float = 1e-3  # Adam, paper
+    lr_drop_at: float = 0.7  # fraction of max_steps where lr drops by 10x (paper: epoch 10 of 15)
+    warmup_steps: int = 100
+    minutes: float = 0.0  # stop after this wall time (0 = run to max_steps)
+    pool_size: int = 4096  # posed bodies kept in memory
+    refresh_every: int = 20  # steps between pool refreshes
+    refresh_count: int = 256  # bodies replaced per refresh
+    eval_every: int = 200
+    eval_scenes: int = 96  # held-out scenes for the running estimate (mug eval uses more)
+    ckpt_every: int = 100
+    amp: bool = True  # bfloat16 autocast (1.35x faster on CPUs with AMX/AVX-512 BF16; CUDA too)
+    noise_frac: float = 0.8  # share of training scenes with simulated detector errors
+    weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
+    scene: SceneConfig = field(default_factory=SceneConfig)
