@@ -34,6 +34,7 @@ class MugConfig:
     feature_dim: int = FEATURE_DIM  # node feature size (75)
     num_joints: int = NUM_JOINTS
     num_coarse: int = 431
+    whole_pose: str = "standardised"  # form of node feature (b) the network is trained with (graph/features.py)
 
 
 def _sparse_mm(op, x):
@@ -179,7 +180,7 @@ def export_onnx(model: MugNet, path, *, trained: bool, step: int, assets_sha256:
     m = onnx.load(tmp)
     meta = {"mug.joint_names": ",".join(JOINT_NAMES), "mug.feature_dim": str(cfg.feature_dim),
             "mug.num_coarse": str(cfg.num_coarse), "mug.trained": "1" if trained else "0", "mug.step": str(step),
-            "mug.body_assets_sha256": assets_sha256, "mug.config": str(asdict(cfg))}
+            "mug.body_assets_sha256": assets_sha256, "mug.whole_pose": cfg.whole_pose, "mug.config": str(asdict(cfg))}
     for k, v in meta.items():
         entry = m.metadata_props.add()
         entry.key, entry.value = k, v

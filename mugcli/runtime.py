@@ -80,6 +80,7 @@ class MugNet:
         self.step = int(meta.get("mug.step", 0))
         self.num_coarse = int(meta["mug.num_coarse"])
         self.assets_sha256 = meta.get("mug.body_assets_sha256", "")
+        self.whole_pose = meta.get("mug.whole_pose", "frame")  # networks without the key used the paper's form
         if assets_path is not None and self.assets_sha256 and file_sha256(assets_path) != self.assets_sha256:
             raise MugError(f"{self.path}: trained with other body assets than {assets_path}; "
                            "use the matching models/body_assets.npz")

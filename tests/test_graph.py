@@ -78,3 +78,15 @@ def test_mesh_graph_constants(assets):
     assert (a == a.T).all() and a.sum(1).min() >= 3  # closed mesh: every vertex has >= 3 neighbours
     m = edges.joint_to_mesh(assets.nearest_joints)
     np.testing.assert_allclose(m.sum(1), 1.0)
+
+
+def test_whole_pose_forms(two_people, assets):
+    xy, score = two_people
+    ours = build_scene_graph(xy, score, 1280, 720, assets)
+    paper = build_scene_graph(xy, score, 1280, 720, assets, whole_pose="frame")
+    # standardised (b): every node carries the person's whole (c) pose, scale invariant across the two people
+    np.testing.assert_allclose(ours.joint_features[0, 5, 2:40], ours.joint_features[0, :, 40:42].reshape(-1), atol=1e-6)
+    np.testing.assert_allclose(ours.mesh_features[1, 7, 2:40], ours.mesh_features[0, 7, 2:40], atol=1e-5)
+    # the paper's (b): the whole pose in the 1000-px frame, i.e. every joint's (a)
+    np.testing.assert_allclose(paper.joint_features[0, 5, 2:40], paper.joint_features[0, :, :2].reshape(-1), atol=1e-6)
+    np.testing.assert_array_equal(ours.joint_features[..., 40:], paper.joint_features[..., 40:])

@@ -3,7 +3,11 @@
 Per joint node (d = 2 + 2J + 2 + 3*11 = 75):
   (a) the joint in the 1000-px frame: the image's long edge resized to 1000 px and the image centred
       in a 1000 x 1000 square, then mapped linearly to [-1, 1] (x / 500 - 1), so features stay O(1);
-  (b) the person's whole pose in that frame (2J values, same scaling);
+  (b) the person's whole pose (2J values): standardised as in (c) ("standardised", our default), or in the
+      1000-px frame as in (a) (the paper's "frame"). Measured: with the frame form a small network learns
+      almost no pose in 300 steps (PA-MPVPE 170 mm, as the rest template), with the standardised form 141 mm,
+      depth alike; a far person's pose shape is a tiny, offset cluster in frame coordinates. The network file
+      records which form it was trained with (runtime.py).
   (c) the joint of the person's standardised pose: minus the pose mean, divided by its standard
       deviation (one scalar for both axes, so the pose keeps its aspect);
   (d) the joint in the 11 template bodies (root-relative metres, camera axes).
@@ -88,14 +92,20 @@ def template_features(assets: BodyAssets) -> tuple[np.ndarray, np.ndarray]:
     return tj.astype(np.float32), tv.astype(np.float32)
 
 
-def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets) -> tuple[np.ndarray, np.ndarray]:
+WHOLE_POSE_FORMS = ("standardised", "frame")
+
+
+def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets,
+                  whole_pose: str = "standardised") -> tuple[np.ndarray, np.ndarray]:
     """Filled (N, J, 2) pixels -> (N, J, 75) joint and (N, Vc, 75) mesh features."""
+    if whole_pose not in WHOLE_POSE_FORMS:
+        raise ValueError(f"whole_pose {whole_pose!r}: use one of {WHOLE_POSE_FORMS}")
     n = len(xy_px)
     frame = to_frame(xy_px, width, height) / (FRAME_PX / 2.0) - 1.0  # (N, J, 2) in [-1, 1]
-    whole = frame.reshape(n, 1, -1)  # (N, 1, 2J)
     centred = xy_px - xy_px.mean(1, keepdims=True)
     std = np.maximum(np.sqrt((centred ** 2).mean(axis=(1, 2), keepdims=True)), 1e-3)
     standard = (centred / std).astype(np.float32)  # (N, J, 2)
+    whole = (standard if whole_pose == "standardised" else frame).reshape(n, 1, -1)  # (N, 1, 2J)
     tj, tv = template_features(assets)
     joint = np.concatenate([frame, np.repeat(whole, NUM_JOINTS, 1), standard,
                             np.broadcast_to(tj, (n,) + tj.shape)], axis=-1)
@@ -106,10 +116,12 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
 
 
 def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: int, assets: BodyAssets,
-                      epsilon_px: float = EPSILON_PX, inter: str = "full") -> SceneGraph:
+                      epsilon_px: float = EPSILON_PX, inter: str = "full",
+                      whole_pose: str = "standardised") -> SceneGraph:
     """(N, J, 2) pixels and (N, J) confidences of one image -> its SceneGraph.
 
-    epsilon_px is in the 1000-px frame (0 disables epsilon edges); inter is one of edges.INTER_MODES.
+    epsilon_px is in the 1000-px frame (0 disables epsilon edges); inter is one of edges.INTER_MODES;
+    whole_pose is the form of feature (b), WHOLE_POSE_FORMS (it must match the network's).
     """
     if len(xy_px) == 0:
         return SceneGraph(np.zeros((0, NUM_JOINTS, FEATURE_DIM), np.float32),
@@ -118,7 +130,7 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
                           np.zeros((0, NUM_JOINTS), bool))
     present = np.asarray(score) >= MIN_JOINT_SCORE
     xy = fill_missing(np.asarray(xy_px, np.float32), present)
-    jf, mf = node_features(xy, width, height, assets)
+    jf, mf = node_features(xy, width, height, assets, whole_pose)
     inter_e = edges.inter_human_edges(to_frame(xy, width, height), present, epsilon_px, inter)
     lap = edges.scaled_laplacian(edges.scene_joint_adjacency(len(xy), inter_e))
     return SceneGraph(jf, mf, lap, inter_e, xy, present)

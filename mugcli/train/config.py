@@ -33,6 +33,7 @@ class SceneConfig:
     noise: bool = True  # simulate 2D detector errors
     epsilon_px: float = EPSILON_PX
     inter: str = "full"
+    whole_pose: str = "standardised"  # form of node feature (b) (graph/features.py)
 
 
 @dataclass

@@ -77,7 +77,8 @@ def main(cfg: TrainConfig) -> dict:
 
     ckpt = cfg.out / "ckpt.pt"
     step, best = 0, math.inf
-    model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse)).to(device)
+    model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse,
+                                                 whole_pose=cfg.scene.whole_pose)).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     source = ckpt if ckpt.is_file() else cfg.init
     if source is not None and Path(source).is_file():
@@ -88,6 +89,8 @@ def main(cfg: TrainConfig) -> dict:
             if "optimizer" in ck:
                 opt.load_state_dict(ck["optimizer"])
         log.info("resumed from %s at step %d", source, step)
+    if model.cfg.whole_pose != cfg.scene.whole_pose:
+        raise ValueError(f"the network uses whole_pose={model.cfg.whole_pose!r}, the scenes {cfg.scene.whole_pose!r}")
     if device == "cpu":
         model.use_sparse_mesh(True)
     log.info("MugNet: %d parameters, device %s", count_parameters(model), device)
