@@ -59,8 +59,8 @@ def _flip_index() -> tuple[int, ...]:
 FLIP_INDEX: tuple[int, ...] = _flip_index()
 FLIP_PAIRS: tuple[tuple[int, int], ...] = tuple((i, j) for i, j in enumerate(FLIP_INDEX) if i < j)
 
-# Limb joints compared after mid-hip alignment on real benchmarks (neck + shoulders..ankles).
-LIMB_JOINTS: tuple[int, ...] = (NECK,) + tuple(range(JOINT_INDEX["left_shoulder"], JOINT_INDEX["right_ankle"] + 1))
+# Limb joints compared after mid-hip alignment on real benchmarks: shoulders, elbows, wrists, hips, knees, ankles.
+LIMB_NAMES: tuple[str, ...] = JOINT_NAMES[JOINT_INDEX["left_shoulder"]:JOINT_INDEX["right_ankle"] + 1]
 
 
 def coco17_to_19(xy: np.ndarray, score: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..body import BodyAssets
 from ..constants import EPSILON_PX, FRAME_PX, MIN_JOINT_SCORE
-from ..joints import NUM_JOINTS, PARENTS, ROOT
+from ..joints import NUM_JOINTS, PARENTS
 from . import edges
 
 MIN_PRESENT_JOINTS = 4
@@ -136,5 +136,5 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     return SceneGraph(jf, mf, lap, inter_e, xy, present)
 
 
-__all__ = ["FEATURE_DIM", "MIN_PRESENT_JOINTS", "ROOT", "SceneGraph", "build_scene_graph", "fill_missing",
+__all__ = ["FEATURE_DIM", "MIN_PRESENT_JOINTS", "SceneGraph", "build_scene_graph", "fill_missing",
            "node_features", "to_frame"]

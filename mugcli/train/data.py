@@ -20,7 +20,7 @@ import torch
 from ..body import ANNY_TO_CAM, BodyAssets
 from ..camera import Camera, depth_to_measure, project_points
 from ..graph.features import MIN_PRESENT_JOINTS, SceneGraph, build_scene_graph
-from ..joints import FLIP_INDEX, NUM_JOINTS, ROOT, coco17_to_19
+from ..joints import FLIP_INDEX, ROOT, coco17_to_19
 from .config import SceneConfig
 
 log = logging.getLogger(__name__)
@@ -288,4 +288,4 @@ def make_scenes(rng, cfg: SceneConfig, pool: BodyPool, assets: BodyAssets, count
 
 
 __all__ = ["BodyMaker", "BodyPool", "Scene", "SceneConfig", "collate", "make_scene", "make_scenes",
-           "pose_bank_sampler", "rest_pose_sampler", "NUM_JOINTS"]
+           "pose_bank_sampler", "rest_pose_sampler"]

@@ -17,7 +17,7 @@ from ..body import DEFAULT_ASSETS, load_body_assets
 from ..camera import Camera, backproject, measure_to_depth
 from ..errors import MugError
 from ..graph.features import build_scene_graph
-from ..joints import JOINT_INDEX, ROOT
+from ..joints import JOINT_INDEX, LIMB_NAMES, ROOT
 from ..metrics import depth_order_correct, mpjpe, pa_mpjpe
 from ..runtime import MugNet
 
@@ -27,8 +27,6 @@ PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
 H36M_TO_OURS = ["pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle", None,
                 "neck", "nose", None, "left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_elbow",
                 "right_wrist"]
-LIMB_NAMES = ["left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-              "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle"]
 
 
 def _predict(net: MugNet, graph, camera: Camera, reg_coarse: np.ndarray):
