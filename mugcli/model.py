@@ -2,10 +2,17 @@
 
 Dual branch over the multi-human graph (paper section 3.3 and supplementary):
   joint branch: 2 GCN blocks -> (a) connection block into the mesh branch,
-                                (b) 1 block -> 1 channel, root node's value = depth measure D~,
+                                (b) 1 block -> 1 channel at the root node -> depth measure D~ (see below),
                                 (c) 1 block -> 3 channels = root-relative 3D joints (metres, camera axes);
   mesh branch:  1 block, + connection output, 3 blocks -> 3 channels = root-relative coarse vertices.
 A GCN block is a residual block of two Chebyshev graph convolutions with GroupNorm (per person).
+
+Depth head. "direct" (the paper): the root node's channel is D~. "scaled" (ours, default): the channel is a
+log correction to a reference from the person's 2D size, as RootNet's k value: D~ = exp(out) / s, s the RMS
+spread of the person's joints in the [-1, 1] frame (feature (a)). D~ * s is nearly constant for a given
+pose (a person twice as far is half as big), so the network learns only how pose, truncation and shape
+change it, in relative terms; with the linear head a small absolute error on a far person's small D~ is
+a large relative error. Measured in train/losses.py's docstring.
 
 People of one batch are stacked: P people, node tensors (P, n, C). The joint graph operator is per
 batch, (P*J, P*J) (block-diagonal over scenes, inter-human edges inside each); the mesh operator is a
@@ -35,6 +42,13 @@ class MugConfig:
     num_joints: int = NUM_JOINTS
     num_coarse: int = 431
     whole_pose: str = "standardised"  # form of node feature (b) the network is trained with (graph/features.py)
+    depth_head: str = "scaled"  # "scaled" (ours) or "direct" (paper), module docstring
+
+
+DEPTH_HEADS = ("scaled", "direct")
+# log(D~ * s) of the held-out synthetic people: median -5.83 (quartiles -6.15, -5.69); the scaled head starts there.
+SCALED_DEPTH_BIAS = -5.83
+DIRECT_DEPTH_BIAS = 0.04  # a typical D~
 
 
 def _sparse_mm(op, x):
@@ -111,7 +125,15 @@ class MugNet(nn.Module):
         for head in (self.depth_out, self.joints_out, self.mesh_out.lin):
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
-        nn.init.constant_(self.depth_out.bias, 0.04)
+        if cfg.depth_head not in DEPTH_HEADS:
+            raise ValueError(f"depth_head {cfg.depth_head!r}: use one of {DEPTH_HEADS}")
+        self.reset_depth_head()
+
+    def reset_depth_head(self) -> None:
+        """Zero the depth head's weights and set its bias to a typical value for the head's form."""
+        nn.init.zeros_(self.depth_out.weight)
+        bias = SCALED_DEPTH_BIAS if self.cfg.depth_head == "scaled" else DIRECT_DEPTH_BIAS
+        nn.init.constant_(self.depth_out.bias, bias)
 
     @classmethod
     def from_assets(cls, assets: BodyAssets, cfg: MugConfig | None = None) -> "MugNet":
@@ -143,7 +165,11 @@ class MugNet(nn.Module):
             return torch.matmul(joint_laplacian, flat).reshape(x.shape)
 
         hj = self.joint2(self.joint1(joint_features, joint_op), joint_op)  # (P, J, H)
-        depth = self.depth_out(self.depth_block(hj, joint_op))[:, ROOT, 0]  # (P,)
+        depth = self.depth_out(self.depth_block(hj, joint_op))[:, ROOT, 0].float()  # (P,)
+        if self.cfg.depth_head == "scaled":
+            xy = joint_features[..., 0:2].float()  # feature (a): the joints in the [-1, 1] frame
+            spread = (xy - xy.mean(1, keepdim=True)).pow(2).mean(dim=(1, 2)).sqrt().clamp_min(1e-4)
+            depth = torch.exp(depth) / spread
         joints = self.joints_out(self.joints_block(hj, joint_op))  # (P, J, 3)
         conn = self.connect(torch.matmul(self.joint_to_mesh, hj), self.mesh_op)  # (P, Vc, H)
         hm = self.mesh1(mesh_features, self.mesh_op) + conn

@@ -4,7 +4,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from mugcli.metrics import depth_order_correct, pa_mpjpe, procrustes_align  # noqa: E402
-from mugcli.train.losses import edge_loss, normal_loss, relative_depth_loss  # noqa: E402
+from mugcli.train.losses import edge_loss, mug_losses, normal_loss, relative_depth_loss  # noqa: E402
 
 TRI = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]])  # (1, 3, 3), normal +z
 FACE = torch.tensor([[0, 1, 2]])
@@ -43,3 +43,20 @@ def test_procrustes_removes_similarity():
 
 def test_depth_order_pairs():
     assert depth_order_correct(np.array([1.0, 2.0, 3.0]), np.array([1.0, 3.0, 2.0])) == (2, 3)
+
+
+def test_depth_terms_in_log_space_are_relative_errors():
+    """10 % too far for a near and a far person: the same log error; in measure space the far one dominates."""
+    true = torch.tensor([0.01, 0.1])
+    verts = torch.zeros(2, 3, 3)
+    batch = {"vertices": verts, "joints": torch.zeros(2, 1, 3), "depth_measure": true,
+             "scene_id": torch.tensor([0, 0])}
+    out = (1.1 * true, torch.zeros(2, 1, 3), verts)
+    reg = torch.ones(1, 3) / 3
+    _, log_terms = mug_losses(out, batch, FACE, reg, depth_space="log")
+    _, measure_terms = mug_losses(out, batch, FACE, reg, depth_space="measure")
+    np.testing.assert_allclose(log_terms["depth"], np.log(1.1), rtol=1e-5)
+    assert log_terms["rel_depth"] < 1e-6  # the same ratio for both: their log difference is right
+    np.testing.assert_allclose(measure_terms["depth"], (0.001 + 0.01) / 2, rtol=1e-4)
+    with pytest.raises(ValueError):
+        mug_losses(out, batch, FACE, reg, depth_space="metres")

@@ -4,7 +4,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from mugcli.graph.features import build_scene_graph  # noqa: E402
-from mugcli.model import MugConfig, MugNet, count_parameters, export_onnx  # noqa: E402
+from mugcli.model import DIRECT_DEPTH_BIAS, SCALED_DEPTH_BIAS, MugConfig, MugNet, count_parameters, export_onnx  # noqa: E402
 from mugcli.runtime import MugNet as OnnxMugNet  # noqa: E402
 
 
@@ -21,12 +21,30 @@ def net(assets):
     return randomise_heads(MugNet.from_assets(assets)).eval()
 
 
-def test_fresh_network_predicts_zero_offsets(assets):
+def run(net, g):
     with torch.no_grad():
-        g = random_graph(np.random.default_rng(2), 2, assets)
-        d, j, v = MugNet.from_assets(assets)(*(torch.as_tensor(a) for a in (g.joint_features, g.mesh_features,
-                                                                            g.joint_laplacian)))
-    assert float(v.abs().max()) == 0.0 and np.allclose(d.numpy(), 0.04)
+        return net(*(torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)))
+
+
+def test_fresh_network_predicts_zero_offsets(assets):
+    g = random_graph(np.random.default_rng(2), 2, assets)
+    d, j, v = run(MugNet.from_assets(assets, MugConfig(depth_head="direct")), g)
+    assert float(v.abs().max()) == 0.0 and np.allclose(d.numpy(), DIRECT_DEPTH_BIAS)
+
+
+def test_scaled_depth_head_is_inverse_to_the_persons_2d_size(assets):
+    """A fresh scaled head gives D~ = exp(bias) / s, s the RMS spread of the joints in the [-1, 1] frame:
+    the same pose half as big in the image (twice as far) gets twice the depth measure."""
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(300, 700, (1, 19, 2)).astype(np.float32)
+    centre = xy.mean(1, keepdims=True)
+    both = np.concatenate([xy, centre + 0.5 * (xy - centre)])  # (2, 19, 2)
+    g = build_scene_graph(both, np.ones((2, 19), np.float32), 1000, 1000, assets)
+    d = run(MugNet.from_assets(assets), g)[0].numpy()
+    frame = xy[0] / 500.0  # 1000 x 1000 image: frame = pixels; [-1, 1] units are pixels / 500
+    spread = np.sqrt(((frame - frame.mean(0)) ** 2).mean())
+    np.testing.assert_allclose(d, [np.exp(SCALED_DEPTH_BIAS) / spread, 2 * np.exp(SCALED_DEPTH_BIAS) / spread],
+                               rtol=1e-5)
 
 
 def random_graph(rng, n, assets):

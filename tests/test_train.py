@@ -47,11 +47,12 @@ def test_noise_keeps_the_3d_scene(maker, assets):
 
 def test_three_steps_learn_and_resume(tmp_path):
     cfg = dict(out=tmp_path / "run", max_steps=6, batch_scenes=3, pool_size=48, eval_every=3, eval_scenes=6,
-               ckpt_every=3, warmup_steps=1, refresh_every=2, refresh_count=8, hidden=32, lr=3e-3)
+               ckpt_every=3, warmup_steps=1, refresh_every=2, refresh_count=8, hidden=32, lr=1e-3)
     main(TrainConfig(**cfg))
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
-    held = [r["heldout"]["mesh"] for r in log if "heldout" in r]
-    assert held[-1] < 0.9 * held[0]  # the held-out mesh error goes down (the normal term starts at 0 by design)
+    held = [r["heldout"] for r in log if "heldout" in r]
+    # The held-out mesh and depth errors go down (the normal term starts at 0 by design).
+    assert held[-1]["mesh"] < 0.9 * held[0]["mesh"] and held[-1]["depth"] < held[0]["depth"]
     assert torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["step"] == 6
     cfg["max_steps"] = 8
     out = main(TrainConfig(**cfg))  # resumes at step 6
@@ -72,3 +73,26 @@ def test_export_cli_writes_a_trained_onnx_and_weights(tmp_path):
     assert net.trained and net.step == 2
     weights = torch.load(tmp_path / "m.pt", weights_only=False)
     assert "optimizer" not in weights and weights["step"] == 2
+
+
+def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
+    """A checkpoint from before the scaled head (no depth_head in its config) loads as "direct"; --init into
+    a scaled run keeps every weight but the head's last layer."""
+    from mugcli.model import SCALED_DEPTH_BIAS
+    from mugcli.train.loop import convert_depth_head, load_model
+
+    main(TrainConfig(out=tmp_path / "old", max_steps=2, batch_scenes=2, pool_size=16, eval_every=100, eval_scenes=2,
+                     warmup_steps=1, hidden=16, depth_head="direct", depth_space="measure"))
+    ck = torch.load(tmp_path / "old" / "ckpt.pt", weights_only=False)
+    del ck["model_config"]["depth_head"]
+    torch.save(ck, tmp_path / "old.pt")
+    model, _ = load_model(tmp_path / "old.pt", assets)
+    assert model.cfg.depth_head == "direct"
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    model = convert_depth_head(model, "scaled")
+    after = model.state_dict()
+    assert model.cfg.depth_head == "scaled" and float(after["depth_out.bias"]) == pytest.approx(SCALED_DEPTH_BIAS)
+    assert all(torch.equal(before[k], after[k]) for k in before if not k.startswith("depth_out."))
+    out = main(TrainConfig(out=tmp_path / "new", init=tmp_path / "old.pt", max_steps=2, batch_scenes=2, pool_size=16,
+                           eval_every=100, eval_scenes=2, warmup_steps=1))
+    assert np.isfinite(out["heldout"]["depth"])

@@ -12,7 +12,9 @@ PAPER_WEIGHTS = {"mesh": 1.0, "joints": 1e-3, "regressed": 1e-3, "normal": 0.1, 
                  "rel_depth": 20.0}
 # Ours: the edge term at 20 dominates our mean-normalised losses and stalls the mesh. Fitting 13 people
 # (hidden 64, 120 Adam steps): mesh L1 0.137 m with the paper's weights, 0.057 m with edge = 1.
-DEFAULT_WEIGHTS = dict(PAPER_WEIGHTS, edge=1.0)
+# The depth terms are on log D~ (losses.py), so relative depth no longer needs the paper's 20 (made for
+# differences of D~ ~ 0.01): a 10 % depth error is 0.1, as a 10 cm mesh error.
+DEFAULT_WEIGHTS = dict(PAPER_WEIGHTS, edge=1.0, rel_depth=1.0)
 
 
 DEFAULT_POSE_BANK = Path("cache/pose_bank.npz")
@@ -58,6 +60,8 @@ class TrainConfig:
     eval_every: int = 200
     eval_scenes: int = 96  # held-out scenes for the running estimate (mug eval uses more)
     ckpt_every: int = 100
+    depth_head: str = "scaled"  # model.py: "scaled" (ours) or "direct" (paper); --init converts between them
+    depth_space: str = "log"  # losses.py: depth terms on "log" D~ (ours) or the "measure" itself (paper)
     amp: bool = True  # bfloat16 autocast (1.35x faster on CPUs with AMX/AVX-512 BF16; CUDA too)
     noise_frac: float = 0.8  # share of training scenes with simulated detector errors
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))

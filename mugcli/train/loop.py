@@ -10,7 +10,7 @@ import logging
 import math
 import os
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -58,9 +58,21 @@ def load_model(path: Path, assets, device="cpu") -> tuple[MugNet, dict]:
     ck = torch.load(path, map_location=device, weights_only=False)
     if ck["joint_names"] != list(JOINT_NAMES):
         raise ValueError(f"{path}: joint order differs from this mugcli")
-    model = MugNet.from_assets(assets, MugConfig(**ck["model_config"])).to(device)
+    saved = dict(ck["model_config"])
+    saved.setdefault("depth_head", "direct")  # networks saved before the scaled head existed
+    model = MugNet.from_assets(assets, MugConfig(**saved)).to(device)
     model.load_state_dict(ck["model"])
     return model, ck
+
+
+def convert_depth_head(model: MugNet, head: str) -> MugNet:
+    """The same network with another depth head form: all weights kept but the head's last layer, reset."""
+    if model.cfg.depth_head == head:
+        return model
+    log.info("depth head %s -> %s: its last layer starts afresh", model.cfg.depth_head, head)
+    model.cfg = replace(model.cfg, depth_head=head)
+    model.reset_depth_head()
+    return model
 
 
 def main(cfg: TrainConfig) -> dict:
@@ -70,6 +82,7 @@ def main(cfg: TrainConfig) -> dict:
     device = ("cuda" if torch.cuda.is_available() else "cpu") if cfg.device == "auto" else cfg.device
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)  # initial weights
     assets = load_body_assets(cfg.assets)
     faces = torch.as_tensor(assets.coarse_faces, device=device)
     reg_c = torch.as_tensor(assets.regressor_coarse, device=device)
@@ -78,11 +91,14 @@ def main(cfg: TrainConfig) -> dict:
     ckpt = cfg.out / "ckpt.pt"
     step, best = 0, math.inf
     model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse,
-                                                 whole_pose=cfg.scene.whole_pose)).to(device)
+                                                 whole_pose=cfg.scene.whole_pose,
+                                                 depth_head=cfg.depth_head)).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     source = ckpt if ckpt.is_file() else cfg.init
     if source is not None and Path(source).is_file():
         model, ck = load_model(Path(source), assets, device)
+        if source != ckpt:
+            model = convert_depth_head(model, cfg.depth_head)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         if source == ckpt:
             step, best = ck["step"], ck.get("best", math.inf)
@@ -112,7 +128,7 @@ def main(cfg: TrainConfig) -> dict:
         for k in range(0, len(held), cfg.batch_scenes):
             batch = D.collate(held[k:k + cfg.batch_scenes], device)
             out = model(batch["joint_features"], batch["mesh_features"], batch["joint_laplacian"])
-            total, terms = mug_losses(out, batch, faces, reg_c, cfg.weights)
+            total, terms = mug_losses(out, batch, faces, reg_c, cfg.weights, cfg.depth_space)
             terms["total"] = float(total)
             for name, v in terms.items():
                 sums[name] = sums.get(name, 0.0) + v
@@ -147,7 +163,8 @@ def main(cfg: TrainConfig) -> dict:
             g["lr"] = get_lr(step)
         with torch.autocast(device, dtype=torch.bfloat16, enabled=cfg.amp):
             out = model(batch["joint_features"], batch["mesh_features"], batch["joint_laplacian"])
-        loss, terms = mug_losses(tuple(o.float() for o in out), batch, faces, reg_c, cfg.weights)
+        loss, terms = mug_losses(tuple(o.float() for o in out), batch, faces, reg_c, cfg.weights,
+                                 cfg.depth_space)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)

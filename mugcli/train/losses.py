@@ -2,6 +2,10 @@
 
 Shapes: P people, Vc coarse vertices, J joints, Fc coarse faces. Positions in metres (camera frame,
 root-relative); the depth measure is dimensionless.
+
+Depth terms: the paper takes L1 on D~ itself ("measure"); ours ("log", default) takes L1 on log D~, the
+relative error, which is what a user sees (and the target: error <= 8 % of depth). D~ spans 0.006-0.18
+over our scenes, so in measure space a far person's 30 % error weighs as a near person's 1 %.
 """
 from __future__ import annotations
 
@@ -48,19 +52,27 @@ def relative_depth_loss(pred: torch.Tensor, target: torch.Tensor, scene_id: torc
     return diff.abs()[same].mean()
 
 
+DEPTH_SPACES = ("log", "measure")
+
+
 def mug_losses(out: tuple, batch: dict, faces: torch.Tensor, regressor_coarse: torch.Tensor,
-               weights: dict | None = None) -> tuple[torch.Tensor, dict]:
+               weights: dict | None = None, depth_space: str = "log") -> tuple[torch.Tensor, dict]:
     """Weighted total and the named terms. out = (depth (P,), joints (P, J, 3), vertices (P, Vc, 3))."""
     w = weights or DEFAULT_WEIGHTS
     depth, joints, verts = out
+    target_depth = batch["depth_measure"]
+    if depth_space == "log":
+        depth, target_depth = depth.clamp_min(1e-6).log(), target_depth.log()
+    elif depth_space != "measure":
+        raise ValueError(f"depth_space {depth_space!r}: use one of {DEPTH_SPACES}")
     terms = {
         "mesh": l1(verts, batch["vertices"]),
         "joints": l1(joints, batch["joints"]),
         "regressed": l1(torch.einsum("jv,pvd->pjd", regressor_coarse, verts), batch["joints"]),
         "normal": normal_loss(verts, batch["vertices"], faces),
         "edge": edge_loss(verts, batch["vertices"], faces),
-        "depth": l1(depth, batch["depth_measure"]),
-        "rel_depth": relative_depth_loss(depth, batch["depth_measure"], batch["scene_id"]),
+        "depth": l1(depth, target_depth),
+        "rel_depth": relative_depth_loss(depth, target_depth, batch["scene_id"]),
     }
     total = sum(w[k] * v for k, v in terms.items())
     return total, {k: float(v.detach()) for k, v in terms.items()}

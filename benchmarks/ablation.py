@@ -1,0 +1,80 @@
+"""Ablations on a small budget: the same short training per variant, each evaluated on the held-out noisy
+synthetic scenes (built with the variant's own graph rule).
+
+    python benchmarks/ablation.py --study inter --minutes 15 --hidden 96 --out runs/ablation
+    python benchmarks/ablation.py --study depth --init models/mug.pt --steps 150 --out runs/ablation_depth
+
+Studies: "inter" is the paper's inter-human edge ablation (no inter-human edges, root-to-root only, root +
+epsilon edges with epsilon = 100 / 200 / 300 px); "depth" compares the paper's depth head and loss (linear
+D~, L1 on D~, relative-depth weight 20) with ours (D~ scaled by the person's 2D size, L1 on log D~, weight 1).
+Prints one row per variant: depth order, root depth error, PA-MPJPE, MPJPE. Meant for a GPU or a quiet CPU;
+each variant trains from the same seed (and --init weights) for the same steps or wall time.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+STUDIES = {
+    "inter": {"none": {"inter": "none", "epsilon_px": 0.0}, "root": {"inter": "root", "epsilon_px": 0.0},
+              "eps100": {"epsilon_px": 100.0}, "eps200": {"epsilon_px": 200.0}, "eps300": {"epsilon_px": 300.0}},
+    "depth": {"paper": {"depth_head": "direct", "depth_space": "measure", "rel_depth": 20.0},
+              "ours": {"depth_head": "scaled", "depth_space": "log", "rel_depth": 1.0}},
+}
+SCENE_KEYS = ("inter", "epsilon_px")
+WEIGHT_KEYS = ("rel_depth",)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--study", choices=list(STUDIES), default="inter")
+    ap.add_argument("--minutes", type=float, default=15.0, help="training wall time per variant")
+    ap.add_argument("--steps", type=int, default=100000, help="training steps per variant (whichever comes first)")
+    ap.add_argument("--hidden", type=int, default=96)
+    ap.add_argument("--init", type=Path, help="start every variant from these weights (a .pt checkpoint)")
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--scenes", type=int, default=300, help="held-out scenes per variant")
+    ap.add_argument("--out", type=Path, default=Path("runs/ablation"))
+    ap.add_argument("--only", nargs="*", help="variants to run (default: all of the study)")
+    args = ap.parse_args()
+
+    from mugcli.app import export_checkpoint
+    from mugcli.body import load_body_assets
+    from mugcli.runtime import MugNet
+    from mugcli.train import data as D
+    from mugcli.train.evaluate import evaluate_synthetic
+    from mugcli.train.loop import TrainConfig, heldout_scenes, pose_sampler
+    from mugcli.train.loop import main as train
+
+    assets = load_body_assets()
+    variants = STUDIES[args.study]
+    rows = {}
+    for name in args.only or list(variants):
+        v = variants[name]
+        scene = D.SceneConfig(**{k: v[k] for k in SCENE_KEYS if k in v})
+        cfg = TrainConfig(out=args.out / name, hidden=args.hidden, minutes=args.minutes, max_steps=args.steps,
+                          init=args.init, lr=args.lr, scene=scene, eval_every=10**9,
+                          **{k: v[k] for k in ("depth_head", "depth_space") if k in v})
+        cfg.weights.update({k: v[k] for k in WEIGHT_KEYS if k in v})
+        train(cfg)
+        onnx = args.out / name / "model.onnx"
+        export_checkpoint(args.out / name / "ckpt.pt", onnx)
+        maker = D.BodyMaker(assets, pose_sampler(cfg))
+        held = heldout_scenes(maker, assets, scene, args.scenes, noise=True)
+        rows[name] = evaluate_synthetic(MugNet(onnx), held, assets)
+        rows[name]["variant"] = v
+        rows[name]["train"] = {"steps": args.steps, "minutes": args.minutes, "hidden": args.hidden,
+                               "init": str(args.init), "scene": dataclasses.asdict(scene)}
+        (args.out / f"{args.study}.json").write_text(json.dumps(rows, indent=1))
+    print(f"| {args.study} variant | depth order | root depth err | PA-MPJPE | MPJPE |")
+    print("|---|---|---|---|---|")
+    for name, r in rows.items():
+        a = r["all"]
+        print(f"| {name} | {r['depth_order_pct']:.1f} % | {a['root_depth_err_pct']:.1f} % | "
+              f"{a['pa_mpjpe_mm']:.1f} mm | {a['mpjpe_mm']:.1f} mm |")
+
+
+if __name__ == "__main__":
+    main()
