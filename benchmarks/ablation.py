@@ -35,6 +35,7 @@ def main() -> None:
     ap.add_argument("--hidden", type=int, default=96)
     ap.add_argument("--init", type=Path, help="start every variant from these weights (a .pt checkpoint)")
     ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: all cores)")
     ap.add_argument("--scenes", type=int, default=300, help="held-out scenes per variant")
     ap.add_argument("--out", type=Path, default=Path("runs/ablation"))
     ap.add_argument("--only", nargs="*", help="variants to run (default: all of the study)")
@@ -55,7 +56,7 @@ def main() -> None:
         v = variants[name]
         scene = D.SceneConfig(**{k: v[k] for k in SCENE_KEYS if k in v})
         cfg = TrainConfig(out=args.out / name, hidden=args.hidden, minutes=args.minutes, max_steps=args.steps,
-                          init=args.init, lr=args.lr, scene=scene, eval_every=10**9,
+                          init=args.init, lr=args.lr, scene=scene, eval_every=10**9, threads=args.threads,
                           **{k: v[k] for k in ("depth_head", "depth_space") if k in v})
         cfg.weights.update({k: v[k] for k in WEIGHT_KEYS if k in v})
         train(cfg)
