@@ -4,8 +4,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def procrustes_align(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Similarity-align (scale, rotation, translation) each pred (..., K, 3) onto target (..., K, 3)."""
+def procrustes(pred: np.ndarray, target: np.ndarray):
+    """Similarity (scale (...,), rotation (..., 3, 3), means (..., 1, 3) of pred and target) that best maps
+    each pred (..., K, 3) onto target (..., K, 3): target ~ scale * (pred - mp) @ r.T + mt."""
     mp, mt = pred.mean(-2, keepdims=True), target.mean(-2, keepdims=True)
     p, t = pred - mp, target - mt
     h = np.swapaxes(p, -1, -2) @ t  # (..., 3, 3)
@@ -15,7 +16,21 @@ def procrustes_align(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
     fix[..., -1] = d
     r = np.swapaxes(vt, -1, -2) @ (fix[..., :, None] * np.swapaxes(u, -1, -2))  # (..., 3, 3)
     scale = (s * fix).sum(-1) / np.maximum((p ** 2).sum((-1, -2)), 1e-12)
-    return scale[..., None, None] * p @ np.swapaxes(r, -1, -2) + mt
+    return scale, r, mp, mt
+
+
+def procrustes_align(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Similarity-align (scale, rotation, translation) each pred (..., K, 3) onto target (..., K, 3)."""
+    scale, r, mp, mt = procrustes(pred, target)
+    return scale[..., None, None] * (pred - mp) @ np.swapaxes(r, -1, -2) + mt
+
+
+def rotation_error_deg(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Angle (degrees) of the Procrustes rotation between pred and target (..., K, 3): for whole-body joints,
+    mostly the error of the body's global orientation."""
+    r = procrustes(pred, target)[1]
+    cos = (np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 def mpjpe(pred: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -3,7 +3,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from mugcli.metrics import depth_order_correct, pa_mpjpe, procrustes_align  # noqa: E402
+from mugcli.metrics import depth_order_correct, pa_mpjpe, procrustes_align, rotation_error_deg  # noqa: E402
 from mugcli.train.losses import edge_loss, mug_losses, normal_loss, relative_depth_loss  # noqa: E402
 
 TRI = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]])  # (1, 3, 3), normal +z
@@ -39,6 +39,8 @@ def test_procrustes_removes_similarity():
     y = 1.7 * x @ r.T + [1, 2, 3]
     np.testing.assert_allclose(procrustes_align(y, x), x, atol=1e-9)
     assert pa_mpjpe(y, x) < 1e-6
+    np.testing.assert_allclose(rotation_error_deg(y, x), np.degrees(0.7), rtol=1e-9)
+    np.testing.assert_allclose(rotation_error_deg(x, x), 0.0, atol=1e-4)
 
 
 def test_depth_order_pairs():

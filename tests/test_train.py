@@ -96,3 +96,27 @@ def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
     out = main(TrainConfig(out=tmp_path / "new", init=tmp_path / "old.pt", max_steps=2, batch_scenes=2, pool_size=16,
                            eval_every=100, eval_scenes=2, warmup_steps=1))
     assert np.isfinite(out["heldout"]["depth"])
+
+
+def test_eval_of_a_network_that_returns_the_truth(maker, assets):
+    """mug eval's synthetic measures on an oracle network (true depth measure and coarse mesh, clean 2D): the root
+    lands on the true one, every pair is ordered right, the orientation error is zero, and the only joint error
+    is the regressor's on the coarse mesh (a few mm)."""
+    from mugcli.runtime import NetOutput
+    from mugcli.train.evaluate import evaluate_synthetic, format_report
+
+    pool = maker.make(np.random.default_rng(1), 24, keep_full=True)
+    scenes = D.make_scenes(np.random.default_rng(2), D.SceneConfig(noise=False), pool, assets, 6)
+    truth = {id(s.graph): s for s in scenes}
+
+    def oracle(graph):
+        s = truth[id(graph)]
+        return NetOutput(s.depth_measure, s.joints, s.vertices)
+
+    r = evaluate_synthetic(oracle, scenes, assets)
+    a = r["all"]
+    assert a["persons"] == sum(s.graph.num_people for s in scenes)
+    assert a["root_depth_err_pct"] < 1e-3 and r["depth_order_pct"] == 100.0 and a["orient_median_deg"] < 1.0
+    assert a["mpjpe_mm"] < 15.0 and a["pa_mpjpe_mm"] < 15.0 and a["mpvpe_mm"] < 30.0  # regressor, upsampling error
+    report = {"model": "oracle", "trained": True, "step": 0, "scenes": 6, "synthetic_clean": r, "synthetic_noisy": r}
+    assert "| clean | all |" in format_report(report)

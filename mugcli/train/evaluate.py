@@ -18,7 +18,7 @@ from ..camera import Camera, backproject, measure_to_depth
 from ..errors import MugError
 from ..graph.features import build_scene_graph
 from ..joints import JOINT_INDEX, LIMB_NAMES, ROOT
-from ..metrics import depth_order_correct, mpjpe, pa_mpjpe
+from ..metrics import depth_order_correct, mpjpe, pa_mpjpe, rotation_error_deg
 from ..runtime import MugNet
 
 PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
@@ -49,6 +49,7 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
                 "people": s.graph.num_people,
                 "mpjpe": float(mpjpe(joints[n], gt_joints[n])),
                 "pa_mpjpe": float(pa_mpjpe(joints[n], gt_joints[n])),
+                "orient_deg": float(rotation_error_deg(joints[n], gt_joints[n])),
                 "mpvpe": float(mpjpe(full[n], s.vertices_full[n])) if s.vertices_full is not None else np.nan,
                 "depth_abs": float(abs(root[n, 2] - s.root_cam[n, 2])),
                 "depth_rel": float(abs(root[n, 2] - s.root_cam[n, 2]) / s.root_cam[n, 2]),
@@ -62,7 +63,9 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
         return {"persons": len(sel), "mpjpe_mm": np.mean([r["mpjpe"] for r in sel]),
                 "pa_mpjpe_mm": np.mean([r["pa_mpjpe"] for r in sel]), "mpvpe_mm": np.mean([r["mpvpe"] for r in sel]),
                 "root_depth_err_m": np.mean([r["depth_abs"] for r in sel]),
-                "root_depth_err_pct": 100 * np.mean([r["depth_rel"] for r in sel])}
+                "root_depth_err_pct": 100 * np.mean([r["depth_rel"] for r in sel]),
+                "root_depth_err_median_pct": 100 * np.median([r["depth_rel"] for r in sel]),
+                "orient_median_deg": np.median([r["orient_deg"] for r in sel])}
 
     res = {"all": summary(rows), "depth_order_pct": 100.0 * order_ok / max(order_n, 1), "pairs": order_n}
     for lo, hi in PEOPLE_BINS:
@@ -162,8 +165,9 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
 
 def format_report(r: dict) -> str:
     lines = [f"model {r['model']} (trained: {r['trained']}, step {r['step']}), {r['scenes']} held-out scenes"]
-    head = "| 2D input | people | persons | MPJPE | PA-MPJPE | MPVPE | root depth err | depth order |"
-    lines += [head, "|---|---|---|---|---|---|---|---|"]
+    head = ("| 2D input | people | persons | MPJPE | PA-MPJPE | MPVPE | root depth err (median) | orientation err "
+            "(median) | depth order |")
+    lines += [head, "|---|---|---|---|---|---|---|---|---|"]
     for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", "detector noise")):
         s = r[key]
         for bin_ in ["all"] + [f"people_{lo}-{hi}" for lo, hi in PEOPLE_BINS]:
@@ -173,7 +177,8 @@ def format_report(r: dict) -> str:
             order = f"{s['depth_order_pct']:.1f} % of {s['pairs']:.0f}" if bin_ == "all" else ""
             lines.append(f"| {label} | {bin_.replace('people_', '')} | {m['persons']:.0f} | {m['mpjpe_mm']:.1f} | "
                          f"{m['pa_mpjpe_mm']:.1f} | {m['mpvpe_mm']:.1f} | {m['root_depth_err_m']:.2f} m "
-                         f"({m['root_depth_err_pct']:.1f} %) | {order} |")
+                         f"({m['root_depth_err_pct']:.1f} %; {m['root_depth_err_median_pct']:.1f} %) | "
+                         f"{m['orient_median_deg']:.1f}° | {order} |")
     if r.get("h36m"):
         lines += ["", "| Human3.6M frame | GT 2D: limb MPJPE (mid-hip) | PA-MPJPE | root depth / true | "
                   "photo: limb MPJPE | PA-MPJPE | root depth |", "|---|---|---|---|---|---|---|"]
