@@ -12,7 +12,7 @@ log correction to a reference from the person's 2D size, as RootNet's k value: D
 spread of the person's joints in the [-1, 1] frame (feature (a)). D~ * s is nearly constant for a given
 pose (a person twice as far is half as big), so the network learns only how pose, truncation and shape
 change it, in relative terms; with the linear head a small absolute error on a far person's small D~ is
-a large relative error. Measured in train/losses.py's docstring.
+a large relative error. Measured: `benchmarks/ablation.py --study depth` (README, Ablations).
 
 People of one batch are stacked: P people, node tensors (P, n, C). The joint graph operator is per
 batch, (P*J, P*J) (block-diagonal over scenes, inter-human edges inside each); the mesh operator is a
