@@ -116,6 +116,7 @@ def test_eval_of_a_network_that_returns_the_truth(maker, assets):
     r = evaluate_synthetic(oracle, scenes, assets)
     a = r["all"]
     assert a["persons"] == sum(s.graph.num_people for s in scenes)
+    assert r.get("small_bodies", {}).get("persons", 0) + r["other_bodies"]["persons"] == a["persons"]
     assert a["root_depth_err_pct"] < 1e-3 and r["depth_order_pct"] == 100.0 and a["orient_median_deg"] < 1.0
     assert a["mpjpe_mm"] < 15.0 and a["pa_mpjpe_mm"] < 15.0 and a["mpvpe_mm"] < 30.0  # regressor, upsampling error
     report = {"model": "oracle", "trained": True, "step": 0, "scenes": 6, "synthetic_clean": r, "synthetic_noisy": r}

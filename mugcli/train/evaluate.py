@@ -17,11 +17,15 @@ from ..body import DEFAULT_ASSETS, load_body_assets
 from ..camera import Camera, backproject, measure_to_depth
 from ..errors import MugError
 from ..graph.features import build_scene_graph
-from ..joints import JOINT_INDEX, LIMB_NAMES, ROOT
+from ..joints import JOINT_INDEX, LIMB_NAMES, ROOT, SKELETON_EDGES
 from ..metrics import depth_order_correct, mpjpe, pa_mpjpe, rotation_error_deg
 from ..runtime import MugNet
 
 PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
+# Small bodies: total length of the 20 skeleton edges (joints.SKELETON_EDGES) below this (held-out adults: median 4.5 m; the smallest 5 %
+# of Anny's SimpleShapeDistribution bodies, children, are below ~3.1 m). Reported apart: from 2D alone a child
+# looks like a farther adult.
+SMALL_SKELETON_M = 3.1
 
 # Human3.6M 17-joint order of the real3d file -> our joint names (None: not compared / not given).
 H36M_TO_OURS = ["pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle", None,
@@ -47,6 +51,7 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
         for n in range(s.graph.num_people):
             rows.append({
                 "people": s.graph.num_people,
+                "skeleton_m": float(sum(np.linalg.norm(gt_joints[n, a] - gt_joints[n, b]) for a, b in SKELETON_EDGES)),
                 "mpjpe": float(mpjpe(joints[n], gt_joints[n])),
                 "pa_mpjpe": float(pa_mpjpe(joints[n], gt_joints[n])),
                 "orient_deg": float(rotation_error_deg(joints[n], gt_joints[n])),
@@ -70,6 +75,8 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
     res = {"all": summary(rows), "depth_order_pct": 100.0 * order_ok / max(order_n, 1), "pairs": order_n}
     for lo, hi in PEOPLE_BINS:
         res[f"people_{lo}-{hi}"] = summary([r for r in rows if lo <= r["people"] <= hi])
+    res["small_bodies"] = summary([r for r in rows if r["skeleton_m"] < SMALL_SKELETON_M])
+    res["other_bodies"] = summary([r for r in rows if r["skeleton_m"] >= SMALL_SKELETON_M])
     return {k: ({a: float(b) for a, b in v.items()} if isinstance(v, dict) else float(v)) for k, v in res.items()}
 
 
@@ -170,12 +177,14 @@ def format_report(r: dict) -> str:
     lines += [head, "|---|---|---|---|---|---|---|---|---|"]
     for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", "detector noise")):
         s = r[key]
-        for bin_ in ["all"] + [f"people_{lo}-{hi}" for lo, hi in PEOPLE_BINS]:
+        names = {"small_bodies": f"bones < {SMALL_SKELETON_M} m", "other_bodies": f"bones >= {SMALL_SKELETON_M} m"}
+        for bin_ in ["all"] + [f"people_{lo}-{hi}" for lo, hi in PEOPLE_BINS] + list(names):
             m = s.get(bin_) or {}
             if not m:
                 continue
             order = f"{s['depth_order_pct']:.1f} % of {s['pairs']:.0f}" if bin_ == "all" else ""
-            lines.append(f"| {label} | {bin_.replace('people_', '')} | {m['persons']:.0f} | {m['mpjpe_mm']:.1f} | "
+            group = names.get(bin_, bin_.replace("people_", ""))
+            lines.append(f"| {label} | {group} | {m['persons']:.0f} | {m['mpjpe_mm']:.1f} | "
                          f"{m['pa_mpjpe_mm']:.1f} | {m['mpvpe_mm']:.1f} | {m['root_depth_err_m']:.2f} m "
                          f"({m['root_depth_err_pct']:.1f} %; {m['root_depth_err_median_pct']:.1f} %) | "
                          f"{m['orient_median_deg']:.1f}° | {order} |")
