@@ -22,9 +22,9 @@ from ..metrics import depth_order_correct, mpjpe, pa_mpjpe, rotation_error_deg
 from ..runtime import MugNet
 
 PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
-# Small bodies: total length of the 20 skeleton edges (joints.SKELETON_EDGES) below this (held-out adults: median 4.5 m; the smallest 5 %
-# of Anny's SimpleShapeDistribution bodies, children, are below ~3.1 m). Reported apart: from 2D alone a child
-# looks like a farther adult.
+# Small bodies: total length of the 20 skeleton edges (joints.SKELETON_EDGES) below this. Held-out adults: median
+# 4.5 m; the smallest ~6 % of Anny's SimpleShapeDistribution bodies, children, are below ~3.1 m. Reported apart:
+# from 2D alone a child looks like a farther adult.
 SMALL_SKELETON_M = 3.1
 
 # Human3.6M 17-joint order of the real3d file -> our joint names (None: not compared / not given).
