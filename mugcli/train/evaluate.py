@@ -26,6 +26,7 @@ PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
 # 4.5 m; the smallest ~6 % of Anny's SimpleShapeDistribution bodies, children, are below ~3.1 m. Reported apart:
 # from 2D alone a child looks like a farther adult.
 SMALL_SKELETON_M = 3.1
+MANY_MISSING = 6  # people with at least this many of the 19 joints missing (mostly outside the image), reported apart
 
 # Human3.6M 17-joint order of the real3d file -> our joint names (None: not compared / not given).
 H36M_TO_OURS = ["pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle", None,
@@ -51,6 +52,7 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
         for n in range(s.graph.num_people):
             rows.append({
                 "people": s.graph.num_people,
+                "missing": int((~s.graph.present[n]).sum()),
                 "skeleton_m": float(sum(np.linalg.norm(gt_joints[n, a] - gt_joints[n, b]) for a, b in SKELETON_EDGES)),
                 "mpjpe": float(mpjpe(joints[n], gt_joints[n])),
                 "pa_mpjpe": float(pa_mpjpe(joints[n], gt_joints[n])),
@@ -77,6 +79,7 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
         res[f"people_{lo}-{hi}"] = summary([r for r in rows if lo <= r["people"] <= hi])
     res["small_bodies"] = summary([r for r in rows if r["skeleton_m"] < SMALL_SKELETON_M])
     res["other_bodies"] = summary([r for r in rows if r["skeleton_m"] >= SMALL_SKELETON_M])
+    res["many_missing"] = summary([r for r in rows if r["missing"] >= MANY_MISSING])
     return {k: ({a: float(b) for a, b in v.items()} if isinstance(v, dict) else float(v)) for k, v in res.items()}
 
 
@@ -177,7 +180,8 @@ def format_report(r: dict) -> str:
     lines += [head, "|---|---|---|---|---|---|---|---|---|"]
     for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", "detector noise")):
         s = r[key]
-        names = {"small_bodies": f"bones < {SMALL_SKELETON_M} m", "other_bodies": f"bones >= {SMALL_SKELETON_M} m"}
+        names = {"small_bodies": f"bones < {SMALL_SKELETON_M} m", "other_bodies": f"bones >= {SMALL_SKELETON_M} m",
+                 "many_missing": f">= {MANY_MISSING} joints missing"}
         for bin_ in ["all"] + [f"people_{lo}-{hi}" for lo, hi in PEOPLE_BINS] + list(names):
             m = s.get(bin_) or {}
             if not m:
