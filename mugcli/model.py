@@ -7,6 +7,14 @@ Dual branch over the multi-human graph (paper section 3.3 and supplementary):
   mesh branch:  1 block, + connection output, 3 blocks -> 3 channels = root-relative coarse vertices.
 A GCN block is a residual block of two Chebyshev graph convolutions with GroupNorm (per person).
 
+Person lifter (ours, `person_width` > 0; 0 is the paper's network): a per-person MLP (Martinez et al. 2017
+style, residual, LayerNorm) from the person's standardised 2D pose, where it is in the frame, its 2D size and
+which joints are present, to root-relative joints and coarse vertices; the two GCN branches add their outputs
+to it as corrections, and the depth branch is the paper's. Why: measured with `benchmarks/mlp_baseline.py`,
+such an MLP trained 8 minutes on our scenes reached PA-MPJPE 61.9 mm clean / 79.9 noisy on the held-out set,
+where the GCN network after ~4 CPU hours had 70.6 / 85.1: a GCN with shared weights per node has to lift
+the whole pose through local convolutions over a 431-vertex mesh, and costs ~60x more per person.
+
 Depth head. "direct" (the paper): the root node's channel is D~. "scaled" (ours, default): the channel is a
 log correction to a reference from the person's 2D size, as RootNet's k value: D~ = exp(out) / s, s the RMS
 spread of the person's joints in the [-1, 1] frame (feature (a)). D~ * s is nearly constant for a given
@@ -29,7 +37,7 @@ import torch.nn.functional as F
 
 from .body import BodyAssets
 from .graph import edges
-from .graph.features import FEATURE_DIM
+from .graph.features import FEATURE_DIM, PERSON_CHANNELS
 from .joints import JOINT_NAMES, NUM_JOINTS, ROOT
 
 
@@ -38,11 +46,13 @@ class MugConfig:
     hidden: int = 192  # channels of every GCN block
     cheb_k: int = 3  # Chebyshev order (T0, T1, T2)
     groups: int = 8  # GroupNorm groups
-    feature_dim: int = FEATURE_DIM  # node feature size (75)
+    feature_dim: int = FEATURE_DIM  # node feature size (76)
     num_joints: int = NUM_JOINTS
     num_coarse: int = 431
     whole_pose: str = "standardised"  # form of node feature (b) the network is trained with (graph/features.py)
     depth_head: str = "scaled"  # "scaled" (ours) or "direct" (paper), module docstring
+    person_width: int = 1024  # person lifter MLP width (module docstring); 0 = none (the paper's network)
+    person_blocks: int = 2  # its residual blocks of two layers
 
 
 DEPTH_HEADS = ("scaled", "direct")
@@ -103,6 +113,38 @@ class GCNBlock(nn.Module):
         return F.relu(h + self.skip(x))
 
 
+class PersonLifter(nn.Module):
+    """(P, J, 5) per-joint [frame x, y; standardised x, y; present] -> joints (P, J, 3), vertices (P, Vc, 3)."""
+
+    def __init__(self, num_joints: int, num_coarse: int, width: int, blocks: int):
+        super().__init__()
+        self.num_joints, self.num_coarse = num_joints, num_coarse
+        din = 2 * num_joints + 2 + 1 + num_joints
+
+        def layer(a, b):
+            return [nn.Linear(a, b), nn.LayerNorm(b), nn.ReLU()]
+
+        self.inp = nn.Sequential(*layer(din, width))
+        self.blocks = nn.ModuleList([nn.Sequential(*layer(width, width), *layer(width, width)) for _ in range(blocks)])
+        self.out = nn.Linear(width, 3 * (num_joints + num_coarse))
+
+    @staticmethod
+    def inputs(x):
+        """(P, J, 5) -> (P, 3J + 3): standardised pose, frame mean, log 2D spread, present flags."""
+        frame, standard, present = x[..., 0:2], x[..., 2:4], x[..., 4]
+        mean = frame.mean(1)
+        spread = (frame - mean[:, None]).pow(2).mean(dim=(1, 2)).sqrt().clamp_min(1e-4)
+        return torch.cat([standard.flatten(1), mean, spread.log()[:, None], present], dim=1)
+
+    def forward(self, x):
+        h = self.inp(self.inputs(x.float()))
+        for block in self.blocks:
+            h = h + block(h)
+        out = self.out(h)
+        j = 3 * self.num_joints
+        return out[:, :j].reshape(-1, self.num_joints, 3), out[:, j:].reshape(-1, self.num_coarse, 3)
+
+
 class MugNet(nn.Module):
     def __init__(self, cfg: MugConfig, mesh_laplacian: np.ndarray, joint_to_mesh: np.ndarray):
         super().__init__()
@@ -121,6 +163,8 @@ class MugNet(nn.Module):
         self.mesh_blocks = nn.ModuleList([GCNBlock(h, h, cfg) for _ in range(3)])
         self.mesh_out = ChebConv(h, 3, cfg.cheb_k)
         self.sparse_mesh = None  # set by use_sparse_mesh() for faster CPU training
+        self.person = (PersonLifter(cfg.num_joints, cfg.num_coarse, cfg.person_width, cfg.person_blocks)
+                       if cfg.person_width else None)
         # Outputs start at zero offsets (and a typical depth measure), not at the random scale of a deep stack.
         for head in (self.depth_out, self.joints_out, self.mesh_out.lin):
             nn.init.zeros_(head.weight)
@@ -134,6 +178,12 @@ class MugNet(nn.Module):
         nn.init.zeros_(self.depth_out.weight)
         bias = SCALED_DEPTH_BIAS if self.cfg.depth_head == "scaled" else DIRECT_DEPTH_BIAS
         nn.init.constant_(self.depth_out.bias, bias)
+
+    def reset_pose_heads(self) -> None:
+        """Zero the GCN joint and mesh heads: the output is then the person lifter's alone."""
+        for head in (self.joints_out, self.mesh_out.lin):
+            nn.init.zeros_(head.weight)
+            nn.init.zeros_(head.bias)
 
     @classmethod
     def from_assets(cls, assets: BodyAssets, cfg: MugConfig | None = None) -> "MugNet":
@@ -153,7 +203,7 @@ class MugNet(nn.Module):
         return _sparse_mm(self.sparse_mesh, flat).reshape(v, p, c).transpose(0, 1)
 
     def forward(self, joint_features, mesh_features, joint_laplacian):
-        """joint_features (P, J, 75), mesh_features (P, Vc, 75), joint_laplacian (P*J, P*J) dense or sparse.
+        """joint_features (P, J, 76), mesh_features (P, Vc, 76), joint_laplacian (P*J, P*J) dense or sparse.
         Returns depth measure (P,), joints (P, J, 3) m and coarse vertices (P, Vc, 3) m, root-relative."""
         p = joint_features.shape[0]
         j = self.cfg.num_joints
@@ -176,7 +226,24 @@ class MugNet(nn.Module):
         for block in self.mesh_blocks:
             hm = block(hm, self.mesh_op)
         vertices = self.mesh_out(hm, self.mesh_op)  # (P, Vc, 3)
+        if self.person is not None:
+            j0, v0 = self.person(joint_features[..., list(PERSON_CHANNELS)])
+            joints, vertices = joints + j0.to(joints.dtype), vertices + v0.to(vertices.dtype)
         return depth, joints, vertices
+
+
+def widen_features(state: dict, old_dim: int, new_dim: int, k: int) -> dict:
+    """A state dict of a network with old_dim node features made for new_dim (> old_dim, the new channels
+    appended): the first blocks' weights get zero columns for them, so the network computes the same."""
+    out = dict(state)
+    for branch in ("joint1", "mesh1"):
+        w = state[f"{branch}.conv1.lin.weight"]  # (H, k * old_dim): [T0 | T1 | T2] blocks
+        blocks = w.reshape(w.shape[0], k, old_dim)
+        pad = blocks.new_zeros(w.shape[0], k, new_dim - old_dim)
+        out[f"{branch}.conv1.lin.weight"] = torch.cat([blocks, pad], -1).reshape(w.shape[0], k * new_dim)
+        s = state[f"{branch}.skip.weight"]  # (H, old_dim)
+        out[f"{branch}.skip.weight"] = torch.cat([s, s.new_zeros(s.shape[0], new_dim - old_dim)], 1)
+    return out
 
 
 def count_parameters(model: nn.Module) -> int:

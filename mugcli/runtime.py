@@ -73,7 +73,9 @@ class MugNet:
         self.session = create_session(self.path, threads, MODEL_HINT)
         meta = self.session.get_modelmeta().custom_metadata_map
         names = tuple(meta.get("mug.joint_names", "").split(","))
-        if names != JOINT_NAMES or int(meta.get("mug.feature_dim", -1)) != FEATURE_DIM:
+        # Networks made before the present flag (features.py (e), the last channel) take the other channels.
+        self.feature_dim = int(meta.get("mug.feature_dim", -1))
+        if names != JOINT_NAMES or self.feature_dim not in (FEATURE_DIM, FEATURE_DIM - 1):
             raise MugError(f"{self.path}: not a MUG network for this mugcli (joint order or feature size differ); "
                            f"{MODEL_HINT}")
         self.trained = meta.get("mug.trained") == "1"
@@ -90,7 +92,9 @@ class MugNet:
         if n == 0:
             return NetOutput(np.zeros(0, np.float32), np.zeros((0, NUM_JOINTS, 3), np.float32),
                              np.zeros((0, self.num_coarse, 3), np.float32))
+        d = self.feature_dim
         depth, joints, verts = self.session.run(None, {
-            "joint_features": graph.joint_features, "mesh_features": graph.mesh_features,
+            "joint_features": np.ascontiguousarray(graph.joint_features[..., :d]),
+            "mesh_features": np.ascontiguousarray(graph.mesh_features[..., :d]),
             "joint_laplacian": graph.joint_laplacian})
         return NetOutput(depth.astype(np.float32), joints.astype(np.float32), verts.astype(np.float32))

@@ -13,7 +13,7 @@ def test_letterbox_frame():
 def test_features_shape_and_values(two_people, assets):
     xy, score = two_people
     g = build_scene_graph(xy, score, 1280, 720, assets)
-    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 75
+    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 76
     assert g.mesh_features.shape == (2, assets.num_coarse, FEATURE_DIM)
     # (a) frame coordinates in [-1, 1]: pelvis of person 0 at (320, 260) px -> frame (250, 343.75)
     s = 1000 / 1280
@@ -26,6 +26,13 @@ def test_features_shape_and_values(two_people, assets):
     # mesh nodes carry their nearest joint's (a) features
     near = assets.nearest_joints[:, 0]
     np.testing.assert_allclose(g.mesh_features[1, :, :2], g.joint_features[1, near, :2])
+    # (e) the present flag, last: everyone is fully present here; a joint under MIN_JOINT_SCORE is not
+    assert (g.joint_features[..., -1] == 1).all()
+    low = score.copy()
+    low[0, 5] = 0.0
+    g = build_scene_graph(xy, low, 1280, 720, assets)
+    assert g.joint_features[0, 5, -1] == 0 and g.joint_features[..., -1].sum() == 2 * NUM_JOINTS - 1
+    np.testing.assert_array_equal(g.mesh_features[0, :, -1], g.joint_features[0, near, -1])
 
 
 def test_inter_human_edges_root_pairs_and_epsilon():

@@ -3,8 +3,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from mugcli.graph.features import build_scene_graph  # noqa: E402
-from mugcli.model import DIRECT_DEPTH_BIAS, SCALED_DEPTH_BIAS, MugConfig, MugNet, count_parameters, export_onnx  # noqa: E402
+import mugcli.model as M  # noqa: E402
+from mugcli.graph.features import FEATURE_DIM, PERSON_CHANNELS, build_scene_graph  # noqa: E402
+from mugcli.model import MugConfig, MugNet, count_parameters, export_onnx  # noqa: E402
 from mugcli.runtime import MugNet as OnnxMugNet  # noqa: E402
 
 
@@ -28,8 +29,43 @@ def run(net, g):
 
 def test_fresh_network_predicts_zero_offsets(assets):
     g = random_graph(np.random.default_rng(2), 2, assets)
-    d, j, v = run(MugNet.from_assets(assets, MugConfig(depth_head="direct")), g)
-    assert float(v.abs().max()) == 0.0 and np.allclose(d.numpy(), DIRECT_DEPTH_BIAS)
+    d, j, v = run(MugNet.from_assets(assets, MugConfig(depth_head="direct", person_width=0)), g)
+    assert float(v.abs().max()) == 0.0 and np.allclose(d.numpy(), M.DIRECT_DEPTH_BIAS)
+
+
+def test_with_zeroed_pose_heads_the_output_is_the_person_lifters(net, assets):
+    g = random_graph(np.random.default_rng(4), 3, assets)
+    torch.manual_seed(1)
+    fresh = MugNet.from_assets(assets).eval()
+    fresh.reset_pose_heads()
+    _, j, v = run(fresh, g)
+    with torch.no_grad():
+        j0, v0 = fresh.person(torch.as_tensor(g.joint_features[..., list(PERSON_CHANNELS)]))
+    assert float(v0.abs().max()) > 0
+    np.testing.assert_allclose(j.numpy(), j0.numpy(), atol=1e-6)
+    np.testing.assert_allclose(v.numpy(), v0.numpy(), atol=1e-6)
+    # the lifter reads the present flags: marking a joint absent changes its output
+    jf = torch.as_tensor(g.joint_features[..., list(PERSON_CHANNELS)]).clone()
+    jf[0, 7, 4] = 0.0
+    with torch.no_grad():
+        assert not torch.allclose(fresh.person(jf)[1][0], v0[0])
+
+
+def test_widened_features_compute_the_same(assets):
+    """A network made for 75 features (before the present flag) widened to 76 gives the same outputs,
+    whatever the new channel holds."""
+    torch.manual_seed(2)
+    old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=FEATURE_DIM - 1, person_width=0))).eval()
+    new = MugNet.from_assets(assets, MugConfig(person_width=0)).eval()
+    new.load_state_dict(M.widen_features(old.state_dict(), FEATURE_DIM - 1, FEATURE_DIM, old.cfg.cheb_k))
+    g = random_graph(np.random.default_rng(5), 2, assets)
+    jf, mf = g.joint_features.copy(), g.mesh_features.copy()
+    jf[..., -1], mf[..., -1] = 7.0, -3.0
+    with torch.no_grad():
+        a = old(torch.as_tensor(jf[..., :-1]), torch.as_tensor(mf[..., :-1]), torch.as_tensor(g.joint_laplacian))
+        b = new(torch.as_tensor(jf), torch.as_tensor(mf), torch.as_tensor(g.joint_laplacian))
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x.numpy(), y.numpy(), rtol=1e-5, atol=1e-6)
 
 
 def test_scaled_depth_head_is_inverse_to_the_persons_2d_size(assets):
@@ -43,7 +79,7 @@ def test_scaled_depth_head_is_inverse_to_the_persons_2d_size(assets):
     d = run(MugNet.from_assets(assets), g)[0].numpy()
     frame = xy[0] / 500.0  # 1000 x 1000 image: frame = pixels; [-1, 1] units are pixels / 500
     spread = np.sqrt(((frame - frame.mean(0)) ** 2).mean())
-    np.testing.assert_allclose(d, [np.exp(SCALED_DEPTH_BIAS) / spread, 2 * np.exp(SCALED_DEPTH_BIAS) / spread],
+    np.testing.assert_allclose(d, [np.exp(M.SCALED_DEPTH_BIAS) / spread, 2 * np.exp(M.SCALED_DEPTH_BIAS) / spread],
                                rtol=1e-5)
 
 
@@ -53,8 +89,12 @@ def random_graph(rng, n, assets):
     return build_scene_graph(xy, score, 1280, 960, assets)
 
 
-def test_parameter_count(net):
-    assert 1.8e6 < count_parameters(net) < 2.6e6  # the paper: about 2.3 M
+def test_parameter_count(net, assets):
+    gcn = count_parameters(MugNet.from_assets(assets, MugConfig(person_width=0)))
+    assert 1.8e6 < gcn < 2.6e6  # the paper: about 2.3 M
+    w, j, vc = 1024, 19, assets.num_coarse
+    lifter = (3 * j + 3) * w + 3 * w + 4 * (w * w + 3 * w) + (w + 1) * 3 * (j + vc)
+    assert count_parameters(net) == gcn + lifter
 
 
 def test_sparse_and_dense_operators_agree(net, assets):
@@ -106,3 +146,16 @@ def test_people_do_not_leak_without_inter_edges(assets):
     with torch.no_grad():
         c = net(*(torch.as_tensor(x) for x in (g2r.joint_features, g2r.mesh_features, g2r.joint_laplacian)))
     assert np.abs(c[2][0].numpy() - b[2][0].numpy()).max() > 1e-4
+
+
+def test_a_network_file_from_before_the_present_flag_still_runs(assets, tmp_path):
+    """An ONNX network with 75 node features (made before features.py's (e)) gets the first 75 channels."""
+    torch.manual_seed(3)
+    old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=FEATURE_DIM - 1, person_width=0))).eval()
+    export_onnx(old, tmp_path / "old.onnx", trained=True, step=1, assets_sha256="")
+    g = random_graph(np.random.default_rng(6), 2, assets)
+    out = OnnxMugNet(tmp_path / "old.onnx")(g)
+    with torch.no_grad():
+        ref = old(torch.as_tensor(g.joint_features[..., :-1]), torch.as_tensor(g.mesh_features[..., :-1]),
+                  torch.as_tensor(g.joint_laplacian))
+    np.testing.assert_allclose(out.vertices, ref[2].numpy(), atol=2e-4, rtol=1e-3)

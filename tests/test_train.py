@@ -84,18 +84,43 @@ def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
     main(TrainConfig(out=tmp_path / "old", max_steps=2, batch_scenes=2, pool_size=16, eval_every=100, eval_scenes=2,
                      warmup_steps=1, hidden=16, depth_head="direct", depth_space="measure"))
     ck = torch.load(tmp_path / "old" / "ckpt.pt", weights_only=False)
-    del ck["model_config"]["depth_head"]
+    del ck["model_config"]["depth_head"], ck["model_config"]["person_width"]  # as saved before those existed
+    # ... and before the present flag: 75 node features (drop the last input column of each Chebyshev term)
+    dim, k = ck["model_config"]["feature_dim"], ck["model_config"]["cheb_k"]
+    ck["model_config"]["feature_dim"] = dim - 1
+    ck["model"] = {n: v for n, v in ck["model"].items() if not n.startswith("person.")}
+    for b in ("joint1", "mesh1"):
+        w = ck["model"][f"{b}.conv1.lin.weight"]
+        ck["model"][f"{b}.conv1.lin.weight"] = w.reshape(w.shape[0], k, dim)[..., :-1].reshape(w.shape[0], -1)
+        ck["model"][f"{b}.skip.weight"] = ck["model"][f"{b}.skip.weight"][:, :-1]
     torch.save(ck, tmp_path / "old.pt")
     model, _ = load_model(tmp_path / "old.pt", assets)
-    assert model.cfg.depth_head == "direct"
+    assert model.cfg.depth_head == "direct" and model.person is None and model.cfg.feature_dim == dim
     before = {k: v.clone() for k, v in model.state_dict().items()}
     model = convert_depth_head(model, "scaled")
     after = model.state_dict()
     assert model.cfg.depth_head == "scaled" and float(after["depth_out.bias"]) == pytest.approx(SCALED_DEPTH_BIAS)
     assert all(torch.equal(before[k], after[k]) for k in before if not k.startswith("depth_out."))
     out = main(TrainConfig(out=tmp_path / "new", init=tmp_path / "old.pt", max_steps=2, batch_scenes=2, pool_size=16,
-                           eval_every=100, eval_scenes=2, warmup_steps=1))
+                           eval_every=100, eval_scenes=2, warmup_steps=1, person_width=64))
     assert np.isfinite(out["heldout"]["depth"])
+    new, _ = load_model(tmp_path / "new" / "ckpt.pt", assets)
+    assert new.cfg.person_width == 64 and new.person is not None  # --init added a person lifter
+
+
+def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
+    """person.py: the lifter alone gets better on the held-out people, then the run goes on from it."""
+    from mugcli.train.loop import load_model
+
+    out = main(TrainConfig(out=tmp_path / "run", max_steps=1, batch_scenes=2, pool_size=32, eval_every=100,
+                           eval_scenes=4, warmup_steps=1, hidden=16, person_width=128, person_minutes=0.08,
+                           person_buffer=600, person_batch=64))
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    held = [r["person_heldout"]["mesh"] for r in log if "person_heldout" in r]
+    assert len(held) >= 2 and held[-1] < 0.8 * held[0]
+    assert torch.load(tmp_path / "run" / "person.pt", weights_only=False)["done"]
+    model, _ = load_model(tmp_path / "run" / "ckpt.pt", assets)
+    assert out["step"] == 1 and model.cfg.person_width == 128
 
 
 def test_eval_of_a_network_that_returns_the_truth(maker, assets):

@@ -1,6 +1,6 @@
 """Node features of the multi-human graph (paper eq. 1-2) and the SceneGraph value.
 
-Per joint node (d = 2 + 2J + 2 + 3*11 = 75):
+Per joint node (d = 2 + 2J + 2 + 3*11 + 1 = 76):
   (a) the joint in the 1000-px frame: the image's long edge resized to 1000 px and the image centred
       in a 1000 x 1000 square, then mapped linearly to [-1, 1] (x / 500 - 1), so features stay O(1);
   (b) the person's whole pose (2J values): standardised as in (c) ("standardised", our default), or in the
@@ -10,8 +10,11 @@ Per joint node (d = 2 + 2J + 2 + 3*11 = 75):
       records which form it was trained with (runtime.py).
   (c) the joint of the person's standardised pose: minus the pose mean, divided by its standard
       deviation (one scalar for both axes, so the pose keeps its aspect);
-  (d) the joint in the 11 template bodies (root-relative metres, camera axes).
-Per mesh node: (a) and (c) of its nearest joint, (b), and the vertex in the 11 templates.
+  (d) the joint in the 11 template bodies (root-relative metres, camera axes);
+  (e) 1 if the joint is present, 0 if absent (filled, below). Ours, not the paper's: a filled joint sits on
+      its ancestor, which the network cannot tell from a folded limb; the person lifter (model.py) reads it.
+Per mesh node: (a), (c) and (e) of its nearest joint, (b), and the vertex in the 11 templates.
+PERSON_CHANNELS are the channels of (a), (c) and (e), what model.py's person lifter takes per joint.
 
 Missing joints: a joint whose confidence is below MIN_JOINT_SCORE is "absent". Its position is filled
 with that of its nearest present ancestor in the kinematic tree (joints.PARENTS), or with the mean of the
@@ -31,13 +34,14 @@ from ..joints import NUM_JOINTS, PARENTS
 from . import edges
 
 MIN_PRESENT_JOINTS = 4
-FEATURE_DIM = 2 + 2 * NUM_JOINTS + 2 + 3 * 11
+FEATURE_DIM = 2 + 2 * NUM_JOINTS + 2 + 3 * 11 + 1
+PERSON_CHANNELS = (0, 1, 2 + 2 * NUM_JOINTS, 3 + 2 * NUM_JOINTS, FEATURE_DIM - 1)  # (a) x y, (c) x y, (e)
 
 
 @dataclass(frozen=True)
 class SceneGraph:
     """The graph of one scene with N people.
-    joint_features: (N, J, 75) float32; mesh_features: (N, Vc, 75) float32;
+    joint_features: (N, J, 76) float32; mesh_features: (N, Vc, 76) float32;
     joint_laplacian: (N*J, N*J) float32 scaled Laplacian of the joint graph (see edges.py);
     inter_edges: (E, 2) int64 joint-node pairs across people; xy_px: (N, J, 2) float32 filled 2D joints,
     pixels, image frame; present: (N, J) bool."""
@@ -96,8 +100,9 @@ WHOLE_POSE_FORMS = ("standardised", "frame")
 
 
 def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets,
-                  whole_pose: str = "standardised") -> tuple[np.ndarray, np.ndarray]:
-    """Filled (N, J, 2) pixels -> (N, J, 75) joint and (N, Vc, 75) mesh features."""
+                  whole_pose: str = "standardised", present: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Filled (N, J, 2) pixels and (N, J) bool present (default all) -> (N, J, 76) joint and (N, Vc, 76)
+    mesh features."""
     if whole_pose not in WHOLE_POSE_FORMS:
         raise ValueError(f"whole_pose {whole_pose!r}: use one of {WHOLE_POSE_FORMS}")
     n = len(xy_px)
@@ -107,11 +112,12 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
     standard = (centred / std).astype(np.float32)  # (N, J, 2)
     whole = (standard if whole_pose == "standardised" else frame).reshape(n, 1, -1)  # (N, 1, 2J)
     tj, tv = template_features(assets)
+    flag = (np.ones((n, NUM_JOINTS)) if present is None else np.asarray(present)).astype(np.float32)[..., None]
     joint = np.concatenate([frame, np.repeat(whole, NUM_JOINTS, 1), standard,
-                            np.broadcast_to(tj, (n,) + tj.shape)], axis=-1)
+                            np.broadcast_to(tj, (n,) + tj.shape), flag], axis=-1)
     near = assets.nearest_joints[:, 0]
     mesh = np.concatenate([frame[:, near], np.repeat(whole, assets.num_coarse, 1), standard[:, near],
-                           np.broadcast_to(tv, (n,) + tv.shape)], axis=-1)
+                           np.broadcast_to(tv, (n,) + tv.shape), flag[:, near]], axis=-1)
     return joint.astype(np.float32), mesh.astype(np.float32)
 
 
@@ -130,11 +136,11 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
                           np.zeros((0, NUM_JOINTS), bool))
     present = np.asarray(score) >= MIN_JOINT_SCORE
     xy = fill_missing(np.asarray(xy_px, np.float32), present)
-    jf, mf = node_features(xy, width, height, assets, whole_pose)
+    jf, mf = node_features(xy, width, height, assets, whole_pose, present)
     inter_e = edges.inter_human_edges(to_frame(xy, width, height), present, epsilon_px, inter)
     lap = edges.scaled_laplacian(edges.scene_joint_adjacency(len(xy), inter_e))
     return SceneGraph(jf, mf, lap, inter_e, xy, present)
 
 
-__all__ = ["FEATURE_DIM", "MIN_PRESENT_JOINTS", "SceneGraph", "build_scene_graph", "fill_missing",
+__all__ = ["FEATURE_DIM", "MIN_PRESENT_JOINTS", "PERSON_CHANNELS", "SceneGraph", "build_scene_graph", "fill_missing",
            "node_features", "to_frame"]

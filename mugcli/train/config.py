@@ -64,5 +64,11 @@ class TrainConfig:
     depth_space: str = "log"  # losses.py: depth terms on "log" D~ (ours) or the "measure" itself (paper)
     amp: bool = True  # bfloat16 autocast (1.35x faster on CPUs with AMX/AVX-512 BF16; CUDA too)
     noise_frac: float = 0.8  # share of training scenes with simulated detector errors
+    person_width: int = 1024  # person lifter width (model.py); 0 = the paper's network; --init adds one
+    person_minutes: float = 0.0  # first train the person lifter alone this long (person.py), then the whole net
+    person_batch: int = 1024  # people per person-lifter step
+    person_lr: float = 1e-3  # Adam lr of that stage (drops 10x at lr_drop_at of person_minutes)
+    person_buffer: int = 400_000  # people kept in memory for it (about 6 kB each)
+    person_lr_scale: float = 0.1  # the lifter's lr relative to lr once the whole network trains
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     scene: SceneConfig = field(default_factory=SceneConfig)

@@ -17,8 +17,9 @@ import numpy as np
 import torch
 
 from ..body import load_body_assets
+from ..graph.features import FEATURE_DIM
 from ..joints import JOINT_NAMES
-from ..model import MugConfig, MugNet, count_parameters
+from ..model import MugConfig, MugNet, PersonLifter, count_parameters, widen_features
 from . import data as D
 from .config import TrainConfig
 from .losses import mug_losses
@@ -60,9 +61,25 @@ def load_model(path: Path, assets, device="cpu") -> tuple[MugNet, dict]:
         raise ValueError(f"{path}: joint order differs from this mugcli")
     saved = dict(ck["model_config"])
     saved.setdefault("depth_head", "direct")  # networks saved before the scaled head existed
+    saved.setdefault("person_width", 0)  # ... and before the person lifter
+    state = ck["model"]
+    if saved["feature_dim"] < FEATURE_DIM:  # ... and before the present flag (features.py (e))
+        state = widen_features(state, saved["feature_dim"], FEATURE_DIM, saved.get("cheb_k", 3))
+        saved["feature_dim"] = FEATURE_DIM
     model = MugNet.from_assets(assets, MugConfig(**saved)).to(device)
-    model.load_state_dict(ck["model"])
+    model.load_state_dict(state)
     return model, ck
+
+
+def add_person_lifter(model: MugNet, width: int, blocks: int) -> MugNet:
+    """The same network with a new person lifter (model.py) when it has none and width > 0."""
+    if model.person is not None or not width:
+        return model
+    log.info("adding a person lifter (width %d, %d blocks)", width, blocks)
+    model.cfg = replace(model.cfg, person_width=width, person_blocks=blocks)
+    model.person = PersonLifter(model.cfg.num_joints, model.cfg.num_coarse, width, blocks).to(
+        model.joints_out.weight.device)
+    return model
 
 
 def convert_depth_head(model: MugNet, head: str) -> MugNet:
@@ -73,6 +90,16 @@ def convert_depth_head(model: MugNet, head: str) -> MugNet:
     model.cfg = replace(model.cfg, depth_head=head)
     model.reset_depth_head()
     return model
+
+
+def make_optimizer(model: MugNet, cfg: TrainConfig) -> torch.optim.Adam:
+    """Adam; the person lifter (pretrained on many more people, person.py) at person_lr_scale of the lr."""
+    person = [p for n, p in model.named_parameters() if n.startswith("person.")]
+    rest = [p for n, p in model.named_parameters() if not n.startswith("person.")]
+    groups = [{"params": rest, "lr_scale": 1.0}]
+    if person:
+        groups.append({"params": person, "lr_scale": cfg.person_lr_scale})
+    return torch.optim.Adam(groups, lr=cfg.lr)
 
 
 def main(cfg: TrainConfig) -> dict:
@@ -91,15 +118,16 @@ def main(cfg: TrainConfig) -> dict:
     ckpt = cfg.out / "ckpt.pt"
     step, best = 0, math.inf
     model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse,
-                                                 whole_pose=cfg.scene.whole_pose,
-                                                 depth_head=cfg.depth_head)).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+                                                 whole_pose=cfg.scene.whole_pose, depth_head=cfg.depth_head,
+                                                 person_width=cfg.person_width)).to(device)
     source = ckpt if ckpt.is_file() else cfg.init
     if source is not None and Path(source).is_file():
         model, ck = load_model(Path(source), assets, device)
         if source != ckpt:
             model = convert_depth_head(model, cfg.depth_head)
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+            model = add_person_lifter(model, cfg.person_width, model.cfg.person_blocks)
+    opt = make_optimizer(model, cfg)
+    if source is not None and Path(source).is_file():
         if source == ckpt:
             step, best = ck["step"], ck.get("best", math.inf)
             if "optimizer" in ck:
@@ -110,11 +138,16 @@ def main(cfg: TrainConfig) -> dict:
     if device == "cpu":
         model.use_sparse_mesh(True)
     log.info("MugNet: %d parameters, device %s", count_parameters(model), device)
+    held = heldout_scenes(maker, assets, cfg.scene, cfg.eval_scenes, noise=True)
+    if model.person is not None and source != ckpt and cfg.person_minutes > 0:
+        from .person import pretrain_person
+
+        pretrain_person(model, maker, assets, cfg, held, device)
+        model.reset_pose_heads()  # the GCN branches start as zero corrections to the pretrained lifter
 
     # Each run (and each resume) draws fresh bodies and scenes from a seed mixed with the step.
     rng = np.random.default_rng([cfg.seed, step])
     pool = maker.make(rng, cfg.pool_size)
-    held = heldout_scenes(maker, assets, cfg.scene, cfg.eval_scenes, noise=True)
 
     def get_lr(it: int) -> float:
         if it < cfg.warmup_steps:
@@ -160,7 +193,7 @@ def main(cfg: TrainConfig) -> dict:
         scenes = [D.make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z))[0] for z in noisy]
         batch = D.collate(scenes, device)
         for g in opt.param_groups:
-            g["lr"] = get_lr(step)
+            g["lr"] = get_lr(step) * g["lr_scale"]
         with torch.autocast(device, dtype=torch.bfloat16, enabled=cfg.amp):
             out = model(batch["joint_features"], batch["mesh_features"], batch["joint_laplacian"])
         loss, terms = mug_losses(tuple(o.float() for o in out), batch, faces, reg_c, cfg.weights,

@@ -1,0 +1,112 @@
+"""Diagnostic: a plain per-person MLP lifter (Martinez et al. 2017 style) on the same synthetic scenes as MUG.
+
+It sees one person at a time (standardised 2D pose, where the person is in the 1000-px frame, its 2D size,
+which joints are present) and regresses the 19 root-relative joints in camera axes. Compared with the shipped
+network's `mug eval` joints (regressed from its mesh) on the same held-out scenes, it tells whether the
+joints' error comes from the data (both plateau alike) or from the network (the MLP does much better).
+
+    python benchmarks/mlp_baseline.py --people 300000 --minutes 8
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from mugcli.body import DEFAULT_ASSETS, load_body_assets
+from mugcli.graph.features import to_frame
+from mugcli.metrics import pa_mpjpe, rotation_error_deg
+from mugcli.train import data as D
+from mugcli.train.config import TrainConfig
+from mugcli.train.loop import heldout_scenes, pose_sampler
+
+
+def person_inputs(scenes) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 60) inputs and (N, 57) targets of every person of the scenes."""
+    xs, ys = [], []
+    for s in scenes:
+        g = s.graph
+        frame = to_frame(g.xy_px, s.camera.width, s.camera.height) / 500.0 - 1.0  # (N, J, 2)
+        mean = frame.mean(1)
+        std = np.sqrt(((frame - mean[:, None]) ** 2).mean((1, 2)))
+        standard = (frame - mean[:, None]) / np.maximum(std, 1e-4)[:, None, None]
+        xs.append(np.concatenate([standard.reshape(len(frame), -1), mean, np.log(std + 1e-4)[:, None],
+                                  g.present.astype(np.float32)], 1))
+        ys.append(s.joints.reshape(len(frame), -1))
+    return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
+
+
+class Lifter(nn.Module):
+    def __init__(self, din: int, dout: int, width: int = 1024, blocks: int = 2, dropout: float = 0.1):
+        super().__init__()
+        self.inp = nn.Sequential(nn.Linear(din, width), nn.BatchNorm1d(width), nn.ReLU())
+
+        def block():
+            return nn.Sequential(nn.Linear(width, width), nn.BatchNorm1d(width), nn.ReLU(), nn.Dropout(dropout),
+                                 nn.Linear(width, width), nn.BatchNorm1d(width), nn.ReLU(), nn.Dropout(dropout))
+
+        self.blocks = nn.ModuleList([block() for _ in range(blocks)])
+        self.out = nn.Linear(width, dout)
+
+    def forward(self, x):
+        h = self.inp(x)
+        for b in self.blocks:
+            h = h + b(h)
+        return self.out(h)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--people", type=int, default=300_000)
+    ap.add_argument("--minutes", type=float, default=8.0)
+    ap.add_argument("--scenes", type=int, default=400, help="held-out scenes (as mug eval)")
+    ap.add_argument("--seed", type=int, default=11)
+    args = ap.parse_args()
+    torch.manual_seed(args.seed)
+    cfg = TrainConfig()
+    assets = load_body_assets(DEFAULT_ASSETS)
+    maker = D.BodyMaker(assets, pose_sampler(cfg))
+    rng = np.random.default_rng(args.seed)
+    t0 = time.time()
+    pool = maker.make(rng, 8192)
+    xs, ys, n = [], [], 0
+    while n < args.people:
+        noisy = rng.random() < cfg.noise_frac
+        x, y = person_inputs(D.make_scenes(rng, cfg.scene, pool, assets, 200, noise=noisy))
+        xs.append(x), ys.append(y)
+        n += len(x)
+    x_tr, y_tr = torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ys))
+    print(f"{len(x_tr)} training people from {len(pool.coarse)} bodies in {time.time() - t0:.0f} s")
+    model = Lifter(x_tr.shape[1], y_tr.shape[1])
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    t1, step = time.time(), 0
+    budget = args.minutes * 60
+    while time.time() - t1 < budget:
+        idx = torch.randint(len(x_tr), (1024,))
+        for g in opt.param_groups:
+            g["lr"] = 1e-3 if time.time() - t1 < 0.75 * budget else 1e-4
+        loss = (model(x_tr[idx]) - y_tr[idx]).abs().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % 500 == 0:
+            print(f"step {step} loss {float(loss):.4f} m ({time.time() - t1:.0f} s)")
+    model.eval()
+    for noise in (False, True):
+        held = heldout_scenes(maker, assets, cfg.scene, args.scenes, noise=noise)
+        x, y = person_inputs(held)
+        with torch.no_grad():
+            pred = model(torch.as_tensor(x)).numpy().reshape(-1, 19, 3)
+        gt = y.reshape(-1, 19, 3)
+        print(f"{'noisy' if noise else 'clean'}: {len(x)} people, PA-MPJPE {pa_mpjpe(pred, gt).mean():.1f} mm, "
+              f"MPJPE {np.linalg.norm(pred - gt, axis=-1).mean() * 1000:.1f} mm, "
+              f"orientation median {np.median(rotation_error_deg(pred, gt)):.1f} deg")
+    print(f"{step} steps of 1024 people")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,122 @@
+"""Pretraining of the person lifter (model.py) alone, before the whole network trains.
+
+The lifter is a per-person MLP: it needs millions of people, and the whole network (its mesh GCN) sees
+only ~50 a step at ~1.3 s a step on a CPU. Alone, it takes 1024 people a step at ~0.15 s. People come from
+the same scene sampler as training (train/data.py), kept in a buffer that is partly replaced as it goes.
+Resumable: OUT/person.pt holds the lifter, its optimizer, its step and the time spent; `done` once finished.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+
+import numpy as np
+import torch
+
+from ..graph.features import PERSON_CHANNELS
+from . import data as D
+from .losses import edge_loss, l1, normal_loss
+
+log = logging.getLogger(__name__)
+
+REFRESH_EVERY = 50  # steps between buffer refreshes
+REFRESH_FRACTION = 1 / 40  # share of the buffer replaced at each refresh
+SURFACE_PEOPLE = 128  # edge and normal terms on this many people of a batch: on all 1024 they cost 3x the rest
+
+
+def person_arrays(scenes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every person of the scenes: lifter input (N, J, 5), joints (N, J, 3), coarse vertices (N, Vc, 3)."""
+    x = np.concatenate([s.graph.joint_features[..., list(PERSON_CHANNELS)] for s in scenes])
+    return x, np.concatenate([s.joints for s in scenes]), np.concatenate([s.vertices for s in scenes])
+
+
+def _people(rng, cfg, pool, assets, count: int):
+    parts, n = [], 0
+    while n < count:
+        noisy = rng.random(64) < cfg.noise_frac
+        scenes = [D.make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z))[0] for z in noisy]
+        parts.append(person_arrays(scenes))
+        n += len(parts[-1][0])
+    return [np.concatenate(a)[:count] for a in zip(*parts)]
+
+
+def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: str) -> None:
+    """Train model.person for cfg.person_minutes (resuming from cfg.out/person.pt); L1 on vertices and joints,
+    edge and normal terms at the training weights."""
+    lifter = model.person
+    path = cfg.out / "person.pt"
+    opt = torch.optim.Adam(lifter.parameters(), lr=cfg.person_lr)
+    step, spent = 0, 0.0
+    if path.is_file():
+        ck = torch.load(path, map_location=device, weights_only=False)
+        lifter.load_state_dict(ck["person"])
+        if ck.get("done"):
+            log.info("person lifter: pretrained (%s, step %d)", path, ck["step"])
+            return
+        opt.load_state_dict(ck["optimizer"])
+        step, spent = ck["step"], ck["spent_s"]
+        log.info("person lifter: resumed at step %d", step)
+    faces = torch.as_tensor(assets.coarse_faces, device=device)
+    w = cfg.weights
+    budget = cfg.person_minutes * 60.0
+    rng = np.random.default_rng([cfg.seed, 97, step])
+    pool = maker.make(rng, cfg.pool_size)
+    t0 = time.time()
+    x, jt, vt = (torch.as_tensor(a) for a in _people(rng, cfg, pool, assets, cfg.person_buffer))
+    hx, hj, hv = (torch.as_tensor(a, device=device) for a in person_arrays(held))
+    log.info("person lifter: %d people in the buffer (%.0f s)", len(x), time.time() - t0)
+    logf = open(cfg.out / "log.jsonl", "a")
+
+    def save(done: bool):
+        ck = {"person": lifter.state_dict(), "optimizer": opt.state_dict(), "step": step, "spent_s": spent,
+              "done": done}
+        torch.save(ck, str(path) + ".tmp")
+        os.replace(str(path) + ".tmp", path)
+
+    def losses(j, v, jt_, vt_):
+        k = SURFACE_PEOPLE
+        terms = {"mesh": l1(v, vt_), "joints": l1(j, jt_), "edge": edge_loss(v[:k], vt_[:k], faces),
+                 "normal": normal_loss(v[:k], vt_[:k], faces)}
+        return terms["mesh"] + terms["joints"] + w["edge"] * terms["edge"] + w["normal"] * terms["normal"], terms
+
+    lifter.train()
+    t_last = time.time()
+    while spent < budget:
+        if step % REFRESH_EVERY == 0 and step > 0:
+            k = int(len(x) * REFRESH_FRACTION)
+            at = torch.as_tensor(rng.choice(len(x), k, replace=False))
+            new = _people(rng, cfg, pool, assets, k)
+            x[at], jt[at], vt[at] = (torch.as_tensor(a) for a in new)
+            fresh = maker.make(rng, cfg.refresh_count)
+            at = rng.choice(len(pool.coarse), cfg.refresh_count, replace=False)
+            pool.coarse[at], pool.joints[at], pool.floor[at] = fresh.coarse, fresh.joints, fresh.floor
+        for g in opt.param_groups:
+            g["lr"] = cfg.person_lr * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
+        idx = torch.randint(len(x), (cfg.person_batch,))
+        j, v = lifter(x[idx].to(device))
+        loss, _ = losses(j, v, jt[idx].to(device), vt[idx].to(device))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        now = time.time()
+        spent += now - t_last
+        t_last = now
+        if step % 500 == 0 or step == 1 or spent >= budget:
+            lifter.eval()
+            with torch.no_grad():
+                _, terms = losses(*lifter(hx), hj, hv)
+            lifter.train()
+            rec = {"person_step": step, "loss": float(loss.detach()), "person_heldout": {k: float(v) for k, v in
+                                                                                          terms.items()},
+                   "time": now}
+            logf.write(json.dumps(rec) + "\n")
+            logf.flush()
+            log.info("person step %d loss %.4f held-out mesh %.4f (%.0f of %.0f s)", step, rec["loss"],
+                     rec["person_heldout"]["mesh"], spent, budget)
+            save(done=False)
+            t_last = time.time()  # the held-out pass and the save do not count
+    save(done=True)
+    logf.close()
