@@ -172,8 +172,12 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None) -
     model, ck = load_model(Path(checkpoint), load_body_assets(assets))
     export_onnx(model, out, trained=ck["step"] > 0, step=ck["step"], assets_sha256=file_sha256(assets))
     # Beside the ONNX file, the same weights without optimizer state: `mug train --init` resumes from it
-    # on a fresh machine.
+    # on a fresh machine. Parameters in float16 (half the size in git; load_state_dict casts them back),
+    # the constant graph operators (buffers) exact.
+    buffers = {n for n, _ in model.named_buffers()}
     weights = {k: v for k, v in ck.items() if k != "optimizer"}
+    weights["model"] = {k: v.half() if v.is_floating_point() and k not in buffers else v
+                        for k, v in ck["model"].items()}
     tmp = Path(out).with_suffix(".pt.tmp")
     torch.save(weights, tmp)
     tmp.replace(Path(out).with_suffix(".pt"))

@@ -73,6 +73,15 @@ def test_export_cli_writes_a_trained_onnx_and_weights(tmp_path):
     assert net.trained and net.step == 2
     weights = torch.load(tmp_path / "m.pt", weights_only=False)
     assert "optimizer" not in weights and weights["step"] == 2
+    assert weights["model"]["joints_out.weight"].dtype == torch.float16  # parameters halved, buffers exact
+    assert weights["model"]["mesh_laplacian"].dtype == torch.float32
+    from mugcli.body import load_body_assets
+    from mugcli.train.loop import load_model
+
+    model, _ = load_model(tmp_path / "m.pt", load_body_assets())
+    full = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["model"]["joints_out.weight"]
+    assert model.joints_out.weight.dtype == torch.float32
+    torch.testing.assert_close(model.joints_out.weight, full, atol=1e-3, rtol=1e-3)
 
 
 def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
