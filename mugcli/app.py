@@ -170,7 +170,9 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None) -
 
     assets = assets or DEFAULT_ASSETS
     model, ck = load_model(Path(checkpoint), load_body_assets(assets))
-    export_onnx(model, out, trained=ck["step"] > 0, step=ck["step"], assets_sha256=file_sha256(assets))
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    trained = ck["step"] + ck.get("base_steps", 0) > 0  # a run from --init or a pretrained lifter is trained at step 0
+    export_onnx(model, out, trained=trained, step=ck["step"], assets_sha256=file_sha256(assets))
     # Beside the ONNX file, the same weights without optimizer state: `mug train --init` resumes from it
     # on a fresh machine. Parameters in float16 (half the size in git; load_state_dict casts them back),
     # the constant graph operators (buffers) exact.

@@ -127,7 +127,10 @@ def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     held = [r["person_heldout"]["mesh"] for r in log if "person_heldout" in r]
     assert len(held) >= 2 and held[-1] < 0.8 * held[0]
-    assert torch.load(tmp_path / "run" / "person.pt", weights_only=False)["done"]
+    person = torch.load(tmp_path / "run" / "person.pt", weights_only=False)
+    assert person["done"]
+    # the run's checkpoint counts the lifter's steps as training (mug export then marks the network trained)
+    assert torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["base_steps"] == person["step"] > 0
     model, _ = load_model(tmp_path / "run" / "ckpt.pt", assets)
     assert out["step"] == 1 and model.cfg.person_width == 128
 

@@ -181,7 +181,8 @@ def format_report(r: dict) -> str:
     for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", "detector noise")):
         s = r[key]
         names = {"small_bodies": f"bones < {SMALL_SKELETON_M} m", "other_bodies": f"bones >= {SMALL_SKELETON_M} m",
-                 "many_missing": f">= {MANY_MISSING} joints missing"}
+                 "many_missing": f">= {MANY_MISSING} joints missing",
+                 **{f"people_{lo}-{hi}": str(lo) for lo, hi in PEOPLE_BINS if lo == hi}}
         for bin_ in ["all"] + [f"people_{lo}-{hi}" for lo, hi in PEOPLE_BINS] + list(names):
             m = s.get(bin_) or {}
             if not m:

@@ -45,9 +45,12 @@ def heldout_scenes(maker: D.BodyMaker, assets, scene_cfg: D.SceneConfig, count: 
     return D.make_scenes(rng, scene_cfg, pool, assets, count, noise=noise)
 
 
-def save_checkpoint(path: Path, model: MugNet, opt, step: int, cfg: TrainConfig, best: float, with_optimizer: bool):
+def save_checkpoint(path: Path, model: MugNet, opt, step: int, cfg: TrainConfig, best: float, with_optimizer: bool,
+                    base_steps: int = 0):
+    """base_steps: optimizer steps the weights had before this run (its --init's, the person lifter's)."""
     ck = {"model": model.state_dict(), "model_config": asdict(model.cfg), "joint_names": list(JOINT_NAMES),
-          "step": step, "best": best, "train_config": {k: str(v) for k, v in asdict(cfg).items()}}
+          "step": step, "base_steps": base_steps, "best": best,
+          "train_config": {k: str(v) for k, v in asdict(cfg).items()}}
     if with_optimizer:
         ck["optimizer"] = opt.state_dict()
     tmp = path.with_name(path.name + ".tmp")
@@ -116,7 +119,7 @@ def main(cfg: TrainConfig) -> dict:
     maker = D.BodyMaker(assets, pose_sampler(cfg), device=device)
 
     ckpt = cfg.out / "ckpt.pt"
-    step, best = 0, math.inf
+    step, best, base = 0, math.inf, 0
     model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse,
                                                  whole_pose=cfg.scene.whole_pose, depth_head=cfg.depth_head,
                                                  person_width=cfg.person_width)).to(device)
@@ -128,6 +131,7 @@ def main(cfg: TrainConfig) -> dict:
             model = add_person_lifter(model, cfg.person_width, model.cfg.person_blocks)
     opt = make_optimizer(model, cfg)
     if source is not None and Path(source).is_file():
+        base = ck.get("base_steps", 0) + (0 if source == ckpt else ck["step"])
         if source == ckpt:
             step, best = ck["step"], ck.get("best", math.inf)
             if "optimizer" in ck:
@@ -142,7 +146,7 @@ def main(cfg: TrainConfig) -> dict:
     if model.person is not None and source != ckpt and cfg.person_minutes > 0:
         from .person import pretrain_person
 
-        pretrain_person(model, maker, assets, cfg, held, device)
+        base += pretrain_person(model, maker, assets, cfg, held, device)
         model.reset_pose_heads()  # the GCN branches start as zero corrections to the pretrained lifter
 
     # Each run (and each resume) draws fresh bodies and scenes from a seed mixed with the step.
@@ -183,7 +187,7 @@ def main(cfg: TrainConfig) -> dict:
             log.info("step %d held-out %s", step, {k: round(v, 5) for k, v in ev.items()})
             if ev["total"] < best:
                 best = ev["total"]
-                save_checkpoint(cfg.out / "best.pt", model, opt, step, cfg, best, with_optimizer=False)
+                save_checkpoint(cfg.out / "best.pt", model, opt, step, cfg, best, with_optimizer=False, base_steps=base)
         if step % cfg.refresh_every == 0 and step > 0:
             new = maker.make(rng, cfg.refresh_count)
             at = rng.choice(len(pool.coarse), cfg.refresh_count, replace=False)
@@ -214,11 +218,11 @@ def main(cfg: TrainConfig) -> dict:
                      terms["depth"], seen / dt)
             t_last, seen = time.time(), 0
         if step % cfg.ckpt_every == 0:
-            save_checkpoint(ckpt, model, opt, step, cfg, best, with_optimizer=True)
-    save_checkpoint(ckpt, model, opt, step, cfg, best, with_optimizer=True)
+            save_checkpoint(ckpt, model, opt, step, cfg, best, with_optimizer=True, base_steps=base)
+    save_checkpoint(ckpt, model, opt, step, cfg, best, with_optimizer=True, base_steps=base)
     ev = estimate_loss()
     logf.write(json.dumps({"step": step, "heldout": ev, "time": time.time()}) + "\n")
     logf.close()
     if ev["total"] < best:
-        save_checkpoint(cfg.out / "best.pt", model, opt, step, cfg, ev["total"], with_optimizer=False)
+        save_checkpoint(cfg.out / "best.pt", model, opt, step, cfg, ev["total"], with_optimizer=False, base_steps=base)
     return {"step": step, "heldout": ev}

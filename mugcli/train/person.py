@@ -42,9 +42,9 @@ def _people(rng, cfg, pool, assets, count: int):
     return [np.concatenate(a)[:count] for a in zip(*parts)]
 
 
-def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: str) -> None:
+def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: str) -> int:
     """Train model.person for cfg.person_minutes (resuming from cfg.out/person.pt); L1 on vertices and joints,
-    edge and normal terms at the training weights."""
+    edge and normal terms at the training weights. Returns its number of steps."""
     lifter = model.person
     path = cfg.out / "person.pt"
     opt = torch.optim.Adam(lifter.parameters(), lr=cfg.person_lr)
@@ -54,7 +54,7 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
         lifter.load_state_dict(ck["person"])
         if ck.get("done"):
             log.info("person lifter: pretrained (%s, step %d)", path, ck["step"])
-            return
+            return ck["step"]
         opt.load_state_dict(ck["optimizer"])
         step, spent = ck["step"], ck["spent_s"]
         log.info("person lifter: resumed at step %d", step)
@@ -120,3 +120,4 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
             t_last = time.time()  # the held-out pass and the save do not count
     save(done=True)
     logf.close()
+    return step
