@@ -181,14 +181,15 @@ def format_report(r: dict) -> str:
     for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", "detector noise")):
         s = r[key]
         names = {"small_bodies": f"bones < {SMALL_SKELETON_M} m", "other_bodies": f"bones >= {SMALL_SKELETON_M} m",
-                 "many_missing": f">= {MANY_MISSING} joints missing",
-                 **{f"people_{lo}-{hi}": str(lo) for lo, hi in PEOPLE_BINS if lo == hi}}
+                 "many_missing": f">= {MANY_MISSING} joints missing"}
+        labels = dict(names, all="all",
+                      **{f"people_{lo}-{hi}": str(lo) if lo == hi else f"{lo}-{hi}" for lo, hi in PEOPLE_BINS})
         for bin_ in ["all"] + [f"people_{lo}-{hi}" for lo, hi in PEOPLE_BINS] + list(names):
             m = s.get(bin_) or {}
             if not m:
                 continue
             order = f"{s['depth_order_pct']:.1f} % of {s['pairs']:.0f}" if bin_ == "all" else ""
-            group = names.get(bin_, bin_.replace("people_", ""))
+            group = labels[bin_]
             lines.append(f"| {label} | {group} | {m['persons']:.0f} | {m['mpjpe_mm']:.1f} | "
                          f"{m['pa_mpjpe_mm']:.1f} | {m['mpvpe_mm']:.1f} | {m['root_depth_err_m']:.2f} m "
                          f"({m['root_depth_err_pct']:.1f} %; {m['root_depth_err_median_pct']:.1f} %) | "

@@ -89,8 +89,9 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
             at = torch.as_tensor(rng.choice(len(x), k, replace=False))
             new = _people(rng, cfg, pool, assets, k)
             x[at], jt[at], vt[at] = (torch.as_tensor(a) for a in new)
-            fresh = maker.make(rng, cfg.refresh_count)
-            at = rng.choice(len(pool.coarse), cfg.refresh_count, replace=False)
+            k = min(cfg.refresh_count, len(pool.coarse))
+            fresh = maker.make(rng, k)
+            at = rng.choice(len(pool.coarse), k, replace=False)
             pool.coarse[at], pool.joints[at], pool.floor[at] = fresh.coarse, fresh.joints, fresh.floor
         for g in opt.param_groups:
             g["lr"] = cfg.person_lr * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
