@@ -113,6 +113,11 @@ class GCNBlock(nn.Module):
         return F.relu(h + self.skip(x))
 
 
+def spread_2d(frame):
+    """(P, J, 2) joints in the [-1, 1] frame -> (P,) RMS spread about their mean: the person's 2D size."""
+    return (frame - frame.mean(1, keepdim=True)).pow(2).mean(dim=(1, 2)).sqrt().clamp_min(1e-4)
+
+
 class PersonLifter(nn.Module):
     """(P, J, 5) per-joint [frame x, y; standardised x, y; present] -> joints (P, J, 3), vertices (P, Vc, 3)."""
 
@@ -132,9 +137,7 @@ class PersonLifter(nn.Module):
     def inputs(x):
         """(P, J, 5) -> (P, 3J + 3): standardised pose, frame mean, log 2D spread, present flags."""
         frame, standard, present = x[..., 0:2], x[..., 2:4], x[..., 4]
-        mean = frame.mean(1)
-        spread = (frame - mean[:, None]).pow(2).mean(dim=(1, 2)).sqrt().clamp_min(1e-4)
-        return torch.cat([standard.flatten(1), mean, spread.log()[:, None], present], dim=1)
+        return torch.cat([standard.flatten(1), frame.mean(1), spread_2d(frame).log()[:, None], present], dim=1)
 
     def forward(self, x):
         h = self.inp(self.inputs(x.float()))
@@ -218,8 +221,7 @@ class MugNet(nn.Module):
         depth = self.depth_out(self.depth_block(hj, joint_op))[:, ROOT, 0].float()  # (P,)
         if self.cfg.depth_head == "scaled":
             xy = joint_features[..., 0:2].float()  # feature (a): the joints in the [-1, 1] frame
-            spread = (xy - xy.mean(1, keepdim=True)).pow(2).mean(dim=(1, 2)).sqrt().clamp_min(1e-4)
-            depth = torch.exp(depth) / spread
+            depth = torch.exp(depth) / spread_2d(xy)
         joints = self.joints_out(self.joints_block(hj, joint_op))  # (P, J, 3)
         conn = self.connect(torch.matmul(self.joint_to_mesh, hj), self.mesh_op)  # (P, Vc, H)
         hm = self.mesh1(mesh_features, self.mesh_op) + conn

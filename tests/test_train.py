@@ -158,3 +158,14 @@ def test_eval_of_a_network_that_returns_the_truth(maker, assets):
     assert a["mpjpe_mm"] < 15.0 and a["pa_mpjpe_mm"] < 15.0 and a["mpvpe_mm"] < 30.0  # regressor, upsampling error
     report = {"model": "oracle", "trained": True, "step": 0, "scenes": 6, "synthetic_clean": r, "synthetic_noisy": r}
     assert "| clean | all |" in format_report(report)
+
+
+def test_pool_refresh_replaces_that_many_bodies(maker):
+    pool = maker.make(np.random.default_rng(0), 16)
+    before = pool.coarse.copy()
+    pool.refresh(maker, np.random.default_rng(1), 5)
+    changed = np.any(pool.coarse != before, axis=(1, 2))
+    assert changed.sum() == 5
+    np.testing.assert_array_equal(pool.floor, pool.coarse[..., 1].max(1))
+    pool.refresh(maker, np.random.default_rng(2), 100)  # more than the pool holds: all of them
+    assert np.all(np.any(pool.coarse != before, axis=(1, 2)))

@@ -40,6 +40,13 @@ class BodyPool:
     def __post_init__(self):
         self.floor = self.coarse[..., 1].max(1)
 
+    def refresh(self, maker: "BodyMaker", rng: np.random.Generator, count: int) -> None:
+        """Replace `count` random bodies (at most all of them) with new ones from maker."""
+        count = min(count, len(self.coarse))
+        new = maker.make(rng, count)
+        at = rng.choice(len(self.coarse), count, replace=False)
+        self.coarse[at], self.joints[at], self.floor[at] = new.coarse, new.joints, new.floor
+
 
 class BodyMaker:
     """Runs Anny on sampled shapes and poses; pose_sampler(rng, n) -> (n, 104, 3, 3) local-ref rotations."""
@@ -249,6 +256,12 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
                  xy_true[order].astype(np.float32), np.stack(full_c)[order] if full_c else None)
 
 
+def training_scenes(rng, cfg, pool: BodyPool, assets: BodyAssets, count: int) -> list[Scene]:
+    """count training scenes, each with simulated detector errors with probability cfg.noise_frac (a TrainConfig)."""
+    noisy = rng.random(count) < cfg.noise_frac
+    return [make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z))[0] for z in noisy]
+
+
 def collate(scenes: list[Scene], device: str = "cpu") -> dict:
     """Stack scenes into one batch of P people: features, a sparse block-diagonal joint operator,
     targets, and scene_id (P,) for the pairwise depth loss."""
@@ -287,5 +300,5 @@ def make_scenes(rng, cfg: SceneConfig, pool: BodyPool, assets: BodyAssets, count
     return out
 
 
-__all__ = ["BodyMaker", "BodyPool", "Scene", "SceneConfig", "collate", "make_scene", "make_scenes",
+__all__ = ["BodyMaker", "BodyPool", "Scene", "SceneConfig", "collate", "make_scene", "make_scenes", "training_scenes",
            "pose_bank_sampler", "rest_pose_sampler"]

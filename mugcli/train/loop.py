@@ -189,12 +189,8 @@ def main(cfg: TrainConfig) -> dict:
                 best = ev["total"]
                 save_checkpoint(cfg.out / "best.pt", model, opt, step, cfg, best, with_optimizer=False, base_steps=base)
         if step % cfg.refresh_every == 0 and step > 0:
-            new = maker.make(rng, cfg.refresh_count)
-            at = rng.choice(len(pool.coarse), cfg.refresh_count, replace=False)
-            pool.coarse[at], pool.joints[at] = new.coarse, new.joints
-            pool.floor[at] = new.floor
-        noisy = rng.random(cfg.batch_scenes) < cfg.noise_frac
-        scenes = [D.make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z))[0] for z in noisy]
+            pool.refresh(maker, rng, cfg.refresh_count)
+        scenes = D.training_scenes(rng, cfg, pool, assets, cfg.batch_scenes)
         batch = D.collate(scenes, device)
         for g in opt.param_groups:
             g["lr"] = get_lr(step) * g["lr_scale"]

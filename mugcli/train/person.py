@@ -35,9 +35,7 @@ def person_arrays(scenes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _people(rng, cfg, pool, assets, count: int):
     parts, n = [], 0
     while n < count:
-        noisy = rng.random(64) < cfg.noise_frac
-        scenes = [D.make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z))[0] for z in noisy]
-        parts.append(person_arrays(scenes))
+        parts.append(person_arrays(D.training_scenes(rng, cfg, pool, assets, 64)))
         n += len(parts[-1][0])
     return [np.concatenate(a)[:count] for a in zip(*parts)]
 
@@ -89,10 +87,7 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
             at = torch.as_tensor(rng.choice(len(x), k, replace=False))
             new = _people(rng, cfg, pool, assets, k)
             x[at], jt[at], vt[at] = (torch.as_tensor(a) for a in new)
-            k = min(cfg.refresh_count, len(pool.coarse))
-            fresh = maker.make(rng, k)
-            at = rng.choice(len(pool.coarse), k, replace=False)
-            pool.coarse[at], pool.joints[at], pool.floor[at] = fresh.coarse, fresh.joints, fresh.floor
+            pool.refresh(maker, rng, cfg.refresh_count)
         for g in opt.param_groups:
             g["lr"] = cfg.person_lr * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
         idx = torch.randint(len(x), (cfg.person_batch,))
