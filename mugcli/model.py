@@ -28,6 +28,7 @@ constant (Vc, Vc). Both are scaled Laplacians (graph/edges.py).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -53,6 +54,8 @@ class MugConfig:
     depth_head: str = "scaled"  # "scaled" (ours) or "direct" (paper), module docstring
     person_width: int = 1024  # person lifter MLP width (module docstring); 0 = none (the paper's network)
     person_blocks: int = 2  # its residual blocks of two layers
+    scene_width: int = 0  # scene depth transformer width (module docstring); 0 = none. Needs the person lifter
+    scene_layers: int = 3  # its layers
 
 
 DEPTH_HEADS = ("scaled", "direct")
@@ -139,13 +142,76 @@ class PersonLifter(nn.Module):
         frame, standard, present = x[..., 0:2], x[..., 2:4], x[..., 4]
         return torch.cat([standard.flatten(1), frame.mean(1), spread_2d(frame).log()[:, None], present], dim=1)
 
-    def forward(self, x):
-        h = self.inp(self.inputs(x.float()))
+    def encode(self, x):
+        """(P, J, 5) -> its inputs (P, 3J + 3) and the last hidden vector (P, width)."""
+        inputs = self.inputs(x.float())
+        h = self.inp(inputs)
         for block in self.blocks:
             h = h + block(h)
+        return inputs, h
+
+    def decode(self, h):
         out = self.out(h)
         j = 3 * self.num_joints
         return out[:, :j].reshape(-1, self.num_joints, 3), out[:, j:].reshape(-1, self.num_coarse, 3)
+
+    def forward(self, x):
+        return self.decode(self.encode(x)[1])
+
+
+class SceneLayer(nn.Module):
+    """Pre-norm transformer layer over the people of a batch; bias (P, P) masks people of other scenes."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.norm1, self.norm2 = nn.LayerNorm(width), nn.LayerNorm(width)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+        self.ff = nn.Sequential(nn.Linear(width, 2 * width), nn.ReLU(), nn.Linear(2 * width, width))
+
+    def forward(self, t, bias):  # t (P, W)
+        p, w = t.shape
+        q, k, v = self.qkv(self.norm1(t)).reshape(p, 3, self.heads, w // self.heads).permute(1, 2, 0, 3)
+        att = torch.matmul(q, k.transpose(1, 2)) / math.sqrt(w // self.heads)  # (heads, P, P)
+        if bias is not None:
+            att = att + bias
+        y = torch.matmul(att.softmax(-1), v).transpose(0, 1).reshape(p, w)
+        t = t + self.proj(y)
+        return t + self.ff(self.norm2(t))
+
+
+class SceneDepth(nn.Module):
+    """Log depth correction per person from all people of its scene (ours, `scene_width` > 0).
+
+    One token per person: the person lifter's inputs (where the person is, how big, its standardised pose,
+    which joints are present), its last hidden vector and the GCN depth head's log value; a few transformer
+    layers across the people of the scene; a linear head, zero at the start, adds to the GCN's log value.
+    Why: people stand on one ground plane, so a person's foot height in the image over its 2D size is
+    camera height over body height, the same camera for all: across people the network can tell a child
+    from a farther adult, which one person's 2D size cannot (children were placed 61 % too far by the
+    GCN alone, `mug eval`). Training passes scene_id (P,) so people attend only within their scene; at
+    run time (and in the ONNX graph) all people are one scene."""
+
+    def __init__(self, num_joints: int, lifter_width: int, width: int, layers: int, heads: int = 4):
+        super().__init__()
+        self.inp = nn.Linear(3 * num_joints + 3 + 1, width)
+        self.hidden = nn.Linear(lifter_width, width)
+        self.layers = nn.ModuleList([SceneLayer(width, heads) for _ in range(layers)])
+        self.norm = nn.LayerNorm(width)
+        self.out = nn.Linear(width, 1)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, inputs, hidden, base, scene_id=None):
+        """inputs (P, 3J + 3), hidden (P, lifter width), base (P,) log value -> correction (P,)."""
+        t = self.inp(torch.cat([inputs, base[:, None]], 1).float()) + self.hidden(hidden.float())
+        bias = None
+        if scene_id is not None:
+            bias = torch.where(scene_id[:, None] == scene_id[None, :], 0.0, -1e9).to(t.dtype)
+        for layer in self.layers:
+            t = layer(t, bias)
+        return self.out(self.norm(t))[:, 0]
 
 
 class MugNet(nn.Module):
@@ -168,6 +234,11 @@ class MugNet(nn.Module):
         self.sparse_mesh = None  # set by use_sparse_mesh() for faster CPU training
         self.person = (PersonLifter(cfg.num_joints, cfg.num_coarse, cfg.person_width, cfg.person_blocks)
                        if cfg.person_width else None)
+        self.scene = None
+        if cfg.scene_width:
+            if not cfg.person_width or cfg.depth_head != "scaled":
+                raise ValueError("scene_width needs the person lifter (person_width > 0) and the scaled depth head")
+            self.scene = SceneDepth(cfg.num_joints, cfg.person_width, cfg.scene_width, cfg.scene_layers)
         # Outputs start at zero offsets (and a typical depth measure), not at the random scale of a deep stack.
         for head in (self.depth_out, self.joints_out, self.mesh_out.lin):
             nn.init.zeros_(head.weight)
@@ -205,31 +276,46 @@ class MugNet(nn.Module):
         flat = x.transpose(0, 1).reshape(v, p * c)  # (Vc, P*C)
         return _sparse_mm(self.sparse_mesh, flat).reshape(v, p, c).transpose(0, 1)
 
-    def forward(self, joint_features, mesh_features, joint_laplacian):
-        """joint_features (P, J, 76), mesh_features (P, Vc, 76), joint_laplacian (P*J, P*J) dense or sparse.
-        Returns depth measure (P,), joints (P, J, 3) m and coarse vertices (P, Vc, 3) m, root-relative."""
-        p = joint_features.shape[0]
+    def _joint_op(self, joint_laplacian, p: int):
         j = self.cfg.num_joints
 
-        def joint_op(x):  # x (P, J, C)
+        def op(x):  # x (P, J, C)
             flat = x.reshape(p * j, x.shape[-1])  # (P*J, C)
             if joint_laplacian.is_sparse:  # training batches; sparse kernels are float32 only
                 return _sparse_mm(joint_laplacian, flat).reshape(x.shape)
             return torch.matmul(joint_laplacian, flat).reshape(x.shape)
+        return op
 
-        hj = self.joint2(self.joint1(joint_features, joint_op), joint_op)  # (P, J, H)
-        depth = self.depth_out(self.depth_block(hj, joint_op))[:, ROOT, 0].float()  # (P,)
+    def depth_parts(self, joint_features, joint_laplacian):
+        """The joint branch's hidden nodes (P, J, H), the depth head's value at the root (P,) and, with a
+        person lifter, its inputs and hidden vector (else None, None)."""
+        op = self._joint_op(joint_laplacian, joint_features.shape[0])
+        hj = self.joint2(self.joint1(joint_features, op), op)  # (P, J, H)
+        head = self.depth_out(self.depth_block(hj, op))[:, ROOT, 0].float()  # (P,)
+        pin = ph = None
+        if self.person is not None:
+            pin, ph = self.person.encode(joint_features[..., list(PERSON_CHANNELS)])
+        return hj, head, pin, ph
+
+    def forward(self, joint_features, mesh_features, joint_laplacian, scene_id=None):
+        """joint_features (P, J, 76), mesh_features (P, Vc, 76), joint_laplacian (P*J, P*J) dense or sparse;
+        scene_id (P,) for a batch of several scenes (training), None for one scene.
+        Returns depth measure (P,), joints (P, J, 3) m and coarse vertices (P, Vc, 3) m, root-relative."""
+        op = self._joint_op(joint_laplacian, joint_features.shape[0])
+        hj, depth, pin, ph = self.depth_parts(joint_features, joint_laplacian)
+        if self.scene is not None:
+            depth = depth + self.scene(pin, ph, depth, scene_id)
         if self.cfg.depth_head == "scaled":
             xy = joint_features[..., 0:2].float()  # feature (a): the joints in the [-1, 1] frame
             depth = torch.exp(depth) / spread_2d(xy)
-        joints = self.joints_out(self.joints_block(hj, joint_op))  # (P, J, 3)
+        joints = self.joints_out(self.joints_block(hj, op))  # (P, J, 3)
         conn = self.connect(torch.matmul(self.joint_to_mesh, hj), self.mesh_op)  # (P, Vc, H)
         hm = self.mesh1(mesh_features, self.mesh_op) + conn
         for block in self.mesh_blocks:
             hm = block(hm, self.mesh_op)
         vertices = self.mesh_out(hm, self.mesh_op)  # (P, Vc, 3)
         if self.person is not None:
-            j0, v0 = self.person(joint_features[..., list(PERSON_CHANNELS)])
+            j0, v0 = self.person.decode(ph)
             joints, vertices = joints + j0.to(joints.dtype), vertices + v0.to(vertices.dtype)
         return depth, joints, vertices
 

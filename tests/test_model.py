@@ -13,13 +13,15 @@ def randomise_heads(net):
     """The output heads start at zero; give them random weights so comparisons see real values."""
     for head in (net.depth_out, net.joints_out, net.mesh_out.lin):
         torch.nn.init.normal_(head.weight, std=0.05)
+    if net.scene is not None:
+        torch.nn.init.normal_(net.scene.out.weight, std=0.05)
     return net
 
 
 @pytest.fixture(scope="module")
 def net(assets):
     torch.manual_seed(0)
-    return randomise_heads(MugNet.from_assets(assets)).eval()
+    return randomise_heads(MugNet.from_assets(assets, MugConfig(scene_width=32, scene_layers=2))).eval()
 
 
 def run(net, g):
@@ -94,7 +96,10 @@ def test_parameter_count(net, assets):
     assert 1.8e6 < gcn < 2.6e6  # the paper: about 2.3 M
     w, j, vc = 1024, 19, assets.num_coarse
     lifter = (3 * j + 3) * w + 3 * w + 4 * (w * w + 3 * w) + (w + 1) * 3 * (j + vc)
-    assert count_parameters(net) == gcn + lifter
+    d = 32  # the fixture's scene depth module, 2 layers
+    layer = 4 * d + (3 * d * d + 3 * d) + (d * d + d) + (2 * d * d + 2 * d) + (2 * d * d + d)
+    scene = (3 * j + 4) * d + d + w * d + d + 2 * layer + 2 * d + d + 1
+    assert count_parameters(net) == gcn + lifter + scene
 
 
 def test_sparse_and_dense_operators_agree(net, assets):
@@ -159,3 +164,38 @@ def test_a_network_file_from_before_the_present_flag_still_runs(assets, tmp_path
         ref = old(torch.as_tensor(g.joint_features[..., :-1]), torch.as_tensor(g.mesh_features[..., :-1]),
                   torch.as_tensor(g.joint_laplacian))
     np.testing.assert_allclose(out.vertices, ref[2].numpy(), atol=2e-4, rtol=1e-3)
+
+
+def _stack(graphs):
+    """Graphs of several scenes as one training batch: features stacked, joint operators block-diagonal."""
+    lap = torch.block_diag(*(torch.as_tensor(g.joint_laplacian) for g in graphs))
+    jf = torch.as_tensor(np.concatenate([g.joint_features for g in graphs]))
+    mf = torch.as_tensor(np.concatenate([g.mesh_features for g in graphs]))
+    sid = torch.as_tensor(np.concatenate([np.full(g.num_people, k) for k, g in enumerate(graphs)]))
+    return jf, mf, lap, sid
+
+
+def test_scene_depth_reads_only_its_scene_and_starts_at_zero(assets):
+    """The scene depth module (model.py SceneDepth): a fresh one adds nothing; once trained (random head here)
+    a person's depth depends on the other people of its scene, and, given scene_id, on no one else's."""
+    torch.manual_seed(3)
+    cfg = MugConfig(hidden=32, person_width=64, scene_width=32, scene_layers=2)
+    net = randomise_heads(MugNet.from_assets(assets, cfg)).eval()
+    torch.nn.init.zeros_(net.scene.out.weight)  # as a fresh module
+    rng = np.random.default_rng(6)
+    a, b = random_graph(rng, 2, assets), random_graph(rng, 3, assets)
+    with torch.no_grad():
+        d0 = run(net, a)[0]
+        plain = MugNet.from_assets(assets, MugConfig(hidden=32, person_width=64)).eval()
+        plain.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("scene.")})
+        torch.testing.assert_close(run(plain, a)[0], d0)  # zero correction at first
+        torch.nn.init.normal_(net.scene.out.weight, std=0.5)
+        alone = run(net, a)[0]
+        assert not torch.allclose(alone, d0, rtol=1e-3)
+        batch = net(*_stack([a, b]))[0]
+        torch.testing.assert_close(batch[:2], alone, rtol=1e-5, atol=1e-7)
+        b2 = random_graph(rng, 3, assets)
+        torch.testing.assert_close(net(*_stack([a, b2]))[0][:2], alone, rtol=1e-5, atol=1e-7)
+        # without scene_id everyone is one scene: the other people change a person's depth
+        jf, mf, lap, _ = _stack([a, b])
+        assert not torch.allclose(net(jf, mf, lap)[0][:2], alone, rtol=1e-4)

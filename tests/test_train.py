@@ -135,6 +135,23 @@ def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     assert out["step"] == 1 and model.cfg.person_width == 128
 
 
+def test_scene_depth_stage_learns_and_finishes(tmp_path, assets):
+    """depth.py: the scene depth module alone gets better on the held-out people's depth, the rest frozen."""
+    from mugcli.train.loop import load_model
+
+    out = main(TrainConfig(out=tmp_path / "run", max_steps=0, pool_size=32, eval_scenes=8, hidden=16,
+                           person_width=64, scene_width=32, depth_minutes=0.08, depth_buffer=80, depth_batch=16,
+                           depth_lr=3e-3))
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    held = [r["depth_heldout"] for r in log if "depth_heldout" in r]
+    assert len(held) >= 2 and held[-1]["scene"]["log_l1"] < 0.9 * held[0]["scene"]["log_l1"]
+    assert held[-1]["gcn"] == held[0]["gcn"]  # the rest of the network stayed as it was
+    depth = torch.load(tmp_path / "run" / "depth.pt", weights_only=False)
+    assert depth["done"] and torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["base_steps"] == depth["step"]
+    model, _ = load_model(tmp_path / "run" / "ckpt.pt", assets)
+    assert out["step"] == 0 and model.cfg.scene_width == 32 and model.scene is not None
+
+
 def test_eval_of_a_network_that_returns_the_truth(maker, assets):
     """mug eval's synthetic measures on an oracle network (true depth measure and coarse mesh, clean 2D): the root
     lands on the true one, every pair is ordered right, the orientation error is zero, and the only joint error

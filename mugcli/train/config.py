@@ -70,5 +70,10 @@ class TrainConfig:
     person_lr: float = 1e-3  # Adam lr of that stage (drops 10x at lr_drop_at of person_minutes)
     person_buffer: int = 400_000  # people kept in memory for it (about 6 kB each)
     person_lr_scale: float = 0.1  # the lifter's lr relative to lr once the whole network trains
+    scene_width: int = 256  # scene depth transformer width (model.py SceneDepth); 0 = none; --init adds one
+    depth_minutes: float = 0.0  # then train the scene depth module alone this long (depth.py)
+    depth_batch: int = 128  # scenes per step of that stage
+    depth_lr: float = 3e-4  # Adam lr of that stage (drops 10x at lr_drop_at of depth_minutes)
+    depth_buffer: int = 24_000  # scenes kept in memory for it
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     scene: SceneConfig = field(default_factory=SceneConfig)

@@ -19,7 +19,7 @@ import torch
 from ..body import load_body_assets
 from ..graph.features import FEATURE_DIM
 from ..joints import JOINT_NAMES
-from ..model import MugConfig, MugNet, PersonLifter, count_parameters, widen_features
+from ..model import MugConfig, MugNet, PersonLifter, SceneDepth, count_parameters, widen_features
 from . import data as D
 from .config import TrainConfig
 from .losses import mug_losses
@@ -85,6 +85,23 @@ def add_person_lifter(model: MugNet, width: int, blocks: int) -> MugNet:
     return model
 
 
+def scene_width(cfg: TrainConfig) -> int:
+    """The scene depth module's width for a new network: it needs the person lifter and the scaled depth head."""
+    return cfg.scene_width if cfg.person_width and cfg.depth_head == "scaled" else 0
+
+
+def add_scene_depth(model: MugNet, width: int, layers: int) -> MugNet:
+    """The same network with a new scene depth module (model.py, zero correction at first) when it has none,
+    width > 0, a person lifter (whose hidden vector the module reads) and the scaled depth head."""
+    if model.scene is not None or not width or model.person is None or model.cfg.depth_head != "scaled":
+        return model
+    log.info("adding a scene depth module (width %d, %d layers)", width, layers)
+    model.cfg = replace(model.cfg, scene_width=width, scene_layers=layers)
+    model.scene = SceneDepth(model.cfg.num_joints, model.cfg.person_width, width, layers).to(
+        model.joints_out.weight.device)
+    return model
+
+
 def convert_depth_head(model: MugNet, head: str) -> MugNet:
     """The same network with another depth head form: all weights kept but the head's last layer, reset."""
     if model.cfg.depth_head == head:
@@ -122,13 +139,15 @@ def main(cfg: TrainConfig) -> dict:
     step, best, base = 0, math.inf, 0
     model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse,
                                                  whole_pose=cfg.scene.whole_pose, depth_head=cfg.depth_head,
-                                                 person_width=cfg.person_width)).to(device)
+                                                 person_width=cfg.person_width,
+                                                 scene_width=scene_width(cfg))).to(device)
     source = ckpt if ckpt.is_file() else cfg.init
     if source is not None and Path(source).is_file():
         model, ck = load_model(Path(source), assets, device)
         if source != ckpt:
             model = convert_depth_head(model, cfg.depth_head)
             model = add_person_lifter(model, cfg.person_width, model.cfg.person_blocks)
+            model = add_scene_depth(model, cfg.scene_width, model.cfg.scene_layers)
     opt = make_optimizer(model, cfg)
     if source is not None and Path(source).is_file():
         base = ck.get("base_steps", 0) + (0 if source == ckpt else ck["step"])
@@ -148,6 +167,10 @@ def main(cfg: TrainConfig) -> dict:
 
         base += pretrain_person(model, maker, assets, cfg, held, device)
         model.reset_pose_heads()  # the GCN branches start as zero corrections to the pretrained lifter
+    if model.scene is not None and source != ckpt and cfg.depth_minutes > 0:
+        from .depth import pretrain_depth
+
+        base += pretrain_depth(model, maker, assets, cfg, held, device)
 
     # Each run (and each resume) draws fresh bodies and scenes from a seed mixed with the step.
     rng = np.random.default_rng([cfg.seed, step])
@@ -164,7 +187,7 @@ def main(cfg: TrainConfig) -> dict:
         sums: dict = {}
         for k in range(0, len(held), cfg.batch_scenes):
             batch = D.collate(held[k:k + cfg.batch_scenes], device)
-            out = model(batch["joint_features"], batch["mesh_features"], batch["joint_laplacian"])
+            out = model(batch["joint_features"], batch["mesh_features"], batch["joint_laplacian"], batch["scene_id"])
             total, terms = mug_losses(out, batch, faces, reg_c, cfg.weights, cfg.depth_space)
             terms["total"] = float(total)
             for name, v in terms.items():
@@ -195,7 +218,7 @@ def main(cfg: TrainConfig) -> dict:
         for g in opt.param_groups:
             g["lr"] = get_lr(step) * g["lr_scale"]
         with torch.autocast(device, dtype=torch.bfloat16, enabled=cfg.amp):
-            out = model(batch["joint_features"], batch["mesh_features"], batch["joint_laplacian"])
+            out = model(batch["joint_features"], batch["mesh_features"], batch["joint_laplacian"], batch["scene_id"])
         loss, terms = mug_losses(tuple(o.float() for o in out), batch, faces, reg_c, cfg.weights,
                                  cfg.depth_space)
         opt.zero_grad(set_to_none=True)
