@@ -3,10 +3,13 @@ synthetic scenes (built with the variant's own graph rule).
 
     python benchmarks/ablation.py --study inter --minutes 15 --hidden 96 --out runs/ablation
     python benchmarks/ablation.py --study depth --init models/mug.pt --steps 150 --out runs/ablation_depth
+    python benchmarks/ablation.py --study scene --init models/mug.pt --minutes 10 --out runs/ablation_scene
 
 Studies: "inter" is the paper's inter-human edge ablation (no inter-human edges, root-to-root only, root +
 epsilon edges with epsilon = 100 / 200 / 300 px); "depth" compares the paper's depth head and loss (linear
-D~, L1 on D~, relative-depth weight 20) with ours (D~ scaled by the person's 2D size, L1 on log D~, weight 1).
+D~, L1 on D~, relative-depth weight 20) with ours (D~ scaled by the person's 2D size, L1 on log D~, weight 1);
+"scene" trains the scene depth module (model.py SceneDepth, train/depth.py, --minutes of its stage, the rest of
+the --init network frozen) with people attending to their whole scene or each only to itself.
 Prints one row per variant: depth order, root depth error, PA-MPJPE, MPJPE. Meant for a GPU or a quiet CPU;
 each variant trains from the same seed (and --init weights) for the same steps or wall time.
 """
@@ -22,6 +25,7 @@ STUDIES = {
               "eps100": {"epsilon_px": 100.0}, "eps200": {"epsilon_px": 200.0}, "eps300": {"epsilon_px": 300.0}},
     "depth": {"paper": {"depth_head": "direct", "depth_space": "measure", "rel_depth": 20.0},
               "ours": {"depth_head": "scaled", "depth_space": "log", "rel_depth": 1.0}},
+    "scene": {"scene": {"scene_mode": "scene"}, "self": {"scene_mode": "self"}},
 }
 SCENE_KEYS = ("inter", "epsilon_px")
 WEIGHT_KEYS = ("rel_depth",)
@@ -39,6 +43,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=300, help="held-out scenes per variant")
     ap.add_argument("--out", type=Path, default=Path("runs/ablation"))
     ap.add_argument("--only", nargs="*", help="variants to run (default: all of the study)")
+    ap.add_argument("--depth-buffer", type=int, default=8000, help="scenes in the scene study's buffer")
     args = ap.parse_args()
 
     from mugcli.app import export_checkpoint
@@ -57,7 +62,10 @@ def main() -> None:
         scene = D.SceneConfig(**{k: v[k] for k in SCENE_KEYS if k in v})
         cfg = TrainConfig(out=args.out / name, hidden=args.hidden, minutes=args.minutes, max_steps=args.steps,
                           init=args.init, lr=args.lr, scene=scene, eval_every=10**9, threads=args.threads,
-                          **{k: v[k] for k in ("depth_head", "depth_space") if k in v})
+                          **{k: v[k] for k in ("depth_head", "depth_space", "scene_mode") if k in v})
+        if args.study == "scene":  # the scene depth stage alone, for --minutes
+            cfg = dataclasses.replace(cfg, max_steps=0, minutes=0.0, depth_minutes=args.minutes,
+                                      depth_buffer=args.depth_buffer)
         cfg.weights.update({k: v[k] for k in WEIGHT_KEYS if k in v})
         train(cfg)
         onnx = args.out / name / "model.onnx"
@@ -69,11 +77,12 @@ def main() -> None:
         rows[name]["train"] = {"steps": args.steps, "minutes": args.minutes, "hidden": args.hidden,
                                "init": str(args.init), "scene": dataclasses.asdict(scene)}
         (args.out / f"{args.study}.json").write_text(json.dumps(rows, indent=1))
-    print(f"| {args.study} variant | depth order | root depth err | PA-MPJPE | MPJPE |")
-    print("|---|---|---|---|---|")
+    print(f"| {args.study} variant | depth order | root depth err (median) | children's | PA-MPJPE | MPJPE |")
+    print("|---|---|---|---|---|---|")
     for name, r in rows.items():
-        a = r["all"]
-        print(f"| {name} | {r['depth_order_pct']:.1f} % | {a['root_depth_err_pct']:.1f} % | "
+        a, small = r["all"], r["small_bodies"]
+        print(f"| {name} | {r['depth_order_pct']:.1f} % | {a['root_depth_err_pct']:.1f} % "
+              f"({a['root_depth_err_median_pct']:.1f} %) | {small.get('root_depth_err_pct', float('nan')):.1f} % | "
               f"{a['pa_mpjpe_mm']:.1f} mm | {a['mpjpe_mm']:.1f} mm |")
 
 

@@ -15,6 +15,9 @@ such an MLP trained 8 minutes on our scenes reached PA-MPJPE 61.9 mm clean / 79.
 where the GCN network after ~4 CPU hours had 70.6 / 85.1: a GCN with shared weights per node has to lift
 the whole pose through local convolutions over a 431-vertex mesh, and costs ~60x more per person.
 
+Scene depth (ours, `scene_width` > 0, needs the lifter and the scaled head): a small transformer across the
+people of the scene corrects the depth head's log value (SceneDepth, below); trained alone by train/depth.py.
+
 Depth head. "direct" (the paper): the root node's channel is D~. "scaled" (ours, default): the channel is a
 log correction to a reference from the person's 2D size, as RootNet's k value: D~ = exp(out) / s, s the RMS
 spread of the person's joints in the [-1, 1] frame (feature (a)). D~ * s is nearly constant for a given
@@ -56,9 +59,11 @@ class MugConfig:
     person_blocks: int = 2  # its residual blocks of two layers
     scene_width: int = 0  # scene depth transformer width (module docstring); 0 = none. Needs the person lifter
     scene_layers: int = 3  # its layers
+    scene_mode: str = "scene"  # "scene": people attend to their scene; "self": each only to itself (an ablation)
 
 
 DEPTH_HEADS = ("scaled", "direct")
+SCENE_MODES = ("scene", "self")
 # log(D~ * s) of the held-out synthetic people: median -5.83 (quartiles -6.15, -5.69); the scaled head starts there.
 SCALED_DEPTH_BIAS = -5.83
 DIRECT_DEPTH_BIAS = 0.04  # a typical D~
@@ -170,13 +175,16 @@ class SceneLayer(nn.Module):
         self.proj = nn.Linear(width, width)
         self.ff = nn.Sequential(nn.Linear(width, 2 * width), nn.ReLU(), nn.Linear(2 * width, width))
 
-    def forward(self, t, bias):  # t (P, W)
+    def forward(self, t, bias, alone: bool = False):  # t (P, W); alone: each person attends only to itself
         p, w = t.shape
         q, k, v = self.qkv(self.norm1(t)).reshape(p, 3, self.heads, w // self.heads).permute(1, 2, 0, 3)
-        att = torch.matmul(q, k.transpose(1, 2)) / math.sqrt(w // self.heads)  # (heads, P, P)
-        if bias is not None:
-            att = att + bias
-        y = torch.matmul(att.softmax(-1), v).transpose(0, 1).reshape(p, w)
+        if alone:
+            y = v.transpose(0, 1).reshape(p, w)  # softmax over the person itself alone: its own value
+        else:
+            att = torch.matmul(q, k.transpose(1, 2)) / math.sqrt(w // self.heads)  # (heads, P, P)
+            if bias is not None:
+                att = att + bias
+            y = torch.matmul(att.softmax(-1), v).transpose(0, 1).reshape(p, w)
         t = t + self.proj(y)
         return t + self.ff(self.norm2(t))
 
@@ -193,8 +201,12 @@ class SceneDepth(nn.Module):
     GCN alone, `mug eval`). Training passes scene_id (P,) so people attend only within their scene; at
     run time (and in the ONNX graph) all people are one scene."""
 
-    def __init__(self, num_joints: int, lifter_width: int, width: int, layers: int, heads: int = 4):
+    def __init__(self, num_joints: int, lifter_width: int, width: int, layers: int, heads: int = 4,
+                 mode: str = "scene"):
         super().__init__()
+        if mode not in SCENE_MODES:
+            raise ValueError(f"scene_mode {mode!r}: use one of {SCENE_MODES}")
+        self.mode = mode
         self.inp = nn.Linear(3 * num_joints + 3 + 1, width)
         self.hidden = nn.Linear(lifter_width, width)
         self.layers = nn.ModuleList([SceneLayer(width, heads) for _ in range(layers)])
@@ -210,7 +222,7 @@ class SceneDepth(nn.Module):
         if scene_id is not None:
             bias = torch.where(scene_id[:, None] == scene_id[None, :], 0.0, -1e9).to(t.dtype)
         for layer in self.layers:
-            t = layer(t, bias)
+            t = layer(t, bias, alone=self.mode == "self")  # "self": the ablation, no person sees another
         return self.out(self.norm(t))[:, 0]
 
 
@@ -238,7 +250,8 @@ class MugNet(nn.Module):
         if cfg.scene_width:
             if not cfg.person_width or cfg.depth_head != "scaled":
                 raise ValueError("scene_width needs the person lifter (person_width > 0) and the scaled depth head")
-            self.scene = SceneDepth(cfg.num_joints, cfg.person_width, cfg.scene_width, cfg.scene_layers)
+            self.scene = SceneDepth(cfg.num_joints, cfg.person_width, cfg.scene_width, cfg.scene_layers,
+                                    mode=cfg.scene_mode)
         # Outputs start at zero offsets (and a typical depth measure), not at the random scale of a deep stack.
         for head in (self.depth_out, self.joints_out, self.mesh_out.lin):
             nn.init.zeros_(head.weight)

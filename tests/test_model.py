@@ -199,3 +199,16 @@ def test_scene_depth_reads_only_its_scene_and_starts_at_zero(assets):
         # without scene_id everyone is one scene: the other people change a person's depth
         jf, mf, lap, _ = _stack([a, b])
         assert not torch.allclose(net(jf, mf, lap)[0][:2], alone, rtol=1e-4)
+
+
+def test_scene_depth_alone_mode_sees_no_one_else(assets):
+    """scene_mode "self" (the ablation): a person's depth is the same with or without the others."""
+    torch.manual_seed(4)
+    cfg = MugConfig(hidden=32, person_width=64, scene_width=32, scene_layers=2, scene_mode="self")
+    net = randomise_heads(MugNet.from_assets(assets, cfg)).eval()
+    torch.nn.init.normal_(net.scene.out.weight, std=0.5)
+    rng = np.random.default_rng(7)
+    a, b = random_graph(rng, 2, assets), random_graph(rng, 3, assets)
+    jf, mf, lap, _ = _stack([a, b])
+    with torch.no_grad():
+        torch.testing.assert_close(net(jf, mf, lap)[0][:2], run(net, a)[0], rtol=1e-5, atol=1e-7)

@@ -71,6 +71,7 @@ class TrainConfig:
     person_buffer: int = 400_000  # people kept in memory for it (about 6 kB each)
     person_lr_scale: float = 0.1  # the lifter's lr relative to lr once the whole network trains
     scene_width: int = 256  # scene depth transformer width (model.py SceneDepth); 0 = none; --init adds one
+    scene_mode: str = "scene"  # "self": the module's people see only themselves (benchmarks/ablation.py)
     depth_minutes: float = 0.0  # then train the scene depth module alone this long (depth.py)
     depth_batch: int = 128  # scenes per step of that stage
     depth_lr: float = 3e-4  # Adam lr of that stage (drops 10x at lr_drop_at of depth_minutes)

@@ -90,14 +90,14 @@ def scene_width(cfg: TrainConfig) -> int:
     return cfg.scene_width if cfg.person_width and cfg.depth_head == "scaled" else 0
 
 
-def add_scene_depth(model: MugNet, width: int, layers: int) -> MugNet:
+def add_scene_depth(model: MugNet, width: int, layers: int, mode: str = "scene") -> MugNet:
     """The same network with a new scene depth module (model.py, zero correction at first) when it has none,
     width > 0, a person lifter (whose hidden vector the module reads) and the scaled depth head."""
     if model.scene is not None or not width or model.person is None or model.cfg.depth_head != "scaled":
         return model
     log.info("adding a scene depth module (width %d, %d layers)", width, layers)
-    model.cfg = replace(model.cfg, scene_width=width, scene_layers=layers)
-    model.scene = SceneDepth(model.cfg.num_joints, model.cfg.person_width, width, layers).to(
+    model.cfg = replace(model.cfg, scene_width=width, scene_layers=layers, scene_mode=mode)
+    model.scene = SceneDepth(model.cfg.num_joints, model.cfg.person_width, width, layers, mode=mode).to(
         model.joints_out.weight.device)
     return model
 
@@ -140,14 +140,14 @@ def main(cfg: TrainConfig) -> dict:
     model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse,
                                                  whole_pose=cfg.scene.whole_pose, depth_head=cfg.depth_head,
                                                  person_width=cfg.person_width,
-                                                 scene_width=scene_width(cfg))).to(device)
+                                                 scene_width=scene_width(cfg), scene_mode=cfg.scene_mode)).to(device)
     source = ckpt if ckpt.is_file() else cfg.init
     if source is not None and Path(source).is_file():
         model, ck = load_model(Path(source), assets, device)
         if source != ckpt:
             model = convert_depth_head(model, cfg.depth_head)
             model = add_person_lifter(model, cfg.person_width, model.cfg.person_blocks)
-            model = add_scene_depth(model, cfg.scene_width, model.cfg.scene_layers)
+            model = add_scene_depth(model, cfg.scene_width, model.cfg.scene_layers, cfg.scene_mode)
     opt = make_optimizer(model, cfg)
     if source is not None and Path(source).is_file():
         base = ck.get("base_steps", 0) + (0 if source == ckpt else ck["step"])
