@@ -6,7 +6,13 @@ PoseEstimator runs MediaPipe's BlazePose landmark model (models/pose_landmark_fu
 tools/convert_blazepose.py): an upright square crop 1.5x the person box (1.25x cuts sitting and crouching
 people), then a second crop aligned with the first pass' hips and shoulders (MediaPipe's PoseLandmarksToRoi);
 the pass whose COCO joints have the higher mean confidence is kept. All crops of one pass go through one
-model call. The 33 BlazePose landmarks become COCO-17 + pelvis + neck; a joint's confidence is
+model call. A box that is not clearly upright (width over height above LYING_ASPECT: lying, reclining, sitting on
+the floor) first goes through MediaPipe's pose detector (models/pose_detection.onnx, RotationFinder): when it
+sees the body turned by more than ROTATED_DEG, the first crop is its rotated ROI, as MediaPipe's own pipeline
+does; the landmark model reads a person lying sideways in an upright crop badly (S5_SittingDown of Human3.6M,
+reclined on the floor: 55-72 px mean joint error upright, 16-17 px in a crop turned 90°) and its confidences
+do not tell (0.94 for a crop turned the wrong way, 97 px off).
+The 33 BlazePose landmarks become COCO-17 + pelvis + neck; a joint's confidence is
 visibility x presence.
 TopDownEstimator runs a user's own COCO-17 top-down model (heatmaps with DARK decoding, or SimCC).
 Both drop people whose pose score is low and people found twice (see remove_duplicates); a person's box
@@ -47,6 +53,48 @@ DUPLICATE_DIST = 0.1
 DUPLICATE_FRACTION = 0.3
 PRE_DUPLICATE_FRACTION = 0.6  # stricter test between the passes: only clear duplicates skip the second pass
 BOX_PAD = 0.1  # person box: the joints' extent grown by 10 % of its size on each side, joined with the detection
+POSE_DETECTOR_PATH = MODELS_DIR / "pose_detection.onnx"
+POSE_DETECTOR_PX = 224  # its input: 224 x 224 RGB in [-1, 1]; 2254 anchors
+POSE_DETECTOR_MIN_SCORE = 0.5
+LYING_ASPECT = 0.8  # boxes with width / height above this go through the pose detector for their rotation
+ROTATED_DEG = 45.0  # a detected rotation at least this far from upright replaces the upright first crop
+
+
+def pose_detector_anchors(px: int = POSE_DETECTOR_PX) -> np.ndarray:
+    """MediaPipe SsdAnchorsCalculator of the pose detector (strides 8, 16, 32, 32, 32; two anchors a cell,
+    fixed size): (2254, 2) anchor centres in [0, 1]."""
+    out = []
+    for stride, per_cell in ((8, 2), (16, 2), (32, 6)):  # the three stride-32 layers share one grid
+        n = int(np.ceil(px / stride))
+        yy, xx = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n, indexing="ij")
+        out.append(np.repeat(np.stack([xx.ravel(), yy.ravel()], 1), per_cell, axis=0))
+    return np.concatenate(out).astype(np.float32)
+
+
+class RotationFinder:
+    """The person's MediaPipe ROI (cx, cy, side, rotation) in a square crop, from the BlazePose pose detector's
+    hips-centre and scale keypoints (the strongest detection nearest the crop centre), or None."""
+
+    def __init__(self, model_path: str | Path = POSE_DETECTOR_PATH, threads: int = DEFAULT_THREADS):
+        self.session = create_session(model_path, threads, REBUILD_BLAZEPOSE)
+        self.input_name = self.session.get_inputs()[0].name
+        self.anchors = pose_detector_anchors()
+
+    def __call__(self, image: np.ndarray, roi: tuple[float, float, float, float]):
+        px = POSE_DETECTOR_PX
+        m = square_affine(roi[0], roi[1], roi[2], 0.0, px)
+        crop = warp_crops(image, [m], (px, px))[0]
+        x = (crop[..., ::-1].astype(np.float32) * (2.0 / 255.0) - 1.0)[None]
+        raw, logits = self.session.run(None, {self.input_name: x})
+        score = _sigmoid(np.clip(logits[0, :, 0].astype(np.float64), -100, 100))
+        ok = np.flatnonzero(score >= POSE_DETECTOR_MIN_SCORE)
+        if not len(ok):
+            return None
+        centre = raw[0, ok, :2] / px + self.anchors[ok]
+        best = ok[np.argmax(score[ok] - np.linalg.norm(centre - 0.5, axis=1))]
+        kp = (raw[0, best, 4:8].reshape(2, 2) / px + self.anchors[best]) * px  # hips centre, scale point
+        hips, scale = to_image_px(kp[None], m[None])[0]
+        return aligned_roi(hips, scale)
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -120,9 +168,11 @@ class PoseEstimator:
     """BlazePose landmarks for every person box of an image."""
 
     def __init__(self, model_path: str | Path = LANDMARK_PATH, min_pose_score: float = 0.7,
-                 second_pass: bool = True, heatmap_refine: bool = True, threads: int = DEFAULT_THREADS):
+                 second_pass: bool = True, heatmap_refine: bool = True, threads: int = DEFAULT_THREADS,
+                 rotation: bool = True):
         hint = REBUILD_BLAZEPOSE if Path(model_path) == LANDMARK_PATH else "check the --pose-model path"
         self.session = create_session(model_path, threads, hint)
+        self.rotation = RotationFinder(threads=threads) if rotation else None
         inp = self.session.get_inputs()[0]
         names = {o.name for o in self.session.get_outputs()}
         if list(inp.shape[1:]) != [BLAZE_INPUT_PX, BLAZE_INPUT_PX, 3] or not {"landmarks", "pose_flag"} <= names:
@@ -165,6 +215,12 @@ class PoseEstimator:
             return Keypoints2D.empty()
         rois = [(0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3]), BOX_SCALE * max(b[2] - b[0], b[3] - b[1]), 0.0)
                 for b in boxes]
+        if self.rotation is not None:
+            for i, b in enumerate(boxes):
+                if b[2] - b[0] > LYING_ASPECT * (b[3] - b[1]):
+                    turned = self.rotation(image, rois[i])
+                    if turned is not None and abs(np.degrees(turned[3])) >= ROTATED_DEG:
+                        rois[i] = turned
         xy, conf, flag = self.run_rois(image, rois)
         # Clear duplicates after the first pass need no second one (saves crops when boxes overlap).
         first = remove_duplicates(xy[:, BLAZE_TO_COCO17], person_boxes(boxes, xy[:, :33], image.shape[1::-1]),

@@ -10,10 +10,12 @@ from mugcli.joints import JOINT_INDEX, NUM_JOINTS
 from mugcli.pose2d import (
     LANDMARK_PATH,
     PoseEstimator,
+    RotationFinder,
     TopDownEstimator,
     aligned_roi,
     load_pose_estimator,
     person_boxes,
+    pose_detector_anchors,
     refine_from_heatmap,
     remove_duplicates,
 )
@@ -223,3 +225,69 @@ def test_blazepose_model_with_batch_fixed_at_one(tmp_path):
     boxes = np.array([[10, 10, 60, 110], [250, 200, 350, 400]], np.float32)  # two people far apart
     kp = est(np.zeros((500, 500, 3), np.uint8), Detections(boxes, np.ones(2, np.float32)))
     assert kp.num_people == 2
+
+
+def fake_pose_detector(path: Path, hips_px, scale_px, cell=(13, 13)) -> Path:
+    """A constant BlazePose pose detector: one detection, on the stride-8 anchor of `cell`, with its hips-centre
+    and scale keypoints at the given 224 x 224 input pixels; every other anchor scores far below the threshold."""
+    anchors = pose_detector_anchors()
+    i = 2 * (cell[1] * 28 + cell[0])
+    raw = np.zeros((1, 2254, 12), np.float32)
+    logits = np.full((1, 2254, 1), -10.0, np.float32)
+    a = anchors[i] * 224
+    raw[0, i, 0:2] = (112, 112) - a
+    raw[0, i, 2:4] = 100
+    raw[0, i, 4:6], raw[0, i, 6:8] = np.asarray(hips_px) - a, np.asarray(scale_px) - a
+    logits[0, i, 0] = 5.0
+    return constant_model(path, [1, 224, 224, 3], {"box_regressors": raw, "scores": logits})
+
+
+def test_pose_detector_anchors():
+    a = pose_detector_anchors()
+    assert a.shape == (2254, 2)  # 28 x 28 x 2 + 14 x 14 x 2 + 7 x 7 x 6
+    np.testing.assert_allclose(a[:2], [[0.5 / 28, 0.5 / 28]] * 2)
+    np.testing.assert_allclose(a[-1], [6.5 / 7, 6.5 / 7])
+
+
+def test_rotation_finder_and_a_lying_person(tmp_path):
+    """The pose detector's keypoints give MediaPipe's rotated ROI; PoseEstimator uses it for a wide box only."""
+    # the crop (cx, cy, side 224, upright) maps image pixels 1:1 shifted by 88: hips at (200, 200), the scale
+    # point 60 px to its right: a person lying with the head to the right -> turned 90 degrees, side 2 x 60 x 1.25
+    finder = RotationFinder(fake_pose_detector(tmp_path / "det.onnx", (112, 112), (172, 112)), threads=1)
+    cx, cy, side, rot = finder(np.zeros((400, 400, 3), np.uint8), (200.0, 200.0, 224.0, 0.0))
+    assert (cx, cy) == pytest.approx((200, 200), abs=1e-3) and side == pytest.approx(150, abs=1e-3)
+    assert rot == pytest.approx(np.pi / 2)
+
+    lm = np.random.default_rng(2).uniform(60, 196, (39, 2))
+    lm[33], lm[34] = (128, 160), (128, 60)
+    est = PoseEstimator(fake_blazepose(tmp_path / "bp.onnx", lm), threads=1)
+    est.rotation, seen = finder, []
+    run = est.run_rois
+    est.run_rois = lambda image, rois: seen.append(list(rois)) or run(image, rois)
+    wide = np.array([[125.0, 150.0, 275.0, 250.0]], np.float32)  # 150 x 100 px: not upright
+    est(np.zeros((400, 400, 3), np.uint8), Detections(wide, np.ones(1, np.float32)))
+    assert seen[0][0][3] == pytest.approx(np.pi / 2)  # the first pass is the detector's turned ROI
+    seen.clear()
+    tall = np.array([[150.0, 100.0, 250.0, 300.0]], np.float32)
+    est(np.zeros((400, 400, 3), np.uint8), Detections(tall, np.ones(1, np.float32)))
+    assert seen[0][0][3] == 0.0  # upright boxes keep the upright first crop
+
+
+H36M = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real3d" / "h36m"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not H36M.is_dir(), reason="../shared/data/real3d/h36m is absent")
+def test_a_person_reclined_on_the_floor():
+    """Human3.6M S5 SittingDown, reclined on the floor with a leg raised: one person, joints within 25 px of the
+    ground truth on average (upright crops gave two wrong people, 72 and 53 px off)."""
+    from mugcli.images import ImageTo2D, read_image
+    from mugcli.train.evaluate import H36M_TO_OURS
+
+    d = np.load(H36M / "test_h36m_body3d.npz")
+    k = next(i for i, n in enumerate(d["imgname"]) if "SittingDown" in str(n))
+    kp = ImageTo2D(threads=1)(read_image(H36M / Path(str(d["imgname"][k])).name))
+    assert kp.num_people == 1
+    ours = [JOINT_INDEX[n] for n in H36M_TO_OURS if n is not None]
+    theirs = [i for i, n in enumerate(H36M_TO_OURS) if n is not None]
+    assert np.linalg.norm(kp.xy[0, ours] - d["part"][k, theirs, :2], axis=-1).mean() < 25
