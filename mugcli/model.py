@@ -195,11 +195,13 @@ class SceneDepth(nn.Module):
     One token per person: the person lifter's inputs (where the person is, how big, its standardised pose,
     which joints are present), its last hidden vector and the GCN depth head's log value; a few transformer
     layers across the people of the scene; a linear head, zero at the start, adds to the GCN's log value.
-    Why: people stand on one ground plane, so a person's foot height in the image over its 2D size is
-    camera height over body height, the same camera for all: across people the network can tell a child
-    from a farther adult, which one person's 2D size cannot (children were placed 61 % too far by the
-    GCN alone, `mug eval`). Training passes scene_id (P,) so people attend only within their scene; at
-    run time (and in the ONNX graph) all people are one scene."""
+    Why: the GCN depth head did not improve in whole-network training and read children as farther adults
+    (61 % too far, `mug eval`); the lifter's hidden vector describes the body, and people stand on one ground
+    plane (a person's foot height in the image over its 2D size is camera height over body height, one camera
+    for all). Measured with `benchmarks/ablation.py --study scene`: most of the gain comes from the per-person
+    part (scene_mode "self": each person attends only to itself); attending across people adds a little
+    (8 minutes each: 12.7 % -> 12.3 % root depth error, children 42.9 % -> 38.5 %). Training passes scene_id
+    (P,) so people attend only within their scene; at run time (and in the ONNX graph) all people are one scene."""
 
     def __init__(self, num_joints: int, lifter_width: int, width: int, layers: int, heads: int = 4,
                  mode: str = "scene"):
