@@ -176,15 +176,15 @@ class SceneLayer(nn.Module):
         self.ff = nn.Sequential(nn.Linear(width, 2 * width), nn.ReLU(), nn.Linear(2 * width, width))
 
     def forward(self, t, bias, alone: bool = False):  # t (P, W); alone: each person attends only to itself
-        p, w = t.shape
-        q, k, v = self.qkv(self.norm1(t)).reshape(p, 3, self.heads, w // self.heads).permute(1, 2, 0, 3)
+        w = self.proj.in_features
+        q, k, v = self.qkv(self.norm1(t)).reshape(-1, 3, self.heads, w // self.heads).permute(1, 2, 0, 3).unbind(0)
         if alone:
-            y = v.transpose(0, 1).reshape(p, w)  # softmax over the person itself alone: its own value
+            y = v.transpose(0, 1).reshape(-1, w)  # softmax over the person itself alone: its own value
         else:
-            att = torch.matmul(q, k.transpose(1, 2)) / math.sqrt(w // self.heads)  # (heads, P, P)
+            att = torch.matmul(q, k.transpose(1, 2)) * (1.0 / math.sqrt(w // self.heads))  # (heads, P, P)
             if bias is not None:
                 att = att + bias
-            y = torch.matmul(att.softmax(-1), v).transpose(0, 1).reshape(p, w)
+            y = torch.matmul(att.softmax(-1), v).transpose(0, 1).reshape(-1, w)
         t = t + self.proj(y)
         return t + self.ff(self.norm2(t))
 
