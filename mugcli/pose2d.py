@@ -6,7 +6,7 @@ PoseEstimator runs MediaPipe's BlazePose landmark model (models/pose_landmark_fu
 tools/convert_blazepose.py): an upright square crop 1.5x the person box (1.25x cuts sitting and crouching
 people), then a second crop aligned with the first pass' hips and shoulders (MediaPipe's PoseLandmarksToRoi);
 the pass whose COCO joints have the higher mean confidence is kept. All crops of one pass go through one
-model call. A box that is not clearly upright (width over height above LYING_ASPECT: lying, reclining, sitting on
+model call. A box that is not clearly upright (wider than tall, LYING_ASPECT: lying, reclining, sitting on
 the floor) first goes through MediaPipe's pose detector (models/pose_detection.onnx, RotationFinder): when it
 sees the body turned by more than ROTATED_DEG, the first crop is its rotated ROI, as MediaPipe's own pipeline
 does; the landmark model reads a person lying sideways in an upright crop badly (S5_SittingDown of Human3.6M,
@@ -56,7 +56,7 @@ BOX_PAD = 0.1  # person box: the joints' extent grown by 10 % of its size on eac
 POSE_DETECTOR_PATH = MODELS_DIR / "pose_detection.onnx"
 POSE_DETECTOR_PX = 224  # its input: 224 x 224 RGB in [-1, 1]; 2254 anchors
 POSE_DETECTOR_MIN_SCORE = 0.5
-LYING_ASPECT = 0.8  # boxes with width / height above this go through the pose detector for their rotation
+LYING_ASPECT = 1.0  # boxes wider than tall go through the pose detector for their rotation
 ROTATED_DEG = 45.0  # a detected rotation at least this far from upright replaces the upright first crop
 
 
