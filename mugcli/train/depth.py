@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 
 import numpy as np
@@ -19,6 +18,7 @@ import torch
 
 from ..model import spread_2d
 from . import data as D
+from .loop import resume_stage, save_stage
 from .losses import l1, relative_depth_loss
 
 log = logging.getLogger(__name__)
@@ -93,16 +93,9 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
     module = model.scene
     path = cfg.out / "depth.pt"
     opt = torch.optim.Adam(module.parameters(), lr=cfg.depth_lr)
-    step, spent = 0, 0.0
-    if path.is_file():
-        ck = torch.load(path, map_location=device, weights_only=False)
-        module.load_state_dict(ck["scene"])
-        if ck.get("done"):
-            log.info("scene depth: trained (%s, step %d)", path, ck["step"])
-            return ck["step"]
-        opt.load_state_dict(ck["optimizer"])
-        step, spent = ck["step"], ck["spent_s"]
-        log.info("scene depth: resumed at step %d", step)
+    step, spent, done = resume_stage(path, "scene", module, opt, device, "scene depth")
+    if done:
+        return step
     model.eval()  # the frozen parts; only the module trains
     w = cfg.weights
     budget = cfg.depth_minutes * 60.0
@@ -116,10 +109,7 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
     logf = open(cfg.out / "log.jsonl", "a")
 
     def save(done: bool):
-        ck = {"scene": module.state_dict(), "optimizer": opt.state_dict(), "step": step, "spent_s": spent,
-              "done": done}
-        torch.save(ck, str(path) + ".tmp")
-        os.replace(str(path) + ".tmp", path)
+        save_stage(path, "scene", module, opt, step, spent, done)
 
     module.train()
     t_last = time.time()

@@ -58,6 +58,27 @@ def save_checkpoint(path: Path, model: MugNet, opt, step: int, cfg: TrainConfig,
     os.replace(tmp, path)
 
 
+def resume_stage(path: Path, key: str, module, opt, device: str, name: str) -> tuple[int, float, bool]:
+    """A pretraining stage's checkpoint (person.py, depth.py): loads `module` (and, unless the stage is done,
+    its optimizer) from `path` when it exists. Returns (step, seconds spent, done)."""
+    if not path.is_file():
+        return 0, 0.0, False
+    ck = torch.load(path, map_location=device, weights_only=False)
+    module.load_state_dict(ck[key])
+    if ck.get("done"):
+        log.info("%s: trained (%s, step %d)", name, path, ck["step"])
+        return ck["step"], ck["spent_s"], True
+    opt.load_state_dict(ck["optimizer"])
+    log.info("%s: resumed at step %d", name, ck["step"])
+    return ck["step"], ck["spent_s"], False
+
+
+def save_stage(path: Path, key: str, module, opt, step: int, spent: float, done: bool) -> None:
+    ck = {key: module.state_dict(), "optimizer": opt.state_dict(), "step": step, "spent_s": spent, "done": done}
+    torch.save(ck, str(path) + ".tmp")
+    os.replace(str(path) + ".tmp", path)
+
+
 def load_model(path: Path, assets, device="cpu") -> tuple[MugNet, dict]:
     ck = torch.load(path, map_location=device, weights_only=False)
     if ck["joint_names"] != list(JOINT_NAMES):

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 
 import numpy as np
@@ -17,6 +16,7 @@ import torch
 
 from ..graph.features import PERSON_CHANNELS
 from . import data as D
+from .loop import resume_stage, save_stage
 from .losses import edge_loss, l1, normal_loss
 
 log = logging.getLogger(__name__)
@@ -46,16 +46,9 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
     lifter = model.person
     path = cfg.out / "person.pt"
     opt = torch.optim.Adam(lifter.parameters(), lr=cfg.person_lr)
-    step, spent = 0, 0.0
-    if path.is_file():
-        ck = torch.load(path, map_location=device, weights_only=False)
-        lifter.load_state_dict(ck["person"])
-        if ck.get("done"):
-            log.info("person lifter: pretrained (%s, step %d)", path, ck["step"])
-            return ck["step"]
-        opt.load_state_dict(ck["optimizer"])
-        step, spent = ck["step"], ck["spent_s"]
-        log.info("person lifter: resumed at step %d", step)
+    step, spent, done = resume_stage(path, "person", lifter, opt, device, "person lifter")
+    if done:
+        return step
     faces = torch.as_tensor(assets.coarse_faces, device=device)
     w = cfg.weights
     budget = cfg.person_minutes * 60.0
@@ -68,10 +61,7 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
     logf = open(cfg.out / "log.jsonl", "a")
 
     def save(done: bool):
-        ck = {"person": lifter.state_dict(), "optimizer": opt.state_dict(), "step": step, "spent_s": spent,
-              "done": done}
-        torch.save(ck, str(path) + ".tmp")
-        os.replace(str(path) + ".tmp", path)
+        save_stage(path, "person", lifter, opt, step, spent, done)
 
     def losses(j, v, jt_, vt_):
         k = SURFACE_PEOPLE
