@@ -41,11 +41,10 @@ def depth_arrays(model, scenes: list, device: str) -> dict:
         parts.append({"inputs": pin, "hidden": ph, "head": head,
                       "log_spread": spread_2d(b["joint_features"][..., 0:2].float()).log(),
                       "target": b["depth_measure"].log(), "scene": b["scene_id"] + k})
-    return {key: torch.cat([p[key] for p in parts]).float().cpu().numpy() if key != "scene" else
-            torch.cat([p[key] for p in parts]).cpu().numpy() for key in parts[0]}
+    return {key: torch.cat([p[key] for p in parts]).cpu().numpy() for key in parts[0]}
 
 
-def predict_log(module, a: dict, device: str) -> torch.Tensor:
+def predict_log(module, a: dict) -> torch.Tensor:
     """log D~ of every person of the arrays a (torch tensors on device)."""
     return a["head"] + module(a["inputs"], a["hidden"], a["head"], a["scene"]) - a["log_spread"]
 
@@ -75,10 +74,10 @@ def _shard(model, rng, cfg, pool, assets, device) -> dict:
     return depth_arrays(model, D.training_scenes(rng, cfg, pool, assets, size), device)
 
 
-def depth_errors(module, held: dict, device: str) -> dict:
+def depth_errors(module, held: dict) -> dict:
     """Held-out log-depth L1 and median relative depth error of the module, and of the GCN head alone."""
     with torch.no_grad():
-        pred = predict_log(module, held, device)
+        pred = predict_log(module, held)
     base = held["head"] - held["log_spread"]
     out = {}
     for name, p in (("scene", pred), ("gcn", base)):
@@ -105,7 +104,7 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
     shards = [_shard(model, rng, cfg, pool, assets, device) for _ in range(max(4, cfg.depth_buffer // SHARD_SCENES))]
     hd = _to(depth_arrays(model, held, device), device)
     log.info("scene depth: %d scenes in the buffer (%.0f s); held-out %s",
-             sum(int(s["scene"].max()) + 1 for s in shards), time.time() - t0, depth_errors(module, hd, device))
+             sum(int(s["scene"].max()) + 1 for s in shards), time.time() - t0, depth_errors(module, hd))
     logf = open(cfg.out / "log.jsonl", "a")
 
     def save(done: bool):
@@ -121,7 +120,7 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
         for g in opt.param_groups:
             g["lr"] = cfg.depth_lr * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
         b = _to(_sample(shards, rng, cfg.depth_batch), device)
-        pred = predict_log(module, b, device)
+        pred = predict_log(module, b)
         loss = w["depth"] * l1(pred, b["target"]) + w["rel_depth"] * relative_depth_loss(pred, b["target"], b["scene"])
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -133,7 +132,7 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
         t_last = now
         if step % 500 == 0 or step == 1 or spent >= budget:
             module.eval()
-            errs = depth_errors(module, hd, device)
+            errs = depth_errors(module, hd)
             module.train()
             rec = {"depth_step": step, "loss": float(loss.detach()), "depth_heldout": errs, "time": now}
             logf.write(json.dumps(rec) + "\n")
