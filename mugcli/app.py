@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from . import export
@@ -155,9 +155,12 @@ def run_images(job: InferJob, recon: Reconstructor, inputs: list[Path], recursiv
     return report
 
 
-def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None) -> None:
+def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None, *, mirror: bool = True,
+                      drop_pose_gcn: bool = True) -> None:
     """A training checkpoint -> the ONNX network with its metadata, plus its weights (no optimizer) as
-    <out>.pt for resuming elsewhere (needs the train extra)."""
+    <out>.pt for resuming elsewhere (needs the train extra). mirror: the lifter's pose averaged with that of
+    the mirrored 2D pose (model.py); drop_pose_gcn: without the GCN pose branches when their heads are zero
+    (the same outputs, ~20x faster on a CPU)."""
     try:
         from .model import export_onnx
         from .train.loop import load_model
@@ -170,16 +173,21 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None) -
 
     assets = assets or DEFAULT_ASSETS
     model, ck = load_model(Path(checkpoint), load_body_assets(assets))
+    if mirror and model.person is not None:
+        model.cfg = replace(model.cfg, mirror_average=True)
+    if drop_pose_gcn and model.person is not None and model.cfg.pose_gcn and model.pose_heads_zero():
+        model.drop_pose_gcn()
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     trained = ck["step"] + ck.get("base_steps", 0) > 0  # a run from --init or a pretrained lifter is trained at step 0
-    export_onnx(model, out, trained=trained, step=ck["step"], assets_sha256=file_sha256(assets))
+    export_onnx(model, out, trained=trained, step=ck["step"], assets_sha256=file_sha256(assets), half_weights=True)
     # Beside the ONNX file, the same weights without optimizer state: `mug train --init` resumes from it
     # on a fresh machine. Parameters in float16 (half the size in git; load_state_dict casts them back),
     # the constant graph operators (buffers) exact.
     buffers = {n for n, _ in model.named_buffers()}
     weights = {k: v for k, v in ck.items() if k != "optimizer"}
+    weights["model_config"] = asdict(model.cfg)
     weights["model"] = {k: v.half() if v.is_floating_point() and k not in buffers else v
-                        for k, v in ck["model"].items()}
+                        for k, v in model.state_dict().items()}
     tmp = Path(out).with_suffix(".pt.tmp")
     torch.save(weights, tmp)
     tmp.replace(Path(out).with_suffix(".pt"))

@@ -59,6 +59,17 @@ class BodyAssets:
         gathered = coarse[..., self.upsample_indices, :]  # (..., V, 3, 3)
         return np.einsum("...vkd,vk->...vd", gathered, self.upsample_weights).astype(coarse.dtype)
 
+    def coarse_mirror(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where each coarse vertex's mirror image (x -> -x) lies, as coarse vertices: indices (Vc, K) and
+        weights (Vc, K) such that mirrored[c] = sum_k w[c, k] * body[idx[c, k]]. The full rest mesh is
+        symmetric about x = 0 (to 0.3 mm) but the coarse one is not (183 of 431 vertices have no mirror
+        vertex), so the mirror of coarse vertex c is the full vertex mirroring it, as upsampled from the
+        coarse mesh."""
+        full = self.rest_vertices
+        pts = full[self.coarse_index] * np.array([-1.0, 1.0, 1.0], np.float32)
+        mirror = np.array([np.argmin(((full - q) ** 2).sum(1)) for q in pts])
+        return self.upsample_indices[mirror].astype(np.int64), self.upsample_weights[mirror].astype(np.float32)
+
 
 def save_body_assets(path: Path, *, faces, coarse_index, coarse_faces, upsample, regressor, regressor_coarse,
                      template_vertices, template_joints, nearest_joints, rest_vertices, upsample_error_mm) -> None:

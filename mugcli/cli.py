@@ -110,12 +110,16 @@ def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inte
 @main.command()
 @click.argument("checkpoint", type=click.Path(exists=True, path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_MODEL, show_default=True)
-def export(checkpoint, out):
+@click.option("--mirror/--no-mirror", default=True, show_default=True,
+              help="average the lifter's pose with that of the mirrored 2D pose (a second lifter pass)")
+@click.option("--keep-pose-gcn", is_flag=True,
+              help="keep the GCN pose branches even when their heads are zero (they add nothing then)")
+def export(checkpoint, out, mirror, keep_pose_gcn):
     """Export a training checkpoint (.pt) to the ONNX network `mug infer` runs."""
     from . import app
 
     try:
-        app.export_checkpoint(checkpoint, out)
+        app.export_checkpoint(checkpoint, out, mirror=mirror, drop_pose_gcn=not keep_pose_gcn)
     except MugError as exc:
         _fail(str(exc))
         sys.exit(1)

@@ -15,6 +15,12 @@ such an MLP trained 8 minutes on our scenes reached PA-MPJPE 61.9 mm clean / 79.
 where the GCN network after ~4 CPU hours had 70.6 / 85.1: a GCN with shared weights per node has to lift
 the whole pose through local convolutions over a 431-vertex mesh, and costs ~60x more per person.
 
+Without the pose GCN (`pose_gcn` False, needs the lifter): the joint branch makes only the depth; the pose is the
+lifter's. MugNet.drop_pose_gcn() makes it from a network whose GCN pose heads are zero (reset_pose_heads), with
+the same outputs: the mesh branch is ~95 % of the network's time on a CPU. `mirror_average`: the lifter also
+lifts the mirrored 2D pose (x -> -x, left and right swapped) and its pose, mirrored back (BodyAssets.coarse_mirror
+for the vertices), is averaged with the plain one; measured: `benchmarks/flip_average.py` (MODEL_CARD.md).
+
 Scene depth (ours, `scene_width` > 0, needs the lifter and the scaled head): a small transformer across the
 people of the scene corrects the depth head's log value (SceneDepth, below); trained alone by train/depth.py.
 
@@ -32,7 +38,7 @@ constant (Vc, Vc). Both are scaled Laplacians (graph/edges.py).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import torch
@@ -42,7 +48,7 @@ import torch.nn.functional as F
 from .body import BodyAssets
 from .graph import edges
 from .graph.features import FEATURE_DIM, PERSON_CHANNELS
-from .joints import JOINT_NAMES, NUM_JOINTS, ROOT
+from .joints import FLIP_INDEX, JOINT_NAMES, NUM_JOINTS, ROOT
 
 
 @dataclass
@@ -60,6 +66,8 @@ class MugConfig:
     scene_width: int = 0  # scene depth transformer width (module docstring); 0 = none. Needs the person lifter
     scene_layers: int = 3  # its layers
     scene_mode: str = "scene"  # "scene": people attend to their scene; "self": each only to itself (an ablation)
+    pose_gcn: bool = True  # the GCN joint and mesh branches (module docstring); False: the lifter's pose alone
+    mirror_average: bool = False  # average the lifter's pose with that of the mirrored 2D pose (module docstring)
 
 
 DEPTH_HEADS = ("scaled", "direct")
@@ -229,22 +237,36 @@ class SceneDepth(nn.Module):
 
 
 class MugNet(nn.Module):
-    def __init__(self, cfg: MugConfig, mesh_laplacian: np.ndarray, joint_to_mesh: np.ndarray):
+    def __init__(self, cfg: MugConfig, mesh_laplacian: np.ndarray, joint_to_mesh: np.ndarray,
+                 coarse_mirror: tuple[np.ndarray, np.ndarray] | None = None):
         super().__init__()
         self.cfg = cfg
         h = cfg.hidden
+        if not cfg.pose_gcn and not cfg.person_width:
+            raise ValueError("pose_gcn False needs the person lifter (person_width > 0)")
         self.register_buffer("mesh_laplacian", torch.as_tensor(mesh_laplacian, dtype=torch.float32))
         self.register_buffer("joint_to_mesh", torch.as_tensor(joint_to_mesh, dtype=torch.float32))
+        if cfg.mirror_average and coarse_mirror is None:
+            raise ValueError("mirror_average needs the coarse mirror map (MugNet.from_assets)")
+        # BodyAssets.coarse_mirror (not saved: made from the body assets)
+        idx, w = coarse_mirror if coarse_mirror is not None else (np.zeros((cfg.num_coarse, 1)),) * 2
+        self.register_buffer("mirror_index", torch.as_tensor(idx, dtype=torch.long), persistent=False)
+        self.register_buffer("mirror_weight", torch.as_tensor(w, dtype=torch.float32), persistent=False)
+        self.register_buffer("mirror_sign", torch.tensor([-1.0, 1.0, 1.0]), persistent=False)  # x -> -x
+        # the lifter's input channels (PERSON_CHANNELS): frame x, y, standardised x, y, present
+        self.register_buffer("mirror_input_sign", torch.tensor([-1.0, 1.0, -1.0, 1.0, 1.0]), persistent=False)
         self.joint1 = GCNBlock(cfg.feature_dim, h, cfg)
         self.joint2 = GCNBlock(h, h, cfg)
         self.depth_block = GCNBlock(h, h, cfg)
         self.depth_out = nn.Linear(h, 1)
-        self.joints_block = GCNBlock(h, h, cfg)
-        self.joints_out = nn.Linear(h, 3)
-        self.connect = GCNBlock(h, h, cfg)
-        self.mesh1 = GCNBlock(cfg.feature_dim, h, cfg)
-        self.mesh_blocks = nn.ModuleList([GCNBlock(h, h, cfg) for _ in range(3)])
-        self.mesh_out = ChebConv(h, 3, cfg.cheb_k)
+        self.joints_block = self.joints_out = self.connect = self.mesh1 = self.mesh_blocks = self.mesh_out = None
+        if cfg.pose_gcn:
+            self.joints_block = GCNBlock(h, h, cfg)
+            self.joints_out = nn.Linear(h, 3)
+            self.connect = GCNBlock(h, h, cfg)
+            self.mesh1 = GCNBlock(cfg.feature_dim, h, cfg)
+            self.mesh_blocks = nn.ModuleList([GCNBlock(h, h, cfg) for _ in range(3)])
+            self.mesh_out = ChebConv(h, 3, cfg.cheb_k)
         self.sparse_mesh = None  # set by use_sparse_mesh() for faster CPU training
         self.person = (PersonLifter(cfg.num_joints, cfg.num_coarse, cfg.person_width, cfg.person_blocks)
                        if cfg.person_width else None)
@@ -255,7 +277,7 @@ class MugNet(nn.Module):
             self.scene = SceneDepth(cfg.num_joints, cfg.person_width, cfg.scene_width, cfg.scene_layers,
                                     mode=cfg.scene_mode)
         # Outputs start at zero offsets (and a typical depth measure), not at the random scale of a deep stack.
-        for head in (self.depth_out, self.joints_out, self.mesh_out.lin):
+        for head in self._pose_heads() + [self.depth_out]:
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
         if cfg.depth_head not in DEPTH_HEADS:
@@ -268,17 +290,40 @@ class MugNet(nn.Module):
         bias = SCALED_DEPTH_BIAS if self.cfg.depth_head == "scaled" else DIRECT_DEPTH_BIAS
         nn.init.constant_(self.depth_out.bias, bias)
 
+    def _pose_heads(self) -> list:
+        return [self.joints_out, self.mesh_out.lin] if self.cfg.pose_gcn else []
+
     def reset_pose_heads(self) -> None:
         """Zero the GCN joint and mesh heads: the output is then the person lifter's alone."""
-        for head in (self.joints_out, self.mesh_out.lin):
+        for head in self._pose_heads():
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
+
+    def pose_heads_zero(self) -> bool:
+        return not any(bool(t.any()) for h in self._pose_heads() for t in (h.weight, h.bias))
+
+    def drop_pose_gcn(self) -> "MugNet":
+        """Remove the GCN joint and mesh branches (pose_gcn False); the same outputs, as their heads must be zero."""
+        if not self.cfg.pose_gcn:
+            return self
+        if self.person is None or not self.pose_heads_zero():
+            raise ValueError("the GCN pose heads are not zero (or there is no person lifter): dropping them "
+                             "would change the network's output")
+        self.cfg = replace(self.cfg, pose_gcn=False)
+        self.joints_block = self.joints_out = self.connect = self.mesh1 = self.mesh_blocks = self.mesh_out = None
+        return self
+
+    def mirror_pose(self, joints, vertices):
+        """Root-relative joints (P, J, 3) and coarse vertices (P, Vc, 3) of a body -> those of its mirror image."""
+        sign = self.mirror_sign.to(joints.dtype)
+        vm = (vertices * sign)[:, self.mirror_index]  # (P, Vc, K, 3)
+        return (joints * sign)[:, list(FLIP_INDEX)], (vm * self.mirror_weight[None, :, :, None]).sum(2)
 
     @classmethod
     def from_assets(cls, assets: BodyAssets, cfg: MugConfig | None = None) -> "MugNet":
         cfg = cfg or MugConfig(num_coarse=assets.num_coarse)
         lap = edges.scaled_laplacian(edges.mesh_adjacency(assets.coarse_faces, assets.num_coarse))
-        return cls(cfg, lap, edges.joint_to_mesh(assets.nearest_joints))
+        return cls(cfg, lap, edges.joint_to_mesh(assets.nearest_joints), assets.coarse_mirror())
 
     def use_sparse_mesh(self, on: bool = True) -> None:
         """Apply the mesh operator as a sparse matrix (training); ONNX export uses the dense one."""
@@ -323,15 +368,25 @@ class MugNet(nn.Module):
         if self.cfg.depth_head == "scaled":
             xy = joint_features[..., 0:2].float()  # feature (a): the joints in the [-1, 1] frame
             depth = torch.exp(depth) / spread_2d(xy)
-        joints = self.joints_out(self.joints_block(hj, op))  # (P, J, 3)
-        conn = self.connect(torch.matmul(self.joint_to_mesh, hj), self.mesh_op)  # (P, Vc, H)
-        hm = self.mesh1(mesh_features, self.mesh_op) + conn
-        for block in self.mesh_blocks:
-            hm = block(hm, self.mesh_op)
-        vertices = self.mesh_out(hm, self.mesh_op)  # (P, Vc, 3)
+        joints = vertices = None
+        if self.cfg.pose_gcn:
+            joints = self.joints_out(self.joints_block(hj, op))  # (P, J, 3)
+            conn = self.connect(torch.matmul(self.joint_to_mesh, hj), self.mesh_op)  # (P, Vc, H)
+            hm = self.mesh1(mesh_features, self.mesh_op) + conn
+            for block in self.mesh_blocks:
+                hm = block(hm, self.mesh_op)
+            vertices = self.mesh_out(hm, self.mesh_op)  # (P, Vc, 3)
         if self.person is not None:
             j0, v0 = self.person.decode(ph)
-            joints, vertices = joints + j0.to(joints.dtype), vertices + v0.to(vertices.dtype)
+            if self.cfg.mirror_average:
+                x = joint_features[..., list(PERSON_CHANNELS)][:, list(FLIP_INDEX)]
+                x = x * self.mirror_input_sign.to(x.dtype)
+                j1, v1 = self.mirror_pose(*self.person(x))
+                j0, v0 = 0.5 * (j0 + j1), 0.5 * (v0 + v1)
+            if joints is None:
+                joints, vertices = j0, v0
+            else:
+                joints, vertices = joints + j0.to(joints.dtype), vertices + v0.to(vertices.dtype)
         return depth, joints, vertices
 
 
@@ -353,9 +408,34 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
-def export_onnx(model: MugNet, path, *, trained: bool, step: int, assets_sha256: str) -> None:
+def half_initializers(m, min_size: int = 4096) -> None:
+    """Store the onnx model m's float32 initializers of at least min_size values as float16, each behind a Cast
+    to float32 (onnxruntime folds the Casts when it loads the file): half the file, the same float32 graph."""
+    import onnx
+    from onnx import numpy_helper
+
+    graph = m.graph
+    keep, casts = [], []
+    for init in graph.initializer:
+        if init.data_type != onnx.TensorProto.FLOAT or int(np.prod(init.dims)) < min_size:
+            keep.append(init)
+            continue
+        half = numpy_helper.from_array(numpy_helper.to_array(init).astype(np.float16), init.name + "_fp16")
+        keep.append(half)
+        casts.append(onnx.helper.make_node("Cast", [half.name], [init.name], to=onnx.TensorProto.FLOAT,
+                                           name=init.name + "_cast"))
+    del graph.initializer[:]
+    graph.initializer.extend(keep)
+    nodes = casts + list(graph.node)
+    del graph.node[:]
+    graph.node.extend(nodes)
+
+
+def export_onnx(model: MugNet, path, *, trained: bool, step: int, assets_sha256: str,
+                half_weights: bool = False) -> None:
     """Write the network as ONNX with a variable number of people, and its metadata:
-    joint order, feature size, coarse vertex count, whether it is trained, step, body-assets hash."""
+    joint order, feature size, coarse vertex count, whether it is trained, step, body-assets hash.
+    half_weights: large weight matrices stored as float16 (half_initializers)."""
     import os
 
     import onnx
@@ -374,6 +454,8 @@ def export_onnx(model: MugNet, path, *, trained: bool, step: int, assets_sha256:
                       "joint_laplacian": {0: "nodes", 1: "nodes"}, "depth_measure": {0: "people"},
                       "joints": {0: "people"}, "vertices": {0: "people"}})
     m = onnx.load(tmp)
+    if half_weights:
+        half_initializers(m)
     meta = {"mug.joint_names": ",".join(JOINT_NAMES), "mug.feature_dim": str(cfg.feature_dim),
             "mug.num_coarse": str(cfg.num_coarse), "mug.trained": "1" if trained else "0", "mug.step": str(step),
             "mug.body_assets_sha256": assets_sha256, "mug.whole_pose": cfg.whole_pose, "mug.config": str(asdict(cfg))}

@@ -78,6 +78,7 @@ class MugNet:
         if names != JOINT_NAMES or self.feature_dim not in (FEATURE_DIM, FEATURE_DIM - 1):
             raise MugError(f"{self.path}: not a MUG network for this mugcli (joint order or feature size differ); "
                            f"{MODEL_HINT}")
+        self.inputs = [i.name for i in self.session.get_inputs()]
         self.trained = meta.get("mug.trained") == "1"
         self.step = int(meta.get("mug.step", 0))
         self.num_coarse = int(meta["mug.num_coarse"])
@@ -93,8 +94,9 @@ class MugNet:
             return NetOutput(np.zeros(0, np.float32), np.zeros((0, NUM_JOINTS, 3), np.float32),
                              np.zeros((0, self.num_coarse, 3), np.float32))
         d = self.feature_dim
-        depth, joints, verts = self.session.run(None, {
-            "joint_features": np.ascontiguousarray(graph.joint_features[..., :d]),
-            "mesh_features": np.ascontiguousarray(graph.mesh_features[..., :d]),
-            "joint_laplacian": graph.joint_laplacian})
+        feed = {"joint_features": lambda: np.ascontiguousarray(graph.joint_features[..., :d]),
+                "mesh_features": lambda: np.ascontiguousarray(graph.mesh_features[..., :d]),
+                "joint_laplacian": lambda: graph.joint_laplacian}
+        # a network without the GCN pose branches (model.py pose_gcn) has no mesh_features input
+        depth, joints, verts = self.session.run(None, {k: feed[k]() for k in self.inputs})
         return NetOutput(depth.astype(np.float32), joints.astype(np.float32), verts.astype(np.float32))

@@ -212,3 +212,84 @@ def test_scene_depth_alone_mode_sees_no_one_else(assets):
     jf, mf, lap, _ = _stack([a, b])
     with torch.no_grad():
         torch.testing.assert_close(net(jf, mf, lap)[0][:2], run(net, a)[0], rtol=1e-5, atol=1e-7)
+
+
+def _flip_xy(g, width, flip):
+    xy, score = g
+    xy = xy[:, list(flip)].copy()
+    xy[..., 0] = width - xy[..., 0]
+    return xy, score[:, list(flip)]
+
+
+def test_coarse_mirror_map_mirrors_the_symmetric_rest_body(assets):
+    idx, w = assets.coarse_mirror()
+    rest = assets.rest_vertices[assets.coarse_index]
+    mirrored = (rest[idx] * w[..., None]).sum(1)  # where each vertex's mirror image lies, from the coarse body
+    err = np.linalg.norm(mirrored - rest * [-1, 1, 1], axis=1)
+    assert np.median(err) < 1e-4 and err.mean() < 3e-3  # exact where the coarse mesh is symmetric, ~2 mm on average
+    assert np.allclose(w.sum(1), 1.0, atol=1e-5)
+
+
+def test_without_the_pose_gcn_the_outputs_are_the_same_and_onnx_has_no_mesh_input(assets, tmp_path):
+    from mugcli.body import DEFAULT_ASSETS
+    from mugcli.runtime import file_sha256
+
+    torch.manual_seed(3)
+    full = randomise_heads(MugNet.from_assets(assets, MugConfig(scene_width=32, scene_layers=2))).eval()
+    g = random_graph(np.random.default_rng(5), 3, assets)
+    with pytest.raises(ValueError, match="not zero"):
+        full.drop_pose_gcn()
+    full.reset_pose_heads()
+    ref = run(full, g)
+    small = full.drop_pose_gcn()
+    assert not small.cfg.pose_gcn and small.mesh_blocks is None
+    for a, b in zip(run(small, g), ref):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-6)
+    path = tmp_path / "small.onnx"
+    export_onnx(small, path, trained=False, step=0, assets_sha256=file_sha256(DEFAULT_ASSETS))
+    onnx_net = OnnxMugNet(path, DEFAULT_ASSETS)
+    assert onnx_net.inputs == ["joint_features", "joint_laplacian"]
+    out = onnx_net(g)
+    for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):
+        np.testing.assert_allclose(a, b.numpy(), atol=2e-4, rtol=1e-3)
+
+
+def test_mirror_averaged_pose_is_mirror_symmetric(assets, tmp_path):
+    """With mirror_average, the pose lifted from the mirror image is the mirror of the pose: exact for the joints
+    (a permutation), to the coarse mirror map's error (~2 mm) for the vertices. Without it, a random lifter is not."""
+    from dataclasses import replace
+
+    from mugcli.joints import FLIP_INDEX
+
+    torch.manual_seed(4)
+    net = MugNet.from_assets(assets, MugConfig(pose_gcn=False)).eval()
+    rng = np.random.default_rng(6)
+    xy = rng.uniform(200, 1000, (2, 19, 2)).astype(np.float32)
+    score = rng.uniform(0.5, 1, (2, 19)).astype(np.float32)
+    g = build_scene_graph(xy, score, 1280, 1280, assets)
+    fx, fs = _flip_xy((xy, score), 1280, FLIP_INDEX)
+    gm = build_scene_graph(fx, fs, 1280, 1280, assets)
+
+    def asymmetry(model):
+        _, j, v = run(model, g)
+        _, jm, vm = run(model, gm)
+        jb, vb = model.mirror_pose(jm, vm)  # the mirror image's pose, mirrored back
+        return float((j - jb).abs().max()), float((v - vb)[:, exact].abs().max())
+
+    w, k = net.mirror_weight.max(1)
+    single = w > 1 - 1e-6  # vertices whose mirror image is one vertex ...
+    exact = single & single[net.mirror_index[torch.arange(len(k)), k]]  # ... whose mirror image is one vertex
+    assert 200 < int(exact.sum()) < assets.num_coarse
+    j_plain, v_plain = asymmetry(net)
+    net.cfg = replace(net.cfg, mirror_average=True)
+    j_avg, v_avg = asymmetry(net)
+    assert j_plain > 1e-3 and v_plain > 1e-3
+    assert j_avg < 1e-5 and v_avg < 1e-5
+    path = tmp_path / "mirror.onnx"
+    from mugcli.body import DEFAULT_ASSETS
+    from mugcli.runtime import file_sha256
+
+    export_onnx(net, path, trained=False, step=0, assets_sha256=file_sha256(DEFAULT_ASSETS))
+    out, ref = OnnxMugNet(path, DEFAULT_ASSETS)(g), run(net, g)
+    for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):
+        np.testing.assert_allclose(a, b.numpy(), atol=2e-4, rtol=1e-3)

@@ -84,6 +84,41 @@ def test_export_cli_writes_a_trained_onnx_and_weights(tmp_path):
     torch.testing.assert_close(model.joints_out.weight, full, atol=1e-3, rtol=1e-3)
 
 
+def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path, assets):
+    """`mug export` of a network whose GCN pose heads are zero: no GCN pose branches and no mesh input in the
+    ONNX file, mirror averaging on, large weights stored as float16; the file computes the exported .pt's network."""
+    import onnx
+
+    from mugcli.app import export_checkpoint
+    from mugcli.runtime import MugNet
+    from mugcli.train.loop import load_model
+
+    main(TrainConfig(out=tmp_path / "run", max_steps=2, batch_scenes=2, pool_size=16, eval_every=100, eval_scenes=2,
+                     warmup_steps=1, hidden=16))
+    ck = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)
+    model, _ = load_model(tmp_path / "run" / "ckpt.pt", assets)
+    model.reset_pose_heads()
+    ck["model"] = model.state_dict()
+    torch.save(ck, tmp_path / "zeroed.pt")
+    export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "m.onnx")
+    m = onnx.load(tmp_path / "m.onnx")
+    assert [i.name for i in m.graph.input] == ["joint_features", "joint_laplacian"]
+    assert any(i.data_type == onnx.TensorProto.FLOAT16 for i in m.graph.initializer)
+    small, saved = load_model(tmp_path / "m.pt", assets)
+    assert not small.cfg.pose_gcn and small.cfg.mirror_average
+    assert any(k.startswith("mesh1.") for k in ck["model"]) and not any(k.startswith("mesh1.") for k in saved["model"])
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(100, 900, (3, 19, 2)).astype(np.float32)
+    from mugcli.graph.features import build_scene_graph
+
+    g = build_scene_graph(xy, np.ones((3, 19), np.float32), 1000, 800, assets)
+    out = MugNet(tmp_path / "m.onnx")(g)
+    with torch.no_grad():
+        ref = small.eval()(*(torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)))
+    for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):
+        np.testing.assert_allclose(a, b.numpy(), atol=2e-3 * float(b.abs().max()), rtol=1e-2)
+
+
 def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
     """A checkpoint from before the scaled head (no depth_head in its config) loads as "direct"; --init into
     a scaled run keeps every weight but the head's last layer."""

@@ -102,7 +102,7 @@ def add_person_lifter(model: MugNet, width: int, blocks: int) -> MugNet:
     log.info("adding a person lifter (width %d, %d blocks)", width, blocks)
     model.cfg = replace(model.cfg, person_width=width, person_blocks=blocks)
     model.person = PersonLifter(model.cfg.num_joints, model.cfg.num_coarse, width, blocks).to(
-        model.joints_out.weight.device)
+        model.depth_out.weight.device)
     return model
 
 
@@ -119,7 +119,7 @@ def add_scene_depth(model: MugNet, width: int, layers: int, mode: str = "scene")
     log.info("adding a scene depth module (width %d, %d layers)", width, layers)
     model.cfg = replace(model.cfg, scene_width=width, scene_layers=layers, scene_mode=mode)
     model.scene = SceneDepth(model.cfg.num_joints, model.cfg.person_width, width, layers, mode=mode).to(
-        model.joints_out.weight.device)
+        model.depth_out.weight.device)
     return model
 
 

@@ -1,0 +1,108 @@
+"""Real 2D-stage errors next to the simulated detector errors of training (train/data.py simulate_detector).
+
+    .venv/bin/python benchmarks/noise_model.py [--data ../shared/data/images] [--draws 200]
+
+Runs the 2D stage (images.ImageTo2D, default models) on the annotated photos of bench_2d.py, matches people
+to the ground truth as that script does, and prints for the visible GT joints of the matched people, with
+errors divided by the person's size as the simulator defines it (the diagonal of the joints' 2D extent):
+median and 90th-percentile error, the share of outliers (error > 0.1 x size), the share of joints reported
+missing (score < 0.1), the share of people better explained left/right mirrored, and the mean score of good
+(< 0.05 x size) and bad (> 0.1 x size) joints. Then the same figures for simulate_detector applied `--draws`
+times to the same GT joints (missing joints and people truncated at the border are not simulated there).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from bench_2d import MATCH_IOU, TO_COCO, iou_matrix, load_folder  # noqa: E402
+
+from mugcli.images import ImageTo2D, read_image  # noqa: E402
+from mugcli.joints import FLIP_INDEX  # noqa: E402
+from mugcli.train.data import simulate_detector  # noqa: E402
+
+GOOD, OUTLIER, MISSING = 0.05, 0.1, 0.1
+
+
+def match(gt_boxes: np.ndarray, pred_boxes: np.ndarray) -> dict[int, int]:
+    out: dict[int, int] = {}
+    if not len(gt_boxes) or not len(pred_boxes):
+        return out
+    iou = iou_matrix(gt_boxes, pred_boxes)
+    for flat in np.argsort(-iou, axis=None):
+        g, p = np.unravel_index(flat, iou.shape)
+        if iou[g, p] < MATCH_IOU:
+            break
+        if g not in out and p not in out.values():
+            out[int(g)] = int(p)
+    return out
+
+
+def person_size(xy: np.ndarray, vis: np.ndarray) -> float:
+    pts = xy[vis]
+    return float(np.linalg.norm(pts.max(0) - pts.min(0)))
+
+
+def stats(people) -> dict[str, float]:
+    """people: [(GT xy (17, 2), visible (17,), predicted xy (17, 2), score (17,))] -> the figures."""
+    err, score, mirrored = [], [], []
+    flip = list(FLIP_INDEX[:17])
+    for xy, vis, pxy, ps in people:
+        s = person_size(xy, vis)
+        e = np.linalg.norm(pxy - xy, axis=1) / s
+        ef = np.linalg.norm(pxy[flip] - xy, axis=1) / s
+        err.append(e[vis])
+        score.append(ps[vis])
+        mirrored.append(np.median(ef[vis]) < 0.5 * np.median(e[vis]))
+    e, sc = np.concatenate(err), np.concatenate(score)
+    return {"people": len(people), "joints": len(e), "median": np.median(e), "p90": np.percentile(e, 90),
+            "outliers": np.mean(e > OUTLIER), "missing": np.mean(sc < MISSING), "mirrored": np.mean(mirrored),
+            "score good": sc[e < GOOD].mean(), "score bad": sc[e > OUTLIER].mean() if (e > OUTLIER).any() else 0.0}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "images")
+    ap.add_argument("--draws", type=int, default=200)
+    args = ap.parse_args(argv)
+    if not args.data.is_dir():
+        print(f"no data at {args.data}")
+        return 1
+    stage = ImageTo2D()
+    real, gt_people = [], []
+    for folder in sorted(p for p in args.data.iterdir() if p.is_dir() and p.name in TO_COCO):
+        for path, gts in load_folder(folder):
+            kp = stage(read_image(path))
+            boxes = np.array([g[0] for g in gts]).reshape(-1, 4)
+            for g, p in match(boxes, kp.box_xyxy).items():
+                _, xy, vis = gts[g]
+                if vis.sum() >= 4:
+                    real.append((xy, vis, kp.xy[p, :17], kp.score[p, :17]))
+            gt_people.append([(xy, vis) for _, xy, vis in gts if vis.sum() >= 4])
+    rng = np.random.default_rng(0)
+    sim = []
+    for _ in range(args.draws):
+        for people in gt_people:
+            if not people:
+                continue
+            xy = np.stack([p[0] for p in people])
+            size = np.array([person_size(*p) for p in people])
+            nxy, nscore = simulate_detector(rng, xy, size)
+            sim += [(p[0], p[1], nxy[i], nscore[i]) for i, p in enumerate(people)]
+    rows = [("real 2D stage", stats(real)), ("simulated", stats(sim))]
+    keys = list(rows[0][1])
+    print(f"{'':14s} " + " ".join(f"{k:>10s}" for k in keys))
+    for name, r in rows:
+        print(f"{name:14s} " + " ".join(f"{r[k]:10d}" if isinstance(r[k], int) else f"{r[k]:10.3f}" for k in keys))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
