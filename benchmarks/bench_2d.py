@@ -14,9 +14,12 @@ CrowdPose 14 (COCO order shoulders..ankles, + head, neck), AI Challenger 14 (rig
 head top, neck), MPII / MHP 16 (ankles..hips, pelvis, thorax, neck, head top, wrists..shoulders), OCHuman 17.
 MPII has no boxes: its GT box is the joints' extent grown by 15 % of its size on each side.
 Caveat: these samples annotate only some of the people in a photo (MPII here: one per image), so a correct
-detection of an unannotated person counts as a false positive. Checked by eye (2026-12-13, default settings):
-all 7 false positives were real people without annotation (3 footballers in ochuman/003799, 2 shoppers in
-ochuman/000817, a man in a wheelchair in mpii/052475643, a man in the background of aic/ff945ae2...).
+detection of an unannotated person counts as a false positive. Checked by eye (2026-12-13, default settings,
+each false positive's crop and the whole photo with GT and predicted boxes): all 7 false positives were real
+people without annotation (3 footballers in ochuman/003799, 2 pedestrians in ochuman/000817, a seated man in
+mpii/052475643, a man in a high-visibility vest in the background of aic/ff945ae2...). UNANNOTATED lists
+them (boxes: those predictions, rounded to 10 px); the "FP*" columns leave out predictions that overlap one of
+them with IoU >= 0.5, like COCO's ignore regions. Both are printed: the plain figures are the issue's.
 The sample is small (28 people): one person more or less moves recall by 3.6 points.
 """
 from __future__ import annotations
@@ -43,6 +46,13 @@ TO_COCO = {
     "mpii": [16, 14, 12, 11, 13, 15, -1, -1, -1, -1, 10, 8, 6, 5, 7, 9],
     "mhp": [16, 14, 12, 11, 13, 15, -1, -1, -1, -1, 10, 8, 6, 5, 7, 9],
     "ochuman": list(range(17)),
+}
+# Real people the annotations leave out (see the module docstring): (folder, file name) -> boxes xyxy px.
+UNANNOTATED = {
+    ("aic", "ff945ae2e729f24eea992814639d59b3bdec8bd8.jpg"): [[420, 120, 540, 380]],
+    ("mpii", "052475643.jpg"): [[360, 100, 600, 460]],
+    ("ochuman", "003799.jpg"): [[390, 150, 840, 670], [560, 170, 840, 600], [70, 160, 260, 620]],
+    ("ochuman", "000817.jpg"): [[440, 170, 660, 940], [0, 220, 210, 800]],
 }
 PCK_THRESHOLD = 0.2
 MATCH_IOU = 0.5
@@ -94,8 +104,9 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area(a)[:, None] + area(b)[None, :] - inter, 1e-9)
 
 
-def evaluate(gts, pred_boxes: np.ndarray, pred_xy: np.ndarray) -> tuple[int, int, int, int]:
-    """-> (GT found, false positives, correct joints, visible GT joints) for one image."""
+def evaluate(gts, pred_boxes: np.ndarray, pred_xy: np.ndarray, ignore=()) -> tuple[int, int, int, int, int]:
+    """-> (GT found, false positives, correct joints, visible GT joints, false positives on an unannotated
+    person of `ignore` (boxes)) for one image."""
     gt_boxes = np.array([g[0] for g in gts]).reshape(-1, 4)
     match = {}
     if len(gt_boxes) and len(pred_boxes):
@@ -113,7 +124,12 @@ def evaluate(gts, pred_boxes: np.ndarray, pred_xy: np.ndarray) -> tuple[int, int
             size = max(box[2] - box[0], box[3] - box[1])
             d = np.linalg.norm(pred_xy[match[g], :17] - xy, axis=1)
             correct += int(((d <= PCK_THRESHOLD * size) & vis).sum())
-    return len(match), len(pred_boxes) - len(match), correct, total
+    unmatched = np.array([p for p in range(len(pred_boxes)) if p not in match.values()], int)
+    ignored = 0
+    if len(ignore) and len(unmatched):
+        ignored = int((iou_matrix(pred_boxes[unmatched].reshape(-1, 4), np.asarray(ignore, float)).max(1)
+                       >= MATCH_IOU).sum())
+    return len(match), len(pred_boxes) - len(match), correct, total, ignored
 
 
 def four_people_640x480(data: Path) -> np.ndarray:
@@ -144,10 +160,10 @@ def main(argv=None) -> int:
     stage = ImageTo2D(args.detector_model, args.pose_model, min_score=args.min_score, max_people=args.max_people,
                       tiles=not args.no_tiles, second_pass=not args.no_second_pass, threads=args.threads)
     print(f"{'folder':10s} {'images':>6s} {'GT':>4s} {'found':>5s} {'recall':>7s} {'pred':>5s} {'FP':>4s} "
-          f"{'FP/pred':>7s} {'PCK@0.2':>8s} {'ms/img':>7s}")
+          f"{'FP/pred':>7s} {'FP*':>4s} {'FP*/pred':>8s} {'PCK@0.2':>8s} {'ms/img':>7s}")
     rows = []
     for folder in sorted(p for p in args.data.iterdir() if p.is_dir() and p.name in TO_COCO):
-        stats = np.zeros(6)  # images, GT, found, FP, correct joints, visible joints
+        stats = np.zeros(7)  # images, GT, found, FP, correct joints, visible joints, FP on unannotated people
         ms = []
         for path, gts in load_folder(folder):
             image = read_image(path)
@@ -155,16 +171,19 @@ def main(argv=None) -> int:
             t = time.perf_counter()
             kp = stage(image)
             ms.append((time.perf_counter() - t) * 1e3)
-            found, fp, correct, total = evaluate(gts, kp.box_xyxy, kp.xy)
-            stats += [1, len(gts), found, fp, correct, total]
+            found, fp, correct, total, ignored = evaluate(gts, kp.box_xyxy, kp.xy,
+                                                          UNANNOTATED.get((folder.name, path.name), ()))
+            stats += [1, len(gts), found, fp, correct, total, ignored]
         rows.append((folder.name, stats, ms))
     total_stats = sum(r[1] for r in rows)
     all_ms = [m for r in rows for m in r[2]]
     for name, s, ms in rows + [("total", total_stats, all_ms)]:
-        n, gt, found, fp, correct, vis = s
+        n, gt, found, fp, correct, vis, ignored = s
         pred = found + fp
+        fp2, pred2 = fp - ignored, pred - ignored
         print(f"{name:10s} {int(n):6d} {int(gt):4d} {int(found):5d} {found / max(gt, 1):7.1%} {int(pred):5d} "
-              f"{int(fp):4d} {fp / max(pred, 1):7.1%} {correct / max(vis, 1):8.3f} {np.mean(ms):7.1f}")
+              f"{int(fp):4d} {fp / max(pred, 1):7.1%} {int(fp2):4d} {fp2 / max(pred2, 1):8.1%} "
+              f"{correct / max(vis, 1):8.3f} {np.mean(ms):7.1f}")
     image = four_people_640x480(args.data)
     kp = stage(image)
     times, cpu = [], []
