@@ -62,7 +62,7 @@ class TrainConfig:
     ckpt_every: int = 100
     depth_head: str = "scaled"  # model.py: "scaled" (ours) or "direct" (paper); --init converts between them
     depth_space: str = "log"  # losses.py: depth terms on "log" D~ (ours) or the "measure" itself (paper)
-    amp: bool = True  # bfloat16 autocast (1.35x faster on CPUs with AMX/AVX-512 BF16; CUDA too)
+    amp: bool = True  # bfloat16 autocast, all stages (CPUs with AMX/AVX-512 BF16, CUDA): whole net 1.35x, lifter 2.8x
     noise_frac: float = 0.8  # share of training scenes with simulated detector errors
     person_width: int = 1024  # person lifter width (model.py); 0 = the paper's network; --init adds one
     person_minutes: float = 0.0  # first train the person lifter alone this long (person.py), then the whole net

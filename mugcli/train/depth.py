@@ -120,7 +120,8 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
         for g in opt.param_groups:
             g["lr"] = cfg.depth_lr * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
         b = _to(_sample(shards, rng, cfg.depth_batch), device)
-        pred = predict_log(module, b)
+        with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=cfg.amp):
+            pred = predict_log(module, b).float()
         loss = w["depth"] * l1(pred, b["target"]) + w["rel_depth"] * relative_depth_loss(pred, b["target"], b["scene"])
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -81,8 +81,9 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
         for g in opt.param_groups:
             g["lr"] = cfg.person_lr * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
         idx = torch.randint(len(x), (cfg.person_batch,))
-        j, v = lifter(x[idx].to(device))
-        loss, _ = losses(j, v, jt[idx].to(device), vt[idx].to(device))
+        with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=cfg.amp):
+            j, v = lifter(x[idx].to(device))  # bfloat16 matmuls: ~3x faster with AMX (CPU) or on CUDA
+        loss, _ = losses(j.float(), v.float(), jt[idx].to(device), vt[idx].to(device))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
