@@ -33,6 +33,10 @@ def test_features_shape_and_values(two_people, assets):
     g = build_scene_graph(xy, low, 1280, 720, assets)
     assert g.joint_features[0, 5, -1] == 0 and g.joint_features[..., -1].sum() == 2 * NUM_JOINTS - 1
     np.testing.assert_array_equal(g.mesh_features[0, :, -1], g.joint_features[0, near, -1])
+    # joint features only (the person lifter's training data): the same joint features, no mesh or edges
+    lite = build_scene_graph(xy, low, 1280, 720, assets, full=False)
+    np.testing.assert_array_equal(lite.joint_features, g.joint_features)
+    assert lite.mesh_features.shape == (2, 0, FEATURE_DIM) and len(lite.inter_edges) == 0
 
 
 def test_inter_human_edges_root_pairs_and_epsilon():

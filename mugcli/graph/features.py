@@ -100,9 +100,10 @@ WHOLE_POSE_FORMS = ("standardised", "frame")
 
 
 def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets,
-                  whole_pose: str = "standardised", present: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  whole_pose: str = "standardised", present: np.ndarray | None = None,
+                  mesh: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Filled (N, J, 2) pixels and (N, J) bool present (default all) -> (N, J, 76) joint and (N, Vc, 76)
-    mesh features."""
+    mesh features ((N, 0, 76) when mesh is False)."""
     if whole_pose not in WHOLE_POSE_FORMS:
         raise ValueError(f"whole_pose {whole_pose!r}: use one of {WHOLE_POSE_FORMS}")
     n = len(xy_px)
@@ -115,6 +116,8 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
     flag = (np.ones((n, NUM_JOINTS)) if present is None else np.asarray(present)).astype(np.float32)[..., None]
     joint = np.concatenate([frame, np.repeat(whole, NUM_JOINTS, 1), standard,
                             np.broadcast_to(tj, (n,) + tj.shape), flag], axis=-1)
+    if not mesh:
+        return joint.astype(np.float32), np.zeros((n, 0, FEATURE_DIM), np.float32)
     near = assets.nearest_joints[:, 0]
     mesh = np.concatenate([frame[:, near], np.repeat(whole, assets.num_coarse, 1), standard[:, near],
                            np.broadcast_to(tv, (n,) + tv.shape), flag[:, near]], axis=-1)
@@ -123,11 +126,13 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
 
 def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: int, assets: BodyAssets,
                       epsilon_px: float = EPSILON_PX, inter: str = "full",
-                      whole_pose: str = "standardised") -> SceneGraph:
+                      whole_pose: str = "standardised", full: bool = True) -> SceneGraph:
     """(N, J, 2) pixels and (N, J) confidences of one image -> its SceneGraph.
 
     epsilon_px is in the 1000-px frame (0 disables epsilon edges); inter is one of edges.INTER_MODES;
     whole_pose is the form of feature (b), WHOLE_POSE_FORMS (it must match the network's).
+    full False: joint features only, no mesh features ((N, 0, 76)), inter-human edges or operator (zeros):
+    what the person lifter trains on (train/person.py), at half the cost.
     """
     if len(xy_px) == 0:
         return SceneGraph(np.zeros((0, NUM_JOINTS, FEATURE_DIM), np.float32),
@@ -136,7 +141,10 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
                           np.zeros((0, NUM_JOINTS), bool))
     present = np.asarray(score) >= MIN_JOINT_SCORE
     xy = fill_missing(np.asarray(xy_px, np.float32), present)
-    jf, mf = node_features(xy, width, height, assets, whole_pose, present)
+    jf, mf = node_features(xy, width, height, assets, whole_pose, present, mesh=full)
+    if not full:
+        n = len(xy) * NUM_JOINTS
+        return SceneGraph(jf, mf, np.zeros((n, n), np.float32), np.zeros((0, 2), np.int64), xy, present)
     inter_e = edges.inter_human_edges(to_frame(xy, width, height), present, epsilon_px, inter)
     lap = edges.scaled_laplacian(edges.scene_joint_adjacency(len(xy), inter_e))
     return SceneGraph(jf, mf, lap, inter_e, xy, present)

@@ -212,8 +212,9 @@ def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray) -> tuple[np.ndar
 
 
 def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, assets: BodyAssets,
-               num_people: int | None = None, noise: bool | None = None) -> Scene | None:
+               num_people: int | None = None, noise: bool | None = None, full: bool = True) -> Scene | None:
     """One synthetic scene; None when no person ends up visible (rare; the caller draws again).
+    full False: a graph of joint features only (features.build_scene_graph), for the person lifter.
     noise overrides cfg.noise; the 2D errors come from their own generator spawned from rng, so the
     same rng state gives the same 3D scene with and without noise."""
     noise_rng = np.random.default_rng(rng.integers(2**63))
@@ -248,7 +249,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
         return None
     order = rng.permutation(np.flatnonzero(keep))
     graph = build_scene_graph(xy19[order], s19[order], cam.width, cam.height, assets, cfg.epsilon_px, cfg.inter,
-                              cfg.whole_pose)
+                              cfg.whole_pose, full)
     roots = np.stack(roots_c)[order]
     return Scene(graph, cam, np.stack(verts_c)[order].astype(np.float32), np.stack(joints_c)[order].astype(np.float32),
                  roots.astype(np.float32),
@@ -256,10 +257,10 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
                  xy_true[order].astype(np.float32), np.stack(full_c)[order] if full_c else None)
 
 
-def training_scenes(rng, cfg, pool: BodyPool, assets: BodyAssets, count: int) -> list[Scene]:
+def training_scenes(rng, cfg, pool: BodyPool, assets: BodyAssets, count: int, full: bool = True) -> list[Scene]:
     """count training scenes, each with simulated detector errors with probability cfg.noise_frac (a TrainConfig)."""
     noisy = rng.random(count) < cfg.noise_frac
-    return [make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z))[0] for z in noisy]
+    return [make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z), full=full)[0] for z in noisy]
 
 
 def collate(scenes: list[Scene], device: str = "cpu") -> dict:
@@ -291,10 +292,10 @@ def collate(scenes: list[Scene], device: str = "cpu") -> dict:
 
 
 def make_scenes(rng, cfg: SceneConfig, pool: BodyPool, assets: BodyAssets, count: int,
-                num_people: int | None = None, noise: bool | None = None) -> list[Scene]:
+                num_people: int | None = None, noise: bool | None = None, full: bool = True) -> list[Scene]:
     out = []
     while len(out) < count:
-        s = make_scene(rng, cfg, pool, assets, num_people, noise)
+        s = make_scene(rng, cfg, pool, assets, num_people, noise, full)
         if s is not None:
             out.append(s)
     return out

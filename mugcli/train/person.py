@@ -35,7 +35,7 @@ def person_arrays(scenes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _people(rng, cfg, pool, assets, count: int):
     parts, n = [], 0
     while n < count:
-        parts.append(person_arrays(D.training_scenes(rng, cfg, pool, assets, 64)))
+        parts.append(person_arrays(D.training_scenes(rng, cfg, pool, assets, 64, full=False)))
         n += len(parts[-1][0])
     return [np.concatenate(a)[:count] for a in zip(*parts)]
 
