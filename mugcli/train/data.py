@@ -177,25 +177,35 @@ def place_people(rng, cfg: SceneConfig, pool: BodyPool, cam: Camera, r: np.ndarr
     return out
 
 
-def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Detector-like errors on (N, 17, 2) exact COCO joints; size_px (N,) person size. Returns xy, score."""
+DETECTOR_ERRORS = frozenset({"jitter", "outliers", "inversion", "limb swap", "other person", "misses"})
+
+
+def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray,
+                      errors: frozenset = DETECTOR_ERRORS) -> tuple[np.ndarray, np.ndarray]:
+    """Detector-like errors on (N, 17, 2) exact COCO joints; size_px (N,) person size. Returns xy, score.
+    errors: which kinds of DETECTOR_ERRORS to make (all in training; fewer for benchmarks/noise_model.py's
+    breakdown); the random draws are the same whichever are made."""
     n = len(xy)
     xy = xy.copy()
     score = rng.uniform(0.45, 1.0, (n, 17))
     for p in range(n):
         s = size_px[p]
-        xy[p] += rng.normal(0.0, rng.uniform(0.004, 0.03) * s, (17, 2))
+        jitter = rng.normal(0.0, rng.uniform(0.004, 0.03) * s, (17, 2))
+        if "jitter" in errors:
+            xy[p] += jitter
         bad = rng.random(17) < 0.04  # outliers
-        xy[p, bad] += rng.normal(0.0, 0.12 * s, (bad.sum(), 2))
-        score[p, bad] = rng.uniform(0.1, 0.6, bad.sum())
-        if rng.random() < 0.04:  # whole-body left/right inversion (front/back confusion)
+        shift = rng.normal(0.0, 0.12 * s, (bad.sum(), 2))
+        if "outliers" in errors:
+            xy[p, bad] += shift
+            score[p, bad] = rng.uniform(0.1, 0.6, bad.sum())
+        if rng.random() < 0.04 and "inversion" in errors:  # whole-body left/right inversion (front/back confusion)
             xy[p] = xy[p, list(FLIP_INDEX[:17])]
         for pair in ((7, 9), (13, 15)):  # one arm or one leg mirrored onto the other side
-            if rng.random() < 0.02:
+            if rng.random() < 0.02 and "limb swap" in errors:
                 a = list(pair)
                 b = [FLIP_INDEX[k] for k in a]
                 xy[p, a + b] = xy[p, b + a]
-        if n > 1 and rng.random() < 0.15:  # joints taken from a nearby person
+        if n > 1 and rng.random() < 0.15 and "other person" in errors:  # joints taken from a nearby person
             d = np.linalg.norm(xy[p, None] - xy[:, :], axis=-1).mean(1)
             d[p] = np.inf
             q = int(np.argmin(d))
@@ -207,7 +217,8 @@ def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray) -> tuple[np.ndar
         if rng.random() < 0.05:  # a whole limb missed
             limb = [[5, 7, 9], [6, 8, 10], [11, 13, 15], [12, 14, 16]][int(rng.integers(4))]
             miss[limb] = True
-        score[p, miss] = rng.uniform(0.0, 0.09, miss.sum())
+        if "misses" in errors:
+            score[p, miss] = rng.uniform(0.0, 0.09, miss.sum())
     return xy, score
 
 
