@@ -45,6 +45,28 @@ def test_noise_keeps_the_3d_scene(maker, assets):
     assert not np.allclose(clean.graph.xy_px, noisy.graph.xy_px)
 
 
+def test_simulated_detector_errors_by_kind():
+    """Each kind of error alone changes what it should; the draws are the same whichever kinds are made."""
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 500, (6, 17, 2))
+    size = np.full(6, 300.0)
+
+    def sim(errors):
+        return D.simulate_detector(np.random.default_rng(1), xy, size, errors)
+
+    none_xy, none_score = sim(frozenset())
+    np.testing.assert_array_equal(none_xy, xy)
+    assert none_score.min() >= 0.45
+    miss_xy, miss_score = sim(frozenset({"misses"}))
+    np.testing.assert_array_equal(miss_xy, xy)
+    assert (miss_score < 0.1).any() and ((miss_score < 0.1) | (miss_score == none_score)).all()
+    jit_xy, _ = sim(frozenset({"jitter"}))
+    assert 0.004 * 300 / 2 < np.abs(jit_xy - xy).mean() < 0.03 * 300  # jitter scaled to the person's size
+    all_xy, all_score = sim(D.DETECTOR_ERRORS)
+    again = D.simulate_detector(np.random.default_rng(1), xy, size)
+    np.testing.assert_array_equal(all_xy, again[0])
+
+
 def test_three_steps_learn_and_resume(tmp_path):
     cfg = dict(out=tmp_path / "run", max_steps=6, batch_scenes=3, pool_size=48, eval_every=3, eval_scenes=6,
                ckpt_every=3, warmup_steps=1, refresh_every=2, refresh_count=8, hidden=32, lr=1e-3)
