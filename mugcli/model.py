@@ -171,6 +171,19 @@ class PersonLifter(nn.Module):
     def forward(self, x):
         return self.decode(self.encode(x)[1])
 
+    def deepen(self, blocks: int) -> None:
+        """Append residual blocks up to `blocks` that add almost nothing yet: their last LayerNorm's shift is zero
+        and its scale 1e-3 (not 0: ReLU has no gradient at 0), so the lifter computes nearly what it did (< 0.1 mm
+        for a trained one) and trains on from there."""
+        ref = self.blocks[0][0].weight
+        while len(self.blocks) < blocks:
+            width = self.out.in_features
+            block = nn.Sequential(*[m for _ in range(2) for m in (nn.Linear(width, width), nn.LayerNorm(width),
+                                                                    nn.ReLU())]).to(ref.device)
+            nn.init.constant_(block[4].weight, 1e-3)
+            nn.init.zeros_(block[4].bias)
+            self.blocks.append(block)
+
 
 class SceneLayer(nn.Module):
     """Pre-norm transformer layer over the people of a batch; bias (P, P) masks people of other scenes."""

@@ -53,6 +53,26 @@ def test_with_zeroed_pose_heads_the_output_is_the_person_lifters(net, assets):
         assert not torch.allclose(fresh.person(jf)[1][0], v0[0])
 
 
+def test_deepened_person_lifter_computes_the_same_then_learns(assets):
+    """PersonLifter.deepen: the appended blocks add almost nothing, and they receive gradients (they can learn)."""
+    from mugcli.model import PersonLifter
+
+    torch.manual_seed(2)
+    lifter = PersonLifter(19, assets.num_coarse, 64, 2).eval()
+    x = torch.as_tensor(random_graph(np.random.default_rng(5), 3, assets).joint_features[..., list(PERSON_CHANNELS)])
+    with torch.no_grad():
+        j0, v0 = lifter(x)
+    lifter.deepen(4)
+    assert len(lifter.blocks) == 4
+    j1, v1 = lifter(x)
+    assert float((v1 - v0).abs().max()) < 1e-3 * float(v0.abs().max())
+    assert float((j1 - j0).abs().max()) < 1e-3 * float(j0.abs().max())
+    v1.square().sum().backward()
+    for k in (2, 3):
+        assert float(lifter.blocks[k][0].weight.grad.abs().max()) > 0
+        assert float(lifter.blocks[k][4].weight.grad.abs().max()) > 0
+
+
 def test_widened_features_compute_the_same(assets):
     """A network made for 75 features (before the present flag) widened to 76 gives the same outputs,
     whatever the new channel holds."""

@@ -65,6 +65,7 @@ class TrainConfig:
     amp: bool = True  # bfloat16 autocast, all stages (CPUs with AMX/AVX-512 BF16, CUDA): whole net 1.35x, lifter 2.8x
     noise_frac: float = 0.8  # share of training scenes with simulated detector errors
     person_width: int = 1024  # person lifter width (model.py); 0 = the paper's network; --init adds one
+    person_blocks: int = 2  # its residual blocks; --init with more grows an existing lifter (loop.py)
     person_minutes: float = 0.0  # first train the person lifter alone this long (person.py), then the whole net
     person_batch: int = 1024  # people per person-lifter step
     person_lr: float = 1e-3  # Adam lr of that stage (drops 10x at lr_drop_at of person_minutes)

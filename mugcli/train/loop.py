@@ -106,6 +106,16 @@ def add_person_lifter(model: MugNet, width: int, blocks: int) -> MugNet:
     return model
 
 
+def deepen_person_lifter(model: MugNet, blocks: int) -> MugNet:
+    """The same network (nearly the same outputs) with its person lifter grown to `blocks` residual blocks (model.py)."""
+    if model.person is None or blocks <= model.cfg.person_blocks:
+        return model
+    log.info("person lifter: %d -> %d residual blocks (the new ones add ~0 at first)", model.cfg.person_blocks, blocks)
+    model.person.deepen(blocks)
+    model.cfg = replace(model.cfg, person_blocks=blocks)
+    return model
+
+
 def scene_width(cfg: TrainConfig) -> int:
     """The scene depth module's width for a new network: it needs the person lifter and the scaled depth head."""
     return cfg.scene_width if cfg.person_width and cfg.depth_head == "scaled" else 0
@@ -160,7 +170,7 @@ def main(cfg: TrainConfig) -> dict:
     step, best, base = 0, math.inf, 0
     model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse,
                                                  whole_pose=cfg.scene.whole_pose, depth_head=cfg.depth_head,
-                                                 person_width=cfg.person_width,
+                                                 person_width=cfg.person_width, person_blocks=cfg.person_blocks,
                                                  scene_width=scene_width(cfg), scene_mode=cfg.scene_mode)).to(device)
     source = ckpt if ckpt.is_file() else cfg.init
     if source is not None and Path(source).is_file():
@@ -168,6 +178,7 @@ def main(cfg: TrainConfig) -> dict:
         if source != ckpt:
             model = convert_depth_head(model, cfg.depth_head)
             model = add_person_lifter(model, cfg.person_width, model.cfg.person_blocks)
+            model = deepen_person_lifter(model, cfg.person_blocks)
             model = add_scene_depth(model, cfg.scene_width, model.cfg.scene_layers, cfg.scene_mode)
     opt = make_optimizer(model, cfg)
     if source is not None and Path(source).is_file():
