@@ -107,7 +107,7 @@ def add_person_lifter(model: MugNet, width: int, blocks: int) -> MugNet:
 
 
 def deepen_person_lifter(model: MugNet, blocks: int) -> MugNet:
-    """The same network (nearly the same outputs) with its person lifter grown to `blocks` residual blocks (model.py)."""
+    """The same network (nearly the same outputs), its person lifter grown to `blocks` residual blocks (model.py)."""
     if model.person is None or blocks <= model.cfg.person_blocks:
         return model
     log.info("person lifter: %d -> %d residual blocks (the new ones add ~0 at first)", model.cfg.person_blocks, blocks)
