@@ -19,7 +19,7 @@ Without the pose GCN (`pose_gcn` False, needs the lifter): the joint branch make
 lifter's. MugNet.drop_pose_gcn() makes it from a network whose GCN pose heads are zero (reset_pose_heads), with
 the same outputs: the mesh branch is ~95 % of the network's time on a CPU. `mirror_average`: the lifter also
 lifts the mirrored 2D pose (x -> -x, left and right swapped) and its pose, mirrored back (BodyAssets.coarse_mirror
-for the vertices), is averaged with the plain one; measured: `benchmarks/flip_average.py` (MODEL_CARD.md).
+for the vertices), is averaged with the plain one; measured in MODEL_CARD.md (`mug export --no-mirror` without).
 
 Scene depth (ours, `scene_width` > 0, needs the lifter and the scaled head): a small transformer across the
 people of the scene corrects the depth head's log value (SceneDepth, below); trained alone by train/depth.py.
