@@ -198,7 +198,7 @@ def test_scene_depth_stage_learns_and_finishes(tmp_path, assets):
 
     out = main(TrainConfig(out=tmp_path / "run", max_steps=0, pool_size=32, eval_scenes=8, hidden=16,
                            person_width=64, scene_width=32, depth_minutes=0.08, depth_buffer=80, depth_batch=16,
-                           depth_lr=3e-3))
+                           depth_lr=3e-3, warmup_steps=1))
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     held = [r["depth_heldout"] for r in log if "depth_heldout" in r]
     assert len(held) >= 2 and held[-1]["scene"]["log_l1"] < 0.9 * held[0]["scene"]["log_l1"]

@@ -18,7 +18,7 @@ import torch
 
 from ..model import spread_2d
 from . import data as D
-from .loop import resume_stage, save_stage
+from .loop import resume_stage, save_stage, stage_lr
 from .losses import l1, relative_depth_loss
 
 log = logging.getLogger(__name__)
@@ -87,8 +87,10 @@ def depth_errors(module, held: dict) -> dict:
     return out
 
 
-def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: str) -> int:
-    """Train model.scene for cfg.depth_minutes (resuming from cfg.out/depth.pt). Returns its number of steps."""
+def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: str,
+                   data_seed: int = 0) -> int:
+    """Train model.scene for cfg.depth_minutes (resuming from cfg.out/depth.pt); data_seed as in person.py.
+    Returns its number of steps."""
     module = model.scene
     path = cfg.out / "depth.pt"
     opt = torch.optim.Adam(module.parameters(), lr=cfg.depth_lr)
@@ -98,7 +100,7 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
     model.eval()  # the frozen parts; only the module trains
     w = cfg.weights
     budget = cfg.depth_minutes * 60.0
-    rng = np.random.default_rng([cfg.seed, 131, step])
+    rng = np.random.default_rng([cfg.seed, 131, data_seed, step])  # data_seed: see loop.main
     pool = maker.make(rng, cfg.pool_size)
     t0 = time.time()
     shards = [_shard(model, rng, cfg, pool, assets, device) for _ in range(max(4, cfg.depth_buffer // SHARD_SCENES))]
@@ -118,7 +120,7 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
             if step % (20 * REFRESH_EVERY) == 0:
                 pool.refresh(maker, rng, cfg.refresh_count)
         for g in opt.param_groups:
-            g["lr"] = cfg.depth_lr * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
+            g["lr"] = stage_lr(cfg.depth_lr, step, spent, budget, cfg)
         b = _to(_sample(shards, rng, cfg.depth_batch), device)
         with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=cfg.amp):
             pred = predict_log(module, b).float()

@@ -73,6 +73,13 @@ def resume_stage(path: Path, key: str, module, opt, device: str, name: str) -> t
     return ck["step"], ck["spent_s"], False
 
 
+def stage_lr(base: float, step: int, spent: float, budget: float, cfg: TrainConfig) -> float:
+    """A pretraining stage's lr: linear warmup over cfg.warmup_steps (a fresh Adam's first steps move every
+    weight by ~lr, which undoes much of a trained module: run 7's depth module went 9.1 % -> 19.8 % mean depth
+    error in its first step without it), then base, 10x lower after cfg.lr_drop_at of the time budget."""
+    return base * min(1.0, (step + 1) / max(cfg.warmup_steps, 1)) * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
+
+
 def save_stage(path: Path, key: str, module, opt, step: int, spent: float, done: bool) -> None:
     ck = {key: module.state_dict(), "optimizer": opt.state_dict(), "step": step, "spent_s": spent, "done": done}
     torch.save(ck, str(path) + ".tmp")
@@ -197,15 +204,18 @@ def main(cfg: TrainConfig) -> dict:
     if model.person is not None and source != ckpt and cfg.person_minutes > 0:
         from .person import pretrain_person
 
-        base += pretrain_person(model, maker, assets, cfg, held, device)
+        base += pretrain_person(model, maker, assets, cfg, held, device, data_seed=base)
         model.reset_pose_heads()  # the GCN branches start as zero corrections to the pretrained lifter
     if model.scene is not None and source != ckpt and cfg.depth_minutes > 0:
         from .depth import pretrain_depth
 
-        base += pretrain_depth(model, maker, assets, cfg, held, device)
+        base += pretrain_depth(model, maker, assets, cfg, held, device, data_seed=base)
 
-    # Each run (and each resume) draws fresh bodies and scenes from a seed mixed with the step.
-    rng = np.random.default_rng([cfg.seed, step])
+    # Each run (and each resume) draws fresh bodies and scenes from a seed mixed with the step and with the steps
+    # the weights had before the run (`base`; the stages likewise): a run from --init would otherwise replay the
+    # data of the run that made its weights (run 7's depth module, re-trained on its own first scenes, got worse on
+    # the held-out ones: log-depth L1 0.090 -> 0.097 while its training loss fell 0.145 -> 0.095).
+    rng = np.random.default_rng([cfg.seed, base, step])
     pool = maker.make(rng, cfg.pool_size)
 
     def get_lr(it: int) -> float:

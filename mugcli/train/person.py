@@ -16,7 +16,7 @@ import torch
 
 from ..graph.features import PERSON_CHANNELS
 from . import data as D
-from .loop import resume_stage, save_stage
+from .loop import resume_stage, save_stage, stage_lr
 from .losses import edge_loss, l1, normal_loss
 
 log = logging.getLogger(__name__)
@@ -40,9 +40,11 @@ def _people(rng, cfg, pool, assets, count: int):
     return [np.concatenate(a)[:count] for a in zip(*parts)]
 
 
-def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: str) -> int:
+def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: str,
+                    data_seed: int = 0) -> int:
     """Train model.person for cfg.person_minutes (resuming from cfg.out/person.pt); L1 on vertices and joints,
-    edge and normal terms at the training weights. Returns its number of steps."""
+    edge and normal terms at the training weights. data_seed is mixed into the data's seed (loop.main passes the
+    steps the weights had before, so a run from --init draws other people). Returns its number of steps."""
     lifter = model.person
     path = cfg.out / "person.pt"
     opt = torch.optim.Adam(lifter.parameters(), lr=cfg.person_lr)
@@ -52,7 +54,7 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
     faces = torch.as_tensor(assets.coarse_faces, device=device)
     w = cfg.weights
     budget = cfg.person_minutes * 60.0
-    rng = np.random.default_rng([cfg.seed, 97, step])
+    rng = np.random.default_rng([cfg.seed, 97, data_seed, step])  # data_seed: see loop.main
     pool = maker.make(rng, cfg.pool_size)
     t0 = time.time()
     x, jt, vt = (torch.as_tensor(a) for a in _people(rng, cfg, pool, assets, cfg.person_buffer))
@@ -79,7 +81,7 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
             x[at], jt[at], vt[at] = (torch.as_tensor(a) for a in new)
             pool.refresh(maker, rng, cfg.refresh_count)
         for g in opt.param_groups:
-            g["lr"] = cfg.person_lr * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
+            g["lr"] = stage_lr(cfg.person_lr, step, spent, budget, cfg)
         idx = torch.randint(len(x), (cfg.person_batch,))
         with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=cfg.amp):
             j, v = lifter(x[idx].to(device))  # bfloat16 matmuls: ~3x faster with AMX (CPU) or on CUDA
