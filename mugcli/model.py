@@ -142,12 +142,18 @@ class PersonLifter(nn.Module):
         self.num_joints, self.num_coarse = num_joints, num_coarse
         din = 2 * num_joints + 2 + 1 + num_joints
 
-        def layer(a, b):
-            return [nn.Linear(a, b), nn.LayerNorm(b), nn.ReLU()]
-
-        self.inp = nn.Sequential(*layer(din, width))
-        self.blocks = nn.ModuleList([nn.Sequential(*layer(width, width), *layer(width, width)) for _ in range(blocks)])
+        self.inp = nn.Sequential(*self._layer(din, width))
+        self.blocks = nn.ModuleList([self._block(width) for _ in range(blocks)])
         self.out = nn.Linear(width, 3 * (num_joints + num_coarse))
+
+    @staticmethod
+    def _layer(a: int, b: int) -> list:
+        return [nn.Linear(a, b), nn.LayerNorm(b), nn.ReLU()]
+
+    @classmethod
+    def _block(cls, width: int) -> nn.Sequential:
+        """A residual block: two Linear-LayerNorm-ReLU layers (index 4 is the second LayerNorm)."""
+        return nn.Sequential(*cls._layer(width, width), *cls._layer(width, width))
 
     @staticmethod
     def inputs(x):
@@ -173,13 +179,10 @@ class PersonLifter(nn.Module):
 
     def deepen(self, blocks: int) -> None:
         """Append residual blocks up to `blocks` that add almost nothing yet: their last LayerNorm's shift is zero
-        and its scale 1e-3 (not 0: ReLU has no gradient at 0), so the lifter computes nearly what it did (< 0.1 mm
-        for a trained one) and trains on from there."""
-        ref = self.blocks[0][0].weight
+        and its scale 1e-3 (not 0: ReLU has no gradient at 0), so the lifter computes nearly what it did (within
+        0.1 % of its output in tests/test_model.py) and trains on from there."""
         while len(self.blocks) < blocks:
-            width = self.out.in_features
-            block = nn.Sequential(*[m for _ in range(2) for m in (nn.Linear(width, width), nn.LayerNorm(width),
-                                                                    nn.ReLU())]).to(ref.device)
+            block = self._block(self.out.in_features).to(self.out.weight.device)
             nn.init.constant_(block[4].weight, 1e-3)
             nn.init.zeros_(block[4].bias)
             self.blocks.append(block)
