@@ -71,6 +71,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "images")
     ap.add_argument("--draws", type=int, default=200)
+    ap.add_argument("--level", type=float, nargs="+", default=[1.0], help="simulator strengths to compare")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"no data at {args.data}")
@@ -86,17 +87,19 @@ def main(argv=None) -> int:
                 if vis.sum() >= 4:
                     real.append((xy, vis, kp.xy[p, :17], kp.score[p, :17]))
             gt_people.append([(xy, vis) for _, xy, vis in gts if vis.sum() >= 4])
-    rng = np.random.default_rng(0)
-    sim = []
-    for _ in range(args.draws):
-        for people in gt_people:
-            if not people:
-                continue
-            xy = np.stack([p[0] for p in people])
-            size = np.array([person_size(*p) for p in people])
-            nxy, nscore = simulate_detector(rng, xy, size)
-            sim += [(p[0], p[1], nxy[i], nscore[i]) for i, p in enumerate(people)]
-    rows = [("real 2D stage", stats(real)), ("simulated", stats(sim))]
+    rows = [("real 2D stage", stats(real))]
+    for level in args.level:
+        rng = np.random.default_rng(0)
+        sim = []
+        for _ in range(args.draws):
+            for people in gt_people:
+                if not people:
+                    continue
+                xy = np.stack([p[0] for p in people])
+                size = np.array([person_size(*p) for p in people])
+                nxy, nscore = simulate_detector(rng, xy, size, level=level)
+                sim += [(p[0], p[1], nxy[i], nscore[i]) for i, p in enumerate(people)]
+        rows.append((f"simulated {level:g}", stats(sim)))
     keys = list(rows[0][1])
     print(f"{'':14s} " + " ".join(f"{k:>10s}" for k in keys))
     for name, r in rows:

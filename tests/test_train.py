@@ -65,6 +65,21 @@ def test_simulated_detector_errors_by_kind():
     all_xy, all_score = sim(D.DETECTOR_ERRORS)
     again = D.simulate_detector(np.random.default_rng(1), xy, size)
     np.testing.assert_array_equal(all_xy, again[0])
+    level1 = D.simulate_detector(np.random.default_rng(1), xy, size, level=1.0)
+    np.testing.assert_array_equal(all_xy, level1[0])  # the held-out set's errors are those of the default
+
+
+def test_detector_error_level_scales_the_errors():
+    """Level 2 (what the real 2D stage is like, benchmarks/noise_model.py) doubles the median jitter and makes more
+    outliers than level 1."""
+    xy = np.random.default_rng(0).uniform(0, 500, (400, 17, 2))
+    size = np.full(400, 300.0)
+    err = {}
+    for level in (1.0, 2.0):
+        out, _ = D.simulate_detector(np.random.default_rng(3), xy, size, frozenset({"jitter", "outliers"}), level)
+        err[level] = np.linalg.norm(out - xy, axis=-1) / 300.0
+    assert 1.7 < np.median(err[2.0]) / np.median(err[1.0]) < 2.3
+    assert np.mean(err[2.0] > 0.1) > 1.5 * np.mean(err[1.0] > 0.1)
 
 
 def test_three_steps_learn_and_resume(tmp_path):

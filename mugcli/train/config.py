@@ -64,6 +64,7 @@ class TrainConfig:
     depth_space: str = "log"  # losses.py: depth terms on "log" D~ (ours) or the "measure" itself (paper)
     amp: bool = True  # bfloat16 autocast, all stages (CPUs with AMX/AVX-512 BF16, CUDA): whole net 1.35x, lifter 2.8x
     noise_frac: float = 0.8  # share of training scenes with simulated detector errors
+    noise_level_max: float = 1.0  # their strength (data.simulate_detector level) is uniform in [1, this]
     person_width: int = 1024  # person lifter width (model.py); 0 = the paper's network; --init adds one
     person_blocks: int = 2  # its residual blocks; --init with more grows an existing lifter (loop.py)
     person_minutes: float = 0.0  # first train the person lifter alone this long (person.py), then the whole net

@@ -180,20 +180,23 @@ def place_people(rng, cfg: SceneConfig, pool: BodyPool, cam: Camera, r: np.ndarr
 DETECTOR_ERRORS = frozenset({"jitter", "outliers", "inversion", "limb swap", "other person", "misses"})
 
 
-def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray,
-                      errors: frozenset = DETECTOR_ERRORS) -> tuple[np.ndarray, np.ndarray]:
+def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray, errors: frozenset = DETECTOR_ERRORS,
+                      level: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Detector-like errors on (N, 17, 2) exact COCO joints; size_px (N,) person size. Returns xy, score.
     errors: which kinds of DETECTOR_ERRORS to make (all in training; fewer for benchmarks/noise_model.py's
-    breakdown); the random draws are the same whichever are made."""
+    breakdown); the random draws are the same whichever are made.
+    level: strength; scales the jitter and the rates of outliers and of joints taken from another person
+    (the held-out set is 1, whose draws are those of the simulator before level existed; see
+    benchmarks/noise_model.py --level for the real 2D stage against it)."""
     n = len(xy)
     xy = xy.copy()
     score = rng.uniform(0.45, 1.0, (n, 17))
     for p in range(n):
         s = size_px[p]
-        jitter = rng.normal(0.0, rng.uniform(0.004, 0.03) * s, (17, 2))
+        jitter = rng.normal(0.0, rng.uniform(0.004, 0.03) * level * s, (17, 2))
         if "jitter" in errors:
             xy[p] += jitter
-        bad = rng.random(17) < 0.04  # outliers
+        bad = rng.random(17) < 0.04 * level  # outliers
         shift = rng.normal(0.0, 0.12 * s, (bad.sum(), 2))
         if "outliers" in errors:
             xy[p, bad] += shift
@@ -205,7 +208,7 @@ def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray,
                 a = list(pair)
                 b = [FLIP_INDEX[k] for k in a]
                 xy[p, a + b] = xy[p, b + a]
-        if n > 1 and rng.random() < 0.15 and "other person" in errors:  # joints taken from a nearby person
+        if n > 1 and rng.random() < 0.15 * level and "other person" in errors:  # joints taken from a nearby person
             d = np.linalg.norm(xy[p, None] - xy[:, :], axis=-1).mean(1)
             d[p] = np.inf
             q = int(np.argmin(d))
@@ -223,11 +226,12 @@ def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray,
 
 
 def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, assets: BodyAssets,
-               num_people: int | None = None, noise: bool | None = None, full: bool = True) -> Scene | None:
+               num_people: int | None = None, noise: bool | None = None, full: bool = True,
+               noise_level: float = 1.0) -> Scene | None:
     """One synthetic scene; None when no person ends up visible (rare; the caller draws again).
     full False: a graph of joint features only (features.build_scene_graph), for the person lifter.
     noise overrides cfg.noise; the 2D errors come from their own generator spawned from rng, so the
-    same rng state gives the same 3D scene with and without noise."""
+    same rng state gives the same 3D scene with and without noise. noise_level: simulate_detector's level."""
     noise_rng = np.random.default_rng(rng.integers(2**63))
     cam, r, centre = sample_camera(rng, cfg)
     n = int(num_people or rng.integers(1, cfg.max_people + 1))
@@ -250,7 +254,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
     inside = (xy17[..., 0] >= 0) & (xy17[..., 0] < cam.width) & (xy17[..., 1] >= 0) & (xy17[..., 1] < cam.height)
     size = np.linalg.norm(xy17.max(1) - xy17.min(1), axis=-1)
     if cfg.noise if noise is None else noise:
-        xy_in, score = simulate_detector(noise_rng, xy17, size)
+        xy_in, score = simulate_detector(noise_rng, xy17, size, level=noise_level)
     else:
         xy_in, score = xy17.copy(), np.ones(xy17.shape[:2])
     score = np.where(inside, score, 0.0)  # truncated joints are missing
@@ -269,9 +273,12 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
 
 
 def training_scenes(rng, cfg, pool: BodyPool, assets: BodyAssets, count: int, full: bool = True) -> list[Scene]:
-    """count training scenes, each with simulated detector errors with probability cfg.noise_frac (a TrainConfig)."""
+    """count training scenes, each with simulated detector errors with probability cfg.noise_frac (a TrainConfig),
+    of a level uniform in [1, cfg.noise_level_max]."""
     noisy = rng.random(count) < cfg.noise_frac
-    return [make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z), full=full)[0] for z in noisy]
+    levels = rng.uniform(1.0, cfg.noise_level_max, count) if cfg.noise_level_max > 1.0 else np.ones(count)
+    return [make_scenes(rng, cfg.scene, pool, assets, 1, noise=bool(z), full=full, noise_level=lv)[0]
+            for z, lv in zip(noisy, levels, strict=True)]
 
 
 def collate(scenes: list[Scene], device: str = "cpu") -> dict:
@@ -303,10 +310,11 @@ def collate(scenes: list[Scene], device: str = "cpu") -> dict:
 
 
 def make_scenes(rng, cfg: SceneConfig, pool: BodyPool, assets: BodyAssets, count: int,
-                num_people: int | None = None, noise: bool | None = None, full: bool = True) -> list[Scene]:
+                num_people: int | None = None, noise: bool | None = None, full: bool = True,
+                noise_level: float = 1.0) -> list[Scene]:
     out = []
     while len(out) < count:
-        s = make_scene(rng, cfg, pool, assets, num_people, noise, full)
+        s = make_scene(rng, cfg, pool, assets, num_people, noise, full, noise_level)
         if s is not None:
             out.append(s)
     return out
