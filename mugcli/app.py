@@ -178,8 +178,10 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None, *
     if drop_pose_gcn and model.person is not None and model.cfg.pose_gcn and model.pose_heads_zero():
         model.drop_pose_gcn()
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    trained = ck["step"] + ck.get("base_steps", 0) > 0  # a run from --init or a pretrained lifter is trained at step 0
-    export_onnx(model, out, trained=trained, step=ck["step"], assets_sha256=file_sha256(assets), half_weights=True)
+    # mug.step: all optimizer steps the weights had (the run's own, its --init's and its pretraining stages'), so a run
+    # from --init that only trains stages is not reported as step 0.
+    steps = ck["step"] + ck.get("base_steps", 0)
+    export_onnx(model, out, trained=steps > 0, step=steps, assets_sha256=file_sha256(assets), half_weights=True)
     # Beside the ONNX file, the same weights without optimizer state: `mug train --init` resumes from it
     # on a fresh machine. Parameters in float16 (half the size in git; load_state_dict casts them back),
     # the constant graph operators (buffers) exact.

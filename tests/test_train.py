@@ -136,8 +136,10 @@ def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path,
     model, _ = load_model(tmp_path / "run" / "ckpt.pt", assets)
     model.reset_pose_heads()
     ck["model"] = model.state_dict()
+    ck["base_steps"] = 5  # as if from --init of a 5-step network
     torch.save(ck, tmp_path / "zeroed.pt")
     export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "m.onnx")
+    assert MugNet(tmp_path / "m.onnx").step == 7  # all the steps the weights had
     m = onnx.load(tmp_path / "m.onnx")
     assert [i.name for i in m.graph.input] == ["joint_features", "joint_laplacian"]
     assert any(i.data_type == onnx.TensorProto.FLOAT16 for i in m.graph.initializer)
@@ -194,13 +196,13 @@ def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     from mugcli.train.loop import load_model
 
     out = main(TrainConfig(out=tmp_path / "run", max_steps=1, batch_scenes=2, pool_size=32, eval_every=100,
-                           eval_scenes=4, warmup_steps=1, hidden=16, person_width=128, person_minutes=0.08,
-                           person_buffer=600, person_batch=64))
+                           eval_scenes=4, warmup_steps=1, hidden=16, person_width=128, person_minutes=5,
+                           stage_steps=15, person_buffer=600, person_batch=64))
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     held = [r["person_heldout"]["mesh"] for r in log if "person_heldout" in r]
     assert len(held) >= 2 and held[-1] < 0.8 * held[0]
     person = torch.load(tmp_path / "run" / "person.pt", weights_only=False)
-    assert person["done"]
+    assert person["done"] and person["step"] == 15  # the step budget, not the machine's speed, ended the stage
     # the run's checkpoint counts the lifter's steps as training (mug export then marks the network trained)
     assert torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["base_steps"] == person["step"] > 0
     model, _ = load_model(tmp_path / "run" / "ckpt.pt", assets)
@@ -212,13 +214,14 @@ def test_scene_depth_stage_learns_and_finishes(tmp_path, assets):
     from mugcli.train.loop import load_model
 
     out = main(TrainConfig(out=tmp_path / "run", max_steps=0, pool_size=32, eval_scenes=8, hidden=16,
-                           person_width=64, scene_width=32, depth_minutes=0.08, depth_buffer=80, depth_batch=16,
-                           depth_lr=3e-3, warmup_steps=1))
+                           person_width=64, scene_width=32, depth_minutes=5, stage_steps=15, depth_buffer=80,
+                           depth_batch=16, depth_lr=3e-3, warmup_steps=1))
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     held = [r["depth_heldout"] for r in log if "depth_heldout" in r]
     assert len(held) >= 2 and held[-1]["scene"]["log_l1"] < 0.9 * held[0]["scene"]["log_l1"]
     assert held[-1]["gcn"] == held[0]["gcn"]  # the rest of the network stayed as it was
     depth = torch.load(tmp_path / "run" / "depth.pt", weights_only=False)
+    assert depth["step"] == 15  # the step budget ended the stage
     assert depth["done"] and torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["base_steps"] == depth["step"]
     model, _ = load_model(tmp_path / "run" / "ckpt.pt", assets)
     assert out["step"] == 0 and model.cfg.scene_width == 32 and model.scene is not None

@@ -52,6 +52,7 @@ class TrainConfig:
     max_steps: int = 20000  # learning-rate schedule length
     lr: float = 1e-3  # Adam, paper
     lr_drop_at: float = 0.7  # fraction of max_steps where lr drops by 10x (paper: epoch 10 of 15)
+    stage_steps: int = 0  # also end each pretraining stage after this many steps (0: by its minutes only)
     warmup_steps: int = 100  # linear lr warmup, whole network and each pretraining stage (loop.stage_lr)
     minutes: float = 0.0  # stop after this wall time (0 = run to max_steps)
     pool_size: int = 4096  # posed bodies kept in memory

@@ -18,7 +18,7 @@ import torch
 
 from ..model import spread_2d
 from . import data as D
-from .loop import resume_stage, save_stage, stage_lr
+from .loop import resume_stage, save_stage, stage_lr, stage_running
 from .losses import l1, relative_depth_loss
 
 log = logging.getLogger(__name__)
@@ -114,7 +114,7 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
 
     module.train()
     t_last = time.time()
-    while spent < budget:
+    while stage_running(step, spent, budget, cfg):
         if step % REFRESH_EVERY == 0 and step > 0:
             shards[int(rng.integers(len(shards)))] = _shard(model, rng, cfg, pool, assets, device)
             if step % (20 * REFRESH_EVERY) == 0:
@@ -133,7 +133,7 @@ def pretrain_depth(model, maker: D.BodyMaker, assets, cfg, held: list, device: s
         now = time.time()
         spent += now - t_last
         t_last = now
-        if step % 500 == 0 or step == 1 or spent >= budget:
+        if step % 500 == 0 or step == 1 or not stage_running(step, spent, budget, cfg):
             module.eval()
             errs = depth_errors(module, hd)
             module.train()

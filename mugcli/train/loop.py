@@ -80,6 +80,11 @@ def stage_lr(base: float, step: int, spent: float, budget: float, cfg: TrainConf
     return base * min(1.0, (step + 1) / max(cfg.warmup_steps, 1)) * (0.1 if spent >= cfg.lr_drop_at * budget else 1.0)
 
 
+def stage_running(step: int, spent: float, budget: float, cfg: TrainConfig) -> bool:
+    """Whether a pretraining stage goes on: time left in its budget and, with cfg.stage_steps, steps left too."""
+    return spent < budget and not (cfg.stage_steps and step >= cfg.stage_steps)
+
+
 def save_stage(path: Path, key: str, module, opt, step: int, spent: float, done: bool) -> None:
     ck = {key: module.state_dict(), "optimizer": opt.state_dict(), "step": step, "spent_s": spent, "done": done}
     torch.save(ck, str(path) + ".tmp")

@@ -16,7 +16,7 @@ import torch
 
 from ..graph.features import PERSON_CHANNELS
 from . import data as D
-from .loop import resume_stage, save_stage, stage_lr
+from .loop import resume_stage, save_stage, stage_lr, stage_running
 from .losses import edge_loss, l1, normal_loss
 
 log = logging.getLogger(__name__)
@@ -73,7 +73,7 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
 
     lifter.train()
     t_last = time.time()
-    while spent < budget:
+    while stage_running(step, spent, budget, cfg):
         if step % REFRESH_EVERY == 0 and step > 0:
             k = int(len(x) * REFRESH_FRACTION)
             at = torch.as_tensor(rng.choice(len(x), k, replace=False))
@@ -93,7 +93,7 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
         now = time.time()
         spent += now - t_last
         t_last = now
-        if step % 500 == 0 or step == 1 or spent >= budget:
+        if step % 500 == 0 or step == 1 or not stage_running(step, spent, budget, cfg):
             lifter.eval()
             with torch.no_grad():
                 _, terms = losses(*lifter(hx), hj, hv)
