@@ -170,13 +170,16 @@ def train(no_amp, loss_weights, **kw):
 @click.option("--scenes", type=int, default=400, show_default=True, help="Held-out synthetic scenes.")
 @click.option("--real", type=click.Path(path_type=Path), default=Path("../shared/data/real3d/h36m"),
               show_default=True, help="Folder of the real Human3.6M frames (skipped when absent).")
+@click.option("--noise-level", type=float, default=1.0, show_default=True,
+              help="Strength of the simulated detector errors of the noisy set (1: the held-out set of the model card; "
+                   "the real 2D stage errs about like 2, benchmarks/noise_model.py).")
 @click.option("--json-out", type=click.Path(path_type=Path), help="Also write the metrics here.")
-def evaluate(model, scenes, real, json_out):
+def evaluate(model, scenes, real, noise_level, json_out):
     """Accuracy of a network on the held-out synthetic set and on real frames (needs the train extra)."""
     from .train import evaluate as ev
 
     try:
-        report = ev.run(model, scenes, real)
+        report = ev.run(model, scenes, real, noise_level=noise_level)
     except MugError as exc:
         _fail(str(exc))
         sys.exit(1)

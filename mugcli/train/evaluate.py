@@ -151,7 +151,8 @@ def evaluate_h36m(net: MugNet, folder: Path, assets, front=None) -> dict | None:
     return {"frames": frames, "mean": mean}
 
 
-def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS) -> dict:
+def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS, noise_level: float = 1.0) -> dict:
+    """noise_level: data.simulate_detector's level for the noisy held-out set (the same 3D scenes at any level)."""
     try:
         from . import data as D
         from .loop import TrainConfig, heldout_scenes, pose_sampler
@@ -163,9 +164,10 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
     cfg = TrainConfig()
     cfg.scene.whole_pose = net.whole_pose
     maker = D.BodyMaker(assets, pose_sampler(cfg))
-    report = {"model": str(model), "trained": net.trained, "step": net.step, "scenes": scenes}
+    report = {"model": str(model), "trained": net.trained, "step": net.step, "scenes": scenes,
+              "noise_level": noise_level}
     for noise in (False, True):
-        held = heldout_scenes(maker, assets, cfg.scene, scenes, noise=noise, keep_full=True)
+        held = heldout_scenes(maker, assets, cfg.scene, scenes, noise=noise, keep_full=True, noise_level=noise_level)
         report["synthetic_noisy" if noise else "synthetic_clean"] = evaluate_synthetic(net, held, assets)
     from ..images import ImageTo2D
 
@@ -178,7 +180,9 @@ def format_report(r: dict) -> str:
     head = ("| 2D input | people | persons | MPJPE | PA-MPJPE | MPVPE | root depth err (median) | orientation err "
             "(median) | depth order |")
     lines += [head, "|---|---|---|---|---|---|---|---|---|"]
-    for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", "detector noise")):
+    level = r.get("noise_level", 1.0)
+    noisy = "detector noise" if level == 1.0 else f"detector noise x{level:g}"
+    for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", noisy)):
         s = r[key]
         names = {"small_bodies": f"bones < {SMALL_SKELETON_M} m", "other_bodies": f"bones >= {SMALL_SKELETON_M} m",
                  "many_missing": f">= {MANY_MISSING} joints missing"}

@@ -38,11 +38,12 @@ def pose_sampler(cfg: TrainConfig):
 
 
 def heldout_scenes(maker: D.BodyMaker, assets, scene_cfg: D.SceneConfig, count: int, noise: bool,
-                   keep_full: bool = False) -> list:
-    """The fixed held-out set: bodies and scenes from HELDOUT_SEED (same 3D scenes with and without noise)."""
+                   keep_full: bool = False, noise_level: float = 1.0) -> list:
+    """The fixed held-out set: bodies and scenes from HELDOUT_SEED (same 3D scenes with and without noise, and at
+    any noise level; training and the model card use level 1)."""
     rng = np.random.default_rng(HELDOUT_SEED)
     pool = maker.make(rng, max(256, 2 * count), keep_full=keep_full)
-    return D.make_scenes(rng, scene_cfg, pool, assets, count, noise=noise)
+    return D.make_scenes(rng, scene_cfg, pool, assets, count, noise=noise, noise_level=noise_level)
 
 
 def save_checkpoint(path: Path, model: MugNet, opt, step: int, cfg: TrainConfig, best: float, with_optimizer: bool,
