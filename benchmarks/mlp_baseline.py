@@ -6,6 +6,15 @@ network's `mug eval` joints (regressed from its mesh) on the same held-out scene
 joints' error comes from the data (both plateau alike) or from the network (the MLP does much better).
 
     python benchmarks/mlp_baseline.py --people 300000 --minutes 8
+    python benchmarks/mlp_baseline.py --inputs frame ray   # the same data, two lifters, one per input form
+
+--inputs ray: the 2D joints as rays of a virtual camera turned to look down the person's root ray (normalised
+image coordinates there; the camera's intrinsics undo the perspective of where the person stands), plus that
+ray's direction; the lifter predicts the joints in the virtual camera's axes, rotated back for the scores.
+Measured 2026-12-16, `--people 100000 --minutes 4 --scenes 200 --inputs frame ray` (≈ 1,050 steps each, 2 cores):
+frame / ray, clean: PA-MPJPE 72.6 / 74.0 mm, MPJPE 120.8 / 119.2, orientation median 10.1 / 8.9°; noisy: PA-MPJPE
+88.8 / 91.0, MPJPE 148.4 / 148.7, orientation 14.0 / 13.3°. The ray form orients better and poses no better at this
+small budget (the shipped lifter had ≈ 40,000 steps).
 """
 from __future__ import annotations
 
@@ -24,11 +33,33 @@ from mugcli.train.config import TrainConfig
 from mugcli.train.loop import heldout_scenes, pose_sampler
 
 
-def person_inputs(scenes) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 60) inputs and (N, 57) targets of every person of the scenes."""
-    xs, ys = [], []
+def ray_rotations(xy_root: np.ndarray, camera) -> np.ndarray:
+    """(N, 2) root pixels -> (N, 3, 3) rotations R (camera -> virtual camera) with R @ ray = +z, x kept level."""
+    ray = np.stack([(xy_root[:, 0] - camera.cx) / camera.fx, (xy_root[:, 1] - camera.cy) / camera.fy,
+                    np.ones(len(xy_root))], 1)
+    z = ray / np.linalg.norm(ray, axis=1, keepdims=True)
+    x = np.cross(np.array([0.0, 1.0, 0.0]), z)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], 1)
+
+
+def person_inputs(scenes, inputs: str = "frame") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inputs, (N, 57) targets and (N, 3, 3) camera -> lifter axes rotations of every person of the scenes."""
+    xs, ys, rs = [], [], []
     for s in scenes:
         g = s.graph
+        if inputs == "ray":
+            cam = s.camera
+            r = ray_rotations(g.xy_px[:, 0], cam)
+            rays = np.stack([(g.xy_px[..., 0] - cam.cx) / cam.fx, (g.xy_px[..., 1] - cam.cy) / cam.fy,
+                             np.ones(g.xy_px.shape[:2])], -1) @ np.swapaxes(r, 1, 2)  # (N, J, 3) virtual camera
+            uv = rays[..., :2] / rays[..., 2:]
+            std = np.sqrt((uv ** 2).mean((1, 2)))
+            xs.append(np.concatenate([(uv / np.maximum(std, 1e-6)[:, None, None]).reshape(len(uv), -1),
+                                      r[:, 2], np.log(std + 1e-6)[:, None], g.present.astype(np.float32)], 1))
+            ys.append((s.joints @ np.swapaxes(r, 1, 2)).reshape(len(uv), -1))
+            rs.append(r)
+            continue
         frame = to_frame(g.xy_px, s.camera.width, s.camera.height) / 500.0 - 1.0  # (N, J, 2)
         mean = frame.mean(1)
         std = np.sqrt(((frame - mean[:, None]) ** 2).mean((1, 2)))
@@ -36,7 +67,8 @@ def person_inputs(scenes) -> tuple[np.ndarray, np.ndarray]:
         xs.append(np.concatenate([standard.reshape(len(frame), -1), mean, np.log(std + 1e-4)[:, None],
                                   g.present.astype(np.float32)], 1))
         ys.append(s.joints.reshape(len(frame), -1))
-    return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
+        rs.append(np.broadcast_to(np.eye(3), (len(frame), 3, 3)))
+    return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32), np.concatenate(rs)
 
 
 class Lifter(nn.Module):
@@ -64,6 +96,7 @@ def main():
     ap.add_argument("--minutes", type=float, default=8.0)
     ap.add_argument("--scenes", type=int, default=400, help="held-out scenes (as mug eval)")
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--inputs", nargs="+", choices=("frame", "ray"), default=["frame"])
     args = ap.parse_args()
     torch.manual_seed(args.seed)
     cfg = TrainConfig()
@@ -72,18 +105,25 @@ def main():
     rng = np.random.default_rng(args.seed)
     t0 = time.time()
     pool = maker.make(rng, 8192)
-    xs, ys, n = [], [], 0
+    scenes, n = [], 0
     while n < args.people:
         noisy = rng.random() < cfg.noise_frac
-        x, y = person_inputs(D.make_scenes(rng, cfg.scene, pool, assets, 200, noise=noisy))
-        xs.append(x), ys.append(y)
-        n += len(x)
-    x_tr, y_tr = torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ys))
-    print(f"{len(x_tr)} training people from {len(pool.coarse)} bodies in {time.time() - t0:.0f} s")
+        scenes += D.make_scenes(rng, cfg.scene, pool, assets, 200, noise=noisy)
+        n = sum(s.graph.num_people for s in scenes)
+    print(f"{n} training people from {len(pool.coarse)} bodies in {time.time() - t0:.0f} s")
+    held = {noise: heldout_scenes(maker, assets, cfg.scene, args.scenes, noise=noise) for noise in (False, True)}
+    for form in args.inputs:
+        torch.manual_seed(args.seed)
+        train_and_score(form, scenes, held, args.minutes)
+
+
+def train_and_score(form: str, scenes, held, minutes: float) -> None:
+    x, y, _ = person_inputs(scenes, form)
+    x_tr, y_tr = torch.as_tensor(x), torch.as_tensor(y)
     model = Lifter(x_tr.shape[1], y_tr.shape[1])
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     t1, step = time.time(), 0
-    budget = args.minutes * 60
+    budget = minutes * 60
     while time.time() - t1 < budget:
         idx = torch.randint(len(x_tr), (1024,))
         for g in opt.param_groups:
@@ -97,12 +137,12 @@ def main():
             print(f"step {step} loss {float(loss):.4f} m ({time.time() - t1:.0f} s)")
     model.eval()
     for noise in (False, True):
-        held = heldout_scenes(maker, assets, cfg.scene, args.scenes, noise=noise)
-        x, y = person_inputs(held)
+        x, y, r = person_inputs(held[noise], form)
         with torch.no_grad():
-            pred = model(torch.as_tensor(x)).numpy().reshape(-1, 19, 3)
-        gt = y.reshape(-1, 19, 3)
-        print(f"{'noisy' if noise else 'clean'}: {len(x)} people, PA-MPJPE {pa_mpjpe(pred, gt).mean():.1f} mm, "
+            pred = model(torch.as_tensor(x)).numpy().reshape(-1, 19, 3) @ r  # back to camera axes
+        gt = y.reshape(-1, 19, 3) @ r
+        print(f"inputs {form}, {'noisy' if noise else 'clean'}: {len(x)} people, "
+              f"PA-MPJPE {pa_mpjpe(pred, gt).mean():.1f} mm, "
               f"MPJPE {np.linalg.norm(pred - gt, axis=-1).mean() * 1000:.1f} mm, "
               f"orientation median {np.median(rotation_error_deg(pred, gt)):.1f} deg")
     print(f"{step} steps of 1024 people")
