@@ -13,8 +13,10 @@ image coordinates there; the camera's intrinsics undo the perspective of where t
 ray's direction; the lifter predicts the joints in the virtual camera's axes, rotated back for the scores.
 Measured 2026-12-16, `--people 100000 --minutes 4 --scenes 200 --inputs frame ray` (≈ 1,050 steps each, 2 cores):
 frame / ray, clean: PA-MPJPE 72.6 / 74.0 mm, MPJPE 120.8 / 119.2, orientation median 10.1 / 8.9°; noisy: PA-MPJPE
-88.8 / 91.0, MPJPE 148.4 / 148.7, orientation 14.0 / 13.3°. The ray form orients better and poses no better at this
-small budget (the shipped lifter had ≈ 40,000 steps).
+88.8 / 91.0, MPJPE 148.4 / 148.7, orientation 14.0 / 13.3°. With `--minutes 8` (≈ 2,250 steps each): clean
+PA-MPJPE 65.9 / 63.9, MPJPE 106.0 / 100.7, orientation 9.0 / 7.7°; noisy PA-MPJPE 82.2 / 81.6, MPJPE 136.1 / 132.6,
+orientation 12.8 / 11.7°: the ray form is ahead on every figure once both have trained a little longer (the
+shipped lifter had ≈ 40,000 steps).
 """
 from __future__ import annotations
 
