@@ -28,21 +28,11 @@ import torch
 import torch.nn as nn
 
 from mugcli.body import DEFAULT_ASSETS, load_body_assets
-from mugcli.graph.features import to_frame
+from mugcli.graph.features import ray_rotations, to_frame
 from mugcli.metrics import pa_mpjpe, rotation_error_deg
 from mugcli.train import data as D
 from mugcli.train.config import TrainConfig
 from mugcli.train.loop import heldout_scenes, pose_sampler
-
-
-def ray_rotations(xy_root: np.ndarray, camera) -> np.ndarray:
-    """(N, 2) root pixels -> (N, 3, 3) rotations R (camera -> virtual camera) with R @ ray = +z, x kept level."""
-    ray = np.stack([(xy_root[:, 0] - camera.cx) / camera.fx, (xy_root[:, 1] - camera.cy) / camera.fy,
-                    np.ones(len(xy_root))], 1)
-    z = ray / np.linalg.norm(ray, axis=1, keepdims=True)
-    x = np.cross(np.array([0.0, 1.0, 0.0]), z)
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    return np.stack([x, np.cross(z, x), z], 1)
 
 
 def person_inputs(scenes, inputs: str = "frame") -> tuple[np.ndarray, np.ndarray, np.ndarray]:

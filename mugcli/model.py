@@ -47,7 +47,7 @@ import torch.nn.functional as F
 
 from .body import BodyAssets
 from .graph import edges
-from .graph.features import FEATURE_DIM, PERSON_CHANNELS
+from .graph.features import FEATURE_DIM, LIFTER_CHANNELS
 from .joints import FLIP_INDEX, JOINT_NAMES, NUM_JOINTS, ROOT
 
 
@@ -56,7 +56,7 @@ class MugConfig:
     hidden: int = 192  # channels of every GCN block
     cheb_k: int = 3  # Chebyshev order (T0, T1, T2)
     groups: int = 8  # GroupNorm groups
-    feature_dim: int = FEATURE_DIM  # node feature size (76)
+    feature_dim: int = FEATURE_DIM  # node feature size (81; 76 and 75 for older networks, graph/features.py)
     num_joints: int = NUM_JOINTS
     num_coarse: int = 431
     whole_pose: str = "standardised"  # form of node feature (b) the network is trained with (graph/features.py)
@@ -68,9 +68,14 @@ class MugConfig:
     scene_mode: str = "scene"  # "scene": people attend to their scene; "self": each only to itself (an ablation)
     pose_gcn: bool = True  # the GCN joint and mesh branches (module docstring); False: the lifter's pose alone
     mirror_average: bool = False  # average the lifter's pose with that of the mirrored 2D pose (module docstring)
+    lifter_input: str = "ray"  # the person lifter's input form, LIFTER_INPUTS (PersonLifter); networks before: frame
 
 
 DEPTH_HEADS = ("scaled", "direct")
+LIFTER_INPUTS = tuple(LIFTER_CHANNELS)  # ("frame", "ray")
+# Per-channel sign of the lifter's inputs (LIFTER_CHANNELS) under the mirror image (x -> -x, left and right swapped)
+MIRROR_INPUT_SIGN = {"frame": (-1.0, 1.0, -1.0, 1.0, 1.0),  # frame x, y, standardised x, y, present
+                     "ray": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0)}  # virtual u, v, ray x, y, z, present
 SCENE_MODES = ("scene", "self")
 # log(D~ * s) of the held-out synthetic people: median -5.83 (quartiles -6.15, -5.69); the scaled head starts there.
 SCALED_DEPTH_BIAS = -5.83
@@ -129,18 +134,40 @@ class GCNBlock(nn.Module):
         return F.relu(h + self.skip(x))
 
 
-def spread_2d(frame):
+def spread_2d(frame, floor: float = 1e-4):
     """(P, J, 2) joints in the [-1, 1] frame -> (P,) RMS spread about their mean: the person's 2D size."""
-    return (frame - frame.mean(1, keepdim=True)).pow(2).mean(dim=(1, 2)).sqrt().clamp_min(1e-4)
+    return (frame - frame.mean(1, keepdim=True)).pow(2).mean(dim=(1, 2)).sqrt().clamp_min(floor)
+
+
+def ray_axes(ray):
+    """(P, 3) unit root rays (camera axes) -> (P, 3, 3) rotations camera -> virtual camera (rows: its x, y, z axes),
+    as graph/features.py ray_rotations."""
+    z = ray.float()
+    x = torch.stack([z[:, 2], torch.zeros_like(z[:, 0]), -z[:, 0]], 1)
+    x = x / x.norm(dim=1, keepdim=True).clamp_min(1e-6)
+    y = torch.stack([z[:, 1] * x[:, 2], z[:, 2] * x[:, 0] - z[:, 0] * x[:, 2], -z[:, 1] * x[:, 0]], 1)  # z x x
+    return torch.stack([x, y, z], 1)
 
 
 class PersonLifter(nn.Module):
-    """(P, J, 5) per-joint [frame x, y; standardised x, y; present] -> joints (P, J, 3), vertices (P, Vc, 3)."""
+    """(P, J, C) per-joint channels (graph/features.py LIFTER_CHANNELS[form]) -> joints (P, J, 3), vertices (P, Vc, 3),
+    root-relative, camera axes.
 
-    def __init__(self, num_joints: int, num_coarse: int, width: int, blocks: int):
+    form "frame" (networks up to run 8): the standardised 2D pose, where it is in the 1000-px frame, its 2D size,
+    which joints are present; the output is in camera axes. form "ray" (ours, since run 9): the pose as seen by a
+    virtual camera looking down the person's root ray (features (f), (g)): standardised, its size there (the angle
+    it spans), the ray's direction, present flags; the MLP's output is in the virtual camera's axes and is turned
+    back to camera axes (to_camera). Why: the frame form never sees the focal length, so a person at the image edge
+    looks skewed by perspective in a way that depends on the lens; measured, its orientation error grows with the
+    ray's angle off the optical axis (median yaw error 2.5° under 5°, 5.3° at 20-40°), and with
+    `benchmarks/mlp_baseline.py --inputs frame ray` the ray form was ahead on every figure (MODEL_CARD.md)."""
+
+    def __init__(self, num_joints: int, num_coarse: int, width: int, blocks: int, form: str = "frame"):
         super().__init__()
-        self.num_joints, self.num_coarse = num_joints, num_coarse
-        din = 2 * num_joints + 2 + 1 + num_joints
+        if form not in LIFTER_INPUTS:
+            raise ValueError(f"lifter_input {form!r}: use one of {LIFTER_INPUTS}")
+        self.num_joints, self.num_coarse, self.form = num_joints, num_coarse, form
+        din = self.input_dim(num_joints, form)
 
         self.inp = nn.Sequential(*self._layer(din, width))
         self.blocks = nn.ModuleList([self._block(width) for _ in range(blocks)])
@@ -156,13 +183,22 @@ class PersonLifter(nn.Module):
         return nn.Sequential(*cls._layer(width, width), *cls._layer(width, width))
 
     @staticmethod
-    def inputs(x):
-        """(P, J, 5) -> (P, 3J + 3): standardised pose, frame mean, log 2D spread, present flags."""
-        frame, standard, present = x[..., 0:2], x[..., 2:4], x[..., 4]
-        return torch.cat([standard.flatten(1), frame.mean(1), spread_2d(frame).log()[:, None], present], dim=1)
+    def input_dim(num_joints: int, form: str) -> int:
+        return 3 * num_joints + (3 if form == "frame" else 4)
+
+    def inputs(self, x):
+        """frame: (P, J, 5) -> (P, 3J + 3): standardised pose, frame mean, log 2D spread, present flags.
+        ray: (P, J, 6) -> (P, 3J + 4): standardised virtual-camera pose, root ray, log spread there, present flags."""
+        if self.form == "frame":
+            frame, standard, present = x[..., 0:2], x[..., 2:4], x[..., 4]
+            return torch.cat([standard.flatten(1), frame.mean(1), spread_2d(frame).log()[:, None], present], dim=1)
+        uv, ray, present = x[..., 0:2], x[:, 0, 2:5], x[..., 5]
+        spread = spread_2d(uv, 1e-6)
+        standard = (uv - uv.mean(1, keepdim=True)) / spread[:, None, None]
+        return torch.cat([standard.flatten(1), ray, spread.log()[:, None], present], dim=1)
 
     def encode(self, x):
-        """(P, J, 5) -> its inputs (P, 3J + 3) and the last hidden vector (P, width)."""
+        """(P, J, C) -> its inputs (P, input_dim) and the last hidden vector (P, width)."""
         inputs = self.inputs(x.float())
         h = self.inp(inputs)
         for block in self.blocks:
@@ -170,12 +206,20 @@ class PersonLifter(nn.Module):
         return inputs, h
 
     def decode(self, h):
+        """Hidden (P, width) -> joints (P, J, 3), vertices (P, Vc, 3) in the lifter's axes (to_camera)."""
         out = self.out(h)
         j = 3 * self.num_joints
         return out[:, :j].reshape(-1, self.num_joints, 3), out[:, j:].reshape(-1, self.num_coarse, 3)
 
+    def to_camera(self, x, joints, vertices):
+        """The lifter's joints and vertices (its axes) of the people of input x -> camera axes."""
+        if self.form == "frame":
+            return joints, vertices
+        r = ray_axes(x[:, 0, 2:5]).to(joints.dtype)  # (P, 3, 3); p_camera = R^T p_virtual = p_virtual @ R
+        return torch.matmul(joints, r), torch.matmul(vertices, r)
+
     def forward(self, x):
-        return self.decode(self.encode(x)[1])
+        return self.to_camera(x, *self.decode(self.encode(x)[1]))
 
     def deepen(self, blocks: int) -> None:
         """Append residual blocks up to `blocks` that add almost nothing yet: their last LayerNorm's shift is zero
@@ -228,12 +272,12 @@ class SceneDepth(nn.Module):
     (P,) so people attend only within their scene; at run time (and in the ONNX graph) all people are one scene."""
 
     def __init__(self, num_joints: int, lifter_width: int, width: int, layers: int, heads: int = 4,
-                 mode: str = "scene"):
+                 mode: str = "scene", lifter_input: str = "frame"):
         super().__init__()
         if mode not in SCENE_MODES:
             raise ValueError(f"scene_mode {mode!r}: use one of {SCENE_MODES}")
         self.mode = mode
-        self.inp = nn.Linear(3 * num_joints + 3 + 1, width)
+        self.inp = nn.Linear(PersonLifter.input_dim(num_joints, lifter_input) + 1, width)
         self.hidden = nn.Linear(lifter_width, width)
         self.layers = nn.ModuleList([SceneLayer(width, heads) for _ in range(layers)])
         self.norm = nn.LayerNorm(width)
@@ -242,7 +286,7 @@ class SceneDepth(nn.Module):
         nn.init.zeros_(self.out.bias)
 
     def forward(self, inputs, hidden, base, scene_id=None):
-        """inputs (P, 3J + 3), hidden (P, lifter width), base (P,) log value -> correction (P,)."""
+        """inputs (P, lifter input_dim), hidden (P, lifter width), base (P,) log value -> correction (P,)."""
         t = self.inp(torch.cat([inputs, base[:, None]], 1).float()) + self.hidden(hidden.float())
         bias = None
         if scene_id is not None:
@@ -269,8 +313,7 @@ class MugNet(nn.Module):
         self.register_buffer("mirror_index", torch.as_tensor(idx, dtype=torch.long), persistent=False)
         self.register_buffer("mirror_weight", torch.as_tensor(w, dtype=torch.float32), persistent=False)
         self.register_buffer("mirror_sign", torch.tensor([-1.0, 1.0, 1.0]), persistent=False)  # x -> -x
-        # the lifter's input channels (PERSON_CHANNELS): frame x, y, standardised x, y, present
-        self.register_buffer("mirror_input_sign", torch.tensor([-1.0, 1.0, -1.0, 1.0, 1.0]), persistent=False)
+        self.register_buffer("mirror_input_sign", torch.tensor(MIRROR_INPUT_SIGN[cfg.lifter_input]), persistent=False)
         self.joint1 = GCNBlock(cfg.feature_dim, h, cfg)
         self.joint2 = GCNBlock(h, h, cfg)
         self.depth_block = GCNBlock(h, h, cfg)
@@ -284,14 +327,14 @@ class MugNet(nn.Module):
             self.mesh_blocks = nn.ModuleList([GCNBlock(h, h, cfg) for _ in range(3)])
             self.mesh_out = ChebConv(h, 3, cfg.cheb_k)
         self.sparse_mesh = None  # set by use_sparse_mesh() for faster CPU training
-        self.person = (PersonLifter(cfg.num_joints, cfg.num_coarse, cfg.person_width, cfg.person_blocks)
-                       if cfg.person_width else None)
+        self.person = (PersonLifter(cfg.num_joints, cfg.num_coarse, cfg.person_width, cfg.person_blocks,
+                                    cfg.lifter_input) if cfg.person_width else None)
         self.scene = None
         if cfg.scene_width:
             if not cfg.person_width or cfg.depth_head != "scaled":
                 raise ValueError("scene_width needs the person lifter (person_width > 0) and the scaled depth head")
             self.scene = SceneDepth(cfg.num_joints, cfg.person_width, cfg.scene_width, cfg.scene_layers,
-                                    mode=cfg.scene_mode)
+                                    mode=cfg.scene_mode, lifter_input=cfg.lifter_input)
         # Outputs start at zero offsets (and a typical depth measure), not at the random scale of a deep stack.
         for head in self._pose_heads() + [self.depth_out]:
             nn.init.zeros_(head.weight)
@@ -362,6 +405,10 @@ class MugNet(nn.Module):
             return torch.matmul(joint_laplacian, flat).reshape(x.shape)
         return op
 
+    def lifter_channels(self, features):
+        """Node features (P, J, D) -> the person lifter's input channels (P, J, C)."""
+        return features[..., list(LIFTER_CHANNELS[self.cfg.lifter_input])]
+
     def depth_parts(self, joint_features, joint_laplacian):
         """The joint branch's hidden nodes (P, J, H), the depth head's value at the root (P,) and, with a
         person lifter, its inputs and hidden vector (else None, None)."""
@@ -370,7 +417,7 @@ class MugNet(nn.Module):
         head = self.depth_out(self.depth_block(hj, op))[:, ROOT, 0].float()  # (P,)
         pin = ph = None
         if self.person is not None:
-            pin, ph = self.person.encode(joint_features[..., list(PERSON_CHANNELS)])
+            pin, ph = self.person.encode(self.lifter_channels(joint_features))
         return hj, head, pin, ph
 
     def forward(self, joint_features, mesh_features, joint_laplacian, scene_id=None):
@@ -393,12 +440,13 @@ class MugNet(nn.Module):
                 hm = block(hm, self.mesh_op)
             vertices = self.mesh_out(hm, self.mesh_op)  # (P, Vc, 3)
         if self.person is not None:
-            j0, v0 = self.person.decode(ph)
-            if self.cfg.mirror_average:
-                x = joint_features[..., list(PERSON_CHANNELS)][:, list(FLIP_INDEX)]
-                x = x * self.mirror_input_sign.to(x.dtype)
-                j1, v1 = self.mirror_pose(*self.person(x))
+            x = self.lifter_channels(joint_features)
+            j0, v0 = self.person.decode(ph)  # the lifter's axes (PersonLifter.to_camera)
+            if self.cfg.mirror_average:  # in the lifter's axes: the ray form's mirror is u -> -u there too
+                xm = x[:, list(FLIP_INDEX)] * self.mirror_input_sign.to(x.dtype)
+                j1, v1 = self.mirror_pose(*self.person.decode(self.person.encode(xm)[1]))
                 j0, v0 = 0.5 * (j0 + j1), 0.5 * (v0 + v1)
+            j0, v0 = self.person.to_camera(x, j0, v0)
             if joints is None:
                 joints, vertices = j0, v0
             else:
@@ -411,6 +459,8 @@ def widen_features(state: dict, old_dim: int, new_dim: int, k: int) -> dict:
     appended): the first blocks' weights get zero columns for them, so the network computes the same."""
     out = dict(state)
     for branch in ("joint1", "mesh1"):
+        if f"{branch}.conv1.lin.weight" not in state:  # a network without the GCN pose branches has no mesh1
+            continue
         w = state[f"{branch}.conv1.lin.weight"]  # (H, k * old_dim): [T0 | T1 | T2] blocks
         blocks = w.reshape(w.shape[0], k, old_dim)
         pad = blocks.new_zeros(w.shape[0], k, new_dim - old_dim)

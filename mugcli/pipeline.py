@@ -70,7 +70,7 @@ class Reconstructor:
         kp = Keypoints2D(keypoints.xy[keep], keypoints.score[keep], keypoints.person_score[keep],
                          keypoints.box_xyxy[keep])
         graph = build_scene_graph(kp.xy, kp.score, camera.width, camera.height, self.assets, self.epsilon_px,
-                                  self.inter, self.net.whole_pose)
+                                  self.inter, self.net.whole_pose, camera=camera)
         out = self.net(graph)
         depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
         roots = backproject(graph.xy_px[:, ROOT], depth, camera)

@@ -11,7 +11,7 @@ import numpy as np
 
 from .body import MODELS_DIR
 from .errors import MugError
-from .graph.features import FEATURE_DIM, SceneGraph
+from .graph.features import FEATURE_DIM, OLD_FEATURE_DIMS, SceneGraph
 from .joints import JOINT_NAMES, NUM_JOINTS
 
 log = logging.getLogger(__name__)
@@ -73,9 +73,9 @@ class MugNet:
         self.session = create_session(self.path, threads, MODEL_HINT)
         meta = self.session.get_modelmeta().custom_metadata_map
         names = tuple(meta.get("mug.joint_names", "").split(","))
-        # Networks made before the present flag (features.py (e), the last channel) take the other channels.
+        # Networks made before features.py (e), or before (f) and (g), take the first 75 or 76 channels.
         self.feature_dim = int(meta.get("mug.feature_dim", -1))
-        if names != JOINT_NAMES or self.feature_dim not in (FEATURE_DIM, FEATURE_DIM - 1):
+        if names != JOINT_NAMES or self.feature_dim not in (FEATURE_DIM,) + OLD_FEATURE_DIMS:
             raise MugError(f"{self.path}: not a MUG network for this mugcli (joint order or feature size differ); "
                            f"{MODEL_HINT}")
         self.inputs = [i.name for i in self.session.get_inputs()]

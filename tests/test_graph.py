@@ -1,6 +1,8 @@
 import numpy as np
 
+from mugcli.camera import Camera
 from mugcli.graph import edges
+from mugcli.graph import features as F
 from mugcli.graph.features import FEATURE_DIM, build_scene_graph, fill_missing, to_frame
 from mugcli.joints import JOINT_INDEX, NUM_JOINTS, ROOT, SKELETON_EDGES
 
@@ -13,7 +15,7 @@ def test_letterbox_frame():
 def test_features_shape_and_values(two_people, assets):
     xy, score = two_people
     g = build_scene_graph(xy, score, 1280, 720, assets)
-    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 76
+    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 81
     assert g.mesh_features.shape == (2, assets.num_coarse, FEATURE_DIM)
     # (a) frame coordinates in [-1, 1]: pelvis of person 0 at (320, 260) px -> frame (250, 343.75)
     s = 1000 / 1280
@@ -26,17 +28,58 @@ def test_features_shape_and_values(two_people, assets):
     # mesh nodes carry their nearest joint's (a) features
     near = assets.nearest_joints[:, 0]
     np.testing.assert_allclose(g.mesh_features[1, :, :2], g.joint_features[1, near, :2])
-    # (e) the present flag, last: everyone is fully present here; a joint under MIN_JOINT_SCORE is not
-    assert (g.joint_features[..., -1] == 1).all()
+    # (e) the present flag: everyone is fully present here; a joint under MIN_JOINT_SCORE is not
+    e = F.PRESENT_CHANNEL
+    assert (g.joint_features[..., e] == 1).all()
     low = score.copy()
     low[0, 5] = 0.0
     g = build_scene_graph(xy, low, 1280, 720, assets)
-    assert g.joint_features[0, 5, -1] == 0 and g.joint_features[..., -1].sum() == 2 * NUM_JOINTS - 1
-    np.testing.assert_array_equal(g.mesh_features[0, :, -1], g.joint_features[0, near, -1])
+    assert g.joint_features[0, 5, e] == 0 and g.joint_features[..., e].sum() == 2 * NUM_JOINTS - 1
+    np.testing.assert_array_equal(g.mesh_features[0, :, e:], g.joint_features[0][near, e:])
     # joint features only (the person lifter's training data): the same joint features, no mesh or edges
     lite = build_scene_graph(xy, low, 1280, 720, assets, full=False)
     np.testing.assert_array_equal(lite.joint_features, g.joint_features)
     assert lite.mesh_features.shape == (2, 0, FEATURE_DIM) and len(lite.inter_edges) == 0
+
+
+def _project(points, cam):
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    return np.stack([cam.fx * x / z + cam.cx, cam.fy * y / z + cam.cy], -1)
+
+
+def test_ray_features_see_a_panned_person_alike(assets):
+    """(f) and (g): a person turned about the camera's vertical axis (a pan, here 28°, to the image's edge) is seen
+    by its virtual camera exactly as before; its root ray (g) turns with it; (f) of a person on the optical axis
+    is its plain normalised image coordinates."""
+    cam = Camera(900.0, 900.0, 640.0, 360.0, 1280, 720, "intrinsics")
+    body = assets.template_joints[0].astype(np.float64) + [0.0, 0.0, 6.0]  # root on the optical axis, 6 m
+    a = np.deg2rad(28.0)
+    pan = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    xy = np.stack([_project(body, cam), _project(body @ pan.T, cam)]).astype(np.float32)
+    g = build_scene_graph(xy, np.ones((2, NUM_JOINTS), np.float32), 1280, 720, assets, camera=cam)
+    uv, ray = g.joint_features[..., list(F.RAY_CHANNELS[:2])], g.joint_features[..., list(F.RAY_CHANNELS[2:5])]
+    np.testing.assert_allclose(uv[0], uv[1], atol=2e-6)
+    np.testing.assert_allclose(uv[0], (body[:, :2] / body[:, 2:]).astype(np.float32), atol=2e-6)
+    np.testing.assert_allclose(ray[0], np.broadcast_to([0.0, 0.0, 1.0], ray[0].shape), atol=1e-6)
+    np.testing.assert_allclose(ray[1, 0], pan[:, 2], atol=1e-6)  # the pan turned the optical axis to pan @ z
+    assert abs(g.joint_features[1, ROOT, 0] - g.joint_features[0, ROOT, 0]) > 0.5  # (a) moved far in the frame
+    # the default camera (no intrinsics given): f = 1500 px at the image centre
+    g0 = build_scene_graph(xy, np.ones((2, NUM_JOINTS), np.float32), 1280, 720, assets)
+    r = F.ray_rotations(xy[:, ROOT], Camera(1500.0, 1500.0, 640.0, 360.0, 1280, 720, "default"))
+    np.testing.assert_allclose(g0.joint_features[:, 0, list(F.RAY_CHANNELS[2:5])], r[:, 2], atol=1e-6)
+
+
+def test_ray_rotations_are_rotations_onto_the_ray():
+    cam = Camera(1000.0, 800.0, 500.0, 400.0, 1000, 800, "intrinsics")
+    xy = np.array([[500.0, 400.0], [0.0, 0.0], [990.0, 120.0], [30.0, 790.0]])
+    r = F.ray_rotations(xy, cam)
+    np.testing.assert_allclose(r @ np.swapaxes(r, 1, 2), np.broadcast_to(np.eye(3), (4, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-12)
+    rays = np.stack([(xy[:, 0] - 500) / 1000, (xy[:, 1] - 400) / 800, np.ones(4)], 1)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", r, rays / np.linalg.norm(rays, axis=1, keepdims=True)),
+                               np.broadcast_to([0.0, 0.0, 1.0], (4, 3)), atol=1e-12)
+    np.testing.assert_allclose(r[:, 0, 1], 0.0, atol=1e-12)  # the virtual x axis stays level
+    np.testing.assert_allclose(r[0], np.eye(3), atol=1e-12)  # at the principal point: the camera itself
 
 
 def test_inter_human_edges_root_pairs_and_epsilon():

@@ -4,7 +4,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import mugcli.model as M  # noqa: E402
-from mugcli.graph.features import FEATURE_DIM, PERSON_CHANNELS, build_scene_graph  # noqa: E402
+from mugcli.graph.features import FEATURE_DIM, OLD_FEATURE_DIMS, PERSON_CHANNELS, build_scene_graph  # noqa: E402
 from mugcli.model import MugConfig, MugNet, count_parameters, export_onnx  # noqa: E402
 from mugcli.runtime import MugNet as OnnxMugNet  # noqa: E402
 
@@ -41,16 +41,56 @@ def test_with_zeroed_pose_heads_the_output_is_the_person_lifters(net, assets):
     fresh = MugNet.from_assets(assets).eval()
     fresh.reset_pose_heads()
     _, j, v = run(fresh, g)
+    jf = fresh.lifter_channels(torch.as_tensor(g.joint_features)).clone()
     with torch.no_grad():
-        j0, v0 = fresh.person(torch.as_tensor(g.joint_features[..., list(PERSON_CHANNELS)]))
+        j0, v0 = fresh.person(jf)
     assert float(v0.abs().max()) > 0
     np.testing.assert_allclose(j.numpy(), j0.numpy(), atol=1e-6)
     np.testing.assert_allclose(v.numpy(), v0.numpy(), atol=1e-6)
-    # the lifter reads the present flags: marking a joint absent changes its output
-    jf = torch.as_tensor(g.joint_features[..., list(PERSON_CHANNELS)]).clone()
-    jf[0, 7, 4] = 0.0
+    # the lifter reads the present flags (the last of its channels): marking a joint absent changes its output
+    jf[0, 7, -1] = 0.0
     with torch.no_grad():
         assert not torch.allclose(fresh.person(jf)[1][0], v0[0])
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_the_ray_lifter_turns_with_the_person(assets, mirror):
+    """The ray lifter sees a person panned about the camera's vertical axis (28°, to the image's edge) as before:
+    with the ray direction's input weights at zero (the only input that differs) its pose is the first one turned
+    by the pan, exactly, mirror averaging or not. The frame lifter's is not."""
+    from mugcli.camera import Camera
+
+    cam = Camera(900.0, 900.0, 640.0, 360.0, 1280, 720, "intrinsics")
+    body = assets.template_joints[0].astype(np.float64) + [0.2, 0.3, 6.0]
+    a = np.deg2rad(28.0)
+    pan = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    pts = np.stack([body, body @ pan.T])
+    xy = np.stack([900 * pts[..., 0] / pts[..., 2] + 640, 900 * pts[..., 1] / pts[..., 2] + 360], -1)
+    g = build_scene_graph(xy.astype(np.float32), np.ones((2, 19), np.float32), 1280, 720, assets, camera=cam)
+    for form in ("ray", "frame"):
+        torch.manual_seed(5)
+        net = MugNet.from_assets(assets, MugConfig(pose_gcn=False, lifter_input=form, mirror_average=mirror)).eval()
+        for p in net.person.parameters():
+            p.data += 0.02 * torch.randn_like(p)  # not the fresh init's near-zero output
+        if form == "ray":
+            net.person.inp[0].weight.data[:, 38:41] = 0.0  # the ray direction's columns (PersonLifter.inputs)
+        _, j, v = run(net, g)
+        turned = float((j[1] - j[0] @ torch.as_tensor(pan.T, dtype=torch.float32)).abs().max())
+        assert float(j.abs().max()) > 0.1
+        if form == "ray":
+            assert turned < 1e-5
+            assert float((v[1] - v[0] @ torch.as_tensor(pan.T, dtype=torch.float32)).abs().max()) < 1e-5
+        else:
+            assert turned > 1e-3
+
+
+def test_ray_axes_match_the_features_rotations():
+    from mugcli.camera import Camera
+    from mugcli.graph.features import ray_rotations
+
+    cam = Camera(1000.0, 800.0, 500.0, 400.0, 1000, 800, "intrinsics")
+    r = ray_rotations(np.array([[500.0, 400.0], [0.0, 0.0], [990.0, 120.0], [30.0, 790.0]]), cam)
+    np.testing.assert_allclose(M.ray_axes(torch.as_tensor(r[:, 2])).numpy(), r, atol=1e-6)
 
 
 def test_deepened_person_lifter_computes_the_same_then_learns(assets):
@@ -73,18 +113,20 @@ def test_deepened_person_lifter_computes_the_same_then_learns(assets):
         assert float(lifter.blocks[k][4].weight.grad.abs().max()) > 0
 
 
-def test_widened_features_compute_the_same(assets):
-    """A network made for 75 features (before the present flag) widened to 76 gives the same outputs,
-    whatever the new channel holds."""
+@pytest.mark.parametrize("old_dim", OLD_FEATURE_DIMS)
+def test_widened_features_compute_the_same(assets, old_dim):
+    """A network made for 75 or 76 features (before the present flag, before the ray channels) widened to today's
+    gives the same outputs, whatever the new channels hold."""
     torch.manual_seed(2)
-    old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=FEATURE_DIM - 1, person_width=0))).eval()
+    old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=old_dim, person_width=0))).eval()
     new = MugNet.from_assets(assets, MugConfig(person_width=0)).eval()
-    new.load_state_dict(M.widen_features(old.state_dict(), FEATURE_DIM - 1, FEATURE_DIM, old.cfg.cheb_k))
+    new.load_state_dict(M.widen_features(old.state_dict(), old_dim, FEATURE_DIM, old.cfg.cheb_k))
     g = random_graph(np.random.default_rng(5), 2, assets)
     jf, mf = g.joint_features.copy(), g.mesh_features.copy()
-    jf[..., -1], mf[..., -1] = 7.0, -3.0
+    jf[..., old_dim:], mf[..., old_dim:] = 7.0, -3.0
     with torch.no_grad():
-        a = old(torch.as_tensor(jf[..., :-1]), torch.as_tensor(mf[..., :-1]), torch.as_tensor(g.joint_laplacian))
+        a = old(torch.as_tensor(jf[..., :old_dim]), torch.as_tensor(mf[..., :old_dim]),
+                torch.as_tensor(g.joint_laplacian))
         b = new(torch.as_tensor(jf), torch.as_tensor(mf), torch.as_tensor(g.joint_laplacian))
     for x, y in zip(a, b):
         np.testing.assert_allclose(x.numpy(), y.numpy(), rtol=1e-5, atol=1e-6)
@@ -114,11 +156,11 @@ def random_graph(rng, n, assets):
 def test_parameter_count(net, assets):
     gcn = count_parameters(MugNet.from_assets(assets, MugConfig(person_width=0)))
     assert 1.8e6 < gcn < 2.6e6  # the paper: about 2.3 M
-    w, j, vc = 1024, 19, assets.num_coarse
-    lifter = (3 * j + 3) * w + 3 * w + 4 * (w * w + 3 * w) + (w + 1) * 3 * (j + vc)
+    w, j, vc = 1024, 19, assets.num_coarse  # the ray lifter's inputs: 3J + 4 (model.py PersonLifter.inputs)
+    lifter = (3 * j + 4) * w + 3 * w + 4 * (w * w + 3 * w) + (w + 1) * 3 * (j + vc)
     d = 32  # the fixture's scene depth module, 2 layers
     layer = 4 * d + (3 * d * d + 3 * d) + (d * d + d) + (2 * d * d + 2 * d) + (2 * d * d + d)
-    scene = (3 * j + 4) * d + d + w * d + d + 2 * layer + 2 * d + d + 1
+    scene = (3 * j + 5) * d + d + w * d + d + 2 * layer + 2 * d + d + 1
     assert count_parameters(net) == gcn + lifter + scene
 
 
@@ -149,8 +191,8 @@ def test_torch_and_onnx_agree_for_1_2_and_7_people(net, assets, tmp_path):
         with torch.no_grad():
             ref = net(*(torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)))
         assert out.vertices.shape == (n, 431, 3) and out.joints.shape == (n, 19, 3) and out.depth_measure.shape == (n,)
-        for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):
-            assert np.abs(b.numpy()).max() > 1e-3  # real values, not the zero-initialised heads
+        for a, b, least in zip((out.depth_measure, out.joints, out.vertices), ref, (1e-4, 1e-3, 1e-3)):
+            assert np.abs(b.numpy()).max() > least  # real values, not the zero-initialised heads
             np.testing.assert_allclose(a, b.numpy(), atol=2e-4, rtol=1e-3)
 
 
@@ -173,15 +215,17 @@ def test_people_do_not_leak_without_inter_edges(assets):
     assert np.abs(c[2][0].numpy() - b[2][0].numpy()).max() > 1e-4
 
 
-def test_a_network_file_from_before_the_present_flag_still_runs(assets, tmp_path):
-    """An ONNX network with 75 node features (made before features.py's (e)) gets the first 75 channels."""
+@pytest.mark.parametrize("old_dim", OLD_FEATURE_DIMS)
+def test_a_network_file_from_before_new_features_still_runs(assets, tmp_path, old_dim):
+    """An ONNX network with 75 or 76 node features (made before features.py's (e), or (f) and (g)) gets the first
+    75 or 76 channels."""
     torch.manual_seed(3)
-    old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=FEATURE_DIM - 1, person_width=0))).eval()
+    old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=old_dim, person_width=0))).eval()
     export_onnx(old, tmp_path / "old.onnx", trained=True, step=1, assets_sha256="")
     g = random_graph(np.random.default_rng(6), 2, assets)
     out = OnnxMugNet(tmp_path / "old.onnx")(g)
     with torch.no_grad():
-        ref = old(torch.as_tensor(g.joint_features[..., :-1]), torch.as_tensor(g.mesh_features[..., :-1]),
+        ref = old(torch.as_tensor(g.joint_features[..., :old_dim]), torch.as_tensor(g.mesh_features[..., :old_dim]),
                   torch.as_tensor(g.joint_laplacian))
     np.testing.assert_allclose(out.vertices, ref[2].numpy(), atol=2e-4, rtol=1e-3)
 

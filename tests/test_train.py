@@ -191,6 +191,39 @@ def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
     assert new.cfg.person_width == 64 and new.person is not None  # --init added a person lifter
 
 
+def test_init_converts_a_frame_lifter_to_ray_inputs(tmp_path, assets):
+    """--init of a network whose lifter reads the frame form into a ray run (loop.convert_lifter_input): the first
+    layers of the lifter and of the scene depth module are mapped so that ray inputs made from frame inputs as the
+    mapping assumes (ray x, y = k * frame mean, log spread + log k, any ray z) give exactly the old layer's output;
+    the run then trains the ray form; there is no way back."""
+    from mugcli.train.loop import TYPICAL_TAN_HALF_FOV, _ray_input_layer, convert_lifter_input, load_model
+
+    cfg = dict(max_steps=2, batch_scenes=2, pool_size=16, eval_every=100, eval_scenes=2, warmup_steps=1, hidden=16,
+               person_width=64, scene_width=16)
+    main(TrainConfig(out=tmp_path / "frame", lifter_input="frame", **cfg))
+    old, _ = load_model(tmp_path / "frame" / "ckpt.pt", assets)
+    assert old.cfg.lifter_input == "frame" and old.person.form == "frame"
+    j, k = 19, TYPICAL_TAN_HALF_FOV
+    rng = torch.Generator().manual_seed(0)
+    frame_in = torch.randn(5, 3 * j + 3, generator=rng)
+    ray_in = torch.cat([frame_in[:, :2 * j], k * frame_in[:, 2 * j:2 * j + 2], torch.rand(5, 1, generator=rng),
+                        frame_in[:, 2 * j + 2:2 * j + 3] + np.log(k), frame_in[:, 2 * j + 3:]], 1)
+    with torch.no_grad():
+        for layer, extra in ((old.person.inp[0], None), (old.scene.inp, torch.randn(5, 1, generator=rng))):
+            a = frame_in if extra is None else torch.cat([frame_in, extra], 1)
+            b = ray_in if extra is None else torch.cat([ray_in, extra], 1)
+            new = _ray_input_layer(layer, j)
+            assert new.in_features == layer.in_features + 1
+            np.testing.assert_allclose(new(b).numpy(), layer(a).numpy(), rtol=1e-5, atol=1e-5)
+    out = main(TrainConfig(out=tmp_path / "ray", init=tmp_path / "frame" / "ckpt.pt", lifter_input="ray", **cfg))
+    assert np.isfinite(out["heldout"]["mesh"])
+    ray, _ = load_model(tmp_path / "ray" / "ckpt.pt", assets)
+    assert ray.cfg.lifter_input == "ray" and ray.person.form == "ray"
+    assert ray.person.inp[0].in_features == 3 * j + 4 and ray.scene.inp.in_features == 3 * j + 5
+    with pytest.raises(ValueError, match="cannot go back"):
+        convert_lifter_input(ray, "frame")
+
+
 def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     """person.py: the lifter alone gets better on the held-out people, then the run goes on from it."""
     from mugcli.train.loop import load_model
@@ -261,3 +294,12 @@ def test_pool_refresh_replaces_that_many_bodies(maker):
     np.testing.assert_array_equal(pool.floor, pool.coarse[..., 1].max(1))
     pool.refresh(maker, np.random.default_rng(2), 100)  # more than the pool holds: all of them
     assert np.all(np.any(pool.coarse != before, axis=(1, 2)))
+
+
+def test_bf16_autocast_only_where_the_hardware_has_it(tmp_path):
+    from mugcli.train.loop import bf16_fast
+
+    (tmp_path / "amx").write_text("flags\t\t: fpu sse avx512f amx_bf16 amx_tile\n")
+    (tmp_path / "plain").write_text("flags\t\t: fpu sse avx512f avx512_vnni\n")
+    assert bf16_fast("cpu", tmp_path / "amx") and not bf16_fast("cpu", tmp_path / "plain")
+    assert not bf16_fast("cpu", tmp_path / "missing")

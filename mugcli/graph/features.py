@@ -1,6 +1,6 @@
 """Node features of the multi-human graph (paper eq. 1-2) and the SceneGraph value.
 
-Per joint node (d = 2 + 2J + 2 + 3*11 + 1 = 76):
+Per joint node (d = 2 + 2J + 2 + 3*11 + 1 + 2 + 3 = 81):
   (a) the joint in the 1000-px frame: the image's long edge resized to 1000 px and the image centred
       in a 1000 x 1000 square, then mapped linearly to [-1, 1] (x / 500 - 1), so features stay O(1);
   (b) the person's whole pose (2J values): standardised as in (c) ("standardised", our default), or in the
@@ -13,8 +13,16 @@ Per joint node (d = 2 + 2J + 2 + 3*11 + 1 = 76):
   (d) the joint in the 11 template bodies (root-relative metres, camera axes);
   (e) 1 if the joint is present, 0 if absent (filled, below). Ours, not the paper's: a filled joint sits on
       its ancestor, which the network cannot tell from a folded limb; the person lifter (model.py) reads it.
-Per mesh node: (a), (c) and (e) of its nearest joint, (b), and the vertex in the 11 templates.
-PERSON_CHANNELS are the channels of (a), (c) and (e), what model.py's person lifter takes per joint.
+  (f) the joint seen by a virtual camera turned to look down the person's root ray (ray_rotations): its
+      normalised image coordinates there (x / z, y / z of the joint's ray in the virtual camera's axes). The
+      camera's intrinsics undo the perspective of where the person stands in the image: a person at the image
+      edge is seen as from straight ahead. Ours, for the "ray" person lifter (model.py);
+  (g) that root ray's direction in camera axes (unit vector; the same for all joints of a person): where the
+      person is, and what model.py needs to turn the ray lifter's output back to camera axes.
+Per mesh node: (a), (c), (e), (f) and (g) of its nearest joint, (b), and the vertex in the 11 templates.
+LIFTER_CHANNELS[form] are the channels the person lifter of that input form takes per joint (PERSON_CHANNELS
+for "frame": (a), (c) and (e); "ray": (f), (g) and (e)). Networks trained before (f) and (g) existed take the
+first 76 channels (runtime.py), and the first 75 before (e).
 
 Missing joints: a joint whose confidence is below MIN_JOINT_SCORE is "absent". Its position is filled
 with that of its nearest present ancestor in the kinematic tree (joints.PARENTS), or with the mean of the
@@ -29,19 +37,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..body import BodyAssets
+from ..camera import Camera, make_camera
 from ..constants import EPSILON_PX, FRAME_PX, MIN_JOINT_SCORE
-from ..joints import NUM_JOINTS, PARENTS
+from ..joints import NUM_JOINTS, PARENTS, ROOT
 from . import edges
 
 MIN_PRESENT_JOINTS = 4
-FEATURE_DIM = 2 + 2 * NUM_JOINTS + 2 + 3 * 11 + 1
-PERSON_CHANNELS = (0, 1, 2 + 2 * NUM_JOINTS, 3 + 2 * NUM_JOINTS, FEATURE_DIM - 1)  # (a) x y, (c) x y, (e)
+PRESENT_CHANNEL = 2 + 2 * NUM_JOINTS + 2 + 3 * 11  # (e)
+FEATURE_DIM = PRESENT_CHANNEL + 1 + 2 + 3
+PERSON_CHANNELS = (0, 1, 2 + 2 * NUM_JOINTS, 3 + 2 * NUM_JOINTS, PRESENT_CHANNEL)  # (a) x y, (c) x y, (e)
+RAY_CHANNELS = tuple(range(PRESENT_CHANNEL + 1, PRESENT_CHANNEL + 6)) + (PRESENT_CHANNEL,)  # (f) u v, (g) xyz, (e)
+LIFTER_CHANNELS = {"frame": PERSON_CHANNELS, "ray": RAY_CHANNELS}
+OLD_FEATURE_DIMS = (PRESENT_CHANNEL, PRESENT_CHANNEL + 1)  # networks before (e), and before (f) and (g)
 
 
 @dataclass(frozen=True)
 class SceneGraph:
     """The graph of one scene with N people.
-    joint_features: (N, J, 76) float32; mesh_features: (N, Vc, 76) float32;
+    joint_features: (N, J, 81) float32; mesh_features: (N, Vc, 81) float32;
     joint_laplacian: (N*J, N*J) float32 scaled Laplacian of the joint graph (see edges.py);
     inter_edges: (E, 2) int64 joint-node pairs across people; xy_px: (N, J, 2) float32 filled 2D joints,
     pixels, image frame; present: (N, J) bool."""
@@ -70,6 +83,26 @@ def to_frame(xy_px: np.ndarray, width: int, height: int) -> np.ndarray:
     s = FRAME_PX / max(width, height)
     offset = np.array([(FRAME_PX - width * s) / 2.0, (FRAME_PX - height * s) / 2.0], np.float32)
     return (np.asarray(xy_px, np.float32) * s + offset).astype(np.float32)
+
+
+def ray_rotations(xy_root: np.ndarray, camera: Camera) -> np.ndarray:
+    """(N, 2) root pixels -> (N, 3, 3) rotations R (camera -> virtual camera axes): R @ ray = +z (the root ray,
+    normalised), the virtual x axis level in the camera (perpendicular to the camera's y axis)."""
+    xy_root = np.asarray(xy_root, np.float64).reshape(-1, 2)
+    ray = np.stack([(xy_root[:, 0] - camera.cx) / camera.fx, (xy_root[:, 1] - camera.cy) / camera.fy,
+                    np.ones(len(xy_root))], 1)
+    z = ray / np.linalg.norm(ray, axis=1, keepdims=True)
+    x = np.stack([z[:, 2], np.zeros(len(z)), -z[:, 0]], 1)  # (0, 1, 0) x z
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], 1)
+
+
+def ray_features(xy_px: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Filled (N, J, 2) pixels -> (f) (N, J, 2) virtual-camera coordinates and (g) (N, 3) root ray directions."""
+    r = ray_rotations(xy_px[:, ROOT], camera)
+    rays = np.stack([(xy_px[..., 0] - camera.cx) / camera.fx, (xy_px[..., 1] - camera.cy) / camera.fy,
+                     np.ones(xy_px.shape[:2])], -1) @ np.swapaxes(r, 1, 2)  # (N, J, 3) in virtual camera axes
+    return (rays[..., :2] / rays[..., 2:]).astype(np.float32), r[:, 2].astype(np.float32)
 
 
 def fill_missing(xy: np.ndarray, present: np.ndarray) -> np.ndarray:
@@ -101,9 +134,10 @@ WHOLE_POSE_FORMS = ("standardised", "frame")
 
 def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets,
                   whole_pose: str = "standardised", present: np.ndarray | None = None,
-                  mesh: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Filled (N, J, 2) pixels and (N, J) bool present (default all) -> (N, J, 76) joint and (N, Vc, 76)
-    mesh features ((N, 0, 76) when mesh is False)."""
+                  mesh: bool = True, camera: Camera | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Filled (N, J, 2) pixels and (N, J) bool present (default all) -> (N, J, 81) joint and (N, Vc, 81)
+    mesh features ((N, 0, 81) when mesh is False). camera: the image's intrinsics for (f) and (g); None: the
+    default camera of a width x height image (camera.make_camera)."""
     if whole_pose not in WHOLE_POSE_FORMS:
         raise ValueError(f"whole_pose {whole_pose!r}: use one of {WHOLE_POSE_FORMS}")
     n = len(xy_px)
@@ -114,25 +148,28 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
     whole = (standard if whole_pose == "standardised" else frame).reshape(n, 1, -1)  # (N, 1, 2J)
     tj, tv = template_features(assets)
     flag = (np.ones((n, NUM_JOINTS)) if present is None else np.asarray(present)).astype(np.float32)[..., None]
+    uv, ray = ray_features(xy_px, camera or make_camera(width, height))
+    ray = np.repeat(ray[:, None], NUM_JOINTS, 1)
     joint = np.concatenate([frame, np.repeat(whole, NUM_JOINTS, 1), standard,
-                            np.broadcast_to(tj, (n,) + tj.shape), flag], axis=-1)
+                            np.broadcast_to(tj, (n,) + tj.shape), flag, uv, ray], axis=-1)
     if not mesh:
         return joint.astype(np.float32), np.zeros((n, 0, FEATURE_DIM), np.float32)
     near = assets.nearest_joints[:, 0]
     mesh = np.concatenate([frame[:, near], np.repeat(whole, assets.num_coarse, 1), standard[:, near],
-                           np.broadcast_to(tv, (n,) + tv.shape), flag[:, near]], axis=-1)
+                           np.broadcast_to(tv, (n,) + tv.shape), flag[:, near], uv[:, near], ray[:, near]], axis=-1)
     return joint.astype(np.float32), mesh.astype(np.float32)
 
 
 def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: int, assets: BodyAssets,
                       epsilon_px: float = EPSILON_PX, inter: str = "full",
-                      whole_pose: str = "standardised", full: bool = True) -> SceneGraph:
+                      whole_pose: str = "standardised", full: bool = True, camera: Camera | None = None) -> SceneGraph:
     """(N, J, 2) pixels and (N, J) confidences of one image -> its SceneGraph.
 
     epsilon_px is in the 1000-px frame (0 disables epsilon edges); inter is one of edges.INTER_MODES;
     whole_pose is the form of feature (b), WHOLE_POSE_FORMS (it must match the network's).
-    full False: joint features only, no mesh features ((N, 0, 76)), inter-human edges or operator (zeros):
+    full False: joint features only, no mesh features ((N, 0, 81)), inter-human edges or operator (zeros):
     what the person lifter trains on (train/person.py), at half the cost.
+    camera: the image's intrinsics (features (f), (g)); None: the default camera (camera.make_camera).
     """
     if len(xy_px) == 0:
         return SceneGraph(np.zeros((0, NUM_JOINTS, FEATURE_DIM), np.float32),
@@ -141,7 +178,9 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
                           np.zeros((0, NUM_JOINTS), bool))
     present = np.asarray(score) >= MIN_JOINT_SCORE
     xy = fill_missing(np.asarray(xy_px, np.float32), present)
-    jf, mf = node_features(xy, width, height, assets, whole_pose, present, mesh=full)
+    if camera is not None and (camera.width, camera.height) != (width, height):
+        raise ValueError(f"camera of a {camera.width}x{camera.height} image for a {width}x{height} one")
+    jf, mf = node_features(xy, width, height, assets, whole_pose, present, mesh=full, camera=camera)
     if not full:
         n = len(xy) * NUM_JOINTS
         return SceneGraph(jf, mf, np.zeros((n, n), np.float32), np.zeros((0, 2), np.int64), xy, present)
@@ -150,5 +189,6 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     return SceneGraph(jf, mf, lap, inter_e, xy, present)
 
 
-__all__ = ["FEATURE_DIM", "MIN_PRESENT_JOINTS", "PERSON_CHANNELS", "SceneGraph", "build_scene_graph", "fill_missing",
-           "node_features", "to_frame"]
+__all__ = ["FEATURE_DIM", "LIFTER_CHANNELS", "MIN_PRESENT_JOINTS", "OLD_FEATURE_DIMS", "PERSON_CHANNELS",
+           "RAY_CHANNELS", "SceneGraph", "build_scene_graph", "fill_missing", "node_features", "ray_features",
+           "ray_rotations", "to_frame"]

@@ -63,10 +63,12 @@ class TrainConfig:
     ckpt_every: int = 100
     depth_head: str = "scaled"  # model.py: "scaled" (ours) or "direct" (paper); --init converts between them
     depth_space: str = "log"  # losses.py: depth terms on "log" D~ (ours) or the "measure" itself (paper)
-    amp: bool = True  # bfloat16 autocast, all stages (CPUs with AMX/AVX-512 BF16, CUDA): whole net 1.35x, lifter 2.8x
+    amp: bool = True  # bfloat16 autocast, all stages, where it is fast (loop.bf16_fast: CUDA, CPUs with AMX or
+    # AVX-512 BF16: whole net 1.35x, lifter 2.8x; elsewhere it is off: emulated, a lifter step took 3.8x longer)
     noise_frac: float = 0.8  # share of training scenes with simulated detector errors
     noise_level_max: float = 1.0  # their strength (data.simulate_detector level) is uniform in [1, this]
     person_width: int = 1024  # person lifter width (model.py); 0 = the paper's network; --init adds one
+    lifter_input: str = "ray"  # its input form (model.py PersonLifter); --init of a "frame" lifter converts it
     person_blocks: int = 2  # its residual blocks; --init with more grows an existing lifter (loop.py)
     person_minutes: float = 0.0  # first train the person lifter alone this long (person.py), then the whole net
     person_batch: int = 1024  # people per person-lifter step

@@ -264,7 +264,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
         return None
     order = rng.permutation(np.flatnonzero(keep))
     graph = build_scene_graph(xy19[order], s19[order], cam.width, cam.height, assets, cfg.epsilon_px, cfg.inter,
-                              cfg.whole_pose, full)
+                              cfg.whole_pose, full, camera=cam)
     roots = np.stack(roots_c)[order]
     return Scene(graph, cam, np.stack(verts_c)[order].astype(np.float32), np.stack(joints_c)[order].astype(np.float32),
                  roots.astype(np.float32),

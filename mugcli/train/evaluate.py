@@ -131,7 +131,7 @@ def evaluate_h36m(net: MugNet, folder: Path, assets, front=None) -> dict | None:
         for mid, (a, b) in {"pelvis": ("left_hip", "right_hip"), "neck": ("left_shoulder", "right_shoulder")}.items():
             xy[0, JOINT_INDEX[mid]] = 0.5 * (xy[0, JOINT_INDEX[a]] + xy[0, JOINT_INDEX[b]])
             score[0, JOINT_INDEX[mid]] = 1.0
-        graph = build_scene_graph(xy, score, cam.width, cam.height, assets, whole_pose=net.whole_pose)
+        graph = build_scene_graph(xy, score, cam.width, cam.height, assets, whole_pose=net.whole_pose, camera=cam)
         _, root, joints = _predict(net, graph, cam, assets.regressor_coarse)
         gt = d["S"][k, :, :3]
         mp, pa = _limb_errors(joints[0], gt)
@@ -140,7 +140,8 @@ def evaluate_h36m(net: MugNet, folder: Path, assets, front=None) -> dict | None:
         if front is not None and (folder / stem).is_file():
             found = _photo_person(front, folder / stem, d["part"][k, :, :2])
             if found is not None:
-                g = build_scene_graph(found[0], found[1], cam.width, cam.height, assets, whole_pose=net.whole_pose)
+                g = build_scene_graph(found[0], found[1], cam.width, cam.height, assets, whole_pose=net.whole_pose,
+                                      camera=cam)
                 _, root_p, joints_p = _predict(net, g, cam, assets.regressor_coarse)
                 row["photo_limb_mpjpe_mm"], row["photo_limb_pa_mpjpe_mm"] = _limb_errors(joints_p[0], gt)
                 row["photo_root_depth_m"] = float(root_p[0, 2])

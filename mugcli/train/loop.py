@@ -19,7 +19,7 @@ import torch
 from ..body import load_body_assets
 from ..graph.features import FEATURE_DIM
 from ..joints import JOINT_NAMES
-from ..model import MugConfig, MugNet, PersonLifter, SceneDepth, count_parameters, widen_features
+from ..model import MIRROR_INPUT_SIGN, MugConfig, MugNet, PersonLifter, SceneDepth, count_parameters, widen_features
 from . import data as D
 from .config import TrainConfig
 from .losses import mug_losses
@@ -27,6 +27,20 @@ from .losses import mug_losses
 log = logging.getLogger(__name__)
 
 HELDOUT_SEED = 777_000  # held-out scenes: own seed, own bodies
+
+
+def bf16_fast(device: str, cpuinfo: str | Path = "/proc/cpuinfo") -> bool:
+    """Whether bfloat16 autocast speeds training up on this device: CUDA with bfloat16, or a CPU with AMX or
+    AVX-512 BF16 (read from cpuinfo; False where it cannot be read). Elsewhere it is emulated and slower:
+    measured on a 2-core Xeon without either, a lifter step (1024 people, 4 blocks) took 1.03 s with it, 0.27 s
+    without."""
+    if device.startswith("cuda"):
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    try:
+        flags = Path(cpuinfo).read_text().split()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
 def pose_sampler(cfg: TrainConfig):
@@ -99,8 +113,9 @@ def load_model(path: Path, assets, device="cpu") -> tuple[MugNet, dict]:
     saved = dict(ck["model_config"])
     saved.setdefault("depth_head", "direct")  # networks saved before the scaled head existed
     saved.setdefault("person_width", 0)  # ... and before the person lifter
+    saved.setdefault("lifter_input", "frame")  # ... and before the ray form of its input
     state = ck["model"]
-    if saved["feature_dim"] < FEATURE_DIM:  # ... and before the present flag (features.py (e))
+    if saved["feature_dim"] < FEATURE_DIM:  # ... and before features.py (e), or (f) and (g): appended channels
         state = widen_features(state, saved["feature_dim"], FEATURE_DIM, saved.get("cheb_k", 3))
         saved["feature_dim"] = FEATURE_DIM
     model = MugNet.from_assets(assets, MugConfig(**saved)).to(device)
@@ -114,8 +129,50 @@ def add_person_lifter(model: MugNet, width: int, blocks: int) -> MugNet:
         return model
     log.info("adding a person lifter (width %d, %d blocks)", width, blocks)
     model.cfg = replace(model.cfg, person_width=width, person_blocks=blocks)
-    model.person = PersonLifter(model.cfg.num_joints, model.cfg.num_coarse, width, blocks).to(
+    model.person = PersonLifter(model.cfg.num_joints, model.cfg.num_coarse, width, blocks, model.cfg.lifter_input).to(
         model.depth_out.weight.device)
+    return model
+
+
+# frame -> ray inputs (convert_lifter_input): a typical tan(half the field of view across the long edge), the
+# ratio of the two forms' positions and sizes near the optical axis (SceneConfig.fov_deg 35-85°: 0.32-0.92)
+TYPICAL_TAN_HALF_FOV = 0.6
+
+
+def _ray_input_layer(old: torch.nn.Linear, num_joints: int, extra: int = 0) -> torch.nn.Linear:
+    """A Linear over the frame lifter's inputs [standardised pose 2J, frame mean 2, log spread, present J] (+ extra
+    columns) -> one over the ray form's [standardised pose 2J, ray 3, log spread, present J] (+ the same extra):
+    the pose, present and extra columns copied, the frame mean's onto the ray's x, y (divided by the typical
+    tan(half fov), about the ray's x, y per frame unit), the ray's z at 0, the log spread's shifted in the bias."""
+    j2 = 2 * num_joints
+    w, b = old.weight.detach(), old.bias.detach()
+    new = torch.nn.Linear(w.shape[1] + 1, w.shape[0]).to(w.device)
+    k = TYPICAL_TAN_HALF_FOV
+    with torch.no_grad():
+        new.weight.zero_()
+        new.weight[:, :j2] = w[:, :j2]
+        new.weight[:, j2:j2 + 2] = w[:, j2:j2 + 2] / k
+        new.weight[:, j2 + 3:] = w[:, j2 + 2:]
+        new.bias.copy_(b - w[:, j2 + 2] * math.log(k))  # log spread (ray) = log spread (frame) + log k
+    return new
+
+
+def convert_lifter_input(model: MugNet, form: str) -> MugNet:
+    """The same network with its person lifter (and scene depth module) reading the `form` inputs (model.py
+    PersonLifter). frame -> ray: their first layers are mapped (_ray_input_layer), so for people near the optical
+    axis (where the two forms nearly agree) they compute about what they did; they must then train on the new form."""
+    if model.person is None or model.cfg.lifter_input == form:
+        return model
+    if form != "ray":
+        raise ValueError(f"the network's lifter reads {model.cfg.lifter_input!r} inputs; it cannot go back to {form!r}")
+    log.info("person lifter: frame -> ray inputs (first layers mapped; it must train on them)")
+    j = model.cfg.num_joints
+    model.person.inp[0] = _ray_input_layer(model.person.inp[0], j)
+    model.person.form = form
+    if model.scene is not None:
+        model.scene.inp = _ray_input_layer(model.scene.inp, j, extra=1)
+    model.cfg = replace(model.cfg, lifter_input=form)
+    model.mirror_input_sign = torch.tensor(MIRROR_INPUT_SIGN[form], device=model.depth_out.weight.device)
     return model
 
 
@@ -141,7 +198,8 @@ def add_scene_depth(model: MugNet, width: int, layers: int, mode: str = "scene")
         return model
     log.info("adding a scene depth module (width %d, %d layers)", width, layers)
     model.cfg = replace(model.cfg, scene_width=width, scene_layers=layers, scene_mode=mode)
-    model.scene = SceneDepth(model.cfg.num_joints, model.cfg.person_width, width, layers, mode=mode).to(
+    model.scene = SceneDepth(model.cfg.num_joints, model.cfg.person_width, width, layers, mode=mode,
+                             lifter_input=model.cfg.lifter_input).to(
         model.depth_out.weight.device)
     return model
 
@@ -173,6 +231,9 @@ def main(cfg: TrainConfig) -> dict:
     device = ("cuda" if torch.cuda.is_available() else "cpu") if cfg.device == "auto" else cfg.device
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+    if cfg.amp and not bf16_fast(device):
+        log.info("no fast bfloat16 on %s: training in float32", device)
+        cfg.amp = False
     torch.manual_seed(cfg.seed)  # initial weights
     assets = load_body_assets(cfg.assets)
     faces = torch.as_tensor(assets.coarse_faces, device=device)
@@ -184,7 +245,8 @@ def main(cfg: TrainConfig) -> dict:
     model = MugNet.from_assets(assets, MugConfig(hidden=cfg.hidden, num_coarse=assets.num_coarse,
                                                  whole_pose=cfg.scene.whole_pose, depth_head=cfg.depth_head,
                                                  person_width=cfg.person_width, person_blocks=cfg.person_blocks,
-                                                 scene_width=scene_width(cfg), scene_mode=cfg.scene_mode)).to(device)
+                                                 scene_width=scene_width(cfg), scene_mode=cfg.scene_mode,
+                                                 lifter_input=cfg.lifter_input)).to(device)
     source = ckpt if ckpt.is_file() else cfg.init
     if source is not None and Path(source).is_file():
         model, ck = load_model(Path(source), assets, device)
@@ -193,6 +255,7 @@ def main(cfg: TrainConfig) -> dict:
             model = add_person_lifter(model, cfg.person_width, model.cfg.person_blocks)
             model = deepen_person_lifter(model, cfg.person_blocks)
             model = add_scene_depth(model, cfg.scene_width, model.cfg.scene_layers, cfg.scene_mode)
+            model = convert_lifter_input(model, cfg.lifter_input)
     opt = make_optimizer(model, cfg)
     if source is not None and Path(source).is_file():
         base = ck.get("base_steps", 0) + (0 if source == ckpt else ck["step"])

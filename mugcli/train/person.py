@@ -14,7 +14,7 @@ import time
 import numpy as np
 import torch
 
-from ..graph.features import PERSON_CHANNELS
+from ..graph.features import LIFTER_CHANNELS
 from . import data as D
 from .loop import resume_stage, save_stage, stage_lr, stage_running
 from .losses import edge_loss, l1, normal_loss
@@ -26,16 +26,17 @@ REFRESH_FRACTION = 1 / 40  # share of the buffer replaced at each refresh
 SURFACE_PEOPLE = 128  # edge and normal terms on this many people of a batch: on all 1024 they cost 3x the rest
 
 
-def person_arrays(scenes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every person of the scenes: lifter input (N, J, 5), joints (N, J, 3), coarse vertices (N, Vc, 3)."""
-    x = np.concatenate([s.graph.joint_features[..., list(PERSON_CHANNELS)] for s in scenes])
+def person_arrays(scenes, form: str = "frame") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every person of the scenes: lifter input (N, J, C) of that form (model.py PersonLifter), joints (N, J, 3),
+    coarse vertices (N, Vc, 3)."""
+    x = np.concatenate([s.graph.joint_features[..., list(LIFTER_CHANNELS[form])] for s in scenes])
     return x, np.concatenate([s.joints for s in scenes]), np.concatenate([s.vertices for s in scenes])
 
 
-def _people(rng, cfg, pool, assets, count: int):
+def _people(rng, cfg, pool, assets, count: int, form: str):
     parts, n = [], 0
     while n < count:
-        parts.append(person_arrays(D.training_scenes(rng, cfg, pool, assets, 64, full=False)))
+        parts.append(person_arrays(D.training_scenes(rng, cfg, pool, assets, 64, full=False), form))
         n += len(parts[-1][0])
     return [np.concatenate(a)[:count] for a in zip(*parts)]
 
@@ -57,8 +58,9 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
     rng = np.random.default_rng([cfg.seed, 97, data_seed, step])  # data_seed: see loop.main
     pool = maker.make(rng, cfg.pool_size)
     t0 = time.time()
-    x, jt, vt = (torch.as_tensor(a) for a in _people(rng, cfg, pool, assets, cfg.person_buffer))
-    hx, hj, hv = (torch.as_tensor(a, device=device) for a in person_arrays(held))
+    form = lifter.form
+    x, jt, vt = (torch.as_tensor(a) for a in _people(rng, cfg, pool, assets, cfg.person_buffer, form))
+    hx, hj, hv = (torch.as_tensor(a, device=device) for a in person_arrays(held, form))
     log.info("person lifter: %d people in the buffer (%.0f s)", len(x), time.time() - t0)
     logf = open(cfg.out / "log.jsonl", "a")
 
@@ -77,7 +79,7 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
         if step % REFRESH_EVERY == 0 and step > 0:
             k = int(len(x) * REFRESH_FRACTION)
             at = torch.as_tensor(rng.choice(len(x), k, replace=False))
-            new = _people(rng, cfg, pool, assets, k)
+            new = _people(rng, cfg, pool, assets, k, form)
             x[at], jt[at], vt[at] = (torch.as_tensor(a) for a in new)
             pool.refresh(maker, rng, cfg.refresh_count)
         for g in opt.param_groups:
