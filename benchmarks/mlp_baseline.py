@@ -28,7 +28,7 @@ import torch
 import torch.nn as nn
 
 from mugcli.body import DEFAULT_ASSETS, load_body_assets
-from mugcli.graph.features import ray_rotations, to_frame
+from mugcli.graph.features import ray_features, ray_rotations, to_frame
 from mugcli.metrics import pa_mpjpe, rotation_error_deg
 from mugcli.train import data as D
 from mugcli.train.config import TrainConfig
@@ -43,9 +43,7 @@ def person_inputs(scenes, inputs: str = "frame") -> tuple[np.ndarray, np.ndarray
         if inputs == "ray":
             cam = s.camera
             r = ray_rotations(g.xy_px[:, 0], cam)
-            rays = np.stack([(g.xy_px[..., 0] - cam.cx) / cam.fx, (g.xy_px[..., 1] - cam.cy) / cam.fy,
-                             np.ones(g.xy_px.shape[:2])], -1) @ np.swapaxes(r, 1, 2)  # (N, J, 3) virtual camera
-            uv = rays[..., :2] / rays[..., 2:]
+            uv, _ = ray_features(g.xy_px, cam)  # (N, J, 2) in the virtual camera
             std = np.sqrt((uv ** 2).mean((1, 2)))
             xs.append(np.concatenate([(uv / np.maximum(std, 1e-6)[:, None, None]).reshape(len(uv), -1),
                                       r[:, 2], np.log(std + 1e-6)[:, None], g.present.astype(np.float32)], 1))
