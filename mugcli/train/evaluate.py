@@ -27,6 +27,9 @@ PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
 # from 2D alone a child looks like a farther adult.
 SMALL_SKELETON_M = 3.1
 MANY_MISSING = 6  # people with at least this many of the 19 joints missing (mostly outside the image), reported apart
+# People whose root ray is this far off the optical axis (degrees), reported apart: near the axis and far off it, the
+# 2D pose of the same body differs by perspective (model.py PersonLifter, "ray" form)
+NEAR_AXIS_DEG, OFF_AXIS_DEG = 10.0, 20.0
 
 # Human3.6M 17-joint order of the real3d file -> our joint names (None: not compared / not given).
 H36M_TO_OURS = ["pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle", None,
@@ -53,6 +56,7 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
             rows.append({
                 "people": s.graph.num_people,
                 "missing": int((~s.graph.present[n]).sum()),
+                "ray_deg": float(np.degrees(np.arccos(s.root_cam[n, 2] / np.linalg.norm(s.root_cam[n])))),
                 "skeleton_m": float(sum(np.linalg.norm(gt_joints[n, a] - gt_joints[n, b]) for a, b in SKELETON_EDGES)),
                 "mpjpe": float(mpjpe(joints[n], gt_joints[n])),
                 "pa_mpjpe": float(pa_mpjpe(joints[n], gt_joints[n])),
@@ -80,6 +84,8 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
     res["small_bodies"] = summary([r for r in rows if r["skeleton_m"] < SMALL_SKELETON_M])
     res["other_bodies"] = summary([r for r in rows if r["skeleton_m"] >= SMALL_SKELETON_M])
     res["many_missing"] = summary([r for r in rows if r["missing"] >= MANY_MISSING])
+    res["near_axis"] = summary([r for r in rows if r["ray_deg"] < NEAR_AXIS_DEG])
+    res["off_axis"] = summary([r for r in rows if r["ray_deg"] >= OFF_AXIS_DEG])
     return {k: ({a: float(b) for a, b in v.items()} if isinstance(v, dict) else float(v)) for k, v in res.items()}
 
 
@@ -186,7 +192,8 @@ def format_report(r: dict) -> str:
     for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", noisy)):
         s = r[key]
         names = {"small_bodies": f"bones < {SMALL_SKELETON_M} m", "other_bodies": f"bones >= {SMALL_SKELETON_M} m",
-                 "many_missing": f">= {MANY_MISSING} joints missing"}
+                 "many_missing": f">= {MANY_MISSING} joints missing", "near_axis": f"ray < {NEAR_AXIS_DEG:g}° off axis",
+                 "off_axis": f"ray >= {OFF_AXIS_DEG:g}° off axis"}
         labels = dict(names, all="all",
                       **{f"people_{lo}-{hi}": str(lo) if lo == hi else f"{lo}-{hi}" for lo, hi in PEOPLE_BINS})
         for bin_ in ["all"] + [f"people_{lo}-{hi}" for lo, hi in PEOPLE_BINS] + list(names):
