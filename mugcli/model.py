@@ -8,8 +8,9 @@ Dual branch over the multi-human graph (paper section 3.3 and supplementary):
 A GCN block is a residual block of two Chebyshev graph convolutions with GroupNorm (per person).
 
 Person lifter (ours, `person_width` > 0; 0 is the paper's network): a per-person MLP (Martinez et al. 2017
-style, residual, LayerNorm) from the person's standardised 2D pose, where it is in the frame, its 2D size and
-which joints are present, to root-relative joints and coarse vertices; the two GCN branches add their outputs
+style, residual, LayerNorm) from the person's standardised 2D pose, where it is, its 2D size and which joints
+are present (in the image frame, or as seen looking down the person's root ray: `lifter_input`, PersonLifter),
+to root-relative joints and coarse vertices; the two GCN branches add their outputs
 to it as corrections, and the depth branch is the paper's. Why: measured with `benchmarks/mlp_baseline.py`,
 such an MLP trained 8 minutes on our scenes reached PA-MPJPE 61.9 mm clean / 79.9 noisy on the held-out set,
 where the GCN network after ~4 CPU hours had 70.6 / 85.1: a GCN with shared weights per node has to lift
