@@ -139,9 +139,9 @@ def add_person_lifter(model: MugNet, width: int, blocks: int) -> MugNet:
 TYPICAL_TAN_HALF_FOV = 0.6
 
 
-def _ray_input_layer(old: torch.nn.Linear, num_joints: int, extra: int = 0) -> torch.nn.Linear:
-    """A Linear over the frame lifter's inputs [standardised pose 2J, frame mean 2, log spread, present J] (+ extra
-    columns) -> one over the ray form's [standardised pose 2J, ray 3, log spread, present J] (+ the same extra):
+def _ray_input_layer(old: torch.nn.Linear, num_joints: int) -> torch.nn.Linear:
+    """A Linear over the frame lifter's inputs [standardised pose 2J, frame mean 2, log spread, present J] (+ any
+    columns after them) -> one over the ray form's [standardised pose 2J, ray 3, log spread, present J] (+ the same):
     the pose, present and extra columns copied, the frame mean's onto the ray's x, y (divided by the typical
     tan(half fov), about the ray's x, y per frame unit), the ray's z at 0, the log spread's shifted in the bias."""
     j2 = 2 * num_joints
@@ -170,7 +170,7 @@ def convert_lifter_input(model: MugNet, form: str) -> MugNet:
     model.person.inp[0] = _ray_input_layer(model.person.inp[0], j)
     model.person.form = form
     if model.scene is not None:
-        model.scene.inp = _ray_input_layer(model.scene.inp, j, extra=1)
+        model.scene.inp = _ray_input_layer(model.scene.inp, j)  # + the depth head's value
     model.cfg = replace(model.cfg, lifter_input=form)
     model.mirror_input_sign = torch.tensor(MIRROR_INPUT_SIGN[form], device=model.depth_out.weight.device)
     return model
