@@ -142,7 +142,7 @@ TYPICAL_TAN_HALF_FOV = 0.6
 def _ray_input_layer(old: torch.nn.Linear, num_joints: int) -> torch.nn.Linear:
     """A Linear over the frame lifter's inputs [standardised pose 2J, frame mean 2, log spread, present J] (+ any
     columns after them) -> one over the ray form's [standardised pose 2J, ray 3, log spread, present J] (+ the same):
-    the pose, present and extra columns copied, the frame mean's onto the ray's x, y (divided by the typical
+    the pose, present and trailing columns copied, the frame mean's onto the ray's x, y (divided by the typical
     tan(half fov), about the ray's x, y per frame unit), the ray's z at 0, the log spread's shifted in the bias."""
     j2 = 2 * num_joints
     w, b = old.weight.detach(), old.bias.detach()
