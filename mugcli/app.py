@@ -76,7 +76,7 @@ def _done_already(job: InferJob, name: str) -> bool:
 def _reconstruct_one(job: InferJob, recon: Reconstructor, entry: ImagePoses, report: Report, image=None) -> None:
     from .pipeline import preview_jpeg
 
-    camera = make_camera(entry.width, entry.height, job.focal, entry.intrinsics or job.intrinsics)
+    camera = make_camera(entry.width, entry.height, job.focal, entry.intrinsics or job.intrinsics, entry.exif_focal_px)
     result = recon.reconstruct(entry.name, entry.keypoints, camera)
     extra = {"preview.jpg": preview_jpeg(result, recon.assets.faces, image)} if job.preview else None
     write_result(job.out, result, recon.assets.faces, job.fmt, job.axes, extra)
@@ -124,7 +124,7 @@ def collect_images(inputs: list[Path], recursive: bool) -> list[tuple[Path, str]
 def run_images(job: InferJob, recon: Reconstructor, inputs: list[Path], recursive: bool = False,
                save_poses: Path | None = None, front=None) -> Report:
     """Photos -> 2D people (detector + pose model) -> result folders; `front` defaults to the bundled models."""
-    from .images import read_image
+    from .images import exif_focal_px, read_image
 
     t0 = time.time()
     report = Report()
@@ -141,7 +141,8 @@ def run_images(job: InferJob, recon: Reconstructor, inputs: list[Path], recursiv
         try:
             image = read_image(path)
             kp = front(image)
-            entry = ImagePoses(name, image.shape[1], image.shape[0], kp, None)
+            h, w = image.shape[:2]
+            entry = ImagePoses(name, w, h, kp, None, exif_focal_px(path, w, h))
             saved.append(entry)
             if _done_already(job, name):
                 report.skipped += 1

@@ -19,7 +19,8 @@ from .errors import MugError
 @dataclass(frozen=True)
 class Camera:
     """Intrinsics of one image. fx, fy, cx, cy: pixels; width, height: pixels;
-    source: "default" (f = 1500, centre), "focal" (user's focal length), "intrinsics" (user's K)."""
+    source: "default" (f = 1500, centre), "focal" (user's focal length), "intrinsics" (user's K),
+    "exif" (the photo's EXIF 35 mm-equivalent focal length, centre; images.exif_focal_px)."""
 
     fx: float
     fy: float
@@ -52,10 +53,11 @@ class Camera:
         return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "source": self.source}
 
 
-def make_camera(width: int, height: int, focal_px: float | None = None, intrinsics: dict | None = None) -> Camera:
+def make_camera(width: int, height: int, focal_px: float | None = None, intrinsics: dict | None = None,
+                exif_focal_px: float | None = None) -> Camera:
     """Intrinsics for an image: the user's K if given, else their focal length with the principal
-    point at the centre, else the paper's default f = 1500 px at the centre. A K without cx/cy
-    takes the centre."""
+    point at the centre, else the photo's EXIF focal length (pixels) at the centre, else the paper's
+    default f = 1500 px at the centre. A K without cx/cy takes the centre."""
     cx0, cy0 = width / 2.0, height / 2.0
     if intrinsics is not None:
         fx = float(intrinsics["fx"])
@@ -66,6 +68,8 @@ def make_camera(width: int, height: int, focal_px: float | None = None, intrinsi
                       int(width), int(height), "intrinsics")
     if focal_px is not None:
         return Camera(float(focal_px), float(focal_px), cx0, cy0, int(width), int(height), "focal")
+    if exif_focal_px is not None:
+        return Camera(float(exif_focal_px), float(exif_focal_px), cx0, cy0, int(width), int(height), "exif")
     return Camera(DEFAULT_FOCAL_PX, DEFAULT_FOCAL_PX, cx0, cy0, int(width), int(height), "default")
 
 

@@ -47,7 +47,8 @@ def main(verbose: bool) -> None:
               help="COCO-style file with image sizes, for COCO results.")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder (one sub-folder per image).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="obj", show_default=True)
-@click.option("--focal", type=float, help="Focal length in pixels (default 1500, principal point at the centre).")
+@click.option("--focal", type=float, help="Focal length in pixels, principal point at the centre (default: a photo's "
+              "EXIF 35 mm-equivalent focal length, else 1500).")
 @click.option("--intrinsics", type=click.Path(path_type=Path), help='JSON {"fx", "fy", "cx", "cy"} in pixels.')
 @click.option("--epsilon", type=float, default=EPSILON_PX, show_default=True,
               help="Inter-human edge threshold, px in the 1000-px frame; 0 = root edges only.")

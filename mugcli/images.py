@@ -156,6 +156,30 @@ def read_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarr
     return image
 
 
+# EXIF tags: the Exif sub-IFD, and in it FocalLengthIn35mmFilm (mm, the focal length a 36 x 24 mm frame would need
+# for the same field of view, taken along the diagonal)
+_EXIF_IFD, _FOCAL_35MM = 0x8769, 0xA405
+_FRAME_35MM_DIAGONAL = float(np.hypot(36.0, 24.0))  # 43.27 mm
+
+
+def exif_focal_px(path: str | Path, width: int, height: int) -> float | None:
+    """The photo's focal length in pixels from its EXIF FocalLengthIn35mmFilm (what phones and most cameras
+    write), for the width x height image as decoded: f_px = f35 * image diagonal / 43.27 mm. None when the file has
+    no such tag (or an implausible one, outside 8-2000 mm); EXIF is optional, so an unreadable one is None too.
+    Why: mug's default f = 1500 px is about half a 12 Mpx phone photo's (26 mm: ~3000 px), and the root depths
+    scale with f (camera.measure_to_depth), so without it a phone photo's people would come out about half as far."""
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:  # reads the header only, never decodes the pixels
+            f35 = im.getexif().get_ifd(_EXIF_IFD).get(_FOCAL_35MM)
+    except Exception:  # noqa: BLE001 - Pillow raises many kinds for odd files; EXIF is a hint, not required
+        return None
+    if not isinstance(f35, (int, float)) or not 8 <= f35 <= 2000:
+        return None
+    return float(f35) * float(np.hypot(width, height)) / _FRAME_35MM_DIAGONAL
+
+
 def list_images(folder: str | Path, recursive: bool = False) -> list[Path]:
     """Image files (by suffix: jpg, jpeg, png, bmp, webp, any case) in a folder, sorted; hidden files skipped."""
     folder = Path(folder)

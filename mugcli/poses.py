@@ -76,6 +76,7 @@ class ImagePoses:
     height: int
     keypoints: Keypoints2D
     intrinsics: dict | None = None  # {"fx", "fy", "cx", "cy"} in pixels, or None
+    exif_focal_px: float | None = None  # a photo's EXIF focal length, pixels (images.exif_focal_px)
 
 
 def _check(a: np.ndarray, shape: tuple[int, ...], name: str) -> None:
@@ -262,5 +263,8 @@ def poses_to_json(entries: list[ImagePoses]) -> dict:
         item = {"name": e.name, "width": e.width, "height": e.height, "people": people}
         if e.intrinsics is not None:
             item["intrinsics"] = e.intrinsics
+        elif e.exif_focal_px is not None:  # so that the poses mode re-run of this file uses the same camera
+            f = round(float(e.exif_focal_px), 2)
+            item["intrinsics"] = {"fx": f, "fy": f, "cx": e.width / 2.0, "cy": e.height / 2.0}
         images.append(item)
     return {"joints": list(JOINT_NAMES), "images": images}

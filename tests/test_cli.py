@@ -139,6 +139,25 @@ def test_folder_of_images_goes_on_past_bad_files(tmp_path):
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["blank", "sub"]  # no temporaries left
 
 
+def test_a_photos_exif_focal_length_sets_its_camera(tmp_path):
+    """EXIF FocalLengthIn35mmFilm gives the camera when the user gives none (source "exif"), --save-poses keeps it
+    as the image's intrinsics (a poses-mode re-run uses the same camera), and --focal overrides it."""
+    from tests.test_images import _jpeg_with_focal
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    _jpeg_with_focal(photos / "phone.jpg", 26, 320, 240)
+    f = 26 * 400 / np.hypot(36, 24)
+    assert run("infer", photos, "--out", tmp_path / "a", "--save-poses", tmp_path / "p.json").exit_code == 0
+    cam = json.loads((tmp_path / "a" / "phone" / "result.json").read_text())["camera"]
+    assert cam["source"] == "exif" and cam["fx"] == pytest.approx(f) and (cam["cx"], cam["cy"]) == (160, 120)
+    saved = json.loads((tmp_path / "p.json").read_text())["images"][0]["intrinsics"]
+    assert saved["fx"] == pytest.approx(f, abs=0.01) and (saved["cx"], saved["cy"]) == (160, 120)
+    assert run("infer", photos, "--out", tmp_path / "b", "--focal", "700").exit_code == 0
+    cam = json.loads((tmp_path / "b" / "phone" / "result.json").read_text())["camera"]
+    assert (cam["source"], cam["fx"]) == ("focal", 700)
+
+
 def test_train_rejects_unknown_loss_terms():
     r = run("train", "--loss-weights", "bogus=1")
     assert r.exit_code == 2 and "not a loss term" in r.output

@@ -15,7 +15,7 @@ def test_letterbox_frame():
 def test_features_shape_and_values(two_people, assets):
     xy, score = two_people
     g = build_scene_graph(xy, score, 1280, 720, assets)
-    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 81
+    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 85
     assert g.mesh_features.shape == (2, assets.num_coarse, FEATURE_DIM)
     # (a) frame coordinates in [-1, 1]: pelvis of person 0 at (320, 260) px -> frame (250, 343.75)
     s = 1000 / 1280
@@ -67,6 +67,30 @@ def test_ray_features_see_a_panned_person_alike(assets):
     g0 = build_scene_graph(xy, np.ones((2, NUM_JOINTS), np.float32), 1280, 720, assets)
     r = F.ray_rotations(xy[:, ROOT], Camera(1500.0, 1500.0, 640.0, 360.0, 1280, 720, "default"))
     np.testing.assert_allclose(g0.joint_features[:, 0, list(F.RAY_CHANNELS[2:5])], r[:, 2], atol=1e-6)
+
+
+def test_border_features_values_and_mirror(assets):
+    """(h): exp(-distance / 2D spread) to each image edge, as (left - right, left + right, top, bottom); a joint on or
+    beyond an edge reads 1 there; the mirror image swaps left and right, i.e. flips the first channel only."""
+    xy = np.array([[[0.0, 100.0], [50.0, 300.0], [700.0, 350.0]]])  # one "person" of 3 joints, 800 x 400 image
+    b = F.border_features(xy, 800, 400, np.array([50.0]))
+    near = np.exp(-np.array([[0.0, 800, 100, 300], [50, 750, 300, 100], [700, 100, 350, 50]]) / 50.0)
+    expect = np.stack([near[:, 0] - near[:, 1], near[:, 0] + near[:, 1], near[:, 2], near[:, 3]], -1)
+    np.testing.assert_allclose(b[0], expect, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(b[0, 0, :2], [1.0, 1.0], atol=1e-6)  # on the left edge, far from the right
+    outside = F.border_features(np.array([[[-30.0, 420.0]]]), 800, 400, np.array([50.0]))
+    np.testing.assert_allclose(outside[0, 0], [1.0, 1.0, np.exp(-420 / 50), 1.0], atol=1e-6)  # beyond left, bottom
+    mirrored = F.border_features(xy * [-1, 1] + [800, 0], 800, 400, np.array([50.0]))
+    np.testing.assert_allclose(mirrored, b * [-1, 1, 1, 1], atol=1e-7)
+    # in the graph: the person's spread is that of (c), and mesh nodes carry their nearest joint's (h)
+    rng = np.random.default_rng(3)
+    pose = (rng.uniform(100, 500, (1, NUM_JOINTS, 2))).astype(np.float32)
+    g = build_scene_graph(pose, np.ones((1, NUM_JOINTS), np.float32), 640, 480, assets)
+    c = pose - pose.mean(1, keepdims=True)
+    spread = np.sqrt((c ** 2).mean())
+    h = list(F.BORDER_CHANNELS)
+    np.testing.assert_allclose(g.joint_features[..., h], F.border_features(pose, 640, 480, [spread]), atol=1e-6)
+    np.testing.assert_array_equal(g.mesh_features[0][:, h], g.joint_features[0][assets.nearest_joints[:, 0]][:, h])
 
 
 def test_ray_rotations_are_rotations_onto_the_ray():

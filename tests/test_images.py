@@ -100,6 +100,40 @@ def test_custom_pixel_limit(tmp_path):
         read_image(path, max_pixels=1000)
 
 
+def _jpeg_with_focal(path, f35, w=400, h=300):
+    """A JPEG whose EXIF says FocalLengthIn35mmFilm = f35 mm (None: no EXIF)."""
+    from PIL import Image
+
+    im = Image.fromarray(np.full((h, w, 3), 128, np.uint8))
+    if f35 is None:
+        im.save(path)
+        return path
+    exif = Image.Exif()
+    exif.get_ifd(0x8769)[0xA405] = f35
+    im.save(path, exif=exif)
+    return path
+
+
+def test_exif_focal_length(tmp_path):
+    """A 26 mm-equivalent lens on a 4000 x 3000 photo: f = 26 * 5000 / 43.27 = 3005 px (and 8 x fewer pixels
+    on a 500 x 375 copy); no EXIF, a non-image, or an absurd value: None."""
+    from mugcli.camera import make_camera
+    from mugcli.images import exif_focal_px
+
+    path = _jpeg_with_focal(tmp_path / "phone.jpg", 26)
+    f = exif_focal_px(path, 4000, 3000)
+    assert f == pytest.approx(26 * 5000 / np.hypot(36, 24)) and f == pytest.approx(3004.6, abs=0.1)
+    assert exif_focal_px(path, 500, 375) == pytest.approx(f / 8)
+    assert exif_focal_px(_jpeg_with_focal(tmp_path / "plain.jpg", None), 400, 300) is None
+    assert exif_focal_px(_jpeg_with_focal(tmp_path / "odd.jpg", 5000), 400, 300) is None
+    (tmp_path / "text.jpg").write_text("not an image")
+    assert exif_focal_px(tmp_path / "text.jpg", 400, 300) is None
+    cam = make_camera(4000, 3000, exif_focal_px=f)
+    assert (cam.fx, cam.cx, cam.cy, cam.source) == (f, 2000, 1500, "exif")
+    assert make_camera(4000, 3000, focal_px=2000.0, exif_focal_px=f).source == "focal"  # the user's value wins
+    assert make_camera(4000, 3000, intrinsics={"fx": 900.0}, exif_focal_px=f).fx == 900.0
+
+
 def test_list_images(tmp_path):
     for rel in ["b.PNG", "a.jpg", "notes.txt", ".hidden.jpg", "sub/c.webp", "sub/d.jpeg", ".git/e.jpg"]:
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)

@@ -226,6 +226,44 @@ def test_init_converts_a_frame_lifter_to_ray_inputs(tmp_path, assets):
         convert_lifter_input(ray, "frame")
 
 
+def test_ray_to_ray_border_conversion_computes_the_same(assets):
+    """loop.convert_lifter_input ray -> ray_border: zero weights for the border channels (features.py (h)) in the
+    lifter's and the scene depth module's first layers: the whole network's outputs are unchanged, mirror averaging
+    included; frame -> ray_border goes through ray; ray_border -> ray refuses."""
+    from dataclasses import replace
+
+    from mugcli.graph.features import build_scene_graph
+    from mugcli.model import MugConfig, MugNet
+    from mugcli.train.loop import convert_lifter_input
+
+    torch.manual_seed(2)
+    net = MugNet.from_assets(assets, MugConfig(pose_gcn=False, lifter_input="ray", scene_width=16, scene_layers=1,
+                                               mirror_average=True)).eval()
+    for p in list(net.person.parameters()) + list(net.scene.parameters()):
+        p.data += 0.02 * torch.randn_like(p)
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(0, 700, (3, 19, 2)).astype(np.float32)  # near and beyond the 640 x 480 image's edges
+    g = build_scene_graph(xy, rng.uniform(0.2, 1, (3, 19)).astype(np.float32), 640, 480, assets)
+    args = [torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)]
+    with torch.no_grad():
+        ref = net(*args)
+        convert_lifter_input(net, "ray_border")
+        assert net.cfg.lifter_input == "ray_border" and net.person.form == "ray_border"
+        assert net.person.inp[0].in_features == 7 * 19 + 4 and net.scene.inp.in_features == 7 * 19 + 5
+        for a, b in zip(net(*args), ref):
+            np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-6)
+        net.person.inp[0].weight[:, 3 * 19 + 4:] += 0.5 * torch.randn(1024, 4 * 19)  # the border columns are read
+        assert float((net(*args)[1] - ref[1]).abs().max()) > 1e-4
+    with pytest.raises(ValueError, match="cannot go back"):
+        convert_lifter_input(net, "ray")
+    torch.manual_seed(2)
+    frame = MugNet.from_assets(assets, MugConfig(pose_gcn=False, lifter_input="frame", scene_width=16,
+                                                 scene_layers=1))
+    frame.cfg = replace(frame.cfg, mirror_average=True)
+    convert_lifter_input(frame, "ray_border")
+    assert frame.person.inp[0].in_features == 7 * 19 + 4 and tuple(frame.mirror_input_sign.shape) == (10,)
+
+
 def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     """person.py: the lifter alone gets better on the held-out people, then the run goes on from it."""
     from mugcli.train.loop import load_model

@@ -1,6 +1,6 @@
 """Node features of the multi-human graph (paper eq. 1-2) and the SceneGraph value.
 
-Per joint node (d = 2 + 2J + 2 + 3*11 + 1 + 2 + 3 = 81):
+Per joint node (d = 2 + 2J + 2 + 3*11 + 1 + 2 + 3 + 4 = 85):
   (a) the joint in the 1000-px frame: the image's long edge resized to 1000 px and the image centred
       in a 1000 x 1000 square, then mapped linearly to [-1, 1] (x / 500 - 1), so features stay O(1);
   (b) the person's whole pose (2J values): standardised as in (c) ("standardised", our default), or in the
@@ -19,10 +19,17 @@ Per joint node (d = 2 + 2J + 2 + 3*11 + 1 + 2 + 3 = 81):
       edge is seen as from straight ahead. Ours, for the "ray" person lifter (model.py);
   (g) that root ray's direction in camera axes (unit vector; the same for all joints of a person): where the
       person is, and what model.py needs to turn the ray lifter's output back to camera axes.
-Per mesh node: (a), (c), (e), (f) and (g) of its nearest joint, (b), and the vertex in the 11 templates.
+  (h) how near the joint is to the image's four borders (border_features): n = exp(-d / s) for its distance d
+      (pixels, 0 outside the image) to the left, right, top and bottom edge, s the person's 2D spread of (c), given
+      as (n_left - n_right, n_left + n_right, n_top, n_bottom), so that the mirror image only flips the first sign.
+      Ours, for the "ray_border" lifter: a person cut by the image's edge has joints the image does not show, and
+      only (h) tells the lifter where the image ends, i.e. which poses would have shown them (measured on `mug
+      eval`'s clean held-out scenes with run 9: 41 % of the people miss a joint, 31 % both ankles; their visible
+      joints are as good as whole people's, PA-MPJPE 24-26 mm, their missing ones are 107 mm off).
+Per mesh node: (a), (c), (e), (f), (g) and (h) of its nearest joint, (b), and the vertex in the 11 templates.
 LIFTER_CHANNELS[form] are the channels the person lifter of that input form takes per joint (PERSON_CHANNELS
-for "frame": (a), (c) and (e); "ray": (f), (g) and (e)). Networks trained before (f) and (g) existed take the
-first 76 channels (runtime.py), and the first 75 before (e).
+for "frame": (a), (c) and (e); "ray": (f), (g) and (e); "ray_border": those and (h)). Networks trained before (h)
+existed take the first 81 channels (runtime.py), before (f) and (g) the first 76, and the first 75 before (e).
 
 Missing joints: a joint whose confidence is below MIN_JOINT_SCORE is "absent". Its position is filled
 with that of its nearest present ancestor in the kinematic tree (joints.PARENTS), or with the mean of the
@@ -44,17 +51,20 @@ from . import edges
 
 MIN_PRESENT_JOINTS = 4
 PRESENT_CHANNEL = 2 + 2 * NUM_JOINTS + 2 + 3 * 11  # (e)
-FEATURE_DIM = PRESENT_CHANNEL + 1 + 2 + 3
+BORDER_CHANNEL = PRESENT_CHANNEL + 1 + 2 + 3  # (h)
+FEATURE_DIM = BORDER_CHANNEL + 4
 PERSON_CHANNELS = (0, 1, 2 + 2 * NUM_JOINTS, 3 + 2 * NUM_JOINTS, PRESENT_CHANNEL)  # (a) x y, (c) x y, (e)
 RAY_CHANNELS = tuple(range(PRESENT_CHANNEL + 1, PRESENT_CHANNEL + 6)) + (PRESENT_CHANNEL,)  # (f) u v, (g) xyz, (e)
-LIFTER_CHANNELS = {"frame": PERSON_CHANNELS, "ray": RAY_CHANNELS}
-OLD_FEATURE_DIMS = (PRESENT_CHANNEL, PRESENT_CHANNEL + 1)  # networks before (e), and before (f) and (g)
+BORDER_CHANNELS = tuple(range(BORDER_CHANNEL, BORDER_CHANNEL + 4))  # (h)
+LIFTER_CHANNELS = {"frame": PERSON_CHANNELS, "ray": RAY_CHANNELS, "ray_border": RAY_CHANNELS + BORDER_CHANNELS}
+# networks before (e), before (f) and (g), and before (h)
+OLD_FEATURE_DIMS = (PRESENT_CHANNEL, PRESENT_CHANNEL + 1, BORDER_CHANNEL)
 
 
 @dataclass(frozen=True)
 class SceneGraph:
     """The graph of one scene with N people.
-    joint_features: (N, J, 81) float32; mesh_features: (N, Vc, 81) float32;
+    joint_features: (N, J, 85) float32; mesh_features: (N, Vc, 85) float32;
     joint_laplacian: (N*J, N*J) float32 scaled Laplacian of the joint graph (see edges.py);
     inter_edges: (E, 2) int64 joint-node pairs across people; xy_px: (N, J, 2) float32 filled 2D joints,
     pixels, image frame; present: (N, J) bool."""
@@ -105,6 +115,16 @@ def ray_features(xy_px: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndar
     return (rays[..., :2] / rays[..., 2:]).astype(np.float32), r[:, 2].astype(np.float32)
 
 
+def border_features(xy_px: np.ndarray, width: int, height: int, spread_px: np.ndarray) -> np.ndarray:
+    """(N, J, 2) filled pixels of a width x height image, (N,) or broadcastable 2D spreads (pixels) -> (h), (N, J, 4):
+    with n = exp(-d / spread) for the distance d >= 0 to each edge, (n_left - n_right, n_left + n_right, n_top,
+    n_bottom). 1 on or beyond an edge, ~0 a few spreads inside."""
+    x, y = xy_px[..., 0], xy_px[..., 1]
+    s = np.asarray(spread_px, np.float64).reshape(-1, 1)
+    near = [np.exp(-np.maximum(d, 0.0) / s) for d in (x, width - x, y, height - y)]
+    return np.stack([near[0] - near[1], near[0] + near[1], near[2], near[3]], -1).astype(np.float32)
+
+
 def fill_missing(xy: np.ndarray, present: np.ndarray) -> np.ndarray:
     """(N, J, 2) positions, (N, J) bool -> positions with absent joints filled (module docstring rule)."""
     out = np.array(xy, np.float32, copy=True)
@@ -135,8 +155,8 @@ WHOLE_POSE_FORMS = ("standardised", "frame")
 def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets,
                   whole_pose: str = "standardised", present: np.ndarray | None = None,
                   mesh: bool = True, camera: Camera | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Filled (N, J, 2) pixels and (N, J) bool present (default all) -> (N, J, 81) joint and (N, Vc, 81)
-    mesh features ((N, 0, 81) when mesh is False). camera: the image's intrinsics for (f) and (g); None: the
+    """Filled (N, J, 2) pixels and (N, J) bool present (default all) -> (N, J, 85) joint and (N, Vc, 85)
+    mesh features ((N, 0, 85) when mesh is False). camera: the image's intrinsics for (f) and (g); None: the
     default camera of a width x height image (camera.make_camera)."""
     if whole_pose not in WHOLE_POSE_FORMS:
         raise ValueError(f"whole_pose {whole_pose!r}: use one of {WHOLE_POSE_FORMS}")
@@ -150,13 +170,15 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
     flag = (np.ones((n, NUM_JOINTS)) if present is None else np.asarray(present)).astype(np.float32)[..., None]
     uv, ray = ray_features(xy_px, camera or make_camera(width, height))
     ray = np.repeat(ray[:, None], NUM_JOINTS, 1)
+    border = border_features(xy_px, width, height, std.reshape(n))
     joint = np.concatenate([frame, np.repeat(whole, NUM_JOINTS, 1), standard,
-                            np.broadcast_to(tj, (n,) + tj.shape), flag, uv, ray], axis=-1)
+                            np.broadcast_to(tj, (n,) + tj.shape), flag, uv, ray, border], axis=-1)
     if not mesh:
         return joint.astype(np.float32), np.zeros((n, 0, FEATURE_DIM), np.float32)
     near = assets.nearest_joints[:, 0]
     mesh = np.concatenate([frame[:, near], np.repeat(whole, assets.num_coarse, 1), standard[:, near],
-                           np.broadcast_to(tv, (n,) + tv.shape), flag[:, near], uv[:, near], ray[:, near]], axis=-1)
+                           np.broadcast_to(tv, (n,) + tv.shape), flag[:, near], uv[:, near], ray[:, near],
+                           border[:, near]], axis=-1)
     return joint.astype(np.float32), mesh.astype(np.float32)
 
 
@@ -167,7 +189,7 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
 
     epsilon_px is in the 1000-px frame (0 disables epsilon edges); inter is one of edges.INTER_MODES;
     whole_pose is the form of feature (b), WHOLE_POSE_FORMS (it must match the network's).
-    full False: joint features only, no mesh features ((N, 0, 81)), inter-human edges or operator (zeros):
+    full False: joint features only, no mesh features ((N, 0, 85)), inter-human edges or operator (zeros):
     what the person lifter trains on (train/person.py), at half the cost.
     camera: the image's intrinsics (features (f), (g)); None: the default camera (camera.make_camera).
     """
@@ -189,6 +211,6 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     return SceneGraph(jf, mf, lap, inter_e, xy, present)
 
 
-__all__ = ["FEATURE_DIM", "LIFTER_CHANNELS", "MIN_PRESENT_JOINTS", "OLD_FEATURE_DIMS", "PERSON_CHANNELS",
-           "RAY_CHANNELS", "SceneGraph", "build_scene_graph", "fill_missing", "node_features", "ray_features",
-           "ray_rotations", "to_frame"]
+__all__ = ["BORDER_CHANNELS", "FEATURE_DIM", "LIFTER_CHANNELS", "MIN_PRESENT_JOINTS", "OLD_FEATURE_DIMS",
+           "PERSON_CHANNELS", "RAY_CHANNELS", "SceneGraph", "border_features", "build_scene_graph", "fill_missing",
+           "node_features", "ray_features", "ray_rotations", "to_frame"]

@@ -157,21 +157,46 @@ def _ray_input_layer(old: torch.nn.Linear, num_joints: int) -> torch.nn.Linear:
     return new
 
 
+def _border_input_layer(old: torch.nn.Linear, at: int, count: int) -> torch.nn.Linear:
+    """A Linear with `count` zero input columns inserted before column `at`: it computes what `old` did."""
+    w, b = old.weight.detach(), old.bias.detach()
+    new = torch.nn.Linear(w.shape[1] + count, w.shape[0]).to(w.device)
+    with torch.no_grad():
+        new.weight.copy_(torch.cat([w[:, :at], w.new_zeros(w.shape[0], count), w[:, at:]], 1))
+        new.bias.copy_(b)
+    return new
+
+
+# the lifter input forms in the order a network can be converted through (convert_lifter_input)
+LIFTER_INPUT_ORDER = ("frame", "ray", "ray_border")
+
+
 def convert_lifter_input(model: MugNet, form: str) -> MugNet:
     """The same network with its person lifter (and scene depth module) reading the `form` inputs (model.py
     PersonLifter). frame -> ray: their first layers are mapped (_ray_input_layer), so for people near the optical
-    axis (where the two forms nearly agree) they compute about what they did; they must then train on the new form."""
+    axis (where the two forms nearly agree) they compute about what they did; they must then train on the new form.
+    ray -> ray_border: zero columns for the border channels (features.py (h)): the same outputs."""
     if model.person is None or model.cfg.lifter_input == form:
         return model
-    if form != "ray":
+    if form not in LIFTER_INPUT_ORDER or LIFTER_INPUT_ORDER.index(form) < LIFTER_INPUT_ORDER.index(
+            model.cfg.lifter_input):
         raise ValueError(f"the network's lifter reads {model.cfg.lifter_input!r} inputs; it cannot go back to {form!r}")
-    log.info("person lifter: frame -> ray inputs (first layers mapped; it must train on them)")
     j = model.cfg.num_joints
-    model.person.inp[0] = _ray_input_layer(model.person.inp[0], j)
-    model.person.form = form
-    if model.scene is not None:
-        model.scene.inp = _ray_input_layer(model.scene.inp, j)  # + the depth head's value
-    model.cfg = replace(model.cfg, lifter_input=form)
+    while model.cfg.lifter_input != form:
+        to = LIFTER_INPUT_ORDER[LIFTER_INPUT_ORDER.index(model.cfg.lifter_input) + 1]
+        if to == "ray":
+            log.info("person lifter: frame -> ray inputs (first layers mapped; it must train on them)")
+            model.person.inp[0] = _ray_input_layer(model.person.inp[0], j)
+            if model.scene is not None:
+                model.scene.inp = _ray_input_layer(model.scene.inp, j)  # + the depth head's value
+        else:
+            log.info("person lifter: ray -> ray_border inputs (zero weights for the border channels)")
+            n = PersonLifter.input_dim(j, "ray")
+            model.person.inp[0] = _border_input_layer(model.person.inp[0], n, 4 * j)
+            if model.scene is not None:  # its inputs: the lifter's, then the depth head's value
+                model.scene.inp = _border_input_layer(model.scene.inp, n, 4 * j)
+        model.person.form = to
+        model.cfg = replace(model.cfg, lifter_input=to)
     model.mirror_input_sign = torch.tensor(MIRROR_INPUT_SIGN[form], device=model.depth_out.weight.device)
     return model
 
