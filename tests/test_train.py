@@ -323,6 +323,8 @@ def test_eval_of_a_network_that_returns_the_truth(maker, assets):
     off = np.degrees(np.arccos(roots[:, 2] / np.linalg.norm(roots, axis=1)))  # the root ray's angle off the axis
     assert r.get("near_axis", {}).get("persons", 0) == (off < 10).sum() > 0
     assert r.get("off_axis", {}).get("persons", 0) == (off >= 20).sum()
+    whole = sum(int(s.graph.present.all(axis=1).sum()) for s in scenes)
+    assert r.get("none_missing", {}).get("persons", 0) == whole and 0 < whole < a["persons"]
     assert a["root_depth_err_pct"] < 1e-3 and r["depth_order_pct"] == 100.0 and a["orient_median_deg"] < 1.0
     assert a["mpjpe_mm"] < 15.0 and a["pa_mpjpe_mm"] < 15.0 and a["mpvpe_mm"] < 30.0  # regressor, upsampling error
     report = {"model": "oracle", "trained": True, "step": 0, "scenes": 6, "synthetic_clean": r, "synthetic_noisy": r}

@@ -27,6 +27,7 @@ PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
 # from 2D alone a child looks like a farther adult.
 SMALL_SKELETON_M = 3.1
 MANY_MISSING = 6  # people with at least this many of the 19 joints missing (mostly outside the image), reported apart
+# (and those with none missing: with clean 2D, whole people, all in the image)
 # People whose root ray is this far off the optical axis (degrees), reported apart: near the axis and far off it, the
 # 2D pose of the same body differs by perspective (model.py PersonLifter, "ray" form)
 NEAR_AXIS_DEG, OFF_AXIS_DEG = 10.0, 20.0
@@ -83,6 +84,7 @@ def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
         res[f"people_{lo}-{hi}"] = summary([r for r in rows if lo <= r["people"] <= hi])
     res["small_bodies"] = summary([r for r in rows if r["skeleton_m"] < SMALL_SKELETON_M])
     res["other_bodies"] = summary([r for r in rows if r["skeleton_m"] >= SMALL_SKELETON_M])
+    res["none_missing"] = summary([r for r in rows if r["missing"] == 0])
     res["many_missing"] = summary([r for r in rows if r["missing"] >= MANY_MISSING])
     res["near_axis"] = summary([r for r in rows if r["ray_deg"] < NEAR_AXIS_DEG])
     res["off_axis"] = summary([r for r in rows if r["ray_deg"] >= OFF_AXIS_DEG])
@@ -192,7 +194,8 @@ def format_report(r: dict) -> str:
     for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", noisy)):
         s = r[key]
         names = {"small_bodies": f"bones < {SMALL_SKELETON_M} m", "other_bodies": f"bones >= {SMALL_SKELETON_M} m",
-                 "many_missing": f">= {MANY_MISSING} joints missing", "near_axis": f"ray < {NEAR_AXIS_DEG:g}° off axis",
+                 "none_missing": "no joint missing", "many_missing": f">= {MANY_MISSING} joints missing",
+                 "near_axis": f"ray < {NEAR_AXIS_DEG:g}° off axis",
                  "off_axis": f"ray >= {OFF_AXIS_DEG:g}° off axis"}
         labels = dict(names, all="all",
                       **{f"people_{lo}-{hi}": str(lo) if lo == hi else f"{lo}-{hi}" for lo, hi in PEOPLE_BINS})
