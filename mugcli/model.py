@@ -73,7 +73,8 @@ class MugConfig:
 
 
 DEPTH_HEADS = ("scaled", "direct")
-LIFTER_INPUTS = tuple(LIFTER_CHANNELS)  # ("frame", "ray", "ray_border")
+# ("frame", "ray", "ray_border"): also the order in which train/loop.py convert_lifter_input converts a network
+LIFTER_INPUTS = tuple(LIFTER_CHANNELS)
 # Per-channel sign of the lifter's inputs (LIFTER_CHANNELS) under the mirror image (x -> -x, left and right swapped)
 MIRROR_INPUT_SIGN = {"frame": (-1.0, 1.0, -1.0, 1.0, 1.0),  # frame x, y, standardised x, y, present
                      "ray": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0),  # virtual u, v, ray x, y, z, present

@@ -19,7 +19,16 @@ import torch
 from ..body import load_body_assets
 from ..graph.features import FEATURE_DIM
 from ..joints import JOINT_NAMES
-from ..model import MIRROR_INPUT_SIGN, MugConfig, MugNet, PersonLifter, SceneDepth, count_parameters, widen_features
+from ..model import (
+    LIFTER_INPUTS,
+    MIRROR_INPUT_SIGN,
+    MugConfig,
+    MugNet,
+    PersonLifter,
+    SceneDepth,
+    count_parameters,
+    widen_features,
+)
 from . import data as D
 from .config import TrainConfig
 from .losses import mug_losses
@@ -167,10 +176,6 @@ def _border_input_layer(old: torch.nn.Linear, at: int, count: int) -> torch.nn.L
     return new
 
 
-# the lifter input forms in the order a network can be converted through (convert_lifter_input)
-LIFTER_INPUT_ORDER = ("frame", "ray", "ray_border")
-
-
 def convert_lifter_input(model: MugNet, form: str) -> MugNet:
     """The same network with its person lifter (and scene depth module) reading the `form` inputs (model.py
     PersonLifter). frame -> ray: their first layers are mapped (_ray_input_layer), so for people near the optical
@@ -178,12 +183,12 @@ def convert_lifter_input(model: MugNet, form: str) -> MugNet:
     ray -> ray_border: zero columns for the border channels (features.py (h)): the same outputs."""
     if model.person is None or model.cfg.lifter_input == form:
         return model
-    if form not in LIFTER_INPUT_ORDER or LIFTER_INPUT_ORDER.index(form) < LIFTER_INPUT_ORDER.index(
+    if form not in LIFTER_INPUTS or LIFTER_INPUTS.index(form) < LIFTER_INPUTS.index(
             model.cfg.lifter_input):
         raise ValueError(f"the network's lifter reads {model.cfg.lifter_input!r} inputs; it cannot go back to {form!r}")
     j = model.cfg.num_joints
     while model.cfg.lifter_input != form:
-        to = LIFTER_INPUT_ORDER[LIFTER_INPUT_ORDER.index(model.cfg.lifter_input) + 1]
+        to = LIFTER_INPUTS[LIFTER_INPUTS.index(model.cfg.lifter_input) + 1]
         if to == "ray":
             log.info("person lifter: frame -> ray inputs (first layers mapped; it must train on them)")
             model.person.inp[0] = _ray_input_layer(model.person.inp[0], j)
@@ -192,9 +197,10 @@ def convert_lifter_input(model: MugNet, form: str) -> MugNet:
         else:
             log.info("person lifter: ray -> ray_border inputs (zero weights for the border channels)")
             n = PersonLifter.input_dim(j, "ray")
-            model.person.inp[0] = _border_input_layer(model.person.inp[0], n, 4 * j)
+            extra = PersonLifter.input_dim(j, "ray_border") - n
+            model.person.inp[0] = _border_input_layer(model.person.inp[0], n, extra)
             if model.scene is not None:  # its inputs: the lifter's, then the depth head's value
-                model.scene.inp = _border_input_layer(model.scene.inp, n, 4 * j)
+                model.scene.inp = _border_input_layer(model.scene.inp, n, extra)
         model.person.form = to
         model.cfg = replace(model.cfg, lifter_input=to)
     model.mirror_input_sign = torch.tensor(MIRROR_INPUT_SIGN[form], device=model.depth_out.weight.device)
