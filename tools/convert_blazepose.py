@@ -1,9 +1,12 @@
-"""Convert MediaPipe's BlazePose models from the mediapipe wheel to ONNX for mugcli.
+"""Convert MediaPipe's BlazePose models from the mediapipe wheel (or the @mediapipe/pose npm package) to ONNX.
 
-Writes models/pose_landmark_full.onnx (landmarks; the batch dimension made dynamic so that all crops of
-one image go through one call; only the landmark, pose-flag and heatmap outputs are kept) and
+From the wheel: models/pose_landmark_full.onnx (landmarks; the batch dimension made dynamic so that all crops
+of one image go through one call; only the landmark, pose-flag and heatmap outputs are kept) and
 models/pose_detection.onnx (BlazePose person detector; its sparse DENSIFY fp16 weights are folded into
-dense constants first, which tf2onnx cannot read).
+dense constants first, which tf2onnx cannot read). From the npm package `@mediapipe/pose` (Apache-2.0, the same
+MediaPipe release: its pose_landmark_full.tflite is byte-identical to the wheel's), which also holds the other
+two sizes of the landmark model: models/pose_landmark_lite.onnx and models/pose_landmark_heavy.onnx, made the
+same way as the full one.
 Each converted model is checked against the TFLite interpreter on a seeded input.
 
 Needs a separate conversion venv (never the run-time one):
@@ -12,12 +15,15 @@ Needs a separate conversion venv (never the run-time one):
     pip download --no-deps mediapipe==0.10.21 -d wheels/
     /work/tfenv/venv/bin/python tools/convert_blazepose.py \
         wheels/mediapipe-0.10.21-cp311-cp311-manylinux_2_28_x86_64.whl
+    npm pack @mediapipe/pose@0.5.1675469404 --pack-destination wheels/   # the tarball only, nothing installed
+    /work/tfenv/venv/bin/python tools/convert_blazepose.py wheels/mediapipe-pose-0.5.1675469404.tgz
 """
 from __future__ import annotations
 
 import argparse
 import hashlib
 import sys
+import tarfile
 import tempfile
 import zipfile
 from pathlib import Path
@@ -25,17 +31,34 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-MEMBERS = {
+WHEEL_MEMBERS = {
     "pose_landmark_full": "mediapipe/modules/pose_landmark/pose_landmark_full.tflite",
     "pose_detection": "mediapipe/modules/pose_detection/pose_detection.tflite",
 }
-INPUT_RANGE = {"pose_landmark_full": (0.0, 1.0), "pose_detection": (-1.0, 1.0)}
-# Outputs kept (TFLite name -> ONNX name). The landmark model's segmentation mask (256x256) and world
-# landmarks are dropped: the mask decoder is half of the model's run time and mugcli uses neither.
-OUTPUTS = {
-    "pose_landmark_full": {"Identity": "landmarks", "Identity_1": "pose_flag", "Identity_3": "heatmap"},
-    "pose_detection": {"Identity": "box_regressors", "Identity_1": "scores"},
+NPM_MEMBERS = {
+    "pose_landmark_lite": "package/pose_landmark_lite.tflite",
+    "pose_landmark_heavy": "package/pose_landmark_heavy.tflite",
 }
+LANDMARK_RANGE, DETECTOR_RANGE = (0.0, 1.0), (-1.0, 1.0)
+# Outputs kept (TFLite name -> ONNX name), the same for the three landmark models. The landmark model's
+# segmentation mask (256x256) and world landmarks are dropped: the mask decoder is half of the model's run time
+# and mugcli uses neither.
+LANDMARK_OUTPUTS = {"Identity": "landmarks", "Identity_1": "pose_flag", "Identity_3": "heatmap"}
+DETECTOR_OUTPUTS = {"Identity": "box_regressors", "Identity_1": "scores"}
+
+
+def read_members(source: Path) -> tuple[str, dict[str, tuple[str, bytes]]]:
+    """A mediapipe wheel or an @mediapipe/pose npm tarball -> (package spec, {name: (member, tflite bytes)})."""
+    if source.suffix == ".whl":
+        with zipfile.ZipFile(source) as zf:
+            return (f"mediapipe=={source.name.split('-')[1]}",
+                    {name: (m, zf.read(m)) for name, m in WHEEL_MEMBERS.items()})
+    if source.name.endswith(".tgz"):
+        with tarfile.open(source) as tf:
+            version = source.name[:-len(".tgz")].split("-")[-1]
+            return (f"@mediapipe/pose@{version} (npm)",
+                    {name: (m, tf.extractfile(m).read()) for name, m in NPM_MEMBERS.items()})
+    raise SystemExit(f"{source}: expected the mediapipe .whl or the @mediapipe/pose .tgz")
 
 
 def sha256(data: bytes) -> str:
@@ -203,17 +226,18 @@ def verify_batch(onnx_path: Path, lo: float, hi: float, batch: int = 3) -> float
     return worst
 
 
-def convert(wheel: Path, out_dir: Path) -> list[tuple[str, str, str, str]]:
+def convert(source: Path, out_dir: Path) -> list[tuple[str, str, str, str]]:
     """Returns (name, member, source sha256, onnx sha256) for each written model."""
     import onnx
     import tf2onnx
 
-    version = wheel.name.split("-")[1]
+    package, members = read_members(source)
     rows = []
-    with tempfile.TemporaryDirectory() as tmp_name, zipfile.ZipFile(wheel) as zf:
+    with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        for name, member in MEMBERS.items():
-            data = zf.read(member)
+        for name, (member, data) in members.items():
+            landmarks = name.startswith("pose_landmark")
+            outputs = LANDMARK_OUTPUTS if landmarks else DETECTOR_OUTPUTS
             src = tmp / f"{name}.tflite"
             src.write_bytes(data)
             tfl = src
@@ -221,22 +245,22 @@ def convert(wheel: Path, out_dir: Path) -> list[tuple[str, str, str, str]]:
                 tfl = tmp / f"{name}_dense.tflite"
                 print(f"{name}: densified {densify(src, tfl)} DENSIFY ops")
             model, _ = tf2onnx.convert.from_tflite(str(tfl), opset=13)
-            prune_and_rename(model, OUTPUTS[name])
-            if name == "pose_landmark_full":
+            prune_and_rename(model, outputs)
+            if landmarks:
                 print(f"{name}: {make_batch_dynamic(model)} Reshapes made batch-dynamic")
-            meta = {"source": f"mediapipe=={version} {member}", "source_sha256": sha256(data),
+            meta = {"source": f"{package} {member}", "source_sha256": sha256(data),
                     "license": "Apache-2.0", "converter": "mugcli tools/convert_blazepose.py (tf2onnx)"}
             for k, v in meta.items():
                 model.metadata_props.add(key=f"mugcli.{k}", value=v)
             out = out_dir / f"{name}.onnx"
             tmp_out = out.with_suffix(".onnx.tmp")
             onnx.save(model, str(tmp_out))
-            lo, hi = INPUT_RANGE[name]
-            err = verify(tfl, tmp_out, OUTPUTS[name], lo, hi)
+            lo, hi = LANDMARK_RANGE if landmarks else DETECTOR_RANGE
+            err = verify(tfl, tmp_out, outputs, lo, hi)
             print(f"{name}: ONNX vs TFLite max relative diff {err:.2e}")
             if err > 1e-2:
                 raise RuntimeError(f"{name}: ONNX output differs from TFLite by {err}")
-            if name == "pose_landmark_full":
+            if landmarks:
                 berr = verify_batch(tmp_out, lo, hi)
                 print(f"{name}: batch of 3 vs one at a time max diff {berr:.2e}")
                 if berr > 1e-3:
@@ -249,11 +273,13 @@ def convert(wheel: Path, out_dir: Path) -> list[tuple[str, str, str, str]]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("wheel", type=Path, help="mediapipe-0.10.21-*.whl from `pip download --no-deps mediapipe==0.10.21`")
+    ap.add_argument("source", type=Path,
+                    help="mediapipe-0.10.21-*.whl from `pip download --no-deps mediapipe==0.10.21`, "
+                    "or mediapipe-pose-0.5.1675469404.tgz from `npm pack @mediapipe/pose@0.5.1675469404`")
     ap.add_argument("--out-dir", type=Path, default=REPO / "models")
     args = ap.parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    for name, member, src_sha, onnx_sha in convert(args.wheel, args.out_dir):
+    for name, member, src_sha, onnx_sha in convert(args.source, args.out_dir):
         print(f"{name}.onnx  source {member}  sha256 {src_sha}  onnx sha256 {onnx_sha}")
     return 0
 
