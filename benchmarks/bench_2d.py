@@ -150,6 +150,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-people", type=int, default=20)
     ap.add_argument("--no-tiles", action="store_true")
     ap.add_argument("--no-second-pass", action="store_true")
+    ap.add_argument("--fast", action="store_true", help="the bottom-up MoveNet MultiPose stage (mug infer --fast)")
     ap.add_argument("--detector-model", type=Path)
     ap.add_argument("--pose-model", type=Path)
     ap.add_argument("--repeat", type=int, default=10, help="timed runs of the 640x480 image")
@@ -158,7 +159,8 @@ def main(argv=None) -> int:
         print(f"no data at {args.data}")
         return 1
     stage = ImageTo2D(args.detector_model, args.pose_model, min_score=args.min_score, max_people=args.max_people,
-                      tiles=not args.no_tiles, second_pass=not args.no_second_pass, threads=args.threads)
+                      tiles=not args.no_tiles, second_pass=not args.no_second_pass, threads=args.threads,
+                      fast=args.fast)
     print(f"{'folder':10s} {'images':>6s} {'GT':>4s} {'found':>5s} {'recall':>7s} {'pred':>5s} {'FP':>4s} "
           f"{'FP/pred':>7s} {'FP*':>4s} {'FP*/pred':>8s} {'PCK@0.2':>8s} {'ms/img':>7s}")
     rows = []

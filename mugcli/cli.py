@@ -68,10 +68,12 @@ def main(verbose: bool) -> None:
 @click.option("--min-score", type=float, default=0.3, show_default=True, help="Person detection threshold.")
 @click.option("--max-people", type=int, default=20, show_default=True, help="At most this many people per image.")
 @click.option("--no-tiles", is_flag=True, help="Detect on the whole image only (faster, misses small people).")
+@click.option("--fast", is_flag=True, help="One bottom-up model (MoveNet MultiPose) instead of detector + pose model: "
+              "several times faster, at most 6 people, misses more occluded people.")
 @click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view.")
 @click.option("--threads", type=int, default=0, help="CPU threads for onnxruntime (0: up to 4).")
 def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inter, axes, model, overwrite, recursive,
-          save_poses, detector_model, pose_model, min_score, max_people, no_tiles, preview, threads):
+          save_poses, detector_model, pose_model, min_score, max_people, no_tiles, fast, preview, threads):
     """Reconstruct everyone in photos (INPUTS: images or folders) or in a poses JSON (--poses)."""
     from . import app
     from .poses import load_poses
@@ -97,7 +99,7 @@ def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inte
             from .images import ImageTo2D
 
             front = ImageTo2D(detector_model, pose_model, min_score=min_score, max_people=max_people,
-                              tiles=not no_tiles, threads=job.threads or DEFAULT_THREADS)
+                              tiles=not no_tiles, threads=job.threads or DEFAULT_THREADS, fast=fast)
             report = app.run_images(job, recon, list(inputs), recursive, save_poses, front)
     except MugError as exc:
         _fail(str(exc))

@@ -17,7 +17,7 @@ import numpy as np
 
 from .detect import SSDLITE_PATH, Detector
 from .errors import MugError
-from .pose2d import load_pose_estimator
+from .pose2d import MultiPoseEstimator, load_pose_estimator
 from .poses import Keypoints2D
 from .runtime import DEFAULT_THREADS
 
@@ -198,23 +198,33 @@ class ImageTo2D:
     """The 2D stage: BGR image -> Keypoints2D (person boxes by Detector, then 2D joints by the pose model).
 
     detector_model / pose_model: None for the bundled models, or a user's ONNX file (see detect.py and
-    pose2d.py for the accepted shapes)."""
+    pose2d.py for the accepted shapes). fast=True: no detector, the bottom-up MultiPoseEstimator on the whole
+    image instead (one model call, at most 6 people; see the README's 2D section for what it costs)."""
 
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
                  min_score: float = 0.3, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
-                 threads: int = DEFAULT_THREADS):
+                 threads: int = DEFAULT_THREADS, fast: bool = False):
+        self.max_people = max_people
+        if fast:
+            if detector_model is not None or pose_model is not None:
+                raise MugError("--fast runs its own model (MoveNet MultiPose); leave out --detector-model and "
+                               "--pose-model")
+            self.detector, self.pose = None, MultiPoseEstimator(threads=threads)
+            return
         # Twice as many boxes as people may come out: part-body boxes of one person merge in the pose stage.
         self.detector = Detector(detector_model or SSDLITE_PATH, min_score=min_score, max_people=2 * max_people,
                                  tiles=tiles, threads=threads)
         self.pose = load_pose_estimator(pose_model, second_pass=second_pass, threads=threads)
-        self.max_people = max_people
 
     def __call__(self, image: np.ndarray) -> Keypoints2D:
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
-        detections = self.detector(image)
-        people = self.pose(image, detections)
-        log.debug("%d boxes -> %d people", len(detections.score), people.num_people)
+        if self.detector is None:
+            people = self.pose(image)
+        else:
+            detections = self.detector(image)
+            people = self.pose(image, detections)
+            log.debug("%d boxes -> %d people", len(detections.score), people.num_people)
         if people.num_people > self.max_people:
             order = np.argsort(-people.person_score, kind="stable")[: self.max_people]
             people = Keypoints2D(people.xy[order], people.score[order], people.person_score[order],

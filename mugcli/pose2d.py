@@ -56,6 +56,12 @@ BOX_PAD = 0.1  # person box: the joints' extent grown by 10 % of its size on eac
 POSE_DETECTOR_PATH = MODELS_DIR / "pose_detection.onnx"
 POSE_DETECTOR_PX = 224  # its input: 224 x 224 RGB in [-1, 1]; 2254 anchors
 POSE_DETECTOR_MIN_SCORE = 0.5
+MULTIPOSE_PATH = MODELS_DIR / "movenet_multipose.onnx"
+REBUILD_MOVENET = "rebuild it with tools/convert_movenet.py (see tools/README.md)"
+MULTIPOSE_SIDE = 256  # MoveNet MultiPose input: the image's long side, px (the model's recommended size)
+MULTIPOSE_STRIDE = 32  # both input sides must be multiples of this
+MULTIPOSE_ROW = 56  # per person: 17 x (y, x, score), ymin, xmin, ymax, xmax, person score
+MULTIPOSE_MIN_SCORE = 0.15
 LYING_ASPECT = 1.0  # boxes wider than tall go through the pose detector for their rotation
 ROTATED_DEG = 45.0  # a detected rotation at least this far from upright replaces the upright first crop
 
@@ -308,6 +314,58 @@ class TopDownEstimator:
         keep = good[remove_duplicates(xy[good], boxes[good])]
         xy19, s19 = coco17_to_19(xy[keep], score[keep])
         return Keypoints2D(xy19, s19, person[keep].astype(np.float32), boxes[keep].astype(np.float32))
+
+
+class MultiPoseEstimator:
+    """Bottom-up 2D pose, the fast path (`mug infer --fast`): the whole image through Google's MoveNet MultiPose
+    Lightning (models/movenet_multipose.onnx, tools/convert_movenet.py) in one call, no person detector.
+
+    The image is scaled so that its long side is MULTIPOSE_SIDE px and padded (black, right and bottom) to
+    multiples of MULTIPOSE_STRIDE; the model gives up to MULTIPOSE_MAX people, each 17 COCO keypoints
+    (y, x, score) and a box (ymin, xmin, ymax, xmax) normalised to that padded input, and a person score.
+    People below min_pose_score are dropped. It sees no more than 6 people and, at 256 px, few people
+    smaller than about a tenth of the image."""
+
+    def __init__(self, model_path: str | Path = MULTIPOSE_PATH, min_pose_score: float = MULTIPOSE_MIN_SCORE,
+                 side: int = MULTIPOSE_SIDE, threads: int = DEFAULT_THREADS):
+        hint = REBUILD_MOVENET if Path(model_path) == MULTIPOSE_PATH else "check the model path"
+        self.session = create_session(model_path, threads, hint)
+        inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
+        if len(inp.shape) != 4 or inp.shape[3] != 3 or inp.type != "tensor(int32)" or len(out.shape) != 3 \
+                or out.shape[2] != MULTIPOSE_ROW:
+            raise MugError(f"{model_path}: not MoveNet MultiPose from tools/convert_movenet.py (input {inp.shape} "
+                           f"{inp.type}, output {out.shape}); {REBUILD_MOVENET}")
+        if side % MULTIPOSE_STRIDE or side <= 0:
+            raise MugError(f"MultiPose input side {side} must be a positive multiple of {MULTIPOSE_STRIDE}")
+        self.input_name, self.side, self.min_pose_score = inp.name, side, min_pose_score
+
+    def preprocess(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """BGR image -> (1, H, W, 3) int32 RGB input and the (x, y) factors from normalised input to image px."""
+        h, w = image.shape[:2]
+        s = self.side / max(h, w)
+        nw, nh = max(1, round(w * s)), max(1, round(h * s))
+        small = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+        pw, ph = (-(-v // MULTIPOSE_STRIDE) * MULTIPOSE_STRIDE for v in (nw, nh))
+        canvas = np.zeros((ph, pw, 3), np.int32)
+        canvas[:nh, :nw] = small[..., ::-1]
+        return canvas[None], np.array([pw * w / nw, ph * h / nh])
+
+    def postprocess(self, out: np.ndarray, to_px: np.ndarray, image_wh: tuple[int, int]) -> Keypoints2D:
+        rows = out.reshape(-1, MULTIPOSE_ROW).astype(np.float64)
+        rows = rows[rows[:, 55] >= self.min_pose_score]
+        rows = rows[np.argsort(-rows[:, 55], kind="stable")]
+        kp = rows[:, :51].reshape(-1, 17, 3)
+        xy = kp[..., [1, 0]] * to_px
+        box = np.clip(rows[:, [52, 51, 54, 53]] * np.tile(to_px, 2), 0.0, np.tile(np.asarray(image_wh, float), 2))
+        xy19, s19 = coco17_to_19(xy, np.clip(kp[..., 2], 0.0, 1.0))
+        return Keypoints2D(xy19.astype(np.float32), s19.astype(np.float32), rows[:, 55].astype(np.float32),
+                           box.astype(np.float32))
+
+    def __call__(self, image: np.ndarray, detections: Detections | None = None) -> Keypoints2D:
+        """Keypoints2D of the people in a BGR image (detections are not used: the model finds the people)."""
+        x, to_px = self.preprocess(image)
+        out = self.session.run(None, {self.input_name: x})[0]
+        return self.postprocess(out, to_px, (image.shape[1], image.shape[0]))
 
 
 def load_pose_estimator(model_path: str | Path | None = None, second_pass: bool = True,

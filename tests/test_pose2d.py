@@ -291,3 +291,106 @@ def test_a_person_reclined_on_the_floor():
     ours = [JOINT_INDEX[n] for n in H36M_TO_OURS if n is not None]
     theirs = [i for i, n in enumerate(H36M_TO_OURS) if n is not None]
     assert np.linalg.norm(kp.xy[0, ours] - d["part"][k, theirs, :2], axis=-1).mean() < 25
+
+
+# -- MoveNet MultiPose (the --fast bottom-up stage) ------------------------------------------------------------
+
+
+def fake_multipose(path: Path, rows: np.ndarray) -> Path:
+    """A constant 'MultiPose' model: input (1, H, W, 3) int32, output rows (1, K, 56) whatever the image."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    nodes = [helper.make_node("Cast", ["input"], ["f"], to=TensorProto.FLOAT),
+             helper.make_node("ReduceMean", ["f"], ["m"], keepdims=0),
+             helper.make_node("Mul", ["m", "zero"], ["z"]),
+             helper.make_node("Add", ["z", "rows"], ["output_0"])]
+    inits = [numpy_helper.from_array(np.zeros(1, np.float32), "zero"),
+             numpy_helper.from_array(rows.astype(np.float32)[None], "rows")]
+    graph = helper.make_graph(nodes, "multipose", [helper.make_tensor_value_info("input", TensorProto.INT32,
+                                                                                 [1, "H", "W", 3])],
+                              [helper.make_tensor_value_info("output_0", TensorProto.FLOAT, [1, len(rows), 56])],
+                              initializer=inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    model.ir_version = 8
+    onnx.save(model, str(path))
+    return path
+
+
+def test_multipose_input_is_scaled_padded_rgb():
+    from mugcli.pose2d import MULTIPOSE_PATH, MultiPoseEstimator
+
+    est = MultiPoseEstimator(MULTIPOSE_PATH, threads=1)
+    img = np.zeros((200, 300, 3), np.uint8)
+    img[..., 0] = 255  # pure blue in BGR
+    x, to_px = est.preprocess(img)
+    # long side 300 -> 256 (scale 0.8533): 256 x 171 of content, padded to 256 x 192 (multiples of 32)
+    assert x.shape == (1, 192, 256, 3) and x.dtype == np.int32
+    assert np.all(x[0, :171, :, 2] == 255) and np.all(x[0, :171, :, :2] == 0)  # RGB: blue is the last channel
+    assert np.all(x[0, 171:] == 0)  # padding below the content
+    # normalised (1, 1) is the padded corner: 256 / s = 300 px right, 192 / (171 / 200) = 224.6 px down
+    np.testing.assert_allclose(to_px, [300.0, 192 * 200 / 171])
+
+
+def test_multipose_decodes_people_in_score_order(tmp_path):
+    from mugcli.pose2d import MultiPoseEstimator
+
+    rows = np.zeros((6, 56))
+    kp = np.zeros((17, 3))
+    kp[:, 0] = np.linspace(0.1, 0.9, 17)  # y
+    kp[:, 1] = 0.25  # x
+    kp[:, 2] = 0.8
+    rows[0, :51], rows[0, 51:56] = kp.ravel(), [0.1, 0.2, 0.9, 0.3, 0.5]  # a weaker person first
+    kp2 = kp.copy()
+    kp2[:, 1] = 0.75
+    rows[1, :51], rows[1, 51:56] = kp2.ravel(), [0.0, 0.6, 1.2, 0.9, 0.9]  # its box runs past the image
+    rows[2, 55] = 0.1  # below the person threshold
+    est = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
+    img = np.zeros((256, 512, 3), np.uint8)  # scale 0.5, input 128 x 256: to_px = (512, 256)
+    kp2d = est(img)
+    assert kp2d.num_people == 2
+    np.testing.assert_allclose(kp2d.person_score, [0.9, 0.5])
+    first = kp2d.xy[0]
+    np.testing.assert_allclose(first[JOINT_INDEX["nose"]], [0.75 * 512, 0.1 * 256], atol=1e-3)
+    hips = 0.5 * (first[JOINT_INDEX["left_hip"]] + first[JOINT_INDEX["right_hip"]])
+    np.testing.assert_allclose(first[JOINT_INDEX["pelvis"]], hips, atol=1e-3)
+    np.testing.assert_allclose(kp2d.box_xyxy[0], [0.6 * 512, 0.0, 0.9 * 512, 256.0], atol=1e-3)  # clipped
+    np.testing.assert_allclose(kp2d.box_xyxy[1], [0.2 * 512, 0.1 * 256, 0.3 * 512, 0.9 * 256], atol=1e-3)
+    assert np.allclose(kp2d.score[:, JOINT_INDEX["nose"]], 0.8)
+
+
+def test_multipose_refuses_other_models(tmp_path):
+    from mugcli.pose2d import MultiPoseEstimator
+
+    path = constant_model(tmp_path / "other.onnx", ["N", 256, 256, 3], {"landmarks": np.zeros((1, 195))})
+    with pytest.raises(MugError, match="not MoveNet MultiPose"):
+        MultiPoseEstimator(path, threads=1)
+
+
+def make_multipose_input() -> np.ndarray:
+    """A fixed 256 x 192 (W x H) int32 RGB input: the landmark test's stick figure, scaled, on grey."""
+    img = np.full((192, 256, 3), 110, np.uint8)
+    img[:, 32:224] = cv2.resize((make_landmark_input()[0] * 255).round().astype(np.uint8), (192, 192))
+    return img[None].astype(np.int32)
+
+
+@pytest.mark.slow
+def test_shipped_multipose_matches_reference():
+    from mugcli.pose2d import MULTIPOSE_PATH, MultiPoseEstimator
+
+    ref = np.load(DATA / "multipose_reference.npz")
+    est = MultiPoseEstimator(MULTIPOSE_PATH, threads=1)
+    out = est.session.run(None, {est.input_name: make_multipose_input()})[0][0]
+    np.testing.assert_allclose(out, ref["rows"], atol=2e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SHARED_IMAGES.is_dir(), reason="../shared/data/images is absent")
+def test_fast_stage_finds_two_people_in_a_real_photo():
+    from mugcli.images import ImageTo2D, read_image
+
+    kp = ImageTo2D(threads=1, fast=True)(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
+    assert kp.num_people == 2
+    assert np.all(kp.person_score >= 0.15)
+    # the two people stand side by side: their pelvises are far apart, their boxes hold their joints
+    assert abs(kp.xy[0, JOINT_INDEX["pelvis"], 0] - kp.xy[1, JOINT_INDEX["pelvis"], 0]) > 50

@@ -11,10 +11,10 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
 from mugcli.detect import SSDLITE_PATH, Detector  # noqa: E402
-from mugcli.pose2d import LANDMARK_PATH, PoseEstimator  # noqa: E402
+from mugcli.pose2d import LANDMARK_PATH, MULTIPOSE_PATH, MultiPoseEstimator, PoseEstimator  # noqa: E402
 from mugcli.runtime import create_session  # noqa: E402
 from tests.test_detect import make_detector_input  # noqa: E402
-from tests.test_pose2d import make_landmark_input  # noqa: E402
+from tests.test_pose2d import make_landmark_input, make_multipose_input  # noqa: E402
 
 
 def main() -> None:
@@ -33,6 +33,9 @@ def main() -> None:
     index = np.argsort(-scores[0, :, 0])[:20]
     np.savez_compressed(HERE / "pose_detection_reference.npz", index=index, scores=scores[0, index, 0],
                         box_regressors=boxes[0, index])
+    mp = MultiPoseEstimator(MULTIPOSE_PATH, threads=1)
+    rows = mp.session.run(None, {mp.input_name: make_multipose_input()})[0][0]
+    np.savez_compressed(HERE / "multipose_reference.npz", rows=rows)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,67 @@
+"""MUG on the four real Human3.6M photos through a 2D stage: per frame, the matched person's mean 2D joint error
+against the ground-truth 2D (px) and MUG's limb MPJPE / PA-MPJPE (mm) from the photo and from the GT 2D.
+
+    .venv/bin/python benchmarks/bench_h36m_photos.py [--fast] [--model models/mug.onnx]
+        [--data ../shared/data/real3d/h36m]
+
+The same numbers as the Human3.6M rows of `mug eval` (train/evaluate.py evaluate_h36m), without its synthetic
+held-out sets: seconds instead of minutes, for comparing 2D stages (`--fast`: MoveNet MultiPose; default: the
+detector + BlazePose stage). Four frames: a difference of a few mm is within what one frame can swing.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from mugcli.body import DEFAULT_ASSETS, load_body_assets  # noqa: E402
+from mugcli.images import ImageTo2D, read_image  # noqa: E402
+from mugcli.joints import JOINT_INDEX  # noqa: E402
+from mugcli.runtime import DEFAULT_MODEL, MugNet  # noqa: E402
+from mugcli.train.evaluate import H36M_TO_OURS, evaluate_h36m  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "real3d" / "h36m")
+    ap.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    ap.add_argument("--fast", action="store_true", help="the bottom-up MoveNet MultiPose stage (mug infer --fast)")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    npz = args.data / "test_h36m_body3d.npz"
+    if not npz.is_file():
+        print(f"no data at {args.data}")
+        return 1
+    front = ImageTo2D(threads=args.threads, fast=args.fast)
+    report = evaluate_h36m(MugNet(args.model, DEFAULT_ASSETS), args.data, load_body_assets(DEFAULT_ASSETS), front)
+    d = np.load(npz)
+    cols = [JOINT_INDEX[n] for n in H36M_TO_OURS if n is not None]
+    rows = [i for i, n in enumerate(H36M_TO_OURS) if n is not None]
+    print(f"2D stage: {'MoveNet MultiPose (--fast)' if args.fast else 'detector + BlazePose'}; model {args.model}")
+    print(f"{'frame':16s} {'2D err px':>9s} {'photo MPJPE':>11s} {'photo PA':>8s} {'GT-2D MPJPE':>11s} "
+          f"{'GT-2D PA':>8s}")
+    errs = []
+    for k, name in enumerate(d["imgname"]):
+        stem = Path(str(name)).name
+        kp = front(read_image(args.data / stem))
+        err = np.nan
+        if kp.num_people:
+            e = np.linalg.norm(kp.xy[:, cols] - d["part"][k, rows, :2][None], axis=-1).mean(1)
+            err = float(e.min())
+        errs.append(err)
+        f = report["frames"][stem.split(".")[0]]
+        print(f"{stem.split('.')[0]:16s} {err:9.1f} {f.get('photo_limb_mpjpe_mm', np.nan):11.1f} "
+              f"{f.get('photo_limb_pa_mpjpe_mm', np.nan):8.1f} {f['limb_mpjpe_mm']:11.1f} {f['limb_pa_mpjpe_mm']:8.1f}")
+    m = report["mean"]
+    print(f"{'mean':16s} {np.nanmean(errs):9.1f} {m.get('photo_limb_mpjpe_mm', np.nan):11.1f} "
+          f"{m.get('photo_limb_pa_mpjpe_mm', np.nan):8.1f} {m['limb_mpjpe_mm']:11.1f} {m['limb_pa_mpjpe_mm']:8.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
