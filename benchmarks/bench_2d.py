@@ -18,7 +18,8 @@ detection of an unannotated person counts as a false positive. Checked by eye (2
 each false positive's crop and the whole photo with GT and predicted boxes): all 7 false positives were real
 people without annotation (3 footballers in ochuman/003799, 2 pedestrians in ochuman/000817, a seated man in
 mpii/052475643, a man in a high-visibility vest in the background of aic/ff945ae2...). UNANNOTATED lists
-them (boxes: those predictions, rounded to 10 px); the "FP*" columns leave out predictions that overlap one of
+them (boxes: those predictions, rounded to 10 px; on 2026-12-16 the --fast stage's too, which adds the wheelchair
+curler with his back to the camera in mpii/005808361); the "FP*" columns leave out predictions that overlap one of
 them with IoU >= 0.5, like COCO's ignore regions. Both are printed: the plain figures are the issue's.
 The sample is small (28 people): one person more or less moves recall by 3.6 points.
 """
@@ -51,6 +52,7 @@ TO_COCO = {
 UNANNOTATED = {
     ("aic", "ff945ae2e729f24eea992814639d59b3bdec8bd8.jpg"): [[420, 120, 540, 380]],
     ("mpii", "052475643.jpg"): [[360, 100, 600, 460]],
+    ("mpii", "005808361.jpg"): [[290, 70, 740, 720]],
     ("ochuman", "003799.jpg"): [[390, 150, 840, 670], [560, 170, 840, 600], [70, 160, 260, 620]],
     ("ochuman", "000817.jpg"): [[440, 170, 660, 940], [0, 220, 210, 800]],
 }
