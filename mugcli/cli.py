@@ -69,7 +69,8 @@ def main(verbose: bool) -> None:
 @click.option("--max-people", type=int, default=20, show_default=True, help="At most this many people per image.")
 @click.option("--no-tiles", is_flag=True, help="Detect on the whole image only (faster, misses small people).")
 @click.option("--fast", is_flag=True, help="One bottom-up model (MoveNet MultiPose) instead of detector + pose model: "
-              "several times faster, at most 6 people, misses more occluded people.")
+              "several times faster; misses more occluded and small people (an image where it finds 6, its "
+              "limit, goes through the default stage).")
 @click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view.")
 @click.option("--threads", type=int, default=0, help="CPU threads for onnxruntime (0: up to 4).")
 def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inter, axes, model, overwrite, recursive,

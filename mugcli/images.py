@@ -17,7 +17,7 @@ import numpy as np
 
 from .detect import SSDLITE_PATH, Detector
 from .errors import MugError
-from .pose2d import MultiPoseEstimator, load_pose_estimator
+from .pose2d import MULTIPOSE_MAX, MultiPoseEstimator, load_pose_estimator
 from .poses import Keypoints2D
 from .runtime import DEFAULT_THREADS
 
@@ -199,7 +199,9 @@ class ImageTo2D:
 
     detector_model / pose_model: None for the bundled models, or a user's ONNX file (see detect.py and
     pose2d.py for the accepted shapes). fast=True: no detector, the bottom-up MultiPoseEstimator on the whole
-    image instead (one model call, at most 6 people; see the README's 2D section for what it costs)."""
+    image instead (one model call; see the README's 2D section for what it costs). Its model returns at most
+    MULTIPOSE_MAX people: an image where it finds that many (there may be more) goes through the detector + pose
+    stage instead, unless max_people is at most MULTIPOSE_MAX."""
 
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
                  min_score: float = 0.3, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
@@ -210,6 +212,8 @@ class ImageTo2D:
                 raise MugError("--fast runs its own model (MoveNet MultiPose); leave out --detector-model and "
                                "--pose-model")
             self.detector, self.pose = None, MultiPoseEstimator(threads=threads)
+            self._full, self._full_args = None, dict(min_score=min_score, max_people=max_people, tiles=tiles,
+                                                     second_pass=second_pass, threads=threads)
             return
         # Twice as many boxes as people may come out: part-body boxes of one person merge in the pose stage.
         self.detector = Detector(detector_model or SSDLITE_PATH, min_score=min_score, max_people=2 * max_people,
@@ -220,7 +224,14 @@ class ImageTo2D:
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
         if self.detector is None:
-            people = self.pose(image)
+            people, full = self.pose.run(image)
+            if full and self.max_people > MULTIPOSE_MAX:
+                # The model's limit: there may be more people than it can return. The full stage sees them all.
+                log.info("--fast found %d people in one window, its model's limit: the detector + pose stage "
+                         "reads this image", MULTIPOSE_MAX)
+                if self._full is None:
+                    self._full = ImageTo2D(**self._full_args)
+                return self._full(image)
         else:
             detections = self.detector(image)
             people = self.pose(image, detections)

@@ -61,6 +61,9 @@ REBUILD_MOVENET = "rebuild it with tools/convert_movenet.py (see tools/README.md
 MULTIPOSE_SIDE = 256  # MoveNet MultiPose input: the image's long side, px (the model's recommended size)
 MULTIPOSE_STRIDE = 32  # both input sides must be multiples of this
 MULTIPOSE_ROW = 56  # per person: 17 x (y, x, score), ymin, xmin, ymax, xmax, person score
+MULTIPOSE_MAX = 6  # people the model returns at most
+MULTIPOSE_WIDE = 1.5  # images wider than this x their height go through square windows (multipose_windows)
+MULTIPOSE_OVERLAP = 0.25
 MULTIPOSE_MIN_SCORE = 0.15
 LYING_ASPECT = 1.0  # boxes wider than tall go through the pose detector for their rotation
 ROTATED_DEG = 45.0  # a detected rotation at least this far from upright replaces the upright first crop
@@ -320,11 +323,11 @@ class MultiPoseEstimator:
     """Bottom-up 2D pose, the fast path (`mug infer --fast`): the whole image through Google's MoveNet MultiPose
     Lightning (models/movenet_multipose.onnx, tools/convert_movenet.py) in one call, no person detector.
 
-    The image is scaled so that its long side is MULTIPOSE_SIDE px and padded (black, right and bottom) to
-    multiples of MULTIPOSE_STRIDE; the model gives up to MULTIPOSE_MAX people, each 17 COCO keypoints
-    (y, x, score) and a box (ymin, xmin, ymax, xmax) normalised to that padded input, and a person score.
-    People below min_pose_score are dropped. It sees no more than 6 people and, at 256 px, few people
-    smaller than about a tenth of the image."""
+    The image (or each window of a landscape image wider than 3:2, see multipose_windows) is scaled so that its
+    long side is MULTIPOSE_SIDE px and padded (black, right and bottom) to multiples of MULTIPOSE_STRIDE; the
+    model gives up to MULTIPOSE_MAX people, each 17 COCO keypoints (y, x, score) and a box (ymin, xmin, ymax,
+    xmax) normalised to that padded input, and a person score. People below min_pose_score are dropped. One
+    call sees no more than 6 people and, at 256 px, few people smaller than about a tenth of the image."""
 
     def __init__(self, model_path: str | Path = MULTIPOSE_PATH, min_pose_score: float = MULTIPOSE_MIN_SCORE,
                  side: int = MULTIPOSE_SIDE, threads: int = DEFAULT_THREADS):
@@ -361,11 +364,43 @@ class MultiPoseEstimator:
         return Keypoints2D(xy19.astype(np.float32), s19.astype(np.float32), rows[:, 55].astype(np.float32),
                            box.astype(np.float32))
 
+    def run(self, image: np.ndarray) -> tuple[Keypoints2D, bool]:
+        """The people of a BGR image, and whether one model call returned MULTIPOSE_MAX of them (its limit:
+        there may be more)."""
+        h, w = image.shape[:2]
+        parts, full = [], False
+        for x0, y0, side in multipose_windows(w, h):
+            crop = image if side is None else image[y0:y0 + side, x0:x0 + side]
+            x, to_px = self.preprocess(crop)
+            kp = self.postprocess(self.session.run(None, {self.input_name: x})[0], to_px,
+                                  (crop.shape[1], crop.shape[0]))
+            full |= kp.num_people >= MULTIPOSE_MAX
+            off = np.array([x0, y0], np.float32)
+            parts.append(Keypoints2D(kp.xy + off, kp.score, kp.person_score, kp.box_xyxy + np.tile(off, 2)))
+        if len(parts) == 1:
+            return parts[0], full
+        xy, score, person, box = (np.concatenate([getattr(p, f) for p in parts])
+                                  for f in ("xy", "score", "person_score", "box_xyxy"))
+        # A person in two overlapping windows comes out twice (cut by a window edge in one of them at most):
+        # the larger box is kept, as for the top-down stages' duplicates.
+        keep = remove_duplicates(xy.astype(np.float64), box.astype(np.float64))
+        keep = keep[np.argsort(-person[keep], kind="stable")]
+        return Keypoints2D(xy[keep], score[keep], person[keep], box[keep]), full
+
     def __call__(self, image: np.ndarray, detections: Detections | None = None) -> Keypoints2D:
         """Keypoints2D of the people in a BGR image (detections are not used: the model finds the people)."""
-        x, to_px = self.preprocess(image)
-        out = self.session.run(None, {self.input_name: x})[0]
-        return self.postprocess(out, to_px, (image.shape[1], image.shape[0]))
+        return self.run(image)[0]
+
+
+def multipose_windows(w: int, h: int) -> list[tuple[int, int, int | None]]:
+    """MultiPose's windows (x0, y0, side px) of a w x h image: the whole image (side None) unless it is more than
+    MULTIPOSE_WIDE times as wide as it is tall; then h x h squares side by side, overlapping by at least
+    MULTIPOSE_OVERLAP (at 256 px the whole of a 16:9 photo would make its people a third smaller). Tall images
+    stay whole: windows one above the other would cut every standing person in two."""
+    if w <= MULTIPOSE_WIDE * h:
+        return [(0, 0, None)]
+    n = int(np.ceil((w - h) / ((1.0 - MULTIPOSE_OVERLAP) * h))) + 1
+    return [(int(x0), 0, h) for x0 in np.round(np.linspace(0, w - h, n)).astype(int)]
 
 
 def load_pose_estimator(model_path: str | Path | None = None, second_pass: bool = True,

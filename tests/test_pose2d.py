@@ -346,17 +346,68 @@ def test_multipose_decodes_people_in_score_order(tmp_path):
     rows[1, :51], rows[1, 51:56] = kp2.ravel(), [0.0, 0.6, 1.2, 0.9, 0.9]  # its box runs past the image
     rows[2, 55] = 0.1  # below the person threshold
     est = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
-    img = np.zeros((256, 512, 3), np.uint8)  # scale 0.5, input 128 x 256: to_px = (512, 256)
-    kp2d = est(img)
-    assert kp2d.num_people == 2
+    img = np.zeros((288, 384, 3), np.uint8)  # scale 2/3, input 192 x 256 unpadded: to_px = (384, 288)
+    kp2d, full = est.run(img)
+    assert kp2d.num_people == 2 and not full
     np.testing.assert_allclose(kp2d.person_score, [0.9, 0.5])
     first = kp2d.xy[0]
-    np.testing.assert_allclose(first[JOINT_INDEX["nose"]], [0.75 * 512, 0.1 * 256], atol=1e-3)
+    np.testing.assert_allclose(first[JOINT_INDEX["nose"]], [0.75 * 384, 0.1 * 288], atol=1e-3)
     hips = 0.5 * (first[JOINT_INDEX["left_hip"]] + first[JOINT_INDEX["right_hip"]])
     np.testing.assert_allclose(first[JOINT_INDEX["pelvis"]], hips, atol=1e-3)
-    np.testing.assert_allclose(kp2d.box_xyxy[0], [0.6 * 512, 0.0, 0.9 * 512, 256.0], atol=1e-3)  # clipped
-    np.testing.assert_allclose(kp2d.box_xyxy[1], [0.2 * 512, 0.1 * 256, 0.3 * 512, 0.9 * 256], atol=1e-3)
+    np.testing.assert_allclose(kp2d.box_xyxy[0], [0.6 * 384, 0.0, 0.9 * 384, 288.0], atol=1e-3)  # clipped
+    np.testing.assert_allclose(kp2d.box_xyxy[1], [0.2 * 384, 0.1 * 288, 0.3 * 384, 0.9 * 288], atol=1e-3)
     assert np.allclose(kp2d.score[:, JOINT_INDEX["nose"]], 0.8)
+
+
+def test_multipose_windows_of_wide_and_tall_images():
+    from mugcli.pose2d import multipose_windows
+
+    assert multipose_windows(640, 480) == [(0, 0, None)]
+    assert multipose_windows(900, 600) == [(0, 0, None)]  # 3:2 is still one call
+    assert multipose_windows(1280, 720) == [(0, 0, 720), (280, 0, 720), (560, 0, 720)]  # overlaps 440 px >= 25 %
+    assert multipose_windows(600, 1000) == [(0, 0, None)]  # tall: windows would cut standing people
+
+
+def test_multipose_places_each_windows_people_in_the_image(tmp_path):
+    """The same person in every window's frame (the model is constant) is three people across a 16:9 image."""
+    from mugcli.pose2d import MultiPoseEstimator
+
+    rows = np.zeros((6, 56))
+    kp = np.zeros((17, 3))
+    kp[:, 0], kp[:, 1], kp[:, 2] = np.linspace(0.2, 0.8, 17), 0.5, 0.9
+    rows[0, :51], rows[0, 51:56] = kp.ravel(), [0.2, 0.4, 0.8, 0.6, 0.8]
+    est = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
+    kp2d = est(np.zeros((720, 1280, 3), np.uint8))  # windows at x 0, 280, 560, each 720 px: to_px = 720
+    assert kp2d.num_people == 3
+    np.testing.assert_allclose(np.sort(kp2d.xy[:, JOINT_INDEX["nose"], 0]), [360, 640, 920], atol=1e-3)
+    np.testing.assert_allclose(np.sort(kp2d.box_xyxy[:, 0]), [288, 568, 848], atol=1e-3)
+
+
+def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
+    """Six people in one call is the model's limit: ImageTo2D(fast=True) reads such an image with the full stage."""
+    from mugcli.images import ImageTo2D
+    from mugcli.pose2d import MultiPoseEstimator
+    from mugcli.poses import Keypoints2D
+
+    rows = np.zeros((6, 56))
+    for i in range(6):
+        kp = np.zeros((17, 3))
+        kp[:, 0], kp[:, 1], kp[:, 2] = np.linspace(0.2, 0.8, 17), 0.1 + 0.15 * i, 0.9
+        rows[i, :51], rows[i, 51:56] = kp.ravel(), [0.2, 0.05 + 0.15 * i, 0.8, 0.15 + 0.15 * i, 0.8]
+    est = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
+    img = np.zeros((288, 384, 3), np.uint8)
+    assert est.run(img)[1]
+    calls = []
+
+    def full_stage(image):
+        calls.append(image.shape)
+        return Keypoints2D.empty()
+
+    stage = ImageTo2D(fast=True, threads=1)
+    stage.pose, stage._full = est, full_stage
+    assert stage(img).num_people == 0 and calls == [img.shape]
+    stage.max_people = 6  # asked for no more than the model gives: no second stage
+    assert stage(img).num_people == 6 and len(calls) == 1
 
 
 def test_multipose_refuses_other_models(tmp_path):
