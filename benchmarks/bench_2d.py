@@ -1,6 +1,6 @@
 """2D-stage accuracy and speed on the real photos with ground truth in ../shared/data/images.
 
-    .venv/bin/python benchmarks/bench_2d.py [--data ../shared/data/images] [--threads 2] [--min-score 0.3]
+    .venv/bin/python benchmarks/bench_2d.py [--stage bottom-up|top-down] [--data ../shared/data/images] [--threads 2]
 
 Per folder and in total: person recall (a GT person is found when a predicted person box overlaps its
 GT box with IoU >= 0.5, one-to-one, greedy by IoU), false positives (predicted people matching no GT
@@ -18,7 +18,7 @@ detection of an unannotated person counts as a false positive. Checked by eye (2
 each false positive's crop and the whole photo with GT and predicted boxes): all 7 false positives were real
 people without annotation (3 footballers in ochuman/003799, 2 pedestrians in ochuman/000817, a seated man in
 mpii/052475643, a man in a high-visibility vest in the background of aic/ff945ae2...). UNANNOTATED lists
-them (boxes: those predictions, rounded to 10 px; on 2026-12-16 the --fast stage's too, which adds the wheelchair
+them (boxes: those predictions, rounded to 10 px; on 2026-12-16 the bottom-up stage's too, which adds the wheelchair
 curler with his back to the camera in mpii/005808361); the "FP*" columns leave out predictions that overlap one of
 them with IoU >= 0.5, like COCO's ignore regions. Both are printed: the plain figures are the issue's.
 The sample is small (28 people): one person more or less moves recall by 3.6 points.
@@ -38,6 +38,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from mugcli.constants import STAGES  # noqa: E402
 from mugcli.images import ImageTo2D, read_image  # noqa: E402
 
 # COCO-17 index of each dataset joint, -1 when COCO has no such joint.
@@ -152,7 +153,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-people", type=int, default=20)
     ap.add_argument("--no-tiles", action="store_true")
     ap.add_argument("--no-second-pass", action="store_true")
-    ap.add_argument("--fast", action="store_true", help="the bottom-up MoveNet MultiPose stage (mug infer --fast)")
+    ap.add_argument("--stage", choices=STAGES, help="the 2D stage, as mug infer --stage (default: bottom-up, or "
+                    "top-down with --detector-model / --pose-model)")
     ap.add_argument("--detector-model", type=Path)
     ap.add_argument("--pose-model", type=Path)
     ap.add_argument("--repeat", type=int, default=10, help="timed runs of the 640x480 image")
@@ -162,7 +164,7 @@ def main(argv=None) -> int:
         return 1
     stage = ImageTo2D(args.detector_model, args.pose_model, min_score=args.min_score, max_people=args.max_people,
                       tiles=not args.no_tiles, second_pass=not args.no_second_pass, threads=args.threads,
-                      fast=args.fast)
+                      stage=args.stage)
     print(f"{'folder':10s} {'images':>6s} {'GT':>4s} {'found':>5s} {'recall':>7s} {'pred':>5s} {'FP':>4s} "
           f"{'FP/pred':>7s} {'FP*':>4s} {'FP*/pred':>8s} {'PCK@0.2':>8s} {'ms/img':>7s}")
     rows = []

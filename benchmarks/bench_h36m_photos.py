@@ -1,12 +1,12 @@
 """MUG on the four real Human3.6M photos through a 2D stage: per frame, the matched person's mean 2D joint error
 against the ground-truth 2D (px) and MUG's limb MPJPE / PA-MPJPE (mm) from the photo and from the GT 2D.
 
-    .venv/bin/python benchmarks/bench_h36m_photos.py [--fast] [--model models/mug.onnx]
+    .venv/bin/python benchmarks/bench_h36m_photos.py [--stage bottom-up|top-down] [--model models/mug.onnx]
         [--data ../shared/data/real3d/h36m]
 
 The same numbers as the Human3.6M rows of `mug eval` (train/evaluate.py evaluate_h36m), without its synthetic
-held-out sets: seconds instead of minutes, for comparing 2D stages (`--fast`: MoveNet MultiPose; default: the
-detector + BlazePose stage). Four frames: a difference of a few mm is within what one frame can swing.
+held-out sets: seconds instead of minutes, for comparing the 2D stages (bottom-up: MoveNet MultiPose, the default;
+top-down: detector + BlazePose). Four frames: a difference of a few mm is within what one frame can swing.
 """
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from mugcli.body import DEFAULT_ASSETS, load_body_assets  # noqa: E402
+from mugcli.constants import STAGES  # noqa: E402
 from mugcli.images import ImageTo2D, read_image  # noqa: E402
 from mugcli.joints import JOINT_INDEX  # noqa: E402
 from mugcli.runtime import DEFAULT_MODEL, MugNet  # noqa: E402
@@ -30,19 +31,19 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "real3d" / "h36m")
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL)
-    ap.add_argument("--fast", action="store_true", help="the bottom-up MoveNet MultiPose stage (mug infer --fast)")
+    ap.add_argument("--stage", choices=STAGES, help="the 2D stage, as mug infer --stage (default: bottom-up)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     npz = args.data / "test_h36m_body3d.npz"
     if not npz.is_file():
         print(f"no data at {args.data}")
         return 1
-    front = ImageTo2D(threads=args.threads, fast=args.fast)
+    front = ImageTo2D(threads=args.threads, stage=args.stage)
     report = evaluate_h36m(MugNet(args.model, DEFAULT_ASSETS), args.data, load_body_assets(DEFAULT_ASSETS), front)
     d = np.load(npz)
     cols = [JOINT_INDEX[n] for n in H36M_TO_OURS if n is not None]
     rows = [i for i, n in enumerate(H36M_TO_OURS) if n is not None]
-    print(f"2D stage: {'MoveNet MultiPose (--fast)' if args.fast else 'detector + BlazePose'}; model {args.model}")
+    print(f"2D stage: {front.stage}; model {args.model}")
     print(f"{'frame':16s} {'2D err px':>9s} {'photo MPJPE':>11s} {'photo PA':>8s} {'GT-2D MPJPE':>11s} "
           f"{'GT-2D PA':>8s}")
     errs = []

@@ -1,13 +1,13 @@
 """Real 2D-stage errors next to the simulated detector errors of training (train/data.py simulate_detector).
 
-    .venv/bin/python benchmarks/noise_model.py [--data ../shared/data/images] [--draws 200]
+    .venv/bin/python benchmarks/noise_model.py [--data ../shared/data/images] [--draws 200] [--stage top-down]
 
-Runs the 2D stage (images.ImageTo2D, default models) on the annotated photos of bench_2d.py, matches people
-to the ground truth as that script does, and prints for the visible GT joints of the matched people, with
-errors divided by the person's size as the simulator defines it (the diagonal of the joints' 2D extent):
-median and 90th-percentile error, the share of outliers (error > 0.1 x size), the share of joints reported
-missing (score < 0.1), the share of people better explained left/right mirrored, and the mean score of good
-(< 0.05 x size) and bad (> 0.1 x size) joints. Then the same figures for simulate_detector applied `--draws`
+Runs the 2D stage (images.ImageTo2D, bundled models, --stage as mug infer's) on the annotated photos of
+bench_2d.py, matches people to the ground truth as that script does, and prints for the visible GT joints of the
+matched people, with errors divided by the person's size as the simulator defines it (the diagonal of the joints'
+2D extent): median and 90th-percentile error, the share of outliers (error > 0.1 x size), the share of joints
+reported missing (score < 0.1), the share of people better explained left/right mirrored, and the mean score of
+good (< 0.05 x size) and bad (> 0.1 x size) joints. Then the same figures for simulate_detector applied `--draws`
 times to the same GT joints (missing joints and people truncated at the border are not simulated there).
 """
 from __future__ import annotations
@@ -24,6 +24,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from bench_2d import MATCH_IOU, TO_COCO, iou_matrix, load_folder  # noqa: E402
 
+from mugcli.constants import STAGES  # noqa: E402
 from mugcli.images import ImageTo2D, read_image  # noqa: E402
 from mugcli.joints import FLIP_INDEX  # noqa: E402
 from mugcli.train.data import simulate_detector  # noqa: E402
@@ -72,11 +73,12 @@ def main(argv=None) -> int:
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "images")
     ap.add_argument("--draws", type=int, default=200)
     ap.add_argument("--level", type=float, nargs="+", default=[1.0], help="simulator strengths to compare")
+    ap.add_argument("--stage", choices=STAGES, help="the 2D stage, as mug infer --stage (default: bottom-up)")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"no data at {args.data}")
         return 1
-    stage = ImageTo2D()
+    stage = ImageTo2D(stage=args.stage)
     real, gt_people = [], []
     for folder in sorted(p for p in args.data.iterdir() if p.is_dir() and p.name in TO_COCO):
         for path, gts in load_folder(folder):

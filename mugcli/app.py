@@ -123,7 +123,7 @@ def collect_images(inputs: list[Path], recursive: bool) -> list[tuple[Path, str]
 
 def run_images(job: InferJob, recon: Reconstructor, inputs: list[Path], recursive: bool = False,
                save_poses: Path | None = None, front=None) -> Report:
-    """Photos -> 2D people (detector + pose model) -> result folders; `front` defaults to the bundled models."""
+    """Photos -> 2D people (images.ImageTo2D) -> result folders; `front` defaults to the bundled bottom-up stage."""
     from .images import exif_focal_px, read_image
 
     t0 = time.time()

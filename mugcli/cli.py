@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from .body import DEFAULT_ASSETS
-from .constants import EPSILON_PX
+from .constants import EPSILON_PX, STAGES
 from .errors import MugError
 from .graph.edges import INTER_MODES
 from .runtime import DEFAULT_MODEL, DEFAULT_THREADS
@@ -65,16 +65,18 @@ def main(verbose: bool) -> None:
               help="Your own person detector (.onnx, SSD- or YOLOX-style; see mugcli/detect.py).")
 @click.option("--pose-model", type=click.Path(path_type=Path),
               help="Your own top-down 2D pose model (.onnx, heatmap or SimCC; see mugcli/pose2d.py).")
-@click.option("--min-score", type=float, default=0.3, show_default=True, help="Person detection threshold.")
+@click.option("--min-score", type=float, default=0.3, show_default=True,
+              help="Top-down stage: person detection threshold.")
 @click.option("--max-people", type=int, default=20, show_default=True, help="At most this many people per image.")
-@click.option("--no-tiles", is_flag=True, help="Detect on the whole image only (faster, misses small people).")
-@click.option("--fast", is_flag=True, help="One bottom-up model (MoveNet MultiPose) instead of detector + pose model: "
-              "several times faster; misses more occluded and small people (an image where it finds 6, its "
-              "limit, goes through the default stage).")
+@click.option("--stage", type=click.Choice(STAGES), default=None,
+              help="2D stage: bottom-up (MoveNet MultiPose on the whole image; the default) or top-down (person "
+              "detector + BlazePose; the default with --detector-model or --pose-model). See the README.")
+@click.option("--no-tiles", is_flag=True,
+              help="Top-down stage: detect on the whole image only (faster, misses small people).")
 @click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view.")
 @click.option("--threads", type=int, default=0, help="CPU threads for onnxruntime (0: up to 4).")
 def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inter, axes, model, overwrite, recursive,
-          save_poses, detector_model, pose_model, min_score, max_people, no_tiles, fast, preview, threads):
+          save_poses, detector_model, pose_model, min_score, max_people, stage, no_tiles, preview, threads):
     """Reconstruct everyone in photos (INPUTS: images or folders) or in a poses JSON (--poses)."""
     from . import app
     from .poses import load_poses
@@ -100,7 +102,7 @@ def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inte
             from .images import ImageTo2D
 
             front = ImageTo2D(detector_model, pose_model, min_score=min_score, max_people=max_people,
-                              tiles=not no_tiles, threads=job.threads or DEFAULT_THREADS, fast=fast)
+                              tiles=not no_tiles, threads=job.threads or DEFAULT_THREADS, stage=stage)
             report = app.run_images(job, recon, list(inputs), recursive, save_poses, front)
     except MugError as exc:
         _fail(str(exc))
@@ -177,13 +179,15 @@ def train(no_amp, loss_weights, **kw):
 @click.option("--noise-level", type=float, default=1.0, show_default=True,
               help="Strength of the simulated detector errors of the noisy set (1: the held-out set of the model card; "
                    "the real 2D stage errs about like 2, benchmarks/noise_model.py).")
+@click.option("--stage", type=click.Choice(STAGES), default=STAGES[0], show_default=True,
+              help="2D stage for the real photos (as mug infer --stage).")
 @click.option("--json-out", type=click.Path(path_type=Path), help="Also write the metrics here.")
-def evaluate(model, scenes, real, noise_level, json_out):
+def evaluate(model, scenes, real, noise_level, stage, json_out):
     """Accuracy of a network on the held-out synthetic set and on real frames (needs the train extra)."""
     from .train import evaluate as ev
 
     try:
-        report = ev.run(model, scenes, real, noise_level=noise_level)
+        report = ev.run(model, scenes, real, noise_level=noise_level, stage=stage)
     except MugError as exc:
         _fail(str(exc))
         sys.exit(1)

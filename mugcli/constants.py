@@ -19,3 +19,6 @@ MIN_JOINT_SCORE = 0.1
 
 NUM_TEMPLATES = 11
 """Template bodies in the node features: the Anny default plus 10 fixed bodies."""
+
+STAGES = ("bottom-up", "top-down")
+"""The 2D stages of `mug infer` on images (images.ImageTo2D); the first is the default."""

@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .constants import STAGES
 from .detect import SSDLITE_PATH, Detector
 from .errors import MugError
 from .pose2d import MULTIPOSE_MAX, MultiPoseEstimator, load_pose_estimator
@@ -195,25 +196,32 @@ def list_images(folder: str | Path, recursive: bool = False) -> list[Path]:
 
 
 class ImageTo2D:
-    """The 2D stage: BGR image -> Keypoints2D (person boxes by Detector, then 2D joints by the pose model).
+    """The 2D stage: BGR image -> Keypoints2D.
 
-    detector_model / pose_model: None for the bundled models, or a user's ONNX file (see detect.py and
-    pose2d.py for the accepted shapes). fast=True: no detector, the bottom-up MultiPoseEstimator on the whole
-    image instead (one model call; see the README's 2D section for what it costs). Its model returns at most
-    MULTIPOSE_MAX people: an image where it finds that many (there may be more) goes through the detector + pose
-    stage instead, unless max_people is at most MULTIPOSE_MAX."""
+    stage "bottom-up" (the default): MoveNet MultiPose on the whole image (pose2d.MultiPoseEstimator, one model
+    call, or a few square windows across a wide photo). Its model returns at most MULTIPOSE_MAX people: an image
+    where one call finds that many (there may be more) goes through the top-down stage instead, unless max_people
+    is at most MULTIPOSE_MAX.
+    stage "top-down": person boxes by Detector (whole image + 2x2 tiles), then 2D joints by the pose model
+    (BlazePose, two passes); detector_model / pose_model: None for the bundled models, or a user's ONNX file (see
+    detect.py and pose2d.py for the accepted shapes). A user's model makes "top-down" the default.
+    The README's 2D section compares the two; min_score, tiles and second_pass apply to the top-down stage."""
 
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
                  min_score: float = 0.3, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
-                 threads: int = DEFAULT_THREADS, fast: bool = False):
-        self.max_people = max_people
-        if fast:
-            if detector_model is not None or pose_model is not None:
-                raise MugError("--fast runs its own model (MoveNet MultiPose); leave out --detector-model and "
-                               "--pose-model")
+                 threads: int = DEFAULT_THREADS, stage: str | None = None):
+        own_models = detector_model is not None or pose_model is not None
+        stage = stage or ("top-down" if own_models else "bottom-up")
+        if stage not in STAGES:
+            raise MugError(f"2D stage {stage!r} is unknown; use one of {', '.join(STAGES)}")
+        self.max_people, self.stage = max_people, stage
+        if stage == "bottom-up":
+            if own_models:
+                raise MugError("the bottom-up stage runs its own model (MoveNet MultiPose); --detector-model and "
+                               "--pose-model need --stage top-down")
             self.detector, self.pose = None, MultiPoseEstimator(threads=threads)
             self._full, self._full_args = None, dict(min_score=min_score, max_people=max_people, tiles=tiles,
-                                                     second_pass=second_pass, threads=threads)
+                                                     second_pass=second_pass, threads=threads, stage="top-down")
             return
         # Twice as many boxes as people may come out: part-body boxes of one person merge in the pose stage.
         self.detector = Detector(detector_model or SSDLITE_PATH, min_score=min_score, max_people=2 * max_people,
@@ -227,8 +235,8 @@ class ImageTo2D:
             people, full = self.pose.run(image)
             if full and self.max_people > MULTIPOSE_MAX:
                 # The model's limit: there may be more people than it can return. The full stage sees them all.
-                log.info("--fast found %d people in one window, its model's limit: the detector + pose stage "
-                         "reads this image", MULTIPOSE_MAX)
+                log.info("MultiPose found %d people in one window, its model's limit: the top-down stage reads "
+                         "this image", MULTIPOSE_MAX)
                 if self._full is None:
                     self._full = ImageTo2D(**self._full_args)
                 return self._full(image)

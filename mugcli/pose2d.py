@@ -1,5 +1,7 @@
-"""Top-down 2D pose: image + Detections -> Keypoints2D (19 joints in JOINT_NAMES order, image pixels).
+"""2D pose: image (+ Detections) -> Keypoints2D (19 joints in JOINT_NAMES order, image pixels).
 
+MultiPoseEstimator is the bottom-up stage (the default of images.ImageTo2D): MoveNet MultiPose finds the people
+and their joints in one call, no detections needed. The rest of this module is the top-down stage.
 Image frame as in poses.py; images are (H, W, 3) uint8 BGR. Crop geometry and decoders live in decoders.py.
 
 PoseEstimator runs MediaPipe's BlazePose landmark model (models/pose_landmark_full.onnx, converted by
@@ -64,6 +66,7 @@ MULTIPOSE_ROW = 56  # per person: 17 x (y, x, score), ymin, xmin, ymax, xmax, pe
 MULTIPOSE_MAX = 6  # people the model returns at most
 MULTIPOSE_WIDE = 1.5  # images wider than this x their height go through square windows (multipose_windows)
 MULTIPOSE_OVERLAP = 0.25
+MULTIPOSE_MAX_WINDOWS = 16
 MULTIPOSE_MIN_SCORE = 0.15
 LYING_ASPECT = 1.0  # boxes wider than tall go through the pose detector for their rotation
 ROTATED_DEG = 45.0  # a detected rotation at least this far from upright replaces the upright first crop
@@ -320,8 +323,9 @@ class TopDownEstimator:
 
 
 class MultiPoseEstimator:
-    """Bottom-up 2D pose, the fast path (`mug infer --fast`): the whole image through Google's MoveNet MultiPose
-    Lightning (models/movenet_multipose.onnx, tools/convert_movenet.py) in one call, no person detector.
+    """Bottom-up 2D pose, the default stage (`mug infer --stage bottom-up`): the whole image through Google's
+    MoveNet MultiPose Lightning (models/movenet_multipose.onnx, tools/convert_movenet.py) in one call, no person
+    detector.
 
     The image (or each window of a landscape image wider than 3:2, see multipose_windows) is scaled so that its
     long side is MULTIPOSE_SIDE px and padded (black, right and bottom) to multiples of MULTIPOSE_STRIDE; the
@@ -369,8 +373,8 @@ class MultiPoseEstimator:
         there may be more)."""
         h, w = image.shape[:2]
         parts, full = [], False
-        for x0, y0, side in multipose_windows(w, h):
-            crop = image if side is None else image[y0:y0 + side, x0:x0 + side]
+        for x0, y0, ww, wh in multipose_windows(w, h):
+            crop = image[y0:y0 + wh, x0:x0 + ww]
             x, to_px = self.preprocess(crop)
             kp = self.postprocess(self.session.run(None, {self.input_name: x})[0], to_px,
                                   (crop.shape[1], crop.shape[0]))
@@ -392,15 +396,21 @@ class MultiPoseEstimator:
         return self.run(image)[0]
 
 
-def multipose_windows(w: int, h: int) -> list[tuple[int, int, int | None]]:
-    """MultiPose's windows (x0, y0, side px) of a w x h image: the whole image (side None) unless it is more than
+def multipose_windows(w: int, h: int) -> list[tuple[int, int, int, int]]:
+    """MultiPose's windows (x0, y0, width, height px) of a w x h image: the whole image unless it is more than
     MULTIPOSE_WIDE times as wide as it is tall; then h x h squares side by side, overlapping by at least
-    MULTIPOSE_OVERLAP (at 256 px the whole of a 16:9 photo would make its people a third smaller). Tall images
-    stay whole: windows one above the other would cut every standing person in two."""
+    MULTIPOSE_OVERLAP (at 256 px the whole of a 16:9 photo would make its people a third smaller), at most
+    MULTIPOSE_MAX_WINDOWS of them (wider ones for a panorama). Tall images stay whole: windows one above the
+    other would cut every standing person in two."""
     if w <= MULTIPOSE_WIDE * h:
-        return [(0, 0, None)]
-    n = int(np.ceil((w - h) / ((1.0 - MULTIPOSE_OVERLAP) * h))) + 1
-    return [(int(x0), 0, h) for x0 in np.round(np.linspace(0, w - h, n)).astype(int)]
+        return [(0, 0, w, h)]
+    step = 1.0 - MULTIPOSE_OVERLAP
+    n = int(np.ceil((w - h) / (step * h))) + 1
+    side = h
+    if n > MULTIPOSE_MAX_WINDOWS:
+        n = MULTIPOSE_MAX_WINDOWS
+        side = int(np.ceil(w / (1 + (n - 1) * step)))
+    return [(int(x0), 0, side, h) for x0 in np.round(np.linspace(0, w - side, n)).astype(int)]
 
 
 def load_pose_estimator(model_path: str | Path | None = None, second_pass: bool = True,

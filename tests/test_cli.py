@@ -142,30 +142,36 @@ def test_folder_of_images_goes_on_past_bad_files(tmp_path):
 SHARED_PHOTO = REPO.parent / "shared" / "data" / "images" / "mhp" / "10084.jpg"
 
 
-def test_fast_mode_runs_its_own_model_only(tmp_path):
+def test_image_stages_and_their_options(tmp_path):
     import cv2
 
     photo = tmp_path / "blank.png"
     cv2.imwrite(str(photo), np.full((120, 160, 3), 200, np.uint8))
-    r = run("infer", photo, "--out", tmp_path / "out", "--fast")
-    assert r.exit_code == 0, r.output
-    assert json.loads((tmp_path / "out" / "blank" / "result.json").read_text())["people"] == []
-    r = run("infer", photo, "--out", tmp_path / "out2", "--fast", "--pose-model", tmp_path / "mine.onnx")
-    assert r.exit_code == 1 and "--fast runs its own model" in r.output and "Traceback" not in r.output
-    assert not (tmp_path / "out2" / "blank").exists()
+    for stage in ("bottom-up", "top-down"):
+        r = run("infer", photo, "--out", tmp_path / stage, "--stage", stage)
+        assert r.exit_code == 0, r.output
+        assert json.loads((tmp_path / stage / "blank" / "result.json").read_text())["people"] == []
+    r = run("infer", photo, "--out", tmp_path / "mine", "--stage", "bottom-up", "--pose-model", tmp_path / "mine.onnx")
+    assert r.exit_code == 1 and "need --stage top-down" in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "mine" / "blank").exists()
+    r = run("infer", photo, "--out", tmp_path / "mine", "--pose-model", tmp_path / "mine.onnx")  # top-down implied
+    assert r.exit_code == 1 and "mine.onnx" in r.output and "Traceback" not in r.output
+    assert run("infer", photo, "--out", tmp_path / "x", "--stage", "sideways").exit_code == 2
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not SHARED_PHOTO.is_file(), reason="../shared/data/images is absent")
-def test_fast_mode_reconstructs_the_people_of_a_real_photo(tmp_path):
-    r = run("infer", SHARED_PHOTO, "--out", tmp_path, "--fast")
-    assert r.exit_code == 0, r.output
-    res = json.loads((tmp_path / "10084" / "result.json").read_text())
-    assert len(res["people"]) == 2
-    for person in res["people"]:
-        assert person["score"] >= 0.15 and len(person["bbox"]) == 4
-        assert 1.0 < person["root_cam"][2] < 30.0
-        assert trimesh.load(tmp_path / "10084" / person["mesh"], process=False).vertices.shape == (13718, 3)
+def test_both_stages_reconstruct_the_people_of_a_real_photo(tmp_path):
+    for stage in ("bottom-up", "top-down"):
+        r = run("infer", SHARED_PHOTO, "--out", tmp_path / stage, "--stage", stage)
+        assert r.exit_code == 0, r.output
+        res = json.loads((tmp_path / stage / "10084" / "result.json").read_text())
+        assert len(res["people"]) == 2, stage
+        for person in res["people"]:
+            assert len(person["bbox"]) == 4 and 0 < person["score"] <= 1
+            assert 1.0 < person["root_cam"][2] < 30.0
+            mesh = trimesh.load(tmp_path / stage / "10084" / person["mesh"], process=False)
+            assert mesh.vertices.shape == (13718, 3)
 
 
 def test_a_photos_exif_focal_length_sets_its_camera(tmp_path):

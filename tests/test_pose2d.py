@@ -165,7 +165,7 @@ def test_shipped_landmark_model_matches_reference():
 def test_two_people_in_a_real_photo():
     from mugcli.images import ImageTo2D, read_image
 
-    kp = ImageTo2D(threads=1)(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
+    kp = ImageTo2D(threads=1, stage="top-down")(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
     assert kp.num_people == 2
     assert np.all(kp.score >= 0) and np.all(kp.score <= 1)
 
@@ -286,14 +286,14 @@ def test_a_person_reclined_on_the_floor():
 
     d = np.load(H36M / "test_h36m_body3d.npz")
     k = next(i for i, n in enumerate(d["imgname"]) if "SittingDown" in str(n))
-    kp = ImageTo2D(threads=1)(read_image(H36M / Path(str(d["imgname"][k])).name))
+    kp = ImageTo2D(threads=1, stage="top-down")(read_image(H36M / Path(str(d["imgname"][k])).name))
     assert kp.num_people == 1
     ours = [JOINT_INDEX[n] for n in H36M_TO_OURS if n is not None]
     theirs = [i for i, n in enumerate(H36M_TO_OURS) if n is not None]
     assert np.linalg.norm(kp.xy[0, ours] - d["part"][k, theirs, :2], axis=-1).mean() < 25
 
 
-# -- MoveNet MultiPose (the --fast bottom-up stage) ------------------------------------------------------------
+# -- MoveNet MultiPose (the bottom-up stage, the default) ---------------------------------------------------------
 
 
 def fake_multipose(path: Path, rows: np.ndarray) -> Path:
@@ -362,10 +362,13 @@ def test_multipose_decodes_people_in_score_order(tmp_path):
 def test_multipose_windows_of_wide_and_tall_images():
     from mugcli.pose2d import multipose_windows
 
-    assert multipose_windows(640, 480) == [(0, 0, None)]
-    assert multipose_windows(900, 600) == [(0, 0, None)]  # 3:2 is still one call
-    assert multipose_windows(1280, 720) == [(0, 0, 720), (280, 0, 720), (560, 0, 720)]  # overlaps 440 px >= 25 %
-    assert multipose_windows(600, 1000) == [(0, 0, None)]  # tall: windows would cut standing people
+    assert multipose_windows(640, 480) == [(0, 0, 640, 480)]
+    assert multipose_windows(900, 600) == [(0, 0, 900, 600)]  # 3:2 is still one call
+    assert multipose_windows(1280, 720) == [(0, 0, 720, 720), (280, 0, 720, 720), (560, 0, 720, 720)]  # 440 px overlap
+    assert multipose_windows(600, 1000) == [(0, 0, 600, 1000)]  # tall: windows would cut standing people
+    wins = multipose_windows(100_000, 100)  # a panorama: 16 windows, wider than tall, still overlapping by 25 %
+    assert len(wins) == 16 and wins[0][0] == 0 and wins[-1][0] + wins[-1][2] == 100_000
+    assert wins[1][0] <= 0.75 * wins[0][2] + 1
 
 
 def test_multipose_places_each_windows_people_in_the_image(tmp_path):
@@ -384,7 +387,7 @@ def test_multipose_places_each_windows_people_in_the_image(tmp_path):
 
 
 def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
-    """Six people in one call is the model's limit: ImageTo2D(fast=True) reads such an image with the full stage."""
+    """Six people in one call is the model's limit: the bottom-up ImageTo2D reads such an image top-down."""
     from mugcli.images import ImageTo2D
     from mugcli.pose2d import MultiPoseEstimator
     from mugcli.poses import Keypoints2D
@@ -403,7 +406,8 @@ def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
         calls.append(image.shape)
         return Keypoints2D.empty()
 
-    stage = ImageTo2D(fast=True, threads=1)
+    stage = ImageTo2D(threads=1)
+    assert stage.stage == "bottom-up"
     stage.pose, stage._full = est, full_stage
     assert stage(img).num_people == 0 and calls == [img.shape]
     stage.max_people = 6  # asked for no more than the model gives: no second stage
@@ -437,10 +441,10 @@ def test_shipped_multipose_matches_reference():
 
 @pytest.mark.slow
 @pytest.mark.skipif(not SHARED_IMAGES.is_dir(), reason="../shared/data/images is absent")
-def test_fast_stage_finds_two_people_in_a_real_photo():
+def test_bottom_up_stage_finds_two_people_in_a_real_photo():
     from mugcli.images import ImageTo2D, read_image
 
-    kp = ImageTo2D(threads=1, fast=True)(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
+    kp = ImageTo2D(threads=1, stage="bottom-up")(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
     assert kp.num_people == 2
     assert np.all(kp.person_score >= 0.15)
     # the two people stand side by side: their pelvises are far apart, their boxes hold their joints

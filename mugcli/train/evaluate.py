@@ -160,8 +160,10 @@ def evaluate_h36m(net: MugNet, folder: Path, assets, front=None) -> dict | None:
     return {"frames": frames, "mean": mean}
 
 
-def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS, noise_level: float = 1.0) -> dict:
-    """noise_level: data.simulate_detector's level for the noisy held-out set (the same 3D scenes at any level)."""
+def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS, noise_level: float = 1.0,
+        stage: str | None = None) -> dict:
+    """noise_level: data.simulate_detector's level for the noisy held-out set (the same 3D scenes at any level);
+    stage: the 2D stage for the real photos (images.ImageTo2D's, None for its default)."""
     try:
         from . import data as D
         from .loop import TrainConfig, heldout_scenes, pose_sampler
@@ -180,7 +182,9 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
         report["synthetic_noisy" if noise else "synthetic_clean"] = evaluate_synthetic(net, held, assets)
     from ..images import ImageTo2D
 
-    report["h36m"] = evaluate_h36m(net, Path(real), assets, ImageTo2D())
+    front = ImageTo2D(stage=stage)
+    report["stage_2d"] = front.stage
+    report["h36m"] = evaluate_h36m(net, Path(real), assets, front)
     return report
 
 
@@ -211,7 +215,8 @@ def format_report(r: dict) -> str:
                          f"{m['orient_median_deg']:.1f}° | {order} |")
     if r.get("h36m"):
         lines += ["", "| Human3.6M frame | GT 2D: limb MPJPE (mid-hip) | PA-MPJPE | root depth / true | "
-                  "photo: limb MPJPE | PA-MPJPE | root depth |", "|---|---|---|---|---|---|---|"]
+                  f"photo ({r.get('stage_2d', 'top-down')} 2D stage): limb MPJPE | PA-MPJPE | root depth |",
+                  "|---|---|---|---|---|---|---|"]
 
         def cell(f, key, fmt="{:.1f}"):
             return fmt.format(f[key]) if key in f else "not found"
