@@ -385,8 +385,8 @@ class MultiPoseEstimator:
             return parts[0], full
         xy, score, person, box = (np.concatenate([getattr(p, f) for p in parts])
                                   for f in ("xy", "score", "person_score", "box_xyxy"))
-        # A person in two overlapping windows comes out twice (cut by a window edge in one of them at most):
-        # the larger box is kept, as for the top-down stages' duplicates.
+        # A person in two overlapping windows comes out twice, whole or cut by a window's edge: of duplicates the
+        # larger box is kept, as for the top-down stage's.
         keep = remove_duplicates(xy.astype(np.float64), box.astype(np.float64))
         keep = keep[np.argsort(-person[keep], kind="stable")]
         return Keypoints2D(xy[keep], score[keep], person[keep], box[keep]), full
