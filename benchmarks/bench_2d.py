@@ -149,7 +149,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "images")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--min-score", type=float, default=0.3)
+    ap.add_argument("--min-score", type=float, help="person threshold (default: the stage's own, as mug infer)")
     ap.add_argument("--max-people", type=int, default=20)
     ap.add_argument("--no-tiles", action="store_true")
     ap.add_argument("--no-second-pass", action="store_true")

@@ -65,8 +65,9 @@ def main(verbose: bool) -> None:
               help="Your own person detector (.onnx, SSD- or YOLOX-style; see mugcli/detect.py).")
 @click.option("--pose-model", type=click.Path(path_type=Path),
               help="Your own top-down 2D pose model (.onnx, heatmap or SimCC; see mugcli/pose2d.py).")
-@click.option("--min-score", type=float, default=0.3, show_default=True,
-              help="Top-down stage: person detection threshold.")
+@click.option("--min-score", type=float, default=None,
+              help="Person threshold: MoveNet's person score bottom-up (default 0.15), the detector's box score "
+              "top-down (default 0.3).")
 @click.option("--max-people", type=int, default=20, show_default=True, help="At most this many people per image.")
 @click.option("--stage", type=click.Choice(STAGES), default=None,
               help="2D stage: bottom-up (MoveNet MultiPose on the whole image; the default) or top-down (person "

@@ -40,6 +40,7 @@ SSDLITE_PATH = MODELS_DIR / "ssdlite_person.onnx"
 REBUILD_SSDLITE = "rebuild it with tools/convert_ssdlite.py (see tools/README.md)"
 
 SSD_INPUT_PX = 300  # the bundled SSDlite's training input: each window is stretched to 300 x 300
+DETECTOR_MIN_SCORE = 0.3  # person box score threshold of the top-down stage
 SSD_BOX_SCALES = (10.0, 10.0, 5.0, 5.0)  # faster_rcnn box coder scales (ty, tx, th, tw)
 TILE_OVERLAP = 0.2  # each of the 2x2 tiles spans (1 + 0.2) / 2 = 60 % of the image side
 CUT_EDGE_PX = 2.0  # a tile box within this many pixels of an inner tile edge is cut by it
@@ -149,9 +150,9 @@ def _guess_kind(sess, path) -> str:
 class Detector:
     """Person boxes from one image, by an ONNX detector on the whole image and (tiles=True) on 2x2 tiles."""
 
-    def __init__(self, model_path: str | Path = SSDLITE_PATH, min_score: float = 0.3, max_people: int = 20,
-                 tiles: bool = True, nms_iou: float = 0.5, min_box_px: float = 8.0, kind: str = "auto",
-                 threads: int = DEFAULT_THREADS):
+    def __init__(self, model_path: str | Path = SSDLITE_PATH, min_score: float = DETECTOR_MIN_SCORE,
+                 max_people: int = 20, tiles: bool = True, nms_iou: float = 0.5, min_box_px: float = 8.0,
+                 kind: str = "auto", threads: int = DEFAULT_THREADS):
         if kind not in KINDS:
             raise MugError(f"detector kind {kind!r} is unknown; use one of {', '.join(KINDS)}")
         if not 0.0 <= min_score <= 1.0:

@@ -16,9 +16,9 @@ import cv2
 import numpy as np
 
 from .constants import STAGES
-from .detect import SSDLITE_PATH, Detector
+from .detect import DETECTOR_MIN_SCORE, SSDLITE_PATH, Detector
 from .errors import MugError
-from .pose2d import MULTIPOSE_MAX, MultiPoseEstimator, load_pose_estimator
+from .pose2d import MULTIPOSE_MAX, MULTIPOSE_MIN_SCORE, MultiPoseEstimator, load_pose_estimator
 from .poses import Keypoints2D
 from .runtime import DEFAULT_THREADS
 
@@ -205,10 +205,12 @@ class ImageTo2D:
     stage "top-down": person boxes by Detector (whole image + 2x2 tiles), then 2D joints by the pose model
     (BlazePose, two passes); detector_model / pose_model: None for the bundled models, or a user's ONNX file (see
     detect.py and pose2d.py for the accepted shapes). A user's model makes "top-down" the default.
-    The README's 2D section compares the two; min_score, tiles and second_pass apply to the top-down stage."""
+    min_score: the person threshold, None for the stage's own (bottom-up: MoveNet's person score, default
+    pose2d.MULTIPOSE_MIN_SCORE; top-down: the detector's box score, default DETECTOR_MIN_SCORE). tiles and
+    second_pass apply to the top-down stage. The README's 2D section compares the two stages."""
 
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
-                 min_score: float = 0.3, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
+                 min_score: float | None = None, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
                  threads: int = DEFAULT_THREADS, stage: str | None = None):
         own_models = detector_model is not None or pose_model is not None
         stage = stage or ("top-down" if own_models else "bottom-up")
@@ -219,12 +221,17 @@ class ImageTo2D:
             if own_models:
                 raise MugError("the bottom-up stage runs its own model (MoveNet MultiPose); --detector-model and "
                                "--pose-model need --stage top-down")
-            self.detector, self.pose = None, MultiPoseEstimator(threads=threads)
-            self._full, self._full_args = None, dict(min_score=min_score, max_people=max_people, tiles=tiles,
-                                                     second_pass=second_pass, threads=threads, stage="top-down")
+            self.detector = None
+            self.pose = MultiPoseEstimator(min_pose_score=MULTIPOSE_MIN_SCORE if min_score is None else min_score,
+                                           threads=threads)
+            # The top-down stage for an image with more people than MultiPose returns: its own threshold.
+            self._full, self._full_args = None, dict(max_people=max_people, tiles=tiles, second_pass=second_pass,
+                                                     threads=threads, stage="top-down")
             return
         # Twice as many boxes as people may come out: part-body boxes of one person merge in the pose stage.
-        self.detector = Detector(detector_model or SSDLITE_PATH, min_score=min_score, max_people=2 * max_people,
+        self.detector = Detector(detector_model or SSDLITE_PATH,
+                                 min_score=DETECTOR_MIN_SCORE if min_score is None else min_score,
+                                 max_people=2 * max_people,
                                  tiles=tiles, threads=threads)
         self.pose = load_pose_estimator(pose_model, second_pass=second_pass, threads=threads)
 

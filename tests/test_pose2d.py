@@ -414,6 +414,17 @@ def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
     assert stage(img).num_people == 6 and len(calls) == 1
 
 
+def test_min_score_is_each_stages_own_threshold(tmp_path):
+    from mugcli.images import ImageTo2D
+    from mugcli.pose2d import MULTIPOSE_MIN_SCORE
+
+    assert ImageTo2D(threads=1).pose.min_pose_score == MULTIPOSE_MIN_SCORE
+    assert ImageTo2D(threads=1, min_score=0.6).pose.min_pose_score == 0.6
+    top = ImageTo2D(threads=1, stage="top-down")
+    assert top.detector.min_score == 0.3
+    assert ImageTo2D(threads=1, stage="top-down", min_score=0.5).detector.min_score == 0.5
+
+
 def test_multipose_refuses_other_models(tmp_path):
     from mugcli.pose2d import MultiPoseEstimator
 
