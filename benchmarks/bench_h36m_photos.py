@@ -21,10 +21,9 @@ sys.path.insert(0, str(REPO))
 
 from mugcli.body import DEFAULT_ASSETS, load_body_assets  # noqa: E402
 from mugcli.constants import STAGES  # noqa: E402
-from mugcli.images import ImageTo2D, read_image  # noqa: E402
-from mugcli.joints import JOINT_INDEX  # noqa: E402
+from mugcli.images import ImageTo2D  # noqa: E402
 from mugcli.runtime import DEFAULT_MODEL, MugNet  # noqa: E402
-from mugcli.train.evaluate import H36M_TO_OURS, evaluate_h36m  # noqa: E402
+from mugcli.train.evaluate import evaluate_h36m  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -40,23 +39,13 @@ def main(argv=None) -> int:
         return 1
     front = ImageTo2D(threads=args.threads, stage=args.stage)
     report = evaluate_h36m(MugNet(args.model, DEFAULT_ASSETS), args.data, load_body_assets(DEFAULT_ASSETS), front)
-    d = np.load(npz)
-    cols = [JOINT_INDEX[n] for n in H36M_TO_OURS if n is not None]
-    rows = [i for i, n in enumerate(H36M_TO_OURS) if n is not None]
     print(f"2D stage: {front.stage}; model {args.model}")
     print(f"{'frame':16s} {'2D err px':>9s} {'photo MPJPE':>11s} {'photo PA':>8s} {'GT-2D MPJPE':>11s} "
           f"{'GT-2D PA':>8s}")
     errs = []
-    for k, name in enumerate(d["imgname"]):
-        stem = Path(str(name)).name
-        kp = front(read_image(args.data / stem))
-        err = np.nan
-        if kp.num_people:
-            e = np.linalg.norm(kp.xy[:, cols] - d["part"][k, rows, :2][None], axis=-1).mean(1)
-            err = float(e.min())
-        errs.append(err)
-        f = report["frames"][stem.split(".")[0]]
-        print(f"{stem.split('.')[0]:16s} {err:9.1f} {f.get('photo_limb_mpjpe_mm', np.nan):11.1f} "
+    for name, f in report["frames"].items():
+        errs.append(f.get("photo_2d_err_px", np.nan))
+        print(f"{name:16s} {errs[-1]:9.1f} {f.get('photo_limb_mpjpe_mm', np.nan):11.1f} "
               f"{f.get('photo_limb_pa_mpjpe_mm', np.nan):8.1f} {f['limb_mpjpe_mm']:11.1f} {f['limb_pa_mpjpe_mm']:8.1f}")
     m = report["mean"]
     print(f"{'mean':16s} {np.nanmean(errs):9.1f} {m.get('photo_limb_mpjpe_mm', np.nan):11.1f} "

@@ -102,7 +102,7 @@ def _limb_errors(joints: np.ndarray, gt17: np.ndarray) -> tuple[float, float]:
 
 
 def _photo_person(front, image_path: Path, gt_xy: np.ndarray):
-    """The detected person whose joints best match the GT 2D (mean distance), or None."""
+    """(xy, score, mean 2D joint error px) of the detected person whose joints best match the GT 2D, or None."""
     from ..images import read_image
 
     kp = front(read_image(image_path))
@@ -112,7 +112,7 @@ def _photo_person(front, image_path: Path, gt_xy: np.ndarray):
     rows = [i for i, n in enumerate(H36M_TO_OURS) if n is not None]
     d = np.linalg.norm(kp.xy[:, cols] - gt_xy[None, rows], axis=-1).mean(1)
     k = int(np.argmin(d))
-    return kp.xy[k:k + 1], kp.score[k:k + 1]
+    return kp.xy[k:k + 1], kp.score[k:k + 1], float(d[k])
 
 
 def evaluate_h36m(net: MugNet, folder: Path, assets, front=None) -> dict | None:
@@ -153,6 +153,7 @@ def evaluate_h36m(net: MugNet, folder: Path, assets, front=None) -> dict | None:
                 _, root_p, joints_p = _predict(net, g, cam, assets.regressor_coarse)
                 row["photo_limb_mpjpe_mm"], row["photo_limb_pa_mpjpe_mm"] = _limb_errors(joints_p[0], gt)
                 row["photo_root_depth_m"] = float(root_p[0, 2])
+                row["photo_2d_err_px"] = found[2]
         frames[stem.split(".")[0]] = row
     keys = ("limb_mpjpe_mm", "limb_pa_mpjpe_mm", "photo_limb_mpjpe_mm", "photo_limb_pa_mpjpe_mm")
     mean = {m: float(np.mean([f[m] for f in frames.values() if m in f])) for m in keys
