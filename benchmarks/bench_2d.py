@@ -39,7 +39,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from mugcli.constants import STAGES  # noqa: E402
-from mugcli.images import ImageTo2D, read_image  # noqa: E402
+from mugcli.images import read_image  # noqa: E402
+from mugcli.stage2d import Stage2D  # noqa: E402
 
 # COCO-17 index of each dataset joint, -1 when COCO has no such joint.
 TO_COCO = {
@@ -162,7 +163,7 @@ def main(argv=None) -> int:
     if not args.data.is_dir():
         print(f"no data at {args.data}")
         return 1
-    stage = ImageTo2D(args.detector_model, args.pose_model, min_score=args.min_score, max_people=args.max_people,
+    stage = Stage2D(args.detector_model, args.pose_model, min_score=args.min_score, max_people=args.max_people,
                       tiles=not args.no_tiles, second_pass=not args.no_second_pass, threads=args.threads,
                       stage=args.stage)
     print(f"{'folder':10s} {'images':>6s} {'GT':>4s} {'found':>5s} {'recall':>7s} {'pred':>5s} {'FP':>4s} "

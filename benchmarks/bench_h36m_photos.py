@@ -21,8 +21,8 @@ sys.path.insert(0, str(REPO))
 
 from mugcli.body import DEFAULT_ASSETS, load_body_assets  # noqa: E402
 from mugcli.constants import STAGES  # noqa: E402
-from mugcli.images import ImageTo2D  # noqa: E402
 from mugcli.runtime import DEFAULT_MODEL, MugNet  # noqa: E402
+from mugcli.stage2d import Stage2D  # noqa: E402
 from mugcli.train.evaluate import evaluate_h36m  # noqa: E402
 
 
@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     if not npz.is_file():
         print(f"no data at {args.data}")
         return 1
-    front = ImageTo2D(threads=args.threads, stage=args.stage)
+    front = Stage2D(threads=args.threads, stage=args.stage)
     report = evaluate_h36m(MugNet(args.model, DEFAULT_ASSETS), args.data, load_body_assets(DEFAULT_ASSETS), front)
     print(f"2D stage: {front.stage}; model {args.model}")
     print(f"{'frame':16s} {'2D err px':>9s} {'photo MPJPE':>11s} {'photo PA':>8s} {'GT-2D MPJPE':>11s} "

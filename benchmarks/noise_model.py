@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/noise_model.py [--data ../shared/data/images] [--draws 200] [--stage top-down]
 
-Runs the 2D stage (images.ImageTo2D, bundled models, --stage as mug infer's) on the annotated photos of
+Runs the 2D stage (stage2d.Stage2D, bundled models, --stage as mug infer's) on the annotated photos of
 bench_2d.py, matches people to the ground truth as that script does, and prints for the visible GT joints of the
 matched people, with errors divided by the person's size as the simulator defines it (the diagonal of the joints'
 2D extent): median and 90th-percentile error, the share of outliers (error > 0.1 x size), the share of joints
@@ -25,8 +25,9 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 from bench_2d import MATCH_IOU, TO_COCO, iou_matrix, load_folder  # noqa: E402
 
 from mugcli.constants import STAGES  # noqa: E402
-from mugcli.images import ImageTo2D, read_image  # noqa: E402
+from mugcli.images import read_image  # noqa: E402
 from mugcli.joints import FLIP_INDEX  # noqa: E402
+from mugcli.stage2d import Stage2D  # noqa: E402
 from mugcli.train.data import simulate_detector  # noqa: E402
 
 GOOD, OUTLIER, MISSING = 0.05, 0.1, 0.1
@@ -78,7 +79,7 @@ def main(argv=None) -> int:
     if not args.data.is_dir():
         print(f"no data at {args.data}")
         return 1
-    stage = ImageTo2D(stage=args.stage)
+    stage = Stage2D(stage=args.stage)
     real, gt_people = [], []
     for folder in sorted(p for p in args.data.iterdir() if p.is_dir() and p.name in TO_COCO):
         for path, gts in load_folder(folder):

@@ -8,6 +8,8 @@ Built by tools/build_body_assets.py (needs the train extra); loading needs only 
 """
 from __future__ import annotations
 
+import io
+import zipfile
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -16,9 +18,9 @@ import numpy as np
 
 from .errors import MugError
 from .joints import JOINT_NAMES, NUM_JOINTS
+from .models import BODY_ASSETS, verified
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
-DEFAULT_ASSETS = MODELS_DIR / "body_assets.npz"
+DEFAULT_ASSETS = BODY_ASSETS
 
 # Anny (x = subject's left, y = behind, z = up) -> camera (x right, y down, z forward): cam = R @ anny.
 ANNY_TO_CAM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -81,30 +83,34 @@ def save_body_assets(path: Path, *, faces, coarse_index, coarse_faces, upsample,
         lo, hi = upsample.indptr[v], upsample.indptr[v + 1]
         idx[v, : hi - lo] = upsample.indices[lo:hi]
         w[v, : hi - lo] = upsample.data[lo:hi]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
+    buf = io.BytesIO()
     np.savez_compressed(
-        tmp, faces=faces.astype(np.int32), coarse_index=coarse_index.astype(np.int32),
+        buf, faces=faces.astype(np.int32), coarse_index=coarse_index.astype(np.int32),
         coarse_faces=coarse_faces.astype(np.int32), upsample_indices=idx.astype(np.int32), upsample_weights=w,
         regressor=regressor.astype(np.float32), regressor_coarse=regressor_coarse.astype(np.float32),
         template_vertices=template_vertices.astype(np.float32), template_joints=template_joints.astype(np.float32),
         nearest_joints=nearest_joints.astype(np.int32), rest_vertices=rest_vertices.astype(np.float32),
         joint_names=np.array(JOINT_NAMES), upsample_error_mm=np.asarray(upsample_error_mm, np.float32))
-    tmp.replace(path)
+    from .export import write_atomic
+
+    write_atomic(path, buf.getvalue())
 
 
 @lru_cache(maxsize=4)
 def load_body_assets(path: str | Path = DEFAULT_ASSETS) -> BodyAssets:
     """Load (and cache) the assets file written by tools/build_body_assets.py."""
-    path = Path(path)
-    try:
-        data = np.load(path)
-    except (OSError, ValueError) as exc:
-        raise MugError(f"{path}: cannot load body assets; rebuild with python tools/build_body_assets.py") from exc
-    if tuple(str(n) for n in data["joint_names"]) != JOINT_NAMES:
-        raise MugError(f"{path}: joint order differs from this mugcli version; rebuild the body assets")
+    path = verified(Path(path))
     int64 = {"faces", "coarse_index", "coarse_faces", "upsample_indices", "nearest_joints"}
-    fields = {k: data[k].astype(np.int64 if k in int64 else np.float32) for k in BodyAssets.__dataclass_fields__}
+    try:
+        with np.load(path) as data:
+            names = tuple(str(n) for n in data["joint_names"])
+            fields = {k: data[k].astype(np.int64 if k in int64 else np.float32)
+                      for k in BodyAssets.__dataclass_fields__}
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise MugError(f"{path}: cannot load body assets ({type(exc).__name__}); reinstall mugcli, or rebuild them "
+                       "with python tools/build_body_assets.py") from exc
+    if names != JOINT_NAMES:
+        raise MugError(f"{path}: joint order differs from this mugcli version; rebuild the body assets")
     assets = BodyAssets(**fields)
     if assets.regressor.shape != (NUM_JOINTS, assets.num_vertices):
         raise MugError(f"{path}: regressor shape {assets.regressor.shape} is wrong; rebuild the body assets")

@@ -8,19 +8,21 @@ pixels, f the focal length in pixels (the mean of fx and fy when they differ), a
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import DEFAULT_FOCAL_PX, DEPTH_ALPHA
+from .constants import DEFAULT_FOV_DEG, DEPTH_ALPHA, FOCAL_RANGE_PX, FOV_RANGE_DEG
 from .errors import MugError
 
 
 @dataclass(frozen=True)
 class Camera:
     """Intrinsics of one image. fx, fy, cx, cy: pixels; width, height: pixels;
-    source: "default" (f = 1500, centre), "focal" (user's focal length), "intrinsics" (user's K),
-    "exif" (the photo's EXIF 35 mm-equivalent focal length, centre; images.exif_focal_px)."""
+    source: "default" (DEFAULT_FOV_DEG across the long side, centre), "fov" (the user's field of view), "focal"
+    (user's focal length), "intrinsics" (user's K), "exif" (the photo's EXIF 35 mm-equivalent focal length, centre;
+    images.exif_focal_px)."""
 
     fx: float
     fy: float
@@ -31,9 +33,16 @@ class Camera:
     source: str
 
     def __post_init__(self):
-        if not (self.fx > 0 and self.fy > 0 and self.width > 0 and self.height > 0):
-            raise MugError(f"camera: focal lengths and image size must be positive, got fx={self.fx}, "
-                           f"fy={self.fy}, size={self.width}x{self.height}")
+        lo, hi = FOCAL_RANGE_PX
+        if not (self.width > 0 and self.height > 0):
+            raise MugError(f"camera: image size must be positive, got {self.width}x{self.height}")
+        if not all(math.isfinite(v) and lo <= v <= hi for v in (self.fx, self.fy)):
+            raise MugError(f"camera: focal lengths must be {lo:g} to {hi:g} px, got fx={self.fx:g}, fy={self.fy:g}; "
+                           "give the camera's focal length in pixels")
+        for name, c, side in (("cx", self.cx, self.width), ("cy", self.cy, self.height)):
+            if not (math.isfinite(c) and -10 * side <= c <= 11 * side):
+                raise MugError(f"camera: principal point {name}={c:g} px lies far outside the {side}-px image; "
+                               "give it in pixels of this image")
 
     @property
     def focal(self) -> float:
@@ -53,11 +62,19 @@ class Camera:
         return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "source": self.source}
 
 
+def focal_from_fov(long_edge_px: float, fov_deg: float) -> float:
+    """Focal length in pixels of a camera whose field of view across the long side is fov_deg."""
+    lo, hi = FOV_RANGE_DEG
+    if not (math.isfinite(fov_deg) and lo <= fov_deg <= hi):
+        raise MugError(f"field of view {fov_deg:g} deg: give {lo:g} to {hi:g} degrees across the long side")
+    return float(long_edge_px) / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
+
+
 def make_camera(width: int, height: int, focal_px: float | None = None, intrinsics: dict | None = None,
-                exif_focal_px: float | None = None) -> Camera:
+                exif_focal_px: float | None = None, fov_deg: float | None = None) -> Camera:
     """Intrinsics for an image: the user's K if given, else their focal length with the principal
-    point at the centre, else the photo's EXIF focal length (pixels) at the centre, else the paper's
-    default f = 1500 px at the centre. A K without cx/cy takes the centre."""
+    point at the centre, else their field of view, else the photo's EXIF focal length (pixels) at the centre,
+    else DEFAULT_FOV_DEG across the long side at the centre. A K without cx/cy takes the centre."""
     cx0, cy0 = width / 2.0, height / 2.0
     if intrinsics is not None:
         fx = float(intrinsics["fx"])
@@ -68,9 +85,14 @@ def make_camera(width: int, height: int, focal_px: float | None = None, intrinsi
                       int(width), int(height), "intrinsics")
     if focal_px is not None:
         return Camera(float(focal_px), float(focal_px), cx0, cy0, int(width), int(height), "focal")
+    long_edge = max(width, height)
+    if fov_deg is not None:
+        f = focal_from_fov(long_edge, fov_deg)
+        return Camera(f, f, cx0, cy0, int(width), int(height), "fov")
     if exif_focal_px is not None:
         return Camera(float(exif_focal_px), float(exif_focal_px), cx0, cy0, int(width), int(height), "exif")
-    return Camera(DEFAULT_FOCAL_PX, DEFAULT_FOCAL_PX, cx0, cy0, int(width), int(height), "default")
+    f = focal_from_fov(long_edge, DEFAULT_FOV_DEG)
+    return Camera(f, f, cx0, cy0, int(width), int(height), "default")
 
 
 def depth_to_measure(depth_m: np.ndarray, long_edge_px: float, focal_px: float) -> np.ndarray:

@@ -1,38 +1,71 @@
-"""`mug`: the command line. Parses flags, calls the library, reports; nothing else lives here."""
+"""`mug`: the command line. Parses flags, calls the library, reports; nothing else lives here.
+
+Exit codes: 0 every input done (or already done), 1 some input failed or the run stopped on a disk fault,
+2 a usage error (a bad option or option value), 130 interrupted (Ctrl-C; finished images are kept).
+Every error is one line on stderr: `error: <what>; <what to do>`.
+"""
 from __future__ import annotations
 
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 
 import click
 
-from .body import DEFAULT_ASSETS
-from .constants import EPSILON_PX, STAGES
+from .constants import DEFAULT_FOV_DEG, EPSILON_PX, MAX_PEOPLE, STAGES
 from .errors import MugError
+from .export import FORMATS
 from .graph.edges import INTER_MODES
-from .runtime import DEFAULT_MODEL, DEFAULT_THREADS
+from .joints import DEFAULT_LAYOUT, LAYOUTS
+from .runtime import DEFAULT_MODEL, MAX_THREADS
 
-FORMATS = ("obj", "ply", "glb")
+MAX_ERROR_LINES = 50
+"""Error lines printed for one run; the rest are counted (every one is in failures.jsonl)."""
 
 
 def _fail(msg: str) -> None:
     click.echo(f"error: {msg}", err=True)
 
 
+class MugGroup(click.Group):
+    """click's group with our error path: usage errors as one `error:` line (exit 2), MugError (exit 1),
+    Ctrl-C (exit 130), instead of click's multi-line usage text or a traceback."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        try:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.UsageError as exc:
+            cmd = exc.ctx.command_path if exc.ctx else "mug"
+            _fail(f"{exc.format_message()}; see `{cmd} --help`")
+            sys.exit(2)
+        except (click.Abort, KeyboardInterrupt):
+            _fail("interrupted; finished results are kept, run the same command again to resume")
+            sys.exit(130)
+        except click.ClickException as exc:
+            _fail(exc.format_message())
+            sys.exit(exc.exit_code)
+        except MugError as exc:
+            _fail(str(exc))
+            sys.exit(1)
+
+
+def _positive_finite(ctx, param, value):
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"{value!r} is not a positive finite number", ctx, param)
+    return value
+
+
 def _read_intrinsics(path: Path | None) -> dict | None:
     if path is None:
         return None
-    from .poses import parse_intrinsics
+    from .poses import parse_intrinsics, read_json
 
-    try:
-        return parse_intrinsics(json.loads(Path(path).read_text()), str(path))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise MugError(f"{path}: cannot read intrinsics JSON ({exc}); give {{\"fx\", \"fy\", \"cx\", \"cy\"}}") from exc
+    return parse_intrinsics(read_json(path, "intrinsics JSON"), str(path))
 
 
-@click.group()
+@click.group(cls=MugGroup)
 @click.option("-v", "--verbose", is_flag=True, help="Log what each stage does.")
 def main(verbose: bool) -> None:
     """mugcli: 3D body meshes of everyone in a photo, in camera space, on a CPU, offline."""
@@ -45,95 +78,140 @@ def main(verbose: bool) -> None:
               help="2D poses JSON (our schema or COCO results) instead of images.")
 @click.option("--coco-images", type=click.Path(path_type=Path),
               help="COCO-style file with image sizes, for COCO results.")
+@click.option("--layout", type=click.Choice(sorted(LAYOUTS)), default=None,
+              help=f"Keypoint layout of --poses (default: the file's \"layout\" key, else {DEFAULT_LAYOUT}).")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder (one sub-folder per image).")
-@click.option("--format", "fmt", type=click.Choice(FORMATS), default="obj", show_default=True)
-@click.option("--focal", type=float, help="Focal length in pixels, principal point at the centre (default: a photo's "
-              "EXIF 35 mm-equivalent focal length, else 1500).")
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="obj", show_default=True,
+              help="Mesh files: obj/ply/glb per person + scene; npz one array file; none only result.json.")
+@click.option("--axes", type=click.Choice(["opencv", "opengl"]), default=None,
+              help="Axes of the files: opencv (y down, z forward), opengl (y up, z backward, as glTF and Blender). "
+              "Default: opencv, and glTF's own (opengl) for GLB.")
+@click.option("--focal", type=float, callback=_positive_finite,
+              help="Focal length in pixels, principal point at the centre.")
+@click.option("--fov", type=float, callback=_positive_finite,
+              help=f"Field of view across the long side, degrees (default: the photo's EXIF, else "
+              f"{DEFAULT_FOV_DEG:g}).")
 @click.option("--intrinsics", type=click.Path(path_type=Path), help='JSON {"fx", "fy", "cx", "cy"} in pixels.')
-@click.option("--epsilon", type=float, default=EPSILON_PX, show_default=True,
+@click.option("--epsilon", type=click.FloatRange(0, 1e4), default=EPSILON_PX, show_default=True,
               help="Inter-human edge threshold, px in the 1000-px frame; 0 = root edges only.")
 @click.option("--inter", type=click.Choice(INTER_MODES), default="full", show_default=True, help="Inter-human edges.")
-@click.option("--axes", type=click.Choice(["opencv", "opengl"]), default="opencv", show_default=True,
-              help="opencv: y down, z forward; opengl: y up, z backward (Blender-friendly).")
 @click.option("--model", type=click.Path(path_type=Path), default=DEFAULT_MODEL, help="MUG network (.onnx).")
-@click.option("--overwrite", is_flag=True,
-              help="Redo images whose result.json already exists (default: skip them).")
+@click.option("--overwrite", is_flag=True, help="Redo images whose result.json already exists (default: skip them).")
 @click.option("--recursive", is_flag=True, help="Look for images in sub-folders too.")
-@click.option("--save-poses", type=click.Path(path_type=Path),
-              help="Also write the detected 2D poses in the poses schema.")
+@click.option("--save-poses", type=click.Path(path_type=Path), help="Also write the 2D poses in the poses schema.")
 @click.option("--detector-model", type=click.Path(path_type=Path),
               help="Your own person detector (.onnx, SSD- or YOLOX-style; see mugcli/detect.py).")
 @click.option("--pose-model", type=click.Path(path_type=Path),
               help="Your own top-down 2D pose model (.onnx, heatmap or SimCC; see mugcli/pose2d.py).")
-@click.option("--min-score", type=float, default=None,
+@click.option("--min-score", type=click.FloatRange(0, 1), default=None,
               help="Person threshold: MoveNet's person score bottom-up (default 0.15), the detector's box score "
               "top-down (default 0.3).")
-@click.option("--max-people", type=int, default=20, show_default=True, help="At most this many people per image.")
+@click.option("--max-people", type=click.IntRange(1, MAX_PEOPLE), default=20, show_default=True,
+              help="At most this many people per image (the best scored).")
 @click.option("--stage", type=click.Choice(STAGES), default=None,
-              help="2D stage: bottom-up (MoveNet MultiPose on the whole image; the default) or top-down (person "
-              "detector + BlazePose; the default with --detector-model or --pose-model). See the README.")
-@click.option("--no-tiles", is_flag=True,
-              help="Top-down stage: detect on the whole image only (faster, misses small people).")
+              help="2D stage: bottom-up (MoveNet MultiPose, the default) or top-down (person detector + BlazePose; "
+              "the default with --detector-model or --pose-model).")
+@click.option("--no-tiles", is_flag=True, help="Top-down stage: detect on the whole image only (faster, misses small "
+              "people).")
 @click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view.")
-@click.option("--threads", type=int, default=0, help="CPU threads for onnxruntime (0: up to 4).")
-def infer(inputs, poses, coco_images, out, fmt, focal, intrinsics, epsilon, inter, axes, model, overwrite, recursive,
-          save_poses, detector_model, pose_model, min_score, max_people, stage, no_tiles, preview, threads):
-    """Reconstruct everyone in photos (INPUTS: images or folders) or in a poses JSON (--poses)."""
+@click.option("--threads", type=click.IntRange(0, MAX_THREADS), default=0, help="CPU threads for the models "
+              "(0: the machine's cores, at most 4).")
+@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="local: this process; ray: a Ray cluster (pip install 'mugcli[ray]', docs/cluster.md).")
+@click.option("--address", default=None, help="Ray: the cluster to join (auto, ray://host:10001); default a local one.")
+@click.option("--workers", type=click.IntRange(1, 100_000), default=None,
+              help="Ray: actors running the models (default: sized from the cluster's CPUs).")
+@click.option("--batch-size", type=click.IntRange(1, 4096), default=8, show_default=True,
+              help="Ray: images per batch handed to an actor.")
+def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrinsics, epsilon, inter, model,
+          overwrite, recursive, save_poses, detector_model, pose_model, min_score, max_people, stage, no_tiles,
+          preview, threads, engine, address, workers, batch_size):
+    """Reconstruct everyone in photos (INPUTS: images, folders, a text file of paths or a glob with --engine ray)
+    or in a poses JSON (--poses)."""
     from . import app
     from .poses import load_poses
 
-    try:
-        if bool(inputs) == bool(poses):
-            raise click.UsageError("give images/folders or --poses FILE (one of them)")
-        if focal is not None and focal <= 0:
-            raise click.UsageError("--focal must be a positive number of pixels")
-        job = app.InferJob(out=out, fmt=fmt, focal=focal, intrinsics=_read_intrinsics(intrinsics), epsilon=epsilon,
-                           inter=inter, axes=axes, model=model, assets=DEFAULT_ASSETS, overwrite=overwrite,
-                           threads=threads or None, preview=preview)
-        bad_entries: list = []
-        entries = load_poses(poses, coco_images, bad_entries.append) if poses else None  # before models load
-        recon = app.make_reconstructor(job)
-        if not recon.net.trained:
-            click.echo(f"warning: {model} is an UNTRAINED network (initial weights): its meshes are not results. "
-                       "Train one with `mug train` and export it with `mug export`.", err=True)
-        if poses:
-            report = app.run_poses(job, recon, entries, str(poses))
-            report.failures[:0] = [str(e) for e in bad_entries]
-        else:
-            from .images import ImageTo2D
+    if bool(inputs) == bool(poses):
+        raise click.UsageError("give images/folders or --poses FILE (one of them)")
+    if poses and engine == "ray":
+        raise click.UsageError("--engine ray reads images; run --poses files with the local engine")
+    stage_opts = dict(detector_model=detector_model, pose_model=pose_model, min_score=min_score,
+                      max_people=max_people, tiles=not no_tiles, stage=stage)
+    job = app.InferJob(out=out, fmt=fmt, axes=axes, focal=focal, fov=fov, intrinsics=_read_intrinsics(intrinsics),
+                       epsilon=epsilon, inter=inter, model=model, overwrite=overwrite, threads=threads or None,
+                       preview=preview, stage=stage_opts)
+    bad: list = []
+    entries = load_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load
+    printed = [0]
 
-            front = ImageTo2D(detector_model, pose_model, min_score=min_score, max_people=max_people,
-                              tiles=not no_tiles, threads=job.threads or DEFAULT_THREADS, stage=stage)
-            report = app.run_images(job, recon, list(inputs), recursive, save_poses, front)
-    except MugError as exc:
-        _fail(str(exc))
-        sys.exit(1)
-    for line in report.failures:
-        _fail(line)
+    def on_record(rec, bar=None):
+        if bar is not None:
+            bar.update(1)
+        if rec.status == "failed":
+            printed[0] += 1
+            if printed[0] <= MAX_ERROR_LINES:
+                (bar.write if bar is not None else click.echo)(f"error: {rec.error}", file=sys.stderr)
+
+    if engine == "ray":
+        from . import distributed
+
+        report = distributed.run(job, list(inputs), address=address, workers=workers, batch_size=batch_size,
+                                 recursive=recursive, on_record=on_record)
+    else:
+        worker = app.Worker(job)
+        if not worker.recon.net.trained:
+            click.echo(f"warning: {model} is an UNTRAINED network (initial weights): its meshes are not results; "
+                       "train one with `mug train` and export it with `mug export`", err=True)
+        from tqdm import tqdm
+
+        total = len(entries) if poses else None
+        with tqdm(total=total, unit="image", leave=False, disable=None, file=sys.stderr) as bar:
+            if poses:
+                report = app.run_poses(job, worker, entries, lambda r: on_record(r, bar))
+            else:
+                report = app.run_images(job, worker, list(inputs), recursive, save_poses, lambda r: on_record(r, bar))
+    for exc in bad:  # entries of the poses file that could not be read at all
+        report.failures.insert(0, (str(poses), str(exc)))
+        printed[0] += 1
+        if printed[0] <= MAX_ERROR_LINES:
+            _fail(str(exc))
+    if bad:
+        app.write_failures(job.out, report)
+    if printed[0] > MAX_ERROR_LINES:
+        _fail(f"{printed[0] - MAX_ERROR_LINES} more failures not shown; all are listed in {out / 'failures.jsonl'}")
+    if report.stopped:
+        _fail(report.stopped)
     click.echo(report.summary(), err=True)
-    sys.exit(1 if report.failures else 0)
+    if report.interrupted:
+        _fail("interrupted; finished results are kept, run the same command again to resume")
+        sys.exit(130)
+    sys.exit(1 if report.failures or report.stopped else 0)
 
 
 @main.command()
 @click.argument("checkpoint", type=click.Path(exists=True, path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_MODEL, show_default=True)
+@click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_MODEL, show_default=True,
+              help="The ONNX network to write.")
+@click.option("--weights-out", type=click.Path(path_type=Path), default=None,
+              help="Also the float16 weights for `mug train --init` (default: OUT with .pt, or checkpoints/mug.pt "
+              "for the shipped network).")
 @click.option("--mirror/--no-mirror", default=True, show_default=True,
-              help="average the lifter's pose with that of the mirrored 2D pose (a second lifter pass)")
+              help="Average the lifter's pose with that of the mirrored 2D pose (a second lifter pass).")
 @click.option("--keep-pose-gcn", is_flag=True,
-              help="keep the GCN pose branches even when their heads are zero (they add nothing then)")
-def export(checkpoint, out, mirror, keep_pose_gcn):
-    """Export a training checkpoint (.pt) to the ONNX network `mug infer` runs."""
-    from . import app
+              help="Keep the GCN pose branches even when their heads are zero (they add nothing then).")
+def export(checkpoint, out, weights_out, mirror, keep_pose_gcn):
+    """Export a training checkpoint (.pt) to the ONNX network `mug infer` runs (needs the train extra)."""
+    from .train import require_torch
 
-    try:
-        app.export_checkpoint(checkpoint, out, mirror=mirror, drop_pose_gcn=not keep_pose_gcn)
-    except MugError as exc:
-        _fail(str(exc))
-        sys.exit(1)
+    require_torch("mug export")
+    from .train.export import export_checkpoint
+
+    export_checkpoint(checkpoint, out, weights_out=weights_out, mirror=mirror, drop_pose_gcn=not keep_pose_gcn)
     click.echo(f"wrote {out}", err=True)
 
 
 def _train_options(f):
+    from .train import config
     from .train.config import TrainConfig
 
     defaults = TrainConfig()
@@ -143,7 +221,8 @@ def _train_options(f):
                  "person_lr_scale scene_width depth_minutes depth_batch depth_lr depth_buffer").split():
         value = getattr(defaults, name)
         kind = Path if name in ("out", "init", "pose_bank") else type(value) if value is not None else str
-        f = click.option(f"--{name.replace('_', '-')}", name, type=kind, default=value, show_default=True)(f)
+        f = click.option(f"--{name.replace('_', '-')}", name, type=kind, default=value, show_default=True,
+                         help=getattr(config, "TRAIN_HELP", {}).get(name, "See mugcli/train/config.py."))(f)
     f = click.option("--no-amp", "no_amp", is_flag=True, help="Train in float32 instead of bfloat16 autocast.")(f)
     f = click.option("--loss-weights", "loss_weights", default="", show_default=False,
                      help="Override loss weights, e.g. 'joints=1,regressed=1' (see mugcli/train/losses.py).")(f)
@@ -154,6 +233,9 @@ def _train_options(f):
 @_train_options
 def train(no_amp, loss_weights, **kw):
     """Train the MUG network on synthetic scenes (needs the train extra). Resumes from OUT/ckpt.pt."""
+    from .train import require_torch
+
+    require_torch("mug train")
     from .train.config import DEFAULT_WEIGHTS, TrainConfig
     from .train.loop import main as train_main
 
@@ -167,17 +249,18 @@ def train(no_amp, loss_weights, **kw):
             weights[key.strip()] = float(value)
         except ValueError as exc:
             raise click.BadParameter(f"{item!r}: give term=number", param_hint="--loss-weights") from exc
-    cfg = TrainConfig(**kw, amp=not no_amp, weights=weights)
-    result = train_main(cfg)
+    result = train_main(TrainConfig(**kw, amp=not no_amp, weights=weights))
     click.echo(json.dumps(result), err=True)
 
 
 @main.command(name="eval")
-@click.option("--model", type=click.Path(path_type=Path), default=DEFAULT_MODEL, show_default=True)
-@click.option("--scenes", type=int, default=400, show_default=True, help="Held-out synthetic scenes.")
+@click.option("--model", type=click.Path(path_type=Path), default=DEFAULT_MODEL, show_default=True,
+              help="The ONNX network to measure.")
+@click.option("--scenes", type=click.IntRange(1, 100_000), default=400, show_default=True,
+              help="Held-out synthetic scenes.")
 @click.option("--real", type=click.Path(path_type=Path), default=Path("../shared/data/real3d/h36m"),
               show_default=True, help="Folder of the real Human3.6M frames (skipped when absent).")
-@click.option("--noise-level", type=float, default=1.0, show_default=True,
+@click.option("--noise-level", type=click.FloatRange(0, 10), default=1.0, show_default=True,
               help="Strength of the simulated detector errors of the noisy set (1: the held-out set of the model card; "
                    "the real 2D stage errs about like 2, benchmarks/noise_model.py).")
 @click.option("--stage", type=click.Choice(STAGES), default=STAGES[0], show_default=True,
@@ -185,16 +268,16 @@ def train(no_amp, loss_weights, **kw):
 @click.option("--json-out", type=click.Path(path_type=Path), help="Also write the metrics here.")
 def evaluate(model, scenes, real, noise_level, stage, json_out):
     """Accuracy of a network on the held-out synthetic set and on real frames (needs the train extra)."""
+    from .train import require_torch
+
+    require_torch("mug eval")
+    from .export import json_bytes, write_atomic
     from .train import evaluate as ev
 
-    try:
-        report = ev.run(model, scenes, real, noise_level=noise_level, stage=stage)
-    except MugError as exc:
-        _fail(str(exc))
-        sys.exit(1)
+    report = ev.run(model, scenes, real, noise_level=noise_level, stage=stage)
     click.echo(ev.format_report(report))
     if json_out:
-        Path(json_out).write_text(json.dumps(report, indent=1))
+        write_atomic(json_out, json_bytes(report))
 
 
 if __name__ == "__main__":

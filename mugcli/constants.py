@@ -7,8 +7,22 @@ pixels and the image centred in a FRAME_PX x FRAME_PX square (paper section 3.2)
 DEPTH_ALPHA = 200.0
 """alpha in the depth measure D~ = D_mm * S / (1000 * alpha * f) (paper eq. 3); dimensionless."""
 
-DEFAULT_FOCAL_PX = 1500.0
-"""Focal length in pixels assumed when the user gives no intrinsics (paper section 3.5)."""
+DEFAULT_FOV_DEG = 60.0
+"""Field of view across the image's long side assumed when neither intrinsics, --focal, --fov nor EXIF give a camera:
+f = long side / (2 tan 30 deg) = 0.866 x the long side, so resizing a photo changes no depth (DESIGN.md; the paper's
+fixed f = 1500 px made a 298-px photo's people 8-9 m away)."""
+
+FOCAL_RANGE_PX = (1.0, 1e6)
+"""Focal lengths outside this range (pixels) are refused: no real camera has them, and they overflow the depths."""
+
+FOV_RANGE_DEG = (1.0, 179.0)
+
+MAX_IMAGE_SIDE_PX = 100_000
+"""Image widths and heights in a poses file above this are refused (a typo or garbage, not a photo)."""
+
+MAX_PEOPLE = 128
+"""People in one image at most: the scene graph's joint operator grows with the square of the people (19 N)^2;
+an image with more is refused with one line (poses) or keeps its best-scored MAX_PEOPLE (images: --max-people)."""
 
 EPSILON_PX = 200.0
 """Inter-human edge threshold: joints of different people closer than this, in the 1000-px frame,
@@ -21,4 +35,4 @@ NUM_TEMPLATES = 11
 """Template bodies in the node features: the Anny default plus 10 fixed bodies."""
 
 STAGES = ("bottom-up", "top-down")
-"""The 2D stages of `mug infer` on images (images.ImageTo2D); the first is the default."""
+"""The 2D stages of `mug infer` on images (stage2d.Stage2D); the first is the default."""

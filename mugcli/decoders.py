@@ -12,6 +12,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .joints import JOINT_INDEX, LIMB_NAMES
+
 BOX_PADDING = 1.25  # mmpose/rtmlib top-down crop: the box grown by 25 %, then widened to the input aspect
 IMAGENET_MEAN_RGB = (123.675, 116.28, 103.53)
 IMAGENET_STD_RGB = (58.395, 57.12, 57.375)
@@ -126,3 +128,28 @@ def normalize_nchw(crops_bgr: np.ndarray, rgb: bool = True) -> np.ndarray:
     mean = np.asarray(IMAGENET_MEAN_RGB if rgb else IMAGENET_MEAN_RGB[::-1], np.float32)
     std = np.asarray(IMAGENET_STD_RGB if rgb else IMAGENET_STD_RGB[::-1], np.float32)
     return ((x.astype(np.float32) - mean) / std).transpose(0, 3, 1, 2).copy()
+
+
+# Duplicate test on nose, shoulders .. ankles (COCO indices): the same person when at least 30 % of them
+# lie within 10 % of the smaller person's size of each other (a part-body box gives a pose that differs
+# from the whole-body one in the limbs it did not see). Of duplicates the larger person box is kept.
+DUPLICATE_JOINTS = tuple(JOINT_INDEX[n] for n in ("nose",) + LIMB_NAMES)
+DUPLICATE_DIST = 0.1
+DUPLICATE_FRACTION = 0.3
+
+
+def remove_duplicates(xy: np.ndarray, boxes: np.ndarray, fraction: float = DUPLICATE_FRACTION) -> np.ndarray:
+    """Indices of the people to keep, largest box first. xy (N, >=17, 2) COCO-ordered pixels; boxes (N, 4)."""
+    size_px = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    kept: list[int] = []
+    for i in np.argsort(-area, kind="stable"):
+        dup = False
+        for j in kept:
+            d = np.linalg.norm(xy[i, DUPLICATE_JOINTS] - xy[j, DUPLICATE_JOINTS], axis=1)
+            if (d < DUPLICATE_DIST * min(size_px[i], size_px[j])).mean() >= fraction:
+                dup = True
+                break
+        if not dup:
+            kept.append(int(i))
+    return np.asarray(kept, np.int64)

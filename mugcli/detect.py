@@ -29,14 +29,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .body import MODELS_DIR
 from .errors import MugError
+from .models import SSDLITE_PERSON
 from .poses import Detections
 from .runtime import DEFAULT_THREADS, create_session
 
 log = logging.getLogger(__name__)
 
-SSDLITE_PATH = MODELS_DIR / "ssdlite_person.onnx"
+SSDLITE_PATH = SSDLITE_PERSON
 REBUILD_SSDLITE = "rebuild it with tools/convert_ssdlite.py (see tools/README.md)"
 
 SSD_INPUT_PX = 300  # the bundled SSDlite's training input: each window is stretched to 300 x 300

@@ -1,97 +1,392 @@
-"""Writers: meshes as OBJ / PLY / GLB bytes (trimesh), and the one helper that touches the disk.
+"""Everything that leaves the process: mesh writers, result.json, output folders, and the one atomic write.
 
-Vertices are written as given: camera frame (OpenCV axes: x right, y down, z forward), metres.
-Blender and most viewers are y-up: there the people appear upside down unless rotated 180 degrees
-about x (`mug infer --axes opengl` writes x right, y up, z backward instead).
+Axes: OBJ, PLY and NPZ hold the camera frame (OpenCV axes: x right, y down, z forward), metres, unless the user asks
+for "opengl" (x right, y up, z backward). GLB holds glTF's own frame by definition (y up, metres: the "opengl" axes)
+unless the user asks otherwise, so that every glTF viewer shows the people upright. result.json names the axes of
+its numbers and of each file.
+
+Writers return bytes (`export_<fmt>(vertices, faces) -> bytes`, EXPORTERS by suffix); write_atomic and
+write_result_folder are the only functions here that touch the disk. OBJ and PLY are formatted by numpy in one
+pass over the whole arrays (trimesh's OBJ text export takes ~85 ms a person); the numbers are those of Python's
+"%.8f" of each coordinate (see _fixed8).
 """
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
+import re
 import shutil
+import stat
 import tempfile
-from pathlib import Path
+import unicodedata
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
+from .errors import MugError
+
 AXES = {"opencv": np.diag([1.0, 1.0, 1.0]), "opengl": np.diag([1.0, -1.0, -1.0])}
+FORMATS = ("obj", "ply", "glb", "npz", "none")
+FORMAT_AXES = {"obj": "opencv", "ply": "opencv", "glb": "opengl", "npz": "opencv", "none": "opencv"}
+"""The axes of each format's file when the user names none (--axes)."""
+TMP_PREFIX = ".mug-tmp-"
+"""Folders and files being written start with this; the next run over the same --out removes any left by a kill."""
+MAX_NAME_BYTES = 120
+"""Longest output path component, bytes of UTF-8 (file systems allow 255; the temporary name adds to it)."""
+MAX_NAME_DEPTH = 16
 
 
-def _mesh(vertices: np.ndarray, faces: np.ndarray):
+# --- mesh writers -----------------------------------------------------------------------------------------------
+
+_QUADS = np.array([list(f"{i:04d}".encode()) for i in range(10_000)], np.uint8)  # "0000" .. "9999"
+
+
+def _digits(values: np.ndarray, width: int) -> np.ndarray:
+    """(n,) non-negative int64 -> (n, width) uint8 ASCII digits, right-aligned, leading zeros as spaces."""
+    groups = -(-width // 4)
+    blocks, v = [], values
+    for _ in range(groups):
+        blocks.append(_QUADS[v % 10_000])
+        v = v // 10_000
+    out = np.concatenate(blocks[::-1], axis=1)[:, groups * 4 - width:]
+    ndig = np.ones(len(values), np.int64)
+    for k in range(1, width):
+        ndig += values >= 10 ** k
+    out[np.arange(width)[None] < (width - ndig)[:, None]] = ord(" ")
+    return out
+
+
+def _fixed8(x: np.ndarray) -> np.ndarray:
+    """(n,) float -> (n, w) uint8: each number as "%.8f" writes it, right-aligned in a fixed width with spaces.
+
+    For float32 values (our vertices) x * 1e8 is exact in float64 (24 + 19 bits), so rint (half to even) gives the
+    correctly rounded 8th decimal, as "%.8f" does."""
+    x = np.asarray(x, np.float64)
+    q = np.rint(x * 1e8)
+    if not np.isfinite(q).all() or np.abs(q).max(initial=0) >= 9e17:
+        raise MugError("mesh has NaN, infinite or huge coordinates; nothing written for it")
+    a = np.abs(q).astype(np.int64)
+    ipart = a // 100_000_000
+    frac = a - ipart * 100_000_000
+    iw = max(1, len(str(int(ipart.max(initial=0)))))
+    ints = _digits(ipart, iw)
+    body = np.concatenate([np.full((len(a), 1), ord(" "), np.uint8), ints], axis=1)
+    # the sign just before the first digit; "%.8f" keeps the sign of -0.0 and of tiny negatives (-0.00000000)
+    neg = np.flatnonzero(np.signbit(x))
+    body[neg, (body[neg] == ord(" ")).sum(1) - 1] = ord("-")
+    fr = np.concatenate([_QUADS[frac // 10_000], _QUADS[frac % 10_000]], axis=1)
+    return np.concatenate([body, np.full((len(a), 1), ord("."), np.uint8), fr], axis=1)
+
+
+def _lines(prefix: bytes, cols: list[np.ndarray]) -> bytes:
+    """Rows of `prefix` + each column block (n, w_k) separated by one space, one line a row: the fixed-width
+    padding is dropped (a space followed by a space), so the text is what "%.8f" / "%d" would print."""
+    n = len(cols[0])
+    parts = [np.frombuffer(prefix, np.uint8)[None].repeat(n, 0)]
+    for c in cols:
+        parts += [np.full((n, 1), ord(" "), np.uint8), c]
+    parts.append(np.full((n, 1), ord("\n"), np.uint8))
+    flat = np.concatenate(parts, axis=1).ravel()
+    keep = np.ones(len(flat), bool)
+    keep[:-1] = ~((flat[:-1] == 32) & (flat[1:] == 32))
+    return flat[keep].tobytes()
+
+
+def obj_vertex_lines(vertices: np.ndarray) -> bytes:
+    v = np.asarray(vertices, np.float64).reshape(-1, 3)
+    if not len(v):
+        return b""
+    f = _fixed8(v.ravel()).reshape(len(v), 3, -1)
+    return _lines(b"v", [f[:, 0], f[:, 1], f[:, 2]])
+
+
+_FACE_TEXT: dict[tuple[bytes, int], bytes] = {}
+
+
+def obj_face_lines(faces: np.ndarray, offset: int = 0) -> bytes:
+    """1-based "f a b c" lines of (F, 3) faces + offset; every person has the same faces, so the text of each
+    (faces, offset) is made once per process (a few of them: one per scene position)."""
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    key = (hashlib.blake2b(f.tobytes(), digest_size=16).digest(), int(offset))
+    text = _FACE_TEXT.get(key)
+    if text is None:
+        f = f + (offset + 1)
+        w = len(str(int(f.max(initial=0))))
+        d = _digits(f.ravel(), w).reshape(len(f), 3, w)
+        text = _lines(b"f", [d[:, 0], d[:, 1], d[:, 2]]) if len(f) else b""
+        if len(_FACE_TEXT) >= 256:
+            _FACE_TEXT.clear()
+        _FACE_TEXT[key] = text
+    return text
+
+
+def export_obj(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    """(V, 3) float metres, (F, 3) int -> Wavefront OBJ text (v lines, then 1-based f lines)."""
+    return obj_vertex_lines(vertices) + obj_face_lines(faces)
+
+
+def export_ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    """(V, 3), (F, 3) -> binary little-endian PLY: float32 x y z, faces as uchar count + int32 indices."""
+    v = np.ascontiguousarray(vertices, "<f4").reshape(-1, 3)
+    if not np.isfinite(v).all():
+        raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y\n"
+              f"property float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n").encode()
+    rec = np.empty(len(f), np.dtype([("n", "u1"), ("i", "<i4", (3,))]))
+    rec["n"], rec["i"] = 3, f
+    return header + v.tobytes() + rec.tobytes()
+
+
+def _trimesh(vertices: np.ndarray, faces: np.ndarray):
     import trimesh
 
     return trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces), process=False)
 
 
-def export_obj(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    """(V, 3) float metres, (F, 3) int -> Wavefront OBJ text."""
-    return _mesh(vertices, faces).export(file_type="obj", include_normals=False, include_texture=False).encode()
-
-
-def export_ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    """(V, 3), (F, 3) -> binary little-endian PLY."""
-    return _mesh(vertices, faces).export(file_type="ply", encoding="binary")
-
-
 def export_glb(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    """(V, 3), (F, 3) -> binary glTF."""
-    import trimesh
-
-    return trimesh.Scene(_mesh(vertices, faces)).export(file_type="glb")
+    """(V, 3), (F, 3) -> binary glTF (trimesh)."""
+    return export_scene_glb([("person", vertices, faces)])
 
 
 def export_scene_glb(meshes: list[tuple[str, np.ndarray, np.ndarray]]) -> bytes:
-    """[(name, vertices, faces), ...] -> one GLB with a named node per person."""
+    """[(name, vertices, faces), ...] (at least one) -> one GLB with a named node per person."""
     import trimesh
 
     scene = trimesh.Scene()
     for name, v, f in meshes:
-        scene.add_geometry(_mesh(v, f), node_name=name, geom_name=name)
+        if not np.isfinite(v).all():
+            raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
+        scene.add_geometry(_trimesh(v, f), node_name=name, geom_name=name)
     return scene.export(file_type="glb")
 
 
 EXPORTERS = {"obj": export_obj, "ply": export_ply, "glb": export_glb}
+"""Per-person mesh writers by suffix; "npz" and "none" write no per-person files (see mesh_files)."""
 
 
 def export_scene(meshes: list[tuple[str, np.ndarray, np.ndarray]], fmt: str) -> bytes:
-    """Everyone in one file: GLB keeps a node per person; OBJ/PLY concatenate the meshes."""
+    """Everyone in one file (at least one person): GLB keeps a node per person; OBJ/PLY concatenate the meshes."""
     if fmt == "glb":
         return export_scene_glb(meshes)
-    if not meshes:
-        return EXPORTERS[fmt](np.zeros((0, 3)), np.zeros((0, 3), np.int64))
     offsets = np.cumsum([0] + [len(v) for _, v, _ in meshes])[:-1]
+    if fmt == "obj":
+        return b"".join([obj_vertex_lines(v) for _, v, _ in meshes]
+                        + [obj_face_lines(f, int(o)) for (_, _, f), o in zip(meshes, offsets)])
     verts = np.concatenate([v for _, v, _ in meshes])
     faces = np.concatenate([f + o for (_, _, f), o in zip(meshes, offsets)])
     return EXPORTERS[fmt](verts, faces)
 
 
+def mesh_files(fmt: str, vertices: list[np.ndarray], faces: np.ndarray, joints: list[np.ndarray],
+               roots: list[np.ndarray]) -> dict[str, bytes]:
+    """The mesh files of one image in `fmt` ({file name: bytes}); vertices, joints, roots already in the file's axes.
+
+    obj/ply/glb: person_XX.<fmt> and scene.<fmt>; npz: people.npz (vertices (N, V, 3) float32, faces (F, 3) int32
+    once, joints (N, J, 3) float32, roots (N, 3) float64); none: nothing. No people: no mesh files in any format."""
+    if fmt not in FORMATS:
+        raise MugError(f"format {fmt!r}: use one of {', '.join(FORMATS)}")
+    if fmt == "none" or not vertices:
+        return {}
+    if fmt == "npz":
+        buf = io.BytesIO()
+        v = np.stack(vertices).astype(np.float32)
+        if not np.isfinite(v).all():
+            raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
+        np.savez(buf, vertices=v, faces=np.asarray(faces, np.int32), joints=np.stack(joints).astype(np.float32),
+                 roots=np.stack(roots).astype(np.float64))
+        return {"people.npz": buf.getvalue()}
+    names = [f"person_{i:02d}" for i in range(len(vertices))]
+    if fmt == "obj":  # each person's text once: the scene file is the same lines with shifted face numbers
+        vtext = [obj_vertex_lines(v) for v in vertices]
+        files = {f"{n}.obj": vt + obj_face_lines(faces) for n, vt in zip(names, vtext)}
+        files["scene.obj"] = b"".join(vtext + [obj_face_lines(faces, i * len(vertices[0]))
+                                               for i in range(len(vertices))])
+        return files
+    files = {f"{n}.{fmt}": EXPORTERS[fmt](v, faces) for n, v in zip(names, vertices)}
+    files[f"scene.{fmt}"] = export_scene([(n, v, faces) for n, v in zip(names, vertices)], fmt)
+    return files
+
+
+# --- result.json ------------------------------------------------------------------------------------------------
+
+def _r(a, nd=4) -> list:
+    return np.round(np.asarray(a, np.float64), nd).tolist()
+
+
+def result_to_json(res, mesh_names: list[str] | None, axes: str = "opencv", mesh_axes: str | None = None) -> dict:
+    """The documented result.json of a pipeline.SceneResult: joints and roots in `axes`, metres; mesh_names: each
+    person's mesh file (None: no per-person files); mesh_axes: the axes of the mesh files."""
+    from .joints import JOINT_NAMES
+
+    t = AXES[axes]
+    people = []
+    for i, p in enumerate(res.people):
+        box = None if not np.all(np.isfinite(p.box_xyxy)) else _r(p.box_xyxy, 2)
+        people.append({
+            "id": i, "score": round(float(p.person_score), 4), "bbox": box,
+            "keypoints_2d": [[*_r(xy, 2), round(float(c), 4)] for xy, c in zip(p.xy, p.score)],
+            "root_cam": _r(t @ p.root), "depth_measure": round(float(p.depth_measure), 6),
+            "joints_3d_cam": _r(p.joints @ t.T), "mesh": None if mesh_names is None else mesh_names[i],
+        })
+    cam = res.camera
+    return {"image": {"name": res.name, "width": cam.width, "height": cam.height},
+            "camera": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in cam.to_json().items()},
+            "axes": axes, "mesh_axes": mesh_axes or axes, "units": "m", "joints": list(JOINT_NAMES),
+            "model": {"trained": res.trained, "step": res.step}, "dropped_people": res.dropped, "people": people}
+
+
+def result_files(res, faces: np.ndarray, fmt: str = "obj", axes: str | None = None) -> dict[str, bytes]:
+    """All files of one pipeline.SceneResult but the preview: the mesh files in `fmt` and result.json ({name: bytes}).
+    axes: None for each format's own (FORMAT_AXES: camera axes, glTF's for GLB); result.json's numbers are in
+    `axes` (camera axes when None)."""
+    mesh_axes = axes or FORMAT_AXES.get(fmt, "opencv")
+    t = AXES[mesh_axes]
+    files = mesh_files(fmt, [p.vertices @ t.T for p in res.people], faces, [p.joints @ t.T for p in res.people],
+                       [t @ p.root for p in res.people])
+    names = [n for n in files if n.startswith("person_")] or None
+    if fmt == "npz" and res.people:
+        names = [f"people.npz#{i}" for i in range(len(res.people))]
+    files["result.json"] = json_bytes(result_to_json(res, names, axes or "opencv", mesh_axes))
+    return files
+
+
+def json_bytes(obj) -> bytes:
+    """Standard JSON (no NaN or Infinity: a value that is not finite is a bug upstream and raises MugError)."""
+    try:
+        return (json.dumps(obj, indent=1, allow_nan=False) + "\n").encode()
+    except ValueError as exc:
+        raise MugError("result has a value that is not finite (NaN or infinity); nothing written for it") from exc
+
+
+# --- output folders ---------------------------------------------------------------------------------------------
+
+_UNSAFE = re.compile(r'[\x00-\x1f\x7f<>:"|?*]')
+
+
+def _safe_component(part: str) -> str:
+    part = unicodedata.normalize("NFC", _UNSAFE.sub("_", part)).rstrip(" .")
+    if not part or part in (".", ".."):
+        return ""
+    if part.startswith("."):
+        part = "_" + part  # hidden names (and our temporary names) are never an image's folder
+    if len(part.encode()) > MAX_NAME_BYTES:
+        digest = hashlib.sha256(part.encode()).hexdigest()[:10]
+        part = part.encode()[: MAX_NAME_BYTES - 11].decode(errors="ignore") + "~" + digest
+    return part
+
+
+def folder_parts(name: str, keep_suffix: bool = False) -> tuple[str, ...]:
+    """An image name -> the path components of its output folder inside --out: sub-folders kept, the extension
+    dropped (kept with keep_suffix), "..", roots, control characters and :*?"<>| removed or replaced, each
+    component at most MAX_NAME_BYTES. Raises MugError when nothing is left."""
+    parts = [p for p in PurePosixPath(str(name).replace("\\", "/")).parts if p not in ("", ".", "..", "/")]
+    if parts and not keep_suffix:
+        parts[-1] = PurePosixPath(parts[-1]).stem or parts[-1]
+    parts = [s for s in (_safe_component(p) for p in parts) if s][-MAX_NAME_DEPTH:]
+    if not parts:
+        raise MugError(f"image name {name!r} gives no output folder; give the image a name with letters or digits")
+    return tuple(parts)
+
+
+def assign_folders(names: list[str]) -> dict[str, tuple[str, ...] | MugError]:
+    """The output folder of each image name of one run: {name: components, or the MugError refusing it}.
+
+    The rule (documented in the README): an image's folder is its name without the extension (sub-folders kept).
+    Where two names of the run would share a folder (a.jpg and a.png), or one's folder would hold another's (a.jpg
+    and a/b.jpg), those names keep their extension (a.jpg/, a.png/). Names that still collide (the same name twice
+    in a poses file) are refused after the first. Folders are compared case-insensitively, as macOS and Windows
+    file systems do. The same set of names always gives the same folders."""
+    def key(parts):
+        return tuple(p.casefold() for p in parts)
+
+    out: dict[str, tuple[str, ...] | MugError] = {}
+    plain: dict[str, tuple[str, ...]] = {}
+    for n in dict.fromkeys(names):
+        try:
+            plain[n] = folder_parts(n)
+        except MugError as exc:
+            out[n] = exc
+    count: dict[tuple, int] = {}
+    prefixes: set[tuple] = set()
+    for parts in plain.values():
+        k = key(parts)
+        count[k] = count.get(k, 0) + 1
+        prefixes.update(k[:i] for i in range(1, len(k)))
+    taken: dict[tuple, str] = {}
+    for n, parts in plain.items():
+        k = key(parts)
+        if count[k] > 1 or k in prefixes:
+            parts = folder_parts(n, keep_suffix=True)
+            k = key(parts)
+        if k in taken or k in prefixes:
+            other = taken.get(k, "another image's folder")
+            out[n] = MugError(f"{n}: its output folder {'/'.join(parts)}/ is taken by {other}; rename one of them")
+            continue
+        taken[k] = n
+        out[n] = parts
+    return out
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _check_no_symlink(root: Path, parts: tuple[str, ...]) -> None:
+    p = root
+    for part in parts:
+        p = p / part
+        try:
+            st = os.lstat(p)
+        except FileNotFoundError:
+            return
+        if stat.S_ISLNK(st.st_mode):
+            raise MugError(f"{p}: is a symbolic link inside --out; nothing is written through links, remove it")
+        if p != root / Path(*parts) and not stat.S_ISDIR(st.st_mode):
+            raise MugError(f"{p}: a file stands where an output folder goes; move it away")
+
+
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write bytes to path through a temporary file beside it, so a reader never sees half a file."""
+    """Write bytes to path through a temporary file beside it (then os.replace), so a reader never sees half a
+    file; the file gets the user's normal permissions. OSError (disk full, read-only) is raised as it is."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=TMP_PREFIX, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-def write_directory_atomic(target: Path, files: dict[str, bytes]) -> None:
-    """Create directory `target` holding exactly `files` ({name: bytes}); built aside, then renamed,
-    so an interrupted run leaves either the old directory or the complete new one."""
-    target = Path(target)
+def write_result_folder(out_root: Path, parts: tuple[str, ...], files: dict[str, bytes]) -> Path:
+    """Create out_root/<parts> holding exactly `files`: built in a temporary folder beside it, then renamed, so an
+    interrupted run leaves the old folder or the complete new one (plus a TMP_PREFIX folder that
+    remove_leftovers clears). An existing result folder is replaced; anything else in the way (a file, a link, a
+    folder that holds no result.json) is refused."""
+    out_root = Path(out_root)
+    target = out_root.joinpath(*parts)
+    _check_no_symlink(out_root, parts)
+    if target.exists() and not (target / "result.json").is_file() and any(target.iterdir()):
+        raise MugError(f"{target}: exists and is not a result folder; move it away or choose another --out")
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"))
+    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=TMP_PREFIX, suffix=".tmp"))
     try:
+        os.chmod(tmp, 0o777 & ~_umask())
         for name, data in files.items():
-            (tmp / name).write_bytes(data)
+            with open(tmp / name, "wb") as fh:
+                fh.write(data)
+            os.chmod(tmp / name, 0o666 & ~_umask())
         if target.exists():
-            old = target.with_name(f".{target.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(target, old)
+            old = Path(tempfile.mkdtemp(dir=target.parent, prefix=TMP_PREFIX, suffix=".old"))
+            os.replace(target, old / "x")
             os.replace(tmp, target)
             shutil.rmtree(old, ignore_errors=True)
         else:
@@ -99,7 +394,37 @@ def write_directory_atomic(target: Path, files: dict[str, bytes]) -> None:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    return target
 
 
-def json_bytes(obj) -> bytes:
-    return (json.dumps(obj, indent=1) + "\n").encode()
+def remove_leftovers(out_root: Path) -> int:
+    """Delete the temporary folders and files a killed run left anywhere under out_root; returns how many."""
+    n = 0
+    if not Path(out_root).is_dir():
+        return 0
+    for root, dirs, files in os.walk(out_root):
+        for d in [d for d in dirs if d.startswith(TMP_PREFIX)]:
+            shutil.rmtree(Path(root) / d, ignore_errors=True)
+            dirs.remove(d)
+            n += 1
+        for f in files:
+            if f.startswith(TMP_PREFIX):
+                (Path(root) / f).unlink(missing_ok=True)
+                n += 1
+        dirs[:] = [d for d in dirs if not os.path.islink(Path(root) / d)]
+    return n
+
+
+def check_output_root(out_root: Path) -> Path:
+    """--out must be (or become) a folder we can write into: checked before any work, one line if not."""
+    out_root = Path(out_root)
+    if out_root.exists() and not out_root.is_dir():
+        raise MugError(f"--out {out_root}: is a file, not a folder; give a folder (it is created if missing)")
+    try:
+        out_root.mkdir(parents=True, exist_ok=True)
+        write_atomic(out_root / f"{TMP_PREFIX}probe", b"")
+        (out_root / f"{TMP_PREFIX}probe").unlink()
+    except OSError as exc:
+        raise MugError(f"--out {out_root}: cannot write there ({exc.strerror or exc}); choose a writable folder") \
+            from exc
+    return out_root

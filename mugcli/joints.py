@@ -79,3 +79,104 @@ def coco17_to_19(xy: np.ndarray, score: np.ndarray) -> tuple[np.ndarray, np.ndar
         axis=1,
     )
     return xy19.astype(np.float32), s19.astype(np.float32)
+
+
+# ---- Other keypoint layouts accepted as poses input -------------------------------------------------------------
+# Each layout lists its joints in its own order. A joint that is the same as one of ours keeps our name
+# ("left_shoulder"); any other joint gets its own name. How layout_to_19 maps them:
+#   * COCO-17 joints are copied by name. The ones a layout lacks (the face of h36m17 and mpii16: nose, eyes,
+#     ears) are absent: xy 0, score 0.
+#   * Pelvis and neck are ours in every layout: mid-hips and mid-shoulders with the smaller of the two scores,
+#     exactly as coco17_to_19 (the network is trained on those). Only where a hip (shoulder) is missing, i.e. the
+#     midpoint's score is 0, the layout's own joint stands in with its own score: pelvis <- h36m17/mpii16
+#     "pelvis", body25 "mid_hip", halpe26 "halpe_hip"; neck <- h36m17/mpii16 "thorax", body25 "body25_neck",
+#     halpe26 "halpe_neck". Thorax, not MPII's "upper_neck", since ours sits between the shoulders.
+#   * H36M's "h36m_neck_nose" (near nose height) is not the nose: dropped, the face stays absent. Also dropped:
+#     head_top, spine, upper_neck, halpe_head and the toes/heels; nothing in our 19 joints is like them.
+#   * "mug19" is our own order and is passed through unchanged (its pelvis/neck are ours by definition).
+#   * Joints with the same name are copied as given: the hips of H36M (~0.27 m apart) and BODY_25 sit
+#     differently from COCO's, and this mapping does not correct that.
+H36M17_NAMES: tuple[str, ...] = (
+    "pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle",
+    "spine", "thorax", "h36m_neck_nose", "head_top",
+    "left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_elbow", "right_wrist",
+)
+MPII16_NAMES: tuple[str, ...] = (
+    "right_ankle", "right_knee", "right_hip", "left_hip", "left_knee", "left_ankle",
+    "pelvis", "thorax", "upper_neck", "head_top",
+    "right_wrist", "right_elbow", "right_shoulder", "left_shoulder", "left_elbow", "left_wrist",
+)
+BODY25_NAMES: tuple[str, ...] = (  # OpenPose BODY_25
+    "nose", "body25_neck", "right_shoulder", "right_elbow", "right_wrist",
+    "left_shoulder", "left_elbow", "left_wrist", "mid_hip",
+    "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle",
+    "right_eye", "left_eye", "right_ear", "left_ear",
+    "left_big_toe", "left_small_toe", "left_heel", "right_big_toe", "right_small_toe", "right_heel",
+)
+HALPE26_NAMES: tuple[str, ...] = COCO17_NAMES + (
+    "halpe_head", "halpe_neck", "halpe_hip",
+    "left_big_toe", "right_big_toe", "left_small_toe", "right_small_toe", "left_heel", "right_heel",
+)
+# LAYOUTS[name]: that format's joint names in its own order (K joints).
+LAYOUTS: dict[str, tuple[str, ...]] = {
+    "coco17": COCO17_NAMES,
+    "mug19": JOINT_NAMES,
+    "h36m17": H36M17_NAMES,
+    "mpii16": MPII16_NAMES,
+    "body25": BODY25_NAMES,
+    "halpe26": HALPE26_NAMES,
+}
+DEFAULT_LAYOUT = "coco17"
+# The layout's own joint used for our pelvis / neck where a hip / shoulder is missing.
+_OWN_PELVIS: dict[str, str] = {"h36m17": "pelvis", "mpii16": "pelvis", "body25": "mid_hip", "halpe26": "halpe_hip"}
+_OWN_NECK: dict[str, str] = {"h36m17": "thorax", "mpii16": "thorax", "body25": "body25_neck", "halpe26": "halpe_neck"}
+# Joint count -> layout, only where the count is unambiguous; 17 is also h36m17, which must be named.
+_LAYOUT_BY_COUNT: dict[int, str] = {17: "coco17", 19: "mug19", 16: "mpii16", 25: "body25", 26: "halpe26"}
+
+
+def _coco_sources(names: tuple[str, ...]) -> tuple[int, ...]:
+    """For each COCO-17 joint, its index in `names`, or -1 where the layout lacks it."""
+    return tuple(names.index(n) if n in names else -1 for n in COCO17_NAMES)
+
+
+# _COCO_SOURCES[layout][c]: index in that layout of COCO-17 joint c, -1 if absent.
+_COCO_SOURCES: dict[str, tuple[int, ...]] = {name: _coco_sources(names) for name, names in LAYOUTS.items()}
+
+
+def layout_for_count(k: int) -> str | None:
+    """The layout with k joints where only one default fits (17 -> "coco17", never "h36m17"), else None."""
+    return _LAYOUT_BY_COUNT.get(k)
+
+
+def layout_to_19(xy: np.ndarray, score: np.ndarray, layout: str) -> tuple[np.ndarray, np.ndarray]:
+    """Map keypoints of a named layout (a key of LAYOUTS) to our 19 joints; see the comment above LAYOUTS.
+
+    xy: (N, K, 2) float, pixels; score: (N, K) 0..1; both in LAYOUTS[layout] order, K = len(LAYOUTS[layout]).
+    Returns xy19 (N, 19, 2) float32 pixels and score19 (N, 19) float32; a joint the layout lacks has xy 0, score 0.
+    Raises ValueError for an unknown layout (the message lists the known ones) or shapes that do not fit it.
+    """
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown keypoint layout {layout!r}; known: {', '.join(LAYOUTS)}")
+    names = LAYOUTS[layout]
+    xy, score = np.asarray(xy), np.asarray(score)
+    k = len(names)
+    if xy.ndim != 3 or xy.shape[1:] != (k, 2) or score.shape != xy.shape[:2]:
+        raise ValueError(
+            f"layout {layout!r} has {k} joints: want xy (N, {k}, 2) and score (N, {k}), "
+            f"got {xy.shape} and {score.shape}"
+        )
+    if layout == "mug19":
+        return xy.astype(np.float32), score.astype(np.float32)
+    src = np.asarray(_COCO_SOURCES[layout])
+    has = src >= 0
+    xy17 = np.zeros((len(xy), len(COCO17_NAMES), 2), np.float32)
+    s17 = np.zeros((len(xy), len(COCO17_NAMES)), np.float32)
+    xy17[:, has], s17[:, has] = xy[:, src[has]], score[:, src[has]]
+    xy19, s19 = coco17_to_19(xy17, s17)
+    for joint, own in ((ROOT, _OWN_PELVIS.get(layout)), (NECK, _OWN_NECK.get(layout))):
+        if own is None:
+            continue
+        missing = s19[:, joint] <= 0.0
+        xy19[missing, joint] = xy[missing, names.index(own)]
+        s19[missing, joint] = score[missing, names.index(own)]
+    return xy19, s19

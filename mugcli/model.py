@@ -39,7 +39,7 @@ constant (Vc, Vc). Both are scaled Laplacians (graph/edges.py).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -49,7 +49,7 @@ import torch.nn.functional as F
 from .body import BodyAssets
 from .graph import edges
 from .graph.features import FEATURE_DIM, LIFTER_CHANNELS
-from .joints import FLIP_INDEX, JOINT_NAMES, NUM_JOINTS, ROOT
+from .joints import FLIP_INDEX, NUM_JOINTS, ROOT
 
 
 @dataclass
@@ -59,7 +59,7 @@ class MugConfig:
     groups: int = 8  # GroupNorm groups
     feature_dim: int = FEATURE_DIM  # node feature size (85; 81, 76 and 75 for older networks, graph/features.py)
     num_joints: int = NUM_JOINTS
-    num_coarse: int = 431
+    num_coarse: int = 0  # coarse vertices Vc; 0: those of the body assets (MugNet fills it in from its mesh operator)
     whole_pose: str = "standardised"  # form of node feature (b) the network is trained with (graph/features.py)
     depth_head: str = "scaled"  # "scaled" (ours) or "direct" (paper), module docstring
     person_width: int = 1024  # person lifter MLP width (module docstring); 0 = none (the paper's network)
@@ -73,7 +73,7 @@ class MugConfig:
 
 
 DEPTH_HEADS = ("scaled", "direct")
-# ("frame", "ray", "ray_border"): also the order in which train/loop.py convert_lifter_input converts a network
+# ("frame", "ray", "ray_border"): also the order in which train/surgery.py convert_lifter_input converts a network
 LIFTER_INPUTS = tuple(LIFTER_CHANNELS)
 # Per-channel sign of the lifter's inputs (LIFTER_CHANNELS) under the mirror image (x -> -x, left and right swapped)
 MIRROR_INPUT_SIGN = {"frame": (-1.0, 1.0, -1.0, 1.0, 1.0),  # frame x, y, standardised x, y, present
@@ -309,6 +309,10 @@ class MugNet(nn.Module):
     def __init__(self, cfg: MugConfig, mesh_laplacian: np.ndarray, joint_to_mesh: np.ndarray,
                  coarse_mirror: tuple[np.ndarray, np.ndarray] | None = None):
         super().__init__()
+        vc = len(mesh_laplacian)
+        if cfg.num_coarse not in (0, vc):
+            raise ValueError(f"num_coarse {cfg.num_coarse}: the body assets' coarse mesh has {vc} vertices")
+        cfg = replace(cfg, num_coarse=vc)
         self.cfg = cfg
         h = cfg.hidden
         if not cfg.pose_gcn and not cfg.person_width:
@@ -389,7 +393,7 @@ class MugNet(nn.Module):
 
     @classmethod
     def from_assets(cls, assets: BodyAssets, cfg: MugConfig | None = None) -> "MugNet":
-        cfg = cfg or MugConfig(num_coarse=assets.num_coarse)
+        cfg = cfg or MugConfig()
         lap = edges.scaled_laplacian(edges.mesh_adjacency(assets.coarse_faces, assets.num_coarse))
         return cls(cfg, lap, edges.joint_to_mesh(assets.nearest_joints), assets.coarse_mirror())
 
@@ -463,79 +467,5 @@ class MugNet(nn.Module):
         return depth, joints, vertices
 
 
-def widen_features(state: dict, old_dim: int, new_dim: int, k: int) -> dict:
-    """A state dict of a network with old_dim node features made for new_dim (> old_dim, the new channels
-    appended): the first blocks' weights get zero columns for them, so the network computes the same."""
-    out = dict(state)
-    for branch in ("joint1", "mesh1"):
-        if f"{branch}.conv1.lin.weight" not in state:  # a network without the GCN pose branches has no mesh1
-            continue
-        w = state[f"{branch}.conv1.lin.weight"]  # (H, k * old_dim): [T0 | T1 | T2] blocks
-        blocks = w.reshape(w.shape[0], k, old_dim)
-        pad = blocks.new_zeros(w.shape[0], k, new_dim - old_dim)
-        out[f"{branch}.conv1.lin.weight"] = torch.cat([blocks, pad], -1).reshape(w.shape[0], k * new_dim)
-        s = state[f"{branch}.skip.weight"]  # (H, old_dim)
-        out[f"{branch}.skip.weight"] = torch.cat([s, s.new_zeros(s.shape[0], new_dim - old_dim)], 1)
-    return out
-
-
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
-
-
-def half_initializers(m, min_size: int = 4096) -> None:
-    """Store the onnx model m's float32 initializers of at least min_size values as float16, each behind a Cast
-    to float32 (onnxruntime folds the Casts when it loads the file): half the file, the same float32 graph."""
-    import onnx
-    from onnx import numpy_helper
-
-    graph = m.graph
-    keep, casts = [], []
-    for init in graph.initializer:
-        if init.data_type != onnx.TensorProto.FLOAT or int(np.prod(init.dims)) < min_size:
-            keep.append(init)
-            continue
-        half = numpy_helper.from_array(numpy_helper.to_array(init).astype(np.float16), init.name + "_fp16")
-        keep.append(half)
-        casts.append(onnx.helper.make_node("Cast", [half.name], [init.name], to=onnx.TensorProto.FLOAT,
-                                           name=init.name + "_cast"))
-    del graph.initializer[:]
-    graph.initializer.extend(keep)
-    nodes = casts + list(graph.node)
-    del graph.node[:]
-    graph.node.extend(nodes)
-
-
-def export_onnx(model: MugNet, path, *, trained: bool, step: int, assets_sha256: str,
-                half_weights: bool = False) -> None:
-    """Write the network as ONNX with a variable number of people, and its metadata:
-    joint order, feature size, coarse vertex count, whether it is trained, step, body-assets hash.
-    half_weights: large weight matrices stored as float16 (half_initializers)."""
-    import os
-
-    import onnx
-
-    model = model.eval()
-    model.use_sparse_mesh(False)
-    cfg = model.cfg
-    p = 2
-    args = (torch.zeros(p, cfg.num_joints, cfg.feature_dim), torch.zeros(p, cfg.num_coarse, cfg.feature_dim),
-            torch.zeros(p * cfg.num_joints, p * cfg.num_joints))
-    tmp = str(path) + ".tmp"
-    torch.onnx.export(
-        model, args, tmp, input_names=["joint_features", "mesh_features", "joint_laplacian"],
-        output_names=["depth_measure", "joints", "vertices"], opset_version=17, dynamo=False,
-        dynamic_axes={"joint_features": {0: "people"}, "mesh_features": {0: "people"},
-                      "joint_laplacian": {0: "nodes", 1: "nodes"}, "depth_measure": {0: "people"},
-                      "joints": {0: "people"}, "vertices": {0: "people"}})
-    m = onnx.load(tmp)
-    if half_weights:
-        half_initializers(m)
-    meta = {"mug.joint_names": ",".join(JOINT_NAMES), "mug.feature_dim": str(cfg.feature_dim),
-            "mug.num_coarse": str(cfg.num_coarse), "mug.trained": "1" if trained else "0", "mug.step": str(step),
-            "mug.body_assets_sha256": assets_sha256, "mug.whole_pose": cfg.whole_pose, "mug.config": str(asdict(cfg))}
-    for k, v in meta.items():
-        entry = m.metadata_props.add()
-        entry.key, entry.value = k, v
-    onnx.save(m, tmp)
-    os.replace(tmp, path)

@@ -1,26 +1,27 @@
-"""The whole chain: 2D people -> scene graph -> MUG network -> camera-space meshes -> files.
+"""2D people of one image + its camera -> camera-space meshes (Reconstructor).
 
-Reconstructor holds the loaded network and body assets; each stage stays callable alone, and the
-poses-JSON mode enters at `reconstruct` with Keypoints2D it read from a file.
+The chain after the 2D stage: scene graph (graph/) -> MUG network (runtime.MugSession) -> depth and
+back-projection (camera.py) -> upsampled full meshes (body.py). Reconstructor holds the loaded network and body
+assets; the poses-JSON mode enters at `reconstruct` with Keypoints2D it read from a file. Writing files is
+export.py's; running many images is app.py's.
 Frames: camera (OpenCV axes, metres) for everything 3D; image pixels for everything 2D.
 """
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 import numpy as np
 
-from . import export
 from .body import DEFAULT_ASSETS, BodyAssets, load_body_assets
 from .camera import Camera, backproject, measure_to_depth
 from .constants import EPSILON_PX, MIN_JOINT_SCORE
 from .errors import MugError
 from .graph.features import MIN_PRESENT_JOINTS, build_scene_graph
-from .joints import JOINT_NAMES, ROOT
+from .joints import ROOT
 from .poses import Keypoints2D
-from .runtime import DEFAULT_MODEL, DEFAULT_THREADS, MugNet
+from .runtime import DEFAULT_MODEL, DEFAULT_THREADS, MugSession
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +60,7 @@ class Reconstructor:
     def __init__(self, model: str | Path = DEFAULT_MODEL, assets: str | Path = DEFAULT_ASSETS,
                  epsilon_px: float = EPSILON_PX, inter: str = "full", threads: int = DEFAULT_THREADS):
         self.assets: BodyAssets = load_body_assets(assets)
-        self.net = MugNet(model, assets, threads)
+        self.net = MugSession(model, assets, threads)
         self.epsilon_px, self.inter = epsilon_px, inter
 
     def reconstruct(self, name: str, keypoints: Keypoints2D, camera: Camera) -> SceneResult:
@@ -83,65 +84,10 @@ class Reconstructor:
                                      kp.box_xyxy[n]))
         return SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step)
 
-
-def _r(a, nd=4) -> list:
-    return np.round(np.asarray(a, np.float64), nd).tolist()
-
-
-def result_to_json(res: SceneResult, mesh_names: list[str], axes: str = "opencv") -> dict:
-    """The documented result.json (see README): camera-space joints and roots in `axes`, metres."""
-    t = export.AXES[axes]
-    people = []
-    for i, (p, mesh) in enumerate(zip(res.people, mesh_names)):
-        box = None if not np.all(np.isfinite(p.box_xyxy)) else _r(p.box_xyxy, 2)
-        people.append({
-            "id": i, "score": round(p.person_score, 4), "bbox": box,
-            "keypoints_2d": [[*_r(xy, 2), round(float(c), 4)] for xy, c in zip(p.xy, p.score)],
-            "root_cam": _r(t @ p.root), "depth_measure": round(p.depth_measure, 6),
-            "joints_3d_cam": _r(p.joints @ t.T), "mesh": mesh,
-        })
-    cam = res.camera
-    return {"image": {"name": res.name, "width": cam.width, "height": cam.height},
-            "camera": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in cam.to_json().items()},
-            "axes": axes, "units": "m", "joints": list(JOINT_NAMES),
-            "model": {"trained": res.trained, "step": res.step}, "dropped_people": res.dropped, "people": people}
-
-
-def output_dir_for(out_root: Path, name: str) -> Path:
-    """DIR/<image name without extension>; a relative sub-path in the name is kept, '..' and roots are not."""
-    parts = [p for p in PurePosixPath(name.replace("\\", "/")).with_suffix("").parts if p not in ("", ".", "..", "/")]
-    if not parts:
-        raise MugError(f"image name {name!r} gives no output folder; name the image")
-    return Path(out_root, *parts)
-
-
-def preview_jpeg(res: SceneResult, faces: np.ndarray, image: np.ndarray | None = None, max_side: int = 1600) -> bytes:
-    """preview.jpg: the meshes over the photo (grey when none) beside a bird's-eye view of the scene."""
-    import cv2
-
-    from . import render
-
-    roots = np.array([p.root for p in res.people]).reshape(-1, 3)
-    pic = render.preview(image, roots, [p.vertices for p in res.people], faces, res.camera)
-    s = max_side / max(pic.shape[:2])
-    if s < 1:
-        pic = cv2.resize(pic, (round(pic.shape[1] * s), round(pic.shape[0] * s)), interpolation=cv2.INTER_AREA)
-    return render.encode_jpeg(pic)
-
-
-def write_result(out_root: Path, res: SceneResult, faces: np.ndarray, fmt: str = "obj",
-                 axes: str = "opencv", extra_files: dict[str, bytes] | None = None) -> Path:
-    """Write person_XX.<fmt>, scene.<fmt>, result.json (and extra_files, e.g. preview.jpg) into DIR/<name>/
-    atomically; returns the folder."""
-    if fmt not in export.EXPORTERS:
-        raise MugError(f"format {fmt!r}: use one of {', '.join(export.EXPORTERS)}")
-    t = export.AXES[axes]
-    names = [f"person_{i:02d}.{fmt}" for i in range(len(res.people))]
-    meshes = [(n.rsplit(".", 1)[0], p.vertices @ t.T, faces) for n, p in zip(names, res.people)]
-    files = {n: export.EXPORTERS[fmt](v, f) for n, (_, v, f) in zip(names, meshes)}
-    files[f"scene.{fmt}"] = export.export_scene(meshes, fmt)
-    files["result.json"] = export.json_bytes(result_to_json(res, names, axes))
-    files.update(extra_files or {})
-    target = output_dir_for(out_root, res.name)
-    export.write_directory_atomic(target, files)
-    return target
+    def check_finite(self, result: "SceneResult") -> None:
+        """Every number of a result finite, or MugError naming the image (extreme cameras or coordinates can
+        overflow float32 even when each input is finite)."""
+        for p in result.people:
+            if not (np.isfinite(p.vertices).all() and np.isfinite(p.root).all() and np.isfinite(p.joints).all()):
+                raise MugError(f"{result.name}: the reconstruction is not finite (extreme camera or coordinates); "
+                               "check the image's intrinsics and keypoints")

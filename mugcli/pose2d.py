@@ -1,8 +1,8 @@
-"""2D pose: image (+ Detections) -> Keypoints2D (19 joints in JOINT_NAMES order, image pixels).
+"""Top-down 2D pose: image + Detections -> Keypoints2D (19 joints in JOINT_NAMES order, image pixels).
 
-MultiPoseEstimator is the bottom-up stage (the default of images.ImageTo2D): MoveNet MultiPose finds the people
-and their joints in one call, no detections needed. The rest of this module is the top-down stage.
-Image frame as in poses.py; images are (H, W, 3) uint8 BGR. Crop geometry and decoders live in decoders.py.
+The second half of the top-down stage (`mug infer --stage top-down`, stage2d.Stage2D); the bottom-up stage is
+multipose.py. Image frame as in poses.py; images are (H, W, 3) uint8 BGR. Crop geometry and decoders live in
+decoders.py.
 
 PoseEstimator runs MediaPipe's BlazePose landmark model (models/pose_landmark_full.onnx, converted by
 tools/convert_blazepose.py): an upright square crop 1.5x the person box (1.25x cuts sitting and crouching
@@ -28,16 +28,25 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .body import MODELS_DIR
-from .decoders import box_affine, decode_heatmaps, decode_simcc, normalize_nchw, square_affine, to_image_px, warp_crops
+from .decoders import (
+    box_affine,
+    decode_heatmaps,
+    decode_simcc,
+    normalize_nchw,
+    remove_duplicates,
+    square_affine,
+    to_image_px,
+    warp_crops,
+)
 from .errors import MugError
 from .joints import coco17_to_19
+from .models import BLAZEPOSE_DETECTOR, BLAZEPOSE_LANDMARK
 from .poses import Detections, Keypoints2D
 from .runtime import DEFAULT_THREADS, create_session
 
 log = logging.getLogger(__name__)
 
-LANDMARK_PATH = MODELS_DIR / "pose_landmark_full.onnx"
+LANDMARK_PATH = BLAZEPOSE_LANDMARK
 REBUILD_BLAZEPOSE = "rebuild it with tools/convert_blazepose.py (see tools/README.md)"
 
 BLAZE_INPUT_PX = 256  # landmark model input: 256 x 256 RGB in [0, 1]
@@ -47,27 +56,11 @@ BOX_SCALE = 1.5  # first-pass crop side / long side of the person box
 ROI_SCALE = 1.25  # second pass: MediaPipe PoseLandmarksToRoi scale of the aligned ROI
 HEATMAP_KERNEL = 7  # MediaPipe RefineLandmarksFromHeatmap window (cells of the 64 x 64 heatmap)
 HEATMAP_MIN_CONF = 0.5
-# Duplicate test on nose, shoulders .. ankles (COCO indices): the same person when at least 30 % of them
-# lie within 10 % of the smaller person's size of each other (a part-body box gives a pose that differs
-# from the whole-body one in the limbs it did not see). Of duplicates the larger person box is kept.
-DUPLICATE_JOINTS = (0, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16)
-DUPLICATE_DIST = 0.1
-DUPLICATE_FRACTION = 0.3
 PRE_DUPLICATE_FRACTION = 0.6  # stricter test between the passes: only clear duplicates skip the second pass
 BOX_PAD = 0.1  # person box: the joints' extent grown by 10 % of its size on each side, joined with the detection
-POSE_DETECTOR_PATH = MODELS_DIR / "pose_detection.onnx"
+POSE_DETECTOR_PATH = BLAZEPOSE_DETECTOR
 POSE_DETECTOR_PX = 224  # its input: 224 x 224 RGB in [-1, 1]; 2254 anchors
 POSE_DETECTOR_MIN_SCORE = 0.5
-MULTIPOSE_PATH = MODELS_DIR / "movenet_multipose.onnx"
-REBUILD_MOVENET = "rebuild it with tools/convert_movenet.py (see tools/README.md)"
-MULTIPOSE_SIDE = 256  # MoveNet MultiPose input: the image's long side, px (the model's recommended size)
-MULTIPOSE_STRIDE = 32  # both input sides must be multiples of this
-MULTIPOSE_ROW = 56  # per person: 17 x (y, x, score), ymin, xmin, ymax, xmax, person score
-MULTIPOSE_MAX = 6  # people the model returns at most
-MULTIPOSE_WIDE = 1.5  # images wider than this x their height go through square windows (multipose_windows)
-MULTIPOSE_OVERLAP = 0.25
-MULTIPOSE_MAX_WINDOWS = 16
-MULTIPOSE_MIN_SCORE = 0.15
 LYING_ASPECT = 1.0  # boxes wider than tall go through the pose detector for their rotation
 ROTATED_DEG = 45.0  # a detected rotation at least this far from upright replaces the upright first crop
 
@@ -121,23 +114,6 @@ def person_boxes(det_xyxy: np.ndarray, points_xy: np.ndarray, image_wh: tuple[in
     pad = BOX_PAD * (hi - lo)
     box = np.concatenate([np.minimum(lo - pad, det_xyxy[:, :2]), np.maximum(hi + pad, det_xyxy[:, 2:])], axis=1)
     return np.clip(box, 0.0, np.tile(np.asarray(image_wh, float), 2))
-
-
-def remove_duplicates(xy: np.ndarray, boxes: np.ndarray, fraction: float = DUPLICATE_FRACTION) -> np.ndarray:
-    """Indices of the people to keep, largest box first. xy (N, >=17, 2) COCO-ordered pixels; boxes (N, 4)."""
-    size_px = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
-    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-    kept: list[int] = []
-    for i in np.argsort(-area, kind="stable"):
-        dup = False
-        for j in kept:
-            d = np.linalg.norm(xy[i, DUPLICATE_JOINTS] - xy[j, DUPLICATE_JOINTS], axis=1)
-            if (d < DUPLICATE_DIST * min(size_px[i], size_px[j])).mean() >= fraction:
-                dup = True
-                break
-        if not dup:
-            kept.append(int(i))
-    return np.asarray(kept, np.int64)
 
 
 def refine_from_heatmap(xy_norm: np.ndarray, heat: np.ndarray) -> np.ndarray:
@@ -320,97 +296,6 @@ class TopDownEstimator:
         keep = good[remove_duplicates(xy[good], boxes[good])]
         xy19, s19 = coco17_to_19(xy[keep], score[keep])
         return Keypoints2D(xy19, s19, person[keep].astype(np.float32), boxes[keep].astype(np.float32))
-
-
-class MultiPoseEstimator:
-    """Bottom-up 2D pose, the default stage (`mug infer --stage bottom-up`): the whole image through Google's
-    MoveNet MultiPose Lightning (models/movenet_multipose.onnx, tools/convert_movenet.py) in one call, no person
-    detector.
-
-    The image (or each window of a landscape image wider than 3:2, see multipose_windows) is scaled so that its
-    long side is MULTIPOSE_SIDE px and padded (black, right and bottom) to multiples of MULTIPOSE_STRIDE; the
-    model gives up to MULTIPOSE_MAX people, each 17 COCO keypoints (y, x, score) and a box (ymin, xmin, ymax,
-    xmax) normalised to that padded input, and a person score. People below min_pose_score are dropped. One
-    call sees no more than 6 people and, at 256 px, few people smaller than about a tenth of the image."""
-
-    def __init__(self, model_path: str | Path = MULTIPOSE_PATH, min_pose_score: float = MULTIPOSE_MIN_SCORE,
-                 side: int = MULTIPOSE_SIDE, threads: int = DEFAULT_THREADS):
-        hint = REBUILD_MOVENET if Path(model_path) == MULTIPOSE_PATH else "check the model path"
-        self.session = create_session(model_path, threads, hint)
-        inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
-        if len(inp.shape) != 4 or inp.shape[3] != 3 or inp.type != "tensor(int32)" or len(out.shape) != 3 \
-                or out.shape[2] != MULTIPOSE_ROW:
-            raise MugError(f"{model_path}: not MoveNet MultiPose from tools/convert_movenet.py (input {inp.shape} "
-                           f"{inp.type}, output {out.shape}); {REBUILD_MOVENET}")
-        if side % MULTIPOSE_STRIDE or side <= 0:
-            raise MugError(f"MultiPose input side {side} must be a positive multiple of {MULTIPOSE_STRIDE}")
-        self.input_name, self.side, self.min_pose_score = inp.name, side, min_pose_score
-
-    def preprocess(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """BGR image -> (1, H, W, 3) int32 RGB input and the (x, y) factors from normalised input to image px."""
-        h, w = image.shape[:2]
-        s = self.side / max(h, w)
-        nw, nh = max(1, round(w * s)), max(1, round(h * s))
-        small = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
-        pw, ph = (-(-v // MULTIPOSE_STRIDE) * MULTIPOSE_STRIDE for v in (nw, nh))
-        canvas = np.zeros((ph, pw, 3), np.int32)
-        canvas[:nh, :nw] = small[..., ::-1]
-        return canvas[None], np.array([pw * w / nw, ph * h / nh])
-
-    def postprocess(self, out: np.ndarray, to_px: np.ndarray, image_wh: tuple[int, int]) -> Keypoints2D:
-        rows = out.reshape(-1, MULTIPOSE_ROW).astype(np.float64)
-        rows = rows[rows[:, 55] >= self.min_pose_score]
-        rows = rows[np.argsort(-rows[:, 55], kind="stable")]
-        kp = rows[:, :51].reshape(-1, 17, 3)
-        xy = kp[..., [1, 0]] * to_px
-        box = np.clip(rows[:, [52, 51, 54, 53]] * np.tile(to_px, 2), 0.0, np.tile(np.asarray(image_wh, float), 2))
-        xy19, s19 = coco17_to_19(xy, np.clip(kp[..., 2], 0.0, 1.0))
-        return Keypoints2D(xy19.astype(np.float32), s19.astype(np.float32), rows[:, 55].astype(np.float32),
-                           box.astype(np.float32))
-
-    def run(self, image: np.ndarray) -> tuple[Keypoints2D, bool]:
-        """The people of a BGR image, and whether one model call returned MULTIPOSE_MAX of them (its limit:
-        there may be more)."""
-        h, w = image.shape[:2]
-        parts, full = [], False
-        for x0, y0, ww, wh in multipose_windows(w, h):
-            crop = image[y0:y0 + wh, x0:x0 + ww]
-            x, to_px = self.preprocess(crop)
-            kp = self.postprocess(self.session.run(None, {self.input_name: x})[0], to_px,
-                                  (crop.shape[1], crop.shape[0]))
-            full |= kp.num_people >= MULTIPOSE_MAX
-            off = np.array([x0, y0], np.float32)
-            parts.append(Keypoints2D(kp.xy + off, kp.score, kp.person_score, kp.box_xyxy + np.tile(off, 2)))
-        if len(parts) == 1:
-            return parts[0], full
-        xy, score, person, box = (np.concatenate([getattr(p, f) for p in parts])
-                                  for f in ("xy", "score", "person_score", "box_xyxy"))
-        # A person in two overlapping windows comes out twice, whole or cut by a window's edge: of duplicates the
-        # larger box is kept, as for the top-down stage's.
-        keep = remove_duplicates(xy.astype(np.float64), box.astype(np.float64))
-        keep = keep[np.argsort(-person[keep], kind="stable")]
-        return Keypoints2D(xy[keep], score[keep], person[keep], box[keep]), full
-
-    def __call__(self, image: np.ndarray, detections: Detections | None = None) -> Keypoints2D:
-        """Keypoints2D of the people in a BGR image (detections are not used: the model finds the people)."""
-        return self.run(image)[0]
-
-
-def multipose_windows(w: int, h: int) -> list[tuple[int, int, int, int]]:
-    """MultiPose's windows (x0, y0, width, height px) of a w x h image: the whole image unless it is more than
-    MULTIPOSE_WIDE times as wide as it is tall; then h x h squares side by side, overlapping by at least
-    MULTIPOSE_OVERLAP (at 256 px the whole of a 16:9 photo would make its people a third smaller), at most
-    MULTIPOSE_MAX_WINDOWS of them (wider ones for a panorama). Tall images stay whole: windows one above the
-    other would cut every standing person in two."""
-    if w <= MULTIPOSE_WIDE * h:
-        return [(0, 0, w, h)]
-    step = 1.0 - MULTIPOSE_OVERLAP
-    n = int(np.ceil((w - h) / (step * h))) + 1
-    side = h
-    if n > MULTIPOSE_MAX_WINDOWS:
-        n = MULTIPOSE_MAX_WINDOWS
-        side = int(np.ceil(w / (1 + (n - 1) * step)))
-    return [(int(x0), 0, side, h) for x0 in np.round(np.linspace(0, w - side, n)).astype(int)]
 
 
 def load_pose_estimator(model_path: str | Path | None = None, second_pass: bool = True,

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -77,6 +77,10 @@ class ImagePoses:
     keypoints: Keypoints2D
     intrinsics: dict | None = None  # {"fx", "fy", "cx", "cy"} in pixels, or None
     exif_focal_px: float | None = None  # a photo's EXIF focal length, pixels (images.exif_focal_px)
+    image: np.ndarray | None = None  # the decoded photo (H, W, 3) uint8 BGR, for previews; None in poses mode
+
+    def without_image(self) -> "ImagePoses":
+        return replace(self, image=None)
 
 
 def _check(a: np.ndarray, shape: tuple[int, ...], name: str) -> None:
@@ -119,11 +123,13 @@ def _stack_people(people: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]]
     )
 
 
-def _read_json(path: Path):
+def read_json(path: Path, what: str = "poses file"):
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
-        raise MugError(f"{path}: cannot read poses file ({exc.strerror}); check the path") from exc
+        raise MugError(f"{path}: cannot read {what} ({exc.strerror}); check the path") from exc
+    except UnicodeDecodeError as exc:
+        raise MugError(f"{path}: {what} is not UTF-8 text; save it as UTF-8 JSON") from exc
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
@@ -203,7 +209,7 @@ def _parse_box(bbox, where: str) -> np.ndarray:
 def _parse_coco_results(results: list, images_path: Path | None, path: Path) -> list[ImagePoses]:
     if images_path is None:
         raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
-    meta = _read_json(images_path)
+    meta = read_json(images_path)
     if not isinstance(meta, dict) or not isinstance(meta.get("images"), list):
         raise MugError(f'{images_path}: expected a COCO-style file with '
                        '"images": [{"id", "file_name", "width", "height"}]')
@@ -233,13 +239,14 @@ def _parse_coco_results(results: list, images_path: Path | None, path: Path) -> 
     return [ImagePoses(by_id[i][0], by_id[i][1], by_id[i][2], _stack_people(by_id[i][3])) for i in order]
 
 
-def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error=None) -> list[ImagePoses]:
+def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error=None,
+               layout: str | None = None) -> list[ImagePoses]:
     """Read a poses file in our schema, or COCO keypoint results plus a COCO-style image list.
 
     A malformed image entry raises MugError, or, when on_error is given, is passed to on_error(MugError)
     and left out so the other images go on (our schema only; a bad COCO file fails whole)."""
     path = Path(path)
-    data = _read_json(path)
+    data = read_json(path)
     if isinstance(data, list):
         return _parse_coco_results(data, None if coco_images is None else Path(coco_images), path)
     if isinstance(data, dict):

@@ -96,3 +96,15 @@ def encode_jpeg(image: np.ndarray, quality: int = 90) -> bytes:
     if not ok:
         raise RuntimeError("OpenCV could not encode the preview")
     return buf.tobytes()
+
+
+def preview_jpeg(res, faces: np.ndarray, image: np.ndarray | None = None, max_side: int = 1600) -> bytes:
+    """preview.jpg of a pipeline.SceneResult: the meshes over the photo (grey when none) beside a bird's-eye view."""
+    import cv2
+
+    roots = np.array([p.root for p in res.people]).reshape(-1, 3)
+    pic = preview(image, roots, [p.vertices for p in res.people], faces, res.camera)
+    s = max_side / max(pic.shape[:2])
+    if s < 1:
+        pic = cv2.resize(pic, (round(pic.shape[1] * s), round(pic.shape[0] * s)), interpolation=cv2.INTER_AREA)
+    return encode_jpeg(pic)

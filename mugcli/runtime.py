@@ -1,7 +1,7 @@
-"""onnxruntime sessions: created in one place, plus MugNet, the MUG network at run time."""
+"""onnxruntime sessions: created in one place, plus MugSession, the MUG network at run time (the torch network
+that is trained and exported is model.MugNet)."""
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 from dataclasses import dataclass
@@ -9,14 +9,34 @@ from pathlib import Path
 
 import numpy as np
 
-from .body import MODELS_DIR
 from .errors import MugError
-from .graph.features import FEATURE_DIM, OLD_FEATURE_DIMS, SceneGraph
+from .graph.features import FEATURE_DIM, SceneGraph
 from .joints import JOINT_NAMES, NUM_JOINTS
+from .models import MUG_ONNX, file_sha256, verified
 
 log = logging.getLogger(__name__)
 
-DEFAULT_THREADS = int(os.environ.get("MUG_THREADS", "0")) or min(4, os.cpu_count() or 1)
+MAX_THREADS = 256
+"""More onnxruntime threads than this are refused (a thread pool of a million threads exhausts memory)."""
+
+
+def _default_threads() -> int:
+    try:
+        env = int(os.environ.get("MUG_THREADS", "0"))
+    except ValueError:
+        env = 0
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return min(env, MAX_THREADS) if env > 0 else min(4, cores)
+
+
+DEFAULT_THREADS = _default_threads()
+"""MUG_THREADS when set, else the usable cores, at most 4 (more gain little for these small models)."""
+
+
+def check_threads(threads: int) -> int:
+    if isinstance(threads, bool) or not isinstance(threads, int) or not 1 <= threads <= MAX_THREADS:
+        raise MugError(f"threads = {threads!r}: give 1 to {MAX_THREADS} (0 or none picks the machine's cores)")
+    return threads
 
 
 def create_session(path: str | Path, threads: int = DEFAULT_THREADS, rebuild_hint: str = ""):
@@ -30,8 +50,9 @@ def create_session(path: str | Path, threads: int = DEFAULT_THREADS, rebuild_hin
     path = Path(path)
     if not path.is_file():
         raise MugError(f"{path}: model file not found; {rebuild_hint or 'reinstall mugcli or pass the right path'}")
+    verified(path)
     opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
+    opts.intra_op_num_threads = check_threads(threads)
     opts.inter_op_num_threads = 1
     opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     opts.log_severity_level = 3
@@ -41,7 +62,7 @@ def create_session(path: str | Path, threads: int = DEFAULT_THREADS, rebuild_hin
         raise MugError(f"{path}: cannot load ONNX model ({str(exc).splitlines()[0][:120]}); "
                        f"{rebuild_hint or 'reinstall mugcli'}") from exc
 
-DEFAULT_MODEL = MODELS_DIR / "mug.onnx"
+DEFAULT_MODEL = MUG_ONNX
 MODEL_HINT = "export one with `mug export CHECKPOINT` or pass --model"
 
 
@@ -56,11 +77,7 @@ class NetOutput:
     vertices: np.ndarray
 
 
-def file_sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-class MugNet:
+class MugSession:
     """The MUG network under onnxruntime: SceneGraph -> NetOutput.
 
     The ONNX file carries its joint order, feature size, coarse vertex count, whether it is trained and
@@ -73,9 +90,8 @@ class MugNet:
         self.session = create_session(self.path, threads, MODEL_HINT)
         meta = self.session.get_modelmeta().custom_metadata_map
         names = tuple(meta.get("mug.joint_names", "").split(","))
-        # Networks made before features.py (e), or before (f) and (g), take the first 75 or 76 channels.
         self.feature_dim = int(meta.get("mug.feature_dim", -1))
-        if names != JOINT_NAMES or self.feature_dim not in (FEATURE_DIM,) + OLD_FEATURE_DIMS:
+        if names != JOINT_NAMES or self.feature_dim != FEATURE_DIM:
             raise MugError(f"{self.path}: not a MUG network for this mugcli (joint order or feature size differ); "
                            f"{MODEL_HINT}")
         self.inputs = [i.name for i in self.session.get_inputs()]
@@ -93,10 +109,11 @@ class MugNet:
         if n == 0:
             return NetOutput(np.zeros(0, np.float32), np.zeros((0, NUM_JOINTS, 3), np.float32),
                              np.zeros((0, self.num_coarse, 3), np.float32))
-        d = self.feature_dim
-        feed = {"joint_features": lambda: np.ascontiguousarray(graph.joint_features[..., :d]),
-                "mesh_features": lambda: np.ascontiguousarray(graph.mesh_features[..., :d]),
-                "joint_laplacian": lambda: graph.joint_laplacian}
+        feed = {"joint_features": graph.joint_features, "mesh_features": graph.mesh_features,
+                "joint_laplacian": graph.joint_laplacian}
         # a network without the GCN pose branches (model.py pose_gcn) has no mesh_features input
-        depth, joints, verts = self.session.run(None, {k: feed[k]() for k in self.inputs})
+        depth, joints, verts = self.session.run(None, {k: feed[k] for k in self.inputs})
+        if not (np.isfinite(depth).all() and np.isfinite(joints).all() and np.isfinite(verts).all()):
+            raise MugError(f"{self.path}: the network computed NaN or infinity for this input; if it is your own "
+                           "--model, check it (the shipped one never does)")
         return NetOutput(depth.astype(np.float32), joints.astype(np.float32), verts.astype(np.float32))

@@ -24,8 +24,12 @@ def test_depth_measure_round_trip_and_value():
 
 
 def test_default_and_user_intrinsics():
-    cam = make_camera(640, 480)
-    assert (cam.fx, cam.cx, cam.cy, cam.source) == (1500.0, 320.0, 240.0, "default")
+    cam = make_camera(640, 480)  # 60 degrees across the long side: f = 320 / tan(30 deg) = 554.26 px
+    assert (cam.cx, cam.cy, cam.source) == (320.0, 240.0, "default")
+    np.testing.assert_allclose(cam.fx, 320.0 / np.tan(np.radians(30.0)), rtol=1e-12)
+    half = make_camera(320, 240)  # the same photo at half size: half the focal length, so the same depths
+    np.testing.assert_allclose(half.fx, cam.fx / 2, rtol=1e-12)
+    np.testing.assert_allclose(make_camera(1000, 2000, fov_deg=90.0).fx, 1000.0, rtol=1e-12)  # long side / 2
     cam = make_camera(640, 480, focal_px=800)
     assert (cam.fx, cam.fy, cam.source) == (800.0, 800.0, "focal")
     cam = make_camera(640, 480, focal_px=800, intrinsics={"fx": 700.0, "fy": 710.0, "cx": 300.0, "cy": None})
@@ -33,5 +37,12 @@ def test_default_and_user_intrinsics():
 
 
 def test_bad_camera_is_a_user_error():
-    with pytest.raises(MugError, match="positive"):
+    with pytest.raises(MugError, match="focal lengths must be"):
         Camera(0.0, 1.0, 0.0, 0.0, 10, 10, "focal")
+    for fx in (float("inf"), float("nan"), 1e-300, 1e9):
+        with pytest.raises(MugError, match="focal lengths must be"):
+            Camera(fx, fx, 5.0, 5.0, 10, 10, "focal")
+    with pytest.raises(MugError, match="principal point"):
+        Camera(100.0, 100.0, -1e308, 5.0, 10, 10, "intrinsics")
+    with pytest.raises(MugError, match="field of view"):
+        make_camera(10, 10, fov_deg=180.0)

@@ -76,7 +76,7 @@ def test_bad_image_entry_does_not_stop_the_others(tmp_path):
     p.write_text(json.dumps(doc))
     r = run("infer", "--poses", p, "--out", tmp_path / "out")
     assert r.exit_code == 1
-    assert "broken" in r.output and "1 images done" in r.output
+    assert "broken" in r.output and "1 done" in r.output
     assert (tmp_path / "out" / "three_people" / "result.json").is_file()
     assert not (tmp_path / "out" / "broken").exists()
 
@@ -136,7 +136,9 @@ def test_folder_of_images_goes_on_past_bad_files(tmp_path):
     assert [i["name"] for i in saved["images"]] == ["blank.png"]
     r = run("infer", photos, "--out", tmp_path / "out", "--recursive")
     assert (tmp_path / "out" / "sub" / "deep" / "result.json").is_file() and "1 skipped" in r.output
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["blank", "sub"]  # no temporaries left
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["blank", "failures.jsonl", "sub"]  # no temporaries
+    failures = [json.loads(line) for line in (tmp_path / "out" / "failures.jsonl").read_text().splitlines()]
+    assert sorted(f["input"] for f in failures) == ["cut.png", "empty.png", "notes.jpg"]
 
 
 SHARED_PHOTO = REPO.parent / "shared" / "data" / "images" / "mhp" / "10084.jpg"

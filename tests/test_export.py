@@ -1,10 +1,25 @@
 import io
+import os
+import stat
 
 import numpy as np
 import pytest
 import trimesh
 
-from mugcli.export import EXPORTERS, export_scene, write_atomic, write_directory_atomic
+from mugcli.errors import MugError
+from mugcli.export import (
+    EXPORTERS,
+    TMP_PREFIX,
+    assign_folders,
+    export_obj,
+    export_scene,
+    folder_parts,
+    json_bytes,
+    mesh_files,
+    remove_leftovers,
+    write_atomic,
+    write_result_folder,
+)
 
 TET_V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float64) * 0.5 + [0.1, -0.2, 3.0]
 TET_F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
@@ -14,7 +29,7 @@ TET_F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
 def test_round_trip(fmt):
     data = EXPORTERS[fmt](TET_V, TET_F)
     mesh = trimesh.load(io.BytesIO(data), file_type=fmt, force="mesh", process=False)
-    np.testing.assert_allclose(mesh.vertices, TET_V, atol=1e-6)
+    np.testing.assert_allclose(mesh.vertices, TET_V, rtol=1e-6, atol=1e-7)
     np.testing.assert_array_equal(mesh.faces, TET_F)
 
 
@@ -23,20 +38,123 @@ def test_scene_holds_everyone(fmt):
     data = export_scene([("person_00", TET_V, TET_F), ("person_01", TET_V + 1, TET_F)], fmt)
     scene = trimesh.load(io.BytesIO(data), file_type=fmt, force="mesh", process=False)
     assert len(scene.vertices) == 8 and len(scene.faces) == 8
-    np.testing.assert_allclose(np.sort(scene.vertices[:, 2]), np.sort(np.r_[TET_V[:, 2], TET_V[:, 2] + 1]), atol=1e-6)
+    np.testing.assert_allclose(np.sort(scene.vertices[:, 2]), np.sort(np.r_[TET_V[:, 2], TET_V[:, 2] + 1]),
+                               rtol=1e-6, atol=1e-7)
 
 
 def test_obj_text_is_exact():
-    text = EXPORTERS["obj"](np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]]), np.array([[0, 1, 2]]))
-    lines = [ln for ln in text.decode().splitlines() if ln and not ln.startswith("#")]
-    assert lines == ["v 0.00000000 0.00000000 1.00000000", "v 1.00000000 0.00000000 1.00000000",
-                     "v 0.00000000 1.00000000 1.00000000", "f 1 2 3"]
+    text = export_obj(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [-0.0, 1.0, -1234.5]]), np.array([[0, 1, 2]]))
+    assert text.decode().splitlines() == ["v 0.00000000 0.00000000 1.00000000", "v 1.00000000 0.00000000 1.00000000",
+                                          "v -0.00000000 1.00000000 -1234.50000000", "f 1 2 3"]
+
+
+def test_obj_numbers_are_those_of_printf():
+    """The vectorised writer prints every float32 coordinate as "%.8f" does (and as trimesh's OBJ export did):
+    ties to even, the sign of -0.0 and of tiny negatives, numbers of up to 5 integer digits."""
+    rng = np.random.default_rng(0)
+    v = (rng.normal(0, 3, (5000, 3))).astype(np.float32)
+    v[:4] = [[2 ** -9, -2 ** -9, -0.0], [-1e-9, 5e-9, 12345.5], [0.999999995, -9999.999, 7.0], [1e-12, -1e-12, 0.5]]
+    f = rng.integers(0, 5000, (100, 3))
+    expect = "".join("v %.8f %.8f %.8f\n" % tuple(row) for row in v.astype(np.float64))
+    expect += "".join("f %d %d %d\n" % tuple(row) for row in f + 1)
+    assert export_obj(v, f).decode() == expect
+
+
+def test_writers_refuse_non_finite_meshes():
+    bad = TET_V.copy()
+    bad[1, 2] = np.nan
+    for fmt in EXPORTERS:
+        with pytest.raises(MugError, match="NaN"):
+            EXPORTERS[fmt](bad, TET_F)
+
+
+def test_mesh_files_per_format():
+    verts, joints, roots = [TET_V, TET_V + 1], [TET_V[:2], TET_V[:2] + 1], [TET_V[0], TET_V[0] + 1]
+    assert sorted(mesh_files("obj", verts, TET_F, joints, roots)) == ["person_00.obj", "person_01.obj", "scene.obj"]
+    assert mesh_files("none", verts, TET_F, joints, roots) == {}
+    for fmt in ("obj", "ply", "glb", "npz", "none"):  # nobody in the image: no mesh files in any format
+        assert mesh_files(fmt, [], TET_F, [], []) == {}
+    npz = np.load(io.BytesIO(mesh_files("npz", verts, TET_F, joints, roots)["people.npz"]))
+    assert npz["vertices"].shape == (2, 4, 3) and npz["faces"].shape == (4, 3) and npz["roots"].shape == (2, 3)
+    np.testing.assert_allclose(npz["vertices"][1], TET_V + 1, rtol=1e-6)
+    # the scene OBJ is the people's lines with shifted face numbers
+    files = mesh_files("obj", verts, TET_F, joints, roots)
+    scene = trimesh.load(io.BytesIO(files["scene.obj"]), file_type="obj", process=False)
+    np.testing.assert_array_equal(scene.faces, np.r_[TET_F, TET_F + 4])
+
+
+def test_json_is_standard():
+    assert json_bytes({"a": 1.5}) == b'{\n "a": 1.5\n}\n'
+    with pytest.raises(MugError, match="not finite"):
+        json_bytes({"a": float("inf")})
+
+
+def test_folder_names_are_safe_and_bounded():
+    assert folder_parts("a/b/photo.jpg") == ("a", "b", "photo")
+    assert folder_parts("../../etc/passwd.png") == ("etc", "passwd")
+    assert folder_parts("C:\\x\\y.jpg") == ("C_", "x", "y")
+    assert folder_parts(".hidden.jpg") == ("_.hidden",)
+    assert folder_parts("a\x00b.jpg") == ("a_b",)
+    long = folder_parts("x" * 300 + ".jpg")[0]
+    assert len(long.encode()) <= 120 and long != folder_parts("x" * 301 + ".jpg")[0]
+    for bad in (".", "/", "\\", "..", ""):
+        with pytest.raises(MugError, match="no output folder"):
+            folder_parts(bad)
+
+
+def test_two_inputs_never_share_a_folder():
+    f = assign_folders(["a.jpg", "a.png", "b.jpg", "c.jpg", "c/d.jpg", "E.jpg", "e.png"])
+    assert f["a.jpg"] == ("a.jpg",) and f["a.png"] == ("a.png",)  # same stem: the extension stays
+    assert f["b.jpg"] == ("b",)
+    assert f["c.jpg"] == ("c.jpg",) and f["c/d.jpg"] == ("c", "d")  # a folder never holds another image's folder
+    assert f["E.jpg"] == ("E.jpg",) and f["e.png"] == ("e.png",)  # case-insensitive file systems
+    assert assign_folders(["x/a.jpg", "x/a.jpg/b.jpg"]) == {"x/a.jpg": ("x", "a"), "x/a.jpg/b.jpg": ("x", "a.jpg", "b")}
+    clash = assign_folders(["x/a.jpg", "x/a.png", "x/a.jpg/b.jpg"])  # only possible in a poses file
+    assert clash["x/a.png"] == ("x", "a.png") and clash["x/a.jpg/b.jpg"] == ("x", "a.jpg", "b")
+    assert isinstance(clash["x/a.jpg"], MugError)
 
 
 def test_atomic_writes_leave_no_temporaries(tmp_path):
     write_atomic(tmp_path / "a" / "x.bin", b"123")
     assert (tmp_path / "a" / "x.bin").read_bytes() == b"123"
-    write_directory_atomic(tmp_path / "d", {"one.txt": b"1"})
-    write_directory_atomic(tmp_path / "d", {"two.txt": b"2"})  # replaces the folder
-    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["two.txt"]
+    write_result_folder(tmp_path, ("d",), {"result.json": b"1"})
+    write_result_folder(tmp_path, ("d",), {"result.json": b"2", "two.txt": b"2"})  # replaces the folder
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["result.json", "two.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "d"]
+
+
+def test_result_folders_have_normal_permissions(tmp_path):
+    old = os.umask(0o022)
+    try:
+        d = write_result_folder(tmp_path, ("p",), {"result.json": b"{}"})
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(d.stat().st_mode) == 0o755 and stat.S_IMODE((d / "result.json").stat().st_mode) == 0o644
+
+
+def test_nothing_is_written_through_a_symlink_or_over_a_file(tmp_path):
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "a").symlink_to(victim)
+    with pytest.raises(MugError, match="symbolic link"):
+        write_result_folder(out, ("a", "b"), {"result.json": b"{}"})
+    (out / "f").write_text("mine")
+    with pytest.raises(MugError, match="file stands|not a result folder"):
+        write_result_folder(out, ("f", "x"), {"result.json": b"{}"})
+    (out / "g").mkdir()
+    (out / "g" / "notes.txt").write_text("mine")
+    with pytest.raises(MugError, match="not a result folder"):
+        write_result_folder(out, ("g",), {"result.json": b"{}"})
+    assert list(victim.iterdir()) == [] and (out / "f").read_text() == "mine"
+
+
+def test_leftovers_of_a_killed_run_are_removed(tmp_path):
+    (tmp_path / "ok").mkdir()
+    (tmp_path / "ok" / "result.json").write_text("{}")
+    (tmp_path / f"{TMP_PREFIX}abc.tmp").mkdir()
+    (tmp_path / f"{TMP_PREFIX}abc.tmp" / "person_00.obj").write_text("v 1")
+    (tmp_path / "ok" / f"{TMP_PREFIX}x.tmp").write_text("half")
+    assert remove_leftovers(tmp_path) == 2
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["ok", "result.json"]

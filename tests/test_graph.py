@@ -1,6 +1,6 @@
 import numpy as np
 
-from mugcli.camera import Camera
+from mugcli.camera import Camera, make_camera
 from mugcli.graph import edges
 from mugcli.graph import features as F
 from mugcli.graph.features import FEATURE_DIM, build_scene_graph, fill_missing, to_frame
@@ -63,9 +63,9 @@ def test_ray_features_see_a_panned_person_alike(assets):
     np.testing.assert_allclose(ray[0], np.broadcast_to([0.0, 0.0, 1.0], ray[0].shape), atol=1e-6)
     np.testing.assert_allclose(ray[1, 0], pan[:, 2], atol=1e-6)  # the pan turned the optical axis to pan @ z
     assert abs(g.joint_features[1, ROOT, 0] - g.joint_features[0, ROOT, 0]) > 0.5  # (a) moved far in the frame
-    # the default camera (no intrinsics given): f = 1500 px at the image centre
+    # the default camera (no intrinsics given): 60 degrees across the long side, at the image centre
     g0 = build_scene_graph(xy, np.ones((2, NUM_JOINTS), np.float32), 1280, 720, assets)
-    r = F.ray_rotations(xy[:, ROOT], Camera(1500.0, 1500.0, 640.0, 360.0, 1280, 720, "default"))
+    r = F.ray_rotations(xy[:, ROOT], make_camera(1280, 720))
     np.testing.assert_allclose(g0.joint_features[:, 0, list(F.RAY_CHANNELS[2:5])], r[:, 2], atol=1e-6)
 
 

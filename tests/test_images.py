@@ -155,10 +155,10 @@ def test_reads_real_photos():
 @pytest.mark.slow
 def test_image_to_2d_finds_nobody_in_a_blank_or_tiny_image():
     from mugcli.constants import STAGES
-    from mugcli.images import ImageTo2D
+    from mugcli.stage2d import Stage2D
 
     for name in STAGES:
-        stage = ImageTo2D(threads=1, stage=name)
+        stage = Stage2D(threads=1, stage=name)
         for img in (np.full((480, 640, 3), 127, np.uint8), np.zeros((7, 5, 3), np.uint8), _photo(),
                     np.zeros((7, 500, 3), np.uint8)):  # the last one wide: 16 windows
             kp = stage(img)

@@ -4,9 +4,23 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import mugcli.model as M  # noqa: E402
+from mugcli.body import DEFAULT_ASSETS  # noqa: E402
+from mugcli.errors import MugError  # noqa: E402
 from mugcli.graph.features import FEATURE_DIM, OLD_FEATURE_DIMS, PERSON_CHANNELS, build_scene_graph  # noqa: E402
-from mugcli.model import MugConfig, MugNet, count_parameters, export_onnx  # noqa: E402
-from mugcli.runtime import MugNet as OnnxMugNet  # noqa: E402
+from mugcli.joints import NUM_JOINTS  # noqa: E402
+from mugcli.model import MugConfig, MugNet, count_parameters  # noqa: E402
+from mugcli.models import file_sha256  # noqa: E402
+from mugcli.runtime import MugSession  # noqa: E402
+from mugcli.train.export import export_onnx  # noqa: E402
+from mugcli.train.surgery import widen_features  # noqa: E402
+
+
+def assert_same_output(actual, desired):
+    """Outputs of two float32 computations of one function in different summation orders (zero weights for extra
+    inputs, another batch, sparse kernels, another CPU's vector width or thread count): equal to 1e-4 relative and
+    to 1e-5 of the output's largest magnitude. Measured differences: below 1e-6 of the largest magnitude."""
+    actual, desired = (x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x) for x in (actual, desired))
+    np.testing.assert_allclose(actual, desired, rtol=1e-4, atol=1e-5 * float(np.abs(desired).max()))
 
 
 def randomise_heads(net):
@@ -45,8 +59,8 @@ def test_with_zeroed_pose_heads_the_output_is_the_person_lifters(net, assets):
     with torch.no_grad():
         j0, v0 = fresh.person(jf)
     assert float(v0.abs().max()) > 0
-    np.testing.assert_allclose(j.numpy(), j0.numpy(), atol=1e-6)
-    np.testing.assert_allclose(v.numpy(), v0.numpy(), atol=1e-6)
+    assert_same_output(j, j0)
+    assert_same_output(v, v0)
     # the lifter reads the present flags (the last of its channels): marking a joint absent changes its output
     jf[0, 7, -1] = 0.0
     with torch.no_grad():
@@ -73,15 +87,16 @@ def test_the_ray_lifter_turns_with_the_person(assets, mirror):
         for p in net.person.parameters():
             p.data += 0.02 * torch.randn_like(p)  # not the fresh init's near-zero output
         if form == "ray":
-            net.person.inp[0].weight.data[:, 38:41] = 0.0  # the ray direction's columns (PersonLifter.inputs)
+            ray = slice(2 * NUM_JOINTS, 2 * NUM_JOINTS + 3)  # the ray direction's columns (PersonLifter.inputs)
+            net.person.inp[0].weight.data[:, ray] = 0.0
         _, j, v = run(net, g)
-        turned = float((j[1] - j[0] @ torch.as_tensor(pan.T, dtype=torch.float32)).abs().max())
+        p = torch.as_tensor(pan.T, dtype=torch.float32)
         assert float(j.abs().max()) > 0.1
-        if form == "ray":
-            assert turned < 1e-5
-            assert float((v[1] - v[0] @ torch.as_tensor(pan.T, dtype=torch.float32)).abs().max()) < 1e-5
+        if form == "ray":  # to float32 rounding: 1e-5 of the pose's size (measured: < 1e-6 of it)
+            assert_same_output(j[1], j[0] @ p)
+            assert_same_output(v[1], v[0] @ p)
         else:
-            assert turned > 1e-3
+            assert float((j[1] - j[0] @ p).abs().max()) > 1e-3
 
 
 def test_ray_axes_match_the_features_rotations():
@@ -120,7 +135,7 @@ def test_widened_features_compute_the_same(assets, old_dim):
     torch.manual_seed(2)
     old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=old_dim, person_width=0))).eval()
     new = MugNet.from_assets(assets, MugConfig(person_width=0)).eval()
-    new.load_state_dict(M.widen_features(old.state_dict(), old_dim, FEATURE_DIM, old.cfg.cheb_k))
+    new.load_state_dict(widen_features(old.state_dict(), old_dim, FEATURE_DIM, old.cfg.cheb_k))
     g = random_graph(np.random.default_rng(5), 2, assets)
     jf, mf = g.joint_features.copy(), g.mesh_features.copy()
     jf[..., old_dim:], mf[..., old_dim:] = 7.0, -3.0
@@ -129,7 +144,7 @@ def test_widened_features_compute_the_same(assets, old_dim):
                 torch.as_tensor(g.joint_laplacian))
         b = new(torch.as_tensor(jf), torch.as_tensor(mf), torch.as_tensor(g.joint_laplacian))
     for x, y in zip(a, b):
-        np.testing.assert_allclose(x.numpy(), y.numpy(), rtol=1e-5, atol=1e-6)
+        assert_same_output(y, x)
 
 
 def test_scaled_depth_head_is_inverse_to_the_persons_2d_size(assets):
@@ -173,16 +188,13 @@ def test_sparse_and_dense_operators_agree(net, assets):
         sparse = net(args[0], args[1], args[2].to_sparse())
         net.use_sparse_mesh(False)
     for a, b in zip(dense, sparse):
-        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-5)
+        assert_same_output(b, a)
 
 
 def test_torch_and_onnx_agree_for_1_2_and_7_people(net, assets, tmp_path):
-    from mugcli.body import DEFAULT_ASSETS
-    from mugcli.runtime import file_sha256
-
     path = tmp_path / "mug.onnx"
     export_onnx(net, path, trained=False, step=0, assets_sha256=file_sha256(DEFAULT_ASSETS))
-    onnx_net = OnnxMugNet(path, DEFAULT_ASSETS)
+    onnx_net = MugSession(path, DEFAULT_ASSETS)
     assert not onnx_net.trained
     rng = np.random.default_rng(0)
     for n in (1, 2, 7):
@@ -190,7 +202,8 @@ def test_torch_and_onnx_agree_for_1_2_and_7_people(net, assets, tmp_path):
         out = onnx_net(g)
         with torch.no_grad():
             ref = net(*(torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)))
-        assert out.vertices.shape == (n, 431, 3) and out.joints.shape == (n, 19, 3) and out.depth_measure.shape == (n,)
+        assert out.vertices.shape == (n, assets.num_coarse, 3) and out.joints.shape == (n, NUM_JOINTS, 3)
+        assert out.depth_measure.shape == (n,)
         for a, b, least in zip((out.depth_measure, out.joints, out.vertices), ref, (1e-4, 1e-3, 1e-3)):
             assert np.abs(b.numpy()).max() > least  # real values, not the zero-initialised heads
             np.testing.assert_allclose(a, b.numpy(), atol=2e-4, rtol=1e-3)
@@ -207,7 +220,7 @@ def test_people_do_not_leak_without_inter_edges(assets):
         a = net(*(torch.as_tensor(x) for x in (g2.joint_features, g2.mesh_features, g2.joint_laplacian)))
         b = net(*(torch.as_tensor(x) for x in (g1.joint_features, g1.mesh_features, g1.joint_laplacian)))
     assert np.abs(a[2][0].numpy()).max() > 1e-3
-    np.testing.assert_allclose(a[2][0].numpy(), b[2][0].numpy(), atol=1e-5)
+    assert_same_output(a[2][0], b[2][0])
     # with root-to-root edges, person 1 changes person 0's result
     g2r = build_scene_graph(xy, np.ones((2, 19), np.float32), 1000, 1000, assets, inter="root")
     with torch.no_grad():
@@ -216,18 +229,33 @@ def test_people_do_not_leak_without_inter_edges(assets):
 
 
 @pytest.mark.parametrize("old_dim", OLD_FEATURE_DIMS)
-def test_a_network_file_from_before_new_features_still_runs(assets, tmp_path, old_dim):
-    """An ONNX network with 75 or 76 node features (made before features.py's (e), or (f) and (g)) gets the first
-    75 or 76 channels."""
+def test_a_network_from_before_new_features_is_refused_as_onnx_and_reexported_from_its_checkpoint(assets, tmp_path,
+                                                                                                 old_dim):
+    """An ONNX network with fewer node features (made before features.py's (e), or (f) and (g), or (h)) is refused at
+    load with a one-line MugError; `mug export` of its checkpoint widens it (zero weights for the new channels) and
+    the new file computes what the old network did from the old channels."""
+    from dataclasses import asdict
+
+    from mugcli.joints import JOINT_NAMES
+    from mugcli.train.export import export_checkpoint
+
     torch.manual_seed(3)
     old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=old_dim, person_width=0))).eval()
     export_onnx(old, tmp_path / "old.onnx", trained=True, step=1, assets_sha256="")
+    with pytest.raises(MugError, match="not a MUG network for this mugcli") as err:
+        MugSession(tmp_path / "old.onnx")
+    assert "\n" not in str(err.value)
+    torch.save({"model": old.state_dict(), "model_config": asdict(old.cfg), "joint_names": list(JOINT_NAMES),
+                "step": 1}, tmp_path / "old.pt")
+    export_checkpoint(tmp_path / "old.pt", tmp_path / "new.onnx")
     g = random_graph(np.random.default_rng(6), 2, assets)
-    out = OnnxMugNet(tmp_path / "old.onnx")(g)
+    out = MugSession(tmp_path / "new.onnx")(g)
     with torch.no_grad():
         ref = old(torch.as_tensor(g.joint_features[..., :old_dim]), torch.as_tensor(g.mesh_features[..., :old_dim]),
                   torch.as_tensor(g.joint_laplacian))
-    np.testing.assert_allclose(out.vertices, ref[2].numpy(), atol=2e-4, rtol=1e-3)
+    for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):  # float16 weights in the file
+        assert np.abs(b.numpy()).max() > 1e-3
+        np.testing.assert_allclose(a, b.numpy(), atol=2e-3 * float(b.abs().max()), rtol=1e-2)
 
 
 def _stack(graphs):
@@ -257,9 +285,9 @@ def test_scene_depth_reads_only_its_scene_and_starts_at_zero(assets):
         alone = run(net, a)[0]
         assert not torch.allclose(alone, d0, rtol=1e-3)
         batch = net(*_stack([a, b]))[0]
-        torch.testing.assert_close(batch[:2], alone, rtol=1e-5, atol=1e-7)
+        assert_same_output(batch[:2], alone)
         b2 = random_graph(rng, 3, assets)
-        torch.testing.assert_close(net(*_stack([a, b2]))[0][:2], alone, rtol=1e-5, atol=1e-7)
+        assert_same_output(net(*_stack([a, b2]))[0][:2], alone)
         # without scene_id everyone is one scene: the other people change a person's depth
         jf, mf, lap, _ = _stack([a, b])
         assert not torch.allclose(net(jf, mf, lap)[0][:2], alone, rtol=1e-4)
@@ -275,7 +303,7 @@ def test_scene_depth_alone_mode_sees_no_one_else(assets):
     a, b = random_graph(rng, 2, assets), random_graph(rng, 3, assets)
     jf, mf, lap, _ = _stack([a, b])
     with torch.no_grad():
-        torch.testing.assert_close(net(jf, mf, lap)[0][:2], run(net, a)[0], rtol=1e-5, atol=1e-7)
+        assert_same_output(net(jf, mf, lap)[0][:2], run(net, a)[0])
 
 
 def _flip_xy(g, width, flip):
@@ -295,9 +323,6 @@ def test_coarse_mirror_map_mirrors_the_symmetric_rest_body(assets):
 
 
 def test_without_the_pose_gcn_the_outputs_are_the_same_and_onnx_has_no_mesh_input(assets, tmp_path):
-    from mugcli.body import DEFAULT_ASSETS
-    from mugcli.runtime import file_sha256
-
     torch.manual_seed(3)
     full = randomise_heads(MugNet.from_assets(assets, MugConfig(scene_width=32, scene_layers=2))).eval()
     g = random_graph(np.random.default_rng(5), 3, assets)
@@ -308,10 +333,10 @@ def test_without_the_pose_gcn_the_outputs_are_the_same_and_onnx_has_no_mesh_inpu
     small = full.drop_pose_gcn()
     assert not small.cfg.pose_gcn and small.mesh_blocks is None
     for a, b in zip(run(small, g), ref):
-        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-6)
+        assert_same_output(a, b)
     path = tmp_path / "small.onnx"
     export_onnx(small, path, trained=False, step=0, assets_sha256=file_sha256(DEFAULT_ASSETS))
-    onnx_net = OnnxMugNet(path, DEFAULT_ASSETS)
+    onnx_net = MugSession(path, DEFAULT_ASSETS)
     assert onnx_net.inputs == ["joint_features", "joint_laplacian"]
     out = onnx_net(g)
     for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):
@@ -335,10 +360,12 @@ def test_mirror_averaged_pose_is_mirror_symmetric(assets, tmp_path):
     gm = build_scene_graph(fx, fs, 1280, 1280, assets)
 
     def asymmetry(model):
+        """Largest difference between the pose and its mirror image's mirrored back, over the pose's size."""
         _, j, v = run(model, g)
         _, jm, vm = run(model, gm)
         jb, vb = model.mirror_pose(jm, vm)  # the mirror image's pose, mirrored back
-        return float((j - jb).abs().max()), float((v - vb)[:, exact].abs().max())
+        return (float((j - jb).abs().max() / j.abs().max()),
+                float((v - vb)[:, exact].abs().max() / v[:, exact].abs().max()))
 
     w, k = net.mirror_weight.max(1)
     single = w > 1 - 1e-6  # vertices whose mirror image is one vertex ...
@@ -348,12 +375,9 @@ def test_mirror_averaged_pose_is_mirror_symmetric(assets, tmp_path):
     net.cfg = replace(net.cfg, mirror_average=True)
     j_avg, v_avg = asymmetry(net)
     assert j_plain > 1e-3 and v_plain > 1e-3
-    assert j_avg < 1e-5 and v_avg < 1e-5
+    assert j_avg < 1e-5 and v_avg < 1e-5  # float32 rounding (measured: < 1e-6)
     path = tmp_path / "mirror.onnx"
-    from mugcli.body import DEFAULT_ASSETS
-    from mugcli.runtime import file_sha256
-
     export_onnx(net, path, trained=False, step=0, assets_sha256=file_sha256(DEFAULT_ASSETS))
-    out, ref = OnnxMugNet(path, DEFAULT_ASSETS)(g), run(net, g)
+    out, ref = MugSession(path, DEFAULT_ASSETS)(g), run(net, g)
     for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):
         np.testing.assert_allclose(a, b.numpy(), atol=2e-4, rtol=1e-3)

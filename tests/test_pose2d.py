@@ -163,9 +163,10 @@ def test_shipped_landmark_model_matches_reference():
 @pytest.mark.slow
 @pytest.mark.skipif(not SHARED_IMAGES.is_dir(), reason="../shared/data/images is absent")
 def test_two_people_in_a_real_photo():
-    from mugcli.images import ImageTo2D, read_image
+    from mugcli.images import read_image
+    from mugcli.stage2d import Stage2D
 
-    kp = ImageTo2D(threads=1, stage="top-down")(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
+    kp = Stage2D(threads=1, stage="top-down")(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
     assert kp.num_people == 2
     assert np.all(kp.score >= 0) and np.all(kp.score <= 1)
 
@@ -281,12 +282,13 @@ H36M = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real3d"
 def test_a_person_reclined_on_the_floor():
     """Human3.6M S5 SittingDown, reclined on the floor with a leg raised: one person, joints within 25 px of the
     ground truth on average (upright crops gave two wrong people, 72 and 53 px off)."""
-    from mugcli.images import ImageTo2D, read_image
+    from mugcli.images import read_image
+    from mugcli.stage2d import Stage2D
     from mugcli.train.evaluate import H36M_TO_OURS
 
     d = np.load(H36M / "test_h36m_body3d.npz")
     k = next(i for i, n in enumerate(d["imgname"]) if "SittingDown" in str(n))
-    kp = ImageTo2D(threads=1, stage="top-down")(read_image(H36M / Path(str(d["imgname"][k])).name))
+    kp = Stage2D(threads=1, stage="top-down")(read_image(H36M / Path(str(d["imgname"][k])).name))
     assert kp.num_people == 1
     ours = [JOINT_INDEX[n] for n in H36M_TO_OURS if n is not None]
     theirs = [i for i, n in enumerate(H36M_TO_OURS) if n is not None]
@@ -318,7 +320,7 @@ def fake_multipose(path: Path, rows: np.ndarray) -> Path:
 
 
 def test_multipose_input_is_scaled_padded_rgb():
-    from mugcli.pose2d import MULTIPOSE_PATH, MultiPoseEstimator
+    from mugcli.multipose import MULTIPOSE_PATH, MultiPoseEstimator
 
     est = MultiPoseEstimator(MULTIPOSE_PATH, threads=1)
     img = np.zeros((200, 300, 3), np.uint8)
@@ -333,7 +335,7 @@ def test_multipose_input_is_scaled_padded_rgb():
 
 
 def test_multipose_decodes_people_in_score_order(tmp_path):
-    from mugcli.pose2d import MultiPoseEstimator
+    from mugcli.multipose import MultiPoseEstimator
 
     rows = np.zeros((6, 56))
     kp = np.zeros((17, 3))
@@ -360,7 +362,7 @@ def test_multipose_decodes_people_in_score_order(tmp_path):
 
 
 def test_multipose_windows_of_wide_and_tall_images():
-    from mugcli.pose2d import multipose_windows
+    from mugcli.multipose import multipose_windows
 
     assert multipose_windows(640, 480) == [(0, 0, 640, 480)]
     assert multipose_windows(900, 600) == [(0, 0, 900, 600)]  # 3:2 is still one call
@@ -373,7 +375,7 @@ def test_multipose_windows_of_wide_and_tall_images():
 
 def test_multipose_places_each_windows_people_in_the_image(tmp_path):
     """The same person in every window's frame (the model is constant) is three people across a 16:9 image."""
-    from mugcli.pose2d import MultiPoseEstimator
+    from mugcli.multipose import MultiPoseEstimator
 
     rows = np.zeros((6, 56))
     kp = np.zeros((17, 3))
@@ -387,10 +389,10 @@ def test_multipose_places_each_windows_people_in_the_image(tmp_path):
 
 
 def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
-    """Six people in one call is the model's limit: the bottom-up ImageTo2D reads such an image top-down."""
-    from mugcli.images import ImageTo2D
-    from mugcli.pose2d import MultiPoseEstimator
+    """Six people in one call is the model's limit: the bottom-up Stage2D reads such an image top-down."""
+    from mugcli.multipose import MultiPoseEstimator
     from mugcli.poses import Keypoints2D
+    from mugcli.stage2d import Stage2D
 
     rows = np.zeros((6, 56))
     for i in range(6):
@@ -406,7 +408,7 @@ def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
         calls.append(image.shape)
         return Keypoints2D.empty()
 
-    stage = ImageTo2D(threads=1)
+    stage = Stage2D(threads=1)
     assert stage.stage == "bottom-up"
     stage.pose, stage._full = est, full_stage
     assert stage(img).num_people == 0 and calls == [img.shape]
@@ -415,18 +417,18 @@ def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
 
 
 def test_min_score_is_each_stages_own_threshold(tmp_path):
-    from mugcli.images import ImageTo2D
-    from mugcli.pose2d import MULTIPOSE_MIN_SCORE
+    from mugcli.multipose import MULTIPOSE_MIN_SCORE
+    from mugcli.stage2d import Stage2D
 
-    assert ImageTo2D(threads=1).pose.min_pose_score == MULTIPOSE_MIN_SCORE
-    assert ImageTo2D(threads=1, min_score=0.6).pose.min_pose_score == 0.6
-    top = ImageTo2D(threads=1, stage="top-down")
+    assert Stage2D(threads=1).pose.min_pose_score == MULTIPOSE_MIN_SCORE
+    assert Stage2D(threads=1, min_score=0.6).pose.min_pose_score == 0.6
+    top = Stage2D(threads=1, stage="top-down")
     assert top.detector.min_score == 0.3
-    assert ImageTo2D(threads=1, stage="top-down", min_score=0.5).detector.min_score == 0.5
+    assert Stage2D(threads=1, stage="top-down", min_score=0.5).detector.min_score == 0.5
 
 
 def test_multipose_refuses_other_models(tmp_path):
-    from mugcli.pose2d import MultiPoseEstimator
+    from mugcli.multipose import MultiPoseEstimator
 
     path = constant_model(tmp_path / "other.onnx", ["N", 256, 256, 3], {"landmarks": np.zeros((1, 195))})
     with pytest.raises(MugError, match="not MoveNet MultiPose"):
@@ -442,7 +444,7 @@ def make_multipose_input() -> np.ndarray:
 
 @pytest.mark.slow
 def test_shipped_multipose_matches_reference():
-    from mugcli.pose2d import MULTIPOSE_PATH, MultiPoseEstimator
+    from mugcli.multipose import MULTIPOSE_PATH, MultiPoseEstimator
 
     ref = np.load(DATA / "multipose_reference.npz")
     est = MultiPoseEstimator(MULTIPOSE_PATH, threads=1)
@@ -453,9 +455,10 @@ def test_shipped_multipose_matches_reference():
 @pytest.mark.slow
 @pytest.mark.skipif(not SHARED_IMAGES.is_dir(), reason="../shared/data/images is absent")
 def test_bottom_up_stage_finds_two_people_in_a_real_photo():
-    from mugcli.images import ImageTo2D, read_image
+    from mugcli.images import read_image
+    from mugcli.stage2d import Stage2D
 
-    kp = ImageTo2D(threads=1, stage="bottom-up")(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
+    kp = Stage2D(threads=1, stage="bottom-up")(read_image(SHARED_IMAGES / "mhp" / "10084.jpg"))
     assert kp.num_people == 2
     assert np.all(kp.person_score >= 0.15)
     # the two people stand side by side: their pelvises are far apart, their boxes hold their joints

@@ -7,8 +7,21 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("anny")
 
+from mugcli.constants import MIN_JOINT_SCORE  # noqa: E402
+from mugcli.joints import ROOT  # noqa: E402
+from mugcli.runtime import MugSession  # noqa: E402
 from mugcli.train import data as D  # noqa: E402
-from mugcli.train.loop import TrainConfig, main  # noqa: E402
+from mugcli.train.checkpoint import load_model  # noqa: E402
+from mugcli.train.config import TrainConfig  # noqa: E402
+from mugcli.train.loop import main  # noqa: E402
+
+
+def assert_same_output(actual, desired):
+    """Outputs of two float32 computations of one function in different summation orders (zero weights for extra
+    inputs, another CPU's vector width or thread count): equal to 1e-4 relative and to 1e-5 of the output's largest
+    magnitude. Measured differences: below 1e-6 of the largest magnitude."""
+    actual, desired = (x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x) for x in (actual, desired))
+    np.testing.assert_allclose(actual, desired, rtol=1e-4, atol=1e-5 * float(np.abs(desired).max()))
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +46,7 @@ def test_scene_is_deterministic_and_consistent(maker, assets):
     np.testing.assert_allclose(s.depth_measure, depth_to_measure(s.root_cam[:, 2], s.camera.long_edge, s.camera.focal),
                                rtol=1e-5)
     assert (s.root_cam[:, 2] > 1.0).all()
-    np.testing.assert_allclose(s.joints[:, 17], 0.0, atol=1e-6)  # root-relative
+    np.testing.assert_allclose(s.joints[:, ROOT], 0.0, atol=1e-6)  # root-relative
 
 
 def test_noise_keeps_the_3d_scene(maker, assets):
@@ -59,7 +72,8 @@ def test_simulated_detector_errors_by_kind():
     assert none_score.min() >= 0.45
     miss_xy, miss_score = sim(frozenset({"misses"}))
     np.testing.assert_array_equal(miss_xy, xy)
-    assert (miss_score < 0.1).any() and ((miss_score < 0.1) | (miss_score == none_score)).all()
+    absent = miss_score < MIN_JOINT_SCORE
+    assert absent.any() and (absent | (miss_score == none_score)).all()
     jit_xy, _ = sim(frozenset({"jitter"}))
     assert 0.004 * 300 / 2 < np.abs(jit_xy - xy).mean() < 0.03 * 300  # jitter scaled to the person's size
     all_xy, all_score = sim(D.DETECTOR_ERRORS)
@@ -102,20 +116,18 @@ def test_export_cli_writes_a_trained_onnx_and_weights(tmp_path):
     from click.testing import CliRunner
 
     from mugcli.cli import main as cli
-    from mugcli.runtime import MugNet
 
     main(TrainConfig(out=tmp_path / "run", max_steps=2, batch_scenes=2, pool_size=16, eval_every=100, eval_scenes=2,
                      warmup_steps=1, hidden=16))
     r = CliRunner().invoke(cli, ["export", str(tmp_path / "run" / "ckpt.pt"), "--out", str(tmp_path / "m.onnx")])
     assert r.exit_code == 0, r.output
-    net = MugNet(tmp_path / "m.onnx")
+    net = MugSession(tmp_path / "m.onnx")
     assert net.trained and net.step == 2
     weights = torch.load(tmp_path / "m.pt", weights_only=False)
     assert "optimizer" not in weights and weights["step"] == 2
     assert weights["model"]["joints_out.weight"].dtype == torch.float16  # parameters halved, buffers exact
     assert weights["model"]["mesh_laplacian"].dtype == torch.float32
     from mugcli.body import load_body_assets
-    from mugcli.train.loop import load_model
 
     model, _ = load_model(tmp_path / "m.pt", load_body_assets())
     full = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["model"]["joints_out.weight"]
@@ -128,9 +140,7 @@ def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path,
     ONNX file, mirror averaging on, large weights stored as float16; the file computes the exported .pt's network."""
     import onnx
 
-    from mugcli.app import export_checkpoint
-    from mugcli.runtime import MugNet
-    from mugcli.train.loop import load_model
+    from mugcli.train.export import export_checkpoint
 
     main(TrainConfig(out=tmp_path / "run", max_steps=2, batch_scenes=2, pool_size=16, eval_every=100, eval_scenes=2,
                      warmup_steps=1, hidden=16))
@@ -140,8 +150,8 @@ def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path,
     ck["model"] = model.state_dict()
     ck["base_steps"] = 5  # as if from --init of a 5-step network
     torch.save(ck, tmp_path / "zeroed.pt")
-    export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "m.onnx")
-    assert MugNet(tmp_path / "m.onnx").step == 7  # all the steps the weights had
+    assert export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "m.onnx") == tmp_path / "m.pt"
+    assert MugSession(tmp_path / "m.onnx").step == 7  # all the steps the weights had
     m = onnx.load(tmp_path / "m.onnx")
     assert [i.name for i in m.graph.input] == ["joint_features", "joint_laplacian"]
     assert any(i.data_type == onnx.TensorProto.FLOAT16 for i in m.graph.initializer)
@@ -153,7 +163,7 @@ def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path,
     from mugcli.graph.features import build_scene_graph
 
     g = build_scene_graph(xy, np.ones((3, 19), np.float32), 1000, 800, assets)
-    out = MugNet(tmp_path / "m.onnx")(g)
+    out = MugSession(tmp_path / "m.onnx")(g)
     with torch.no_grad():
         ref = small.eval()(*(torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)))
     for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):
@@ -164,7 +174,7 @@ def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
     """A checkpoint from before the scaled head (no depth_head in its config) loads as "direct"; --init into
     a scaled run keeps every weight but the head's last layer."""
     from mugcli.model import SCALED_DEPTH_BIAS
-    from mugcli.train.loop import convert_depth_head, load_model
+    from mugcli.train.surgery import convert_depth_head
 
     main(TrainConfig(out=tmp_path / "old", max_steps=2, batch_scenes=2, pool_size=16, eval_every=100, eval_scenes=2,
                      warmup_steps=1, hidden=16, depth_head="direct", depth_space="measure"))
@@ -194,11 +204,11 @@ def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
 
 
 def test_init_converts_a_frame_lifter_to_ray_inputs(tmp_path, assets):
-    """--init of a network whose lifter reads the frame form into a ray run (loop.convert_lifter_input): the first
+    """--init of a network whose lifter reads the frame form into a ray run (surgery.convert_lifter_input): the first
     layers of the lifter and of the scene depth module are mapped so that ray inputs made from frame inputs as the
     mapping assumes (ray x, y = k * frame mean, log spread + log k, any ray z) give exactly the old layer's output;
     the run then trains the ray form; there is no way back."""
-    from mugcli.train.loop import TYPICAL_TAN_HALF_FOV, _ray_input_layer, convert_lifter_input, load_model
+    from mugcli.train.surgery import TYPICAL_TAN_HALF_FOV, _ray_input_layer, convert_lifter_input
 
     cfg = dict(max_steps=2, batch_scenes=2, pool_size=16, eval_every=100, eval_scenes=2, warmup_steps=1, hidden=16,
                person_width=64, scene_width=16)
@@ -216,7 +226,7 @@ def test_init_converts_a_frame_lifter_to_ray_inputs(tmp_path, assets):
             b = ray_in if extra is None else torch.cat([ray_in, extra], 1)
             new = _ray_input_layer(layer, j)
             assert new.in_features == layer.in_features + 1
-            np.testing.assert_allclose(new(b).numpy(), layer(a).numpy(), rtol=1e-5, atol=1e-5)
+            assert_same_output(new(b), layer(a))
     out = main(TrainConfig(out=tmp_path / "ray", init=tmp_path / "frame" / "ckpt.pt", lifter_input="ray", **cfg))
     assert np.isfinite(out["heldout"]["mesh"])
     ray, _ = load_model(tmp_path / "ray" / "ckpt.pt", assets)
@@ -227,14 +237,14 @@ def test_init_converts_a_frame_lifter_to_ray_inputs(tmp_path, assets):
 
 
 def test_ray_to_ray_border_conversion_computes_the_same(assets):
-    """loop.convert_lifter_input ray -> ray_border: zero weights for the border channels (features.py (h)) in the
+    """surgery.convert_lifter_input ray -> ray_border: zero weights for the border channels (features.py (h)) in the
     lifter's and the scene depth module's first layers: the whole network's outputs are unchanged, mirror averaging
     included; frame -> ray_border goes through ray; ray_border -> ray refuses."""
     from dataclasses import replace
 
     from mugcli.graph.features import build_scene_graph
     from mugcli.model import MugConfig, MugNet
-    from mugcli.train.loop import convert_lifter_input
+    from mugcli.train.surgery import convert_lifter_input
 
     torch.manual_seed(2)
     net = MugNet.from_assets(assets, MugConfig(pose_gcn=False, lifter_input="ray", scene_width=16, scene_layers=1,
@@ -251,7 +261,7 @@ def test_ray_to_ray_border_conversion_computes_the_same(assets):
         assert net.cfg.lifter_input == "ray_border" and net.person.form == "ray_border"
         assert net.person.inp[0].in_features == 7 * 19 + 4 and net.scene.inp.in_features == 7 * 19 + 5
         for a, b in zip(net(*args), ref):
-            np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-6)
+            assert_same_output(a, b)
         net.person.inp[0].weight[:, 3 * 19 + 4:] += 0.5 * torch.randn(1024, 4 * 19)  # the border columns are read
         assert float((net(*args)[1] - ref[1]).abs().max()) > 1e-4
     with pytest.raises(ValueError, match="cannot go back"):
@@ -266,8 +276,6 @@ def test_ray_to_ray_border_conversion_computes_the_same(assets):
 
 def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     """person.py: the lifter alone gets better on the held-out people, then the run goes on from it."""
-    from mugcli.train.loop import load_model
-
     out = main(TrainConfig(out=tmp_path / "run", max_steps=1, batch_scenes=2, pool_size=32, eval_every=100,
                            eval_scenes=4, warmup_steps=1, hidden=16, person_width=128, person_minutes=5,
                            stage_steps=15, person_buffer=600, person_batch=64))
@@ -284,8 +292,6 @@ def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
 
 def test_scene_depth_stage_learns_and_finishes(tmp_path, assets):
     """depth.py: the scene depth module alone gets better on the held-out people's depth, the rest frozen."""
-    from mugcli.train.loop import load_model
-
     out = main(TrainConfig(out=tmp_path / "run", max_steps=0, pool_size=32, eval_scenes=8, hidden=16,
                            person_width=64, scene_width=32, depth_minutes=5, stage_steps=15, depth_buffer=80,
                            depth_batch=16, depth_lr=3e-3, warmup_steps=1))

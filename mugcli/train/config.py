@@ -53,7 +53,7 @@ class TrainConfig:
     lr: float = 1e-3  # Adam, paper
     lr_drop_at: float = 0.7  # fraction of max_steps where lr drops by 10x (paper: epoch 10 of 15)
     stage_steps: int = 0  # also end each pretraining stage after this many steps (0: by its minutes only)
-    warmup_steps: int = 100  # linear lr warmup, whole network and each pretraining stage (loop.stage_lr)
+    warmup_steps: int = 100  # linear lr warmup, whole network and each pretraining stage (checkpoint.stage_lr)
     minutes: float = 0.0  # stop after this wall time (0 = run to max_steps)
     pool_size: int = 4096  # posed bodies kept in memory
     refresh_every: int = 20  # steps between pool refreshes
@@ -69,7 +69,7 @@ class TrainConfig:
     noise_level_max: float = 1.0  # their strength (data.simulate_detector level) is uniform in [1, this]
     person_width: int = 1024  # person lifter width (model.py); 0 = the paper's network; --init adds one
     lifter_input: str = "ray_border"  # its input form (model.py PersonLifter); --init of an older form converts it
-    person_blocks: int = 2  # its residual blocks; --init with more grows an existing lifter (loop.py)
+    person_blocks: int = 2  # its residual blocks; --init with more grows an existing lifter (surgery.py)
     person_minutes: float = 0.0  # first train the person lifter alone this long (person.py), then the whole net
     person_batch: int = 1024  # people per person-lifter step
     person_lr: float = 1e-3  # Adam lr of that stage (drops 10x at lr_drop_at of person_minutes)

@@ -19,8 +19,11 @@ import torch
 
 from ..body import ANNY_TO_CAM, BodyAssets
 from ..camera import Camera, depth_to_measure, project_points
+from ..constants import MIN_JOINT_SCORE
+from ..errors import MugError
 from ..graph.features import MIN_PRESENT_JOINTS, SceneGraph, build_scene_graph
-from ..joints import FLIP_INDEX, ROOT, coco17_to_19
+from ..joints import FLIP_INDEX, JOINT_INDEX, ROOT, coco17_to_19
+from . import TORCH_INSTALL
 from .config import SceneConfig
 
 log = logging.getLogger(__name__)
@@ -52,7 +55,10 @@ class BodyMaker:
     """Runs Anny on sampled shapes and poses; pose_sampler(rng, n) -> (n, 104, 3, 3) local-ref rotations."""
 
     def __init__(self, assets: BodyAssets, pose_sampler, device: str = "cpu"):
-        import anny
+        try:
+            import anny
+        except ImportError as exc:
+            raise MugError(f"synthetic bodies need Anny ({exc.name} missing): {TORCH_INSTALL}") from exc
 
         self.model = anny.Anny().to(torch.float32).to(device)
         self.device = device
@@ -177,6 +183,13 @@ def place_people(rng, cfg: SceneConfig, pool: BodyPool, cam: Camera, r: np.ndarr
     return out
 
 
+# simulate_detector's limb errors, as joint indices: the left elbow and wrist, the left knee and ankle (each pair
+# swapped with the right one), and the whole limbs (shoulder, elbow, wrist; hip, knee, ankle) that may be missed
+_SWAPPED_LIMBS = tuple((JOINT_INDEX[f"left_{a}"], JOINT_INDEX[f"left_{b}"]) for a, b in (("elbow", "wrist"),
+                                                                                        ("knee", "ankle")))
+_MISSED_LIMBS = tuple(tuple(JOINT_INDEX[f"{side}_{j}"] for j in limb) for limb in (("shoulder", "elbow", "wrist"),
+                                                                                   ("hip", "knee", "ankle"))
+                      for side in ("left", "right"))
 DETECTOR_ERRORS = frozenset({"jitter", "outliers", "inversion", "limb swap", "other person", "misses"})
 
 
@@ -200,10 +213,10 @@ def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray, errors: frozense
         shift = rng.normal(0.0, 0.12 * s, (bad.sum(), 2))
         if "outliers" in errors:
             xy[p, bad] += shift
-            score[p, bad] = rng.uniform(0.1, 0.6, bad.sum())
+            score[p, bad] = rng.uniform(MIN_JOINT_SCORE, 0.6, bad.sum())  # detected, wrongly: present
         if rng.random() < 0.04 and "inversion" in errors:  # whole-body left/right inversion (front/back confusion)
             xy[p] = xy[p, list(FLIP_INDEX[:17])]
-        for pair in ((7, 9), (13, 15)):  # one arm or one leg mirrored onto the other side
+        for pair in _SWAPPED_LIMBS:  # one arm or one leg mirrored onto the other side
             if rng.random() < 0.02 and "limb swap" in errors:
                 a = list(pair)
                 b = [FLIP_INDEX[k] for k in a]
@@ -218,10 +231,10 @@ def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray, errors: frozense
                 score[p, steal] *= 0.6
         miss = rng.random(17) < 0.05
         if rng.random() < 0.05:  # a whole limb missed
-            limb = [[5, 7, 9], [6, 8, 10], [11, 13, 15], [12, 14, 16]][int(rng.integers(4))]
-            miss[limb] = True
+            limb = _MISSED_LIMBS[int(rng.integers(len(_MISSED_LIMBS)))]
+            miss[list(limb)] = True
         if "misses" in errors:
-            score[p, miss] = rng.uniform(0.0, 0.09, miss.sum())
+            score[p, miss] = rng.uniform(0.0, 0.09, miss.sum())  # below MIN_JOINT_SCORE: absent
     return xy, score
 
 
@@ -259,7 +272,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
         xy_in, score = xy17.copy(), np.ones(xy17.shape[:2])
     score = np.where(inside, score, 0.0)  # truncated joints are missing
     xy19, s19 = coco17_to_19(xy_in.astype(np.float32), score.astype(np.float32))
-    keep = (s19 >= 0.1).sum(1) >= MIN_PRESENT_JOINTS
+    keep = (s19 >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
     if not keep.any():
         return None
     order = rng.permutation(np.flatnonzero(keep))

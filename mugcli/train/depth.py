@@ -18,7 +18,7 @@ import torch
 
 from ..model import spread_2d
 from . import data as D
-from .loop import resume_stage, save_stage, stage_lr, stage_running
+from .checkpoint import resume_stage, save_stage, stage_lr, stage_running
 from .losses import l1, relative_depth_loss
 
 log = logging.getLogger(__name__)

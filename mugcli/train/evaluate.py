@@ -15,11 +15,11 @@ import numpy as np
 
 from ..body import DEFAULT_ASSETS, load_body_assets
 from ..camera import Camera, backproject, measure_to_depth
-from ..errors import MugError
 from ..graph.features import build_scene_graph
 from ..joints import JOINT_INDEX, LIMB_NAMES, ROOT, SKELETON_EDGES
 from ..metrics import depth_order_correct, mpjpe, pa_mpjpe, rotation_error_deg
-from ..runtime import MugNet
+from ..runtime import MugSession
+from . import require_torch
 
 PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
 # Small bodies: total length of the 20 skeleton edges (joints.SKELETON_EDGES) below this. Held-out adults: median
@@ -38,7 +38,7 @@ H36M_TO_OURS = ["pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", 
                 "right_wrist"]
 
 
-def _predict(net: MugNet, graph, camera: Camera, reg_coarse: np.ndarray):
+def _predict(net: MugSession, graph, camera: Camera, reg_coarse: np.ndarray):
     out = net(graph)
     depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
     root = backproject(graph.xy_px[:, ROOT], depth, camera)
@@ -46,7 +46,7 @@ def _predict(net: MugNet, graph, camera: Camera, reg_coarse: np.ndarray):
     return out, root, joints
 
 
-def evaluate_synthetic(net: MugNet, scenes: list, assets) -> dict:
+def evaluate_synthetic(net: MugSession, scenes: list, assets) -> dict:
     rows = []
     order_ok = order_n = 0
     for s in scenes:
@@ -97,7 +97,7 @@ def _limb_errors(joints: np.ndarray, gt17: np.ndarray) -> tuple[float, float]:
     theirs = [H36M_TO_OURS.index(n) for n in LIMB_NAMES]
     pred, gt = joints[ours], gt17[theirs]
     hip_p = 0.5 * (joints[JOINT_INDEX["left_hip"]] + joints[JOINT_INDEX["right_hip"]])
-    hip_g = 0.5 * (gt17[4] + gt17[1])
+    hip_g = 0.5 * (gt17[H36M_TO_OURS.index("left_hip")] + gt17[H36M_TO_OURS.index("right_hip")])
     return float(mpjpe(pred - hip_p, gt - hip_g)), float(pa_mpjpe(pred, gt))
 
 
@@ -115,9 +115,9 @@ def _photo_person(front, image_path: Path, gt_xy: np.ndarray):
     return kp.xy[k:k + 1], kp.score[k:k + 1], float(d[k])
 
 
-def evaluate_h36m(net: MugNet, folder: Path, assets, front=None) -> dict | None:
+def evaluate_h36m(net: MugSession, folder: Path, assets, front=None) -> dict | None:
     """Per-frame limb MPJPE (mid-hip aligned) and PA-MPJPE on the four real frames; None if absent.
-    With `front` (an images.ImageTo2D), also from the photos through the image path."""
+    With `front` (a stage2d.Stage2D), also from the photos through the image path."""
     npz, cams = folder / "test_h36m_body3d.npz", folder / "cameras.pkl"
     if not npz.is_file() or not cams.is_file():
         return None
@@ -164,15 +164,14 @@ def evaluate_h36m(net: MugNet, folder: Path, assets, front=None) -> dict | None:
 def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS, noise_level: float = 1.0,
         stage: str | None = None) -> dict:
     """noise_level: data.simulate_detector's level for the noisy held-out set (the same 3D scenes at any level);
-    stage: the 2D stage for the real photos (images.ImageTo2D's, None for its default)."""
-    try:
-        from . import data as D
-        from .loop import TrainConfig, heldout_scenes, pose_sampler
-    except ImportError as exc:
-        raise MugError("mug eval builds scenes with Anny: "
-                       "pip install torch==2.13.0 && pip install mugcli[train]") from exc
+    stage: the 2D stage for the real photos (stage2d.Stage2D's, None for its default)."""
+    require_torch("mug eval")  # its synthetic scenes are Anny bodies
+    from . import data as D
+    from .config import TrainConfig
+    from .loop import heldout_scenes, pose_sampler
+
     assets = load_body_assets(assets_path)
-    net = MugNet(model, assets_path)
+    net = MugSession(model, assets_path)
     cfg = TrainConfig()
     cfg.scene.whole_pose = net.whole_pose
     maker = D.BodyMaker(assets, pose_sampler(cfg))
@@ -181,9 +180,9 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
     for noise in (False, True):
         held = heldout_scenes(maker, assets, cfg.scene, scenes, noise=noise, keep_full=True, noise_level=noise_level)
         report["synthetic_noisy" if noise else "synthetic_clean"] = evaluate_synthetic(net, held, assets)
-    from ..images import ImageTo2D
+    from ..stage2d import Stage2D
 
-    front = ImageTo2D(stage=stage)
+    front = Stage2D(stage=stage)
     report["stage_2d"] = front.stage
     report["h36m"] = evaluate_h36m(net, Path(real), assets, front)
     return report

@@ -16,7 +16,7 @@ import torch
 
 from ..graph.features import LIFTER_CHANNELS
 from . import data as D
-from .loop import resume_stage, save_stage, stage_lr, stage_running
+from .checkpoint import resume_stage, save_stage, stage_lr, stage_running
 from .losses import edge_loss, l1, normal_loss
 
 log = logging.getLogger(__name__)

@@ -1,15 +1,14 @@
 """Procedural pose families on Anny's rig: sitting, crouching, kneeling, bending, reaching, lying, arm gestures, gait.
 
 Each family draws its parameters uniformly within ranges chosen inside human joint limits and builds the body with
-train/pose_build.py (angles in degrees, conventions there). FAMILIES maps a family name to its generator;
-sample_family returns local-ref rotations for the bank.
+train/pose_build.py (angles in degrees, conventions there). FAMILIES maps a family name to its generator:
+(rng, n, rig) -> solved world deltas; train/poses.py sample_family turns them into local-ref rotations for the bank.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from . import pose_build as pb
-from .bvh import AnnyRig, fill_world_deltas, world_to_local
 
 
 # ---- families: (rng, n, rig) -> solved world deltas ----
@@ -413,20 +412,3 @@ FAMILIES = {
     "kick": _kick,
     "all-fours": _all_fours,
 }
-
-
-def sample_family(name: str, rng: np.random.Generator, n: int, rig: AnnyRig) -> np.ndarray:
-    """n poses of one family as local-ref rotations (n, 104, 3, 3) float64 (root without heading); draws whose body
-    parts overlap deeper than the family allows (pose_build.self_penetration_m) are replaced by new draws."""
-    from .poses import remove_heading
-    limit = pb.CONTACT_ALLOWANCE_M.get(name, pb.MAX_PENETRATION_M)
-    parts, need = [], n
-    for _ in range(50):
-        k = need + need // 2 + 4
-        D = world_to_local(rig, fill_world_deltas(rig, FAMILIES[name](rng, k, rig), k))
-        D = D[pb.self_penetration_m(rig, D) <= limit][:need]
-        parts.append(D)
-        need -= len(D)
-        if need <= 0:
-            return remove_heading(np.concatenate(parts))
-    raise RuntimeError(f"pose family {name}: fewer than {n} draws free of self-overlap; widen its ranges")

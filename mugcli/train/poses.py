@@ -18,18 +18,20 @@ of them with bounded per-joint noise (PERTURB_RAD). A result whose body parts ov
 from __future__ import annotations
 
 import functools
+import io
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import MugError
+from ..export import write_atomic
 from .bvh import (
     AnnyRig,
     bone_heads,
     bvh_keypoints,
     detect_skeleton,
+    fill_world_deltas,
     local_to_world,
     matrix_to_rotvec,
     read_bvh,
@@ -38,6 +40,7 @@ from .bvh import (
     world_to_local,
 )
 from .pose_build import CONTACT_ALLOWANCE_M, MAX_PENETRATION_M, MOCAP_MAX_PENETRATION_M, self_penetration_m
+from .pose_families import FAMILIES
 
 log = logging.getLogger(__name__)
 
@@ -164,11 +167,26 @@ def read_mocap(mocap_dir: Path, rig: AnnyRig, radius_m: float = DEDUP_RADIUS_M) 
     return np.concatenate(rots), np.array(fams)
 
 
+def sample_family(name: str, rng: np.random.Generator, n: int, rig: AnnyRig) -> np.ndarray:
+    """n poses of one family as local-ref rotations (n, 104, 3, 3) float64 (root without heading); draws whose body
+    parts overlap deeper than the family allows (pose_build.self_penetration_m) are replaced by new draws."""
+    limit = CONTACT_ALLOWANCE_M.get(name, MAX_PENETRATION_M)
+    parts, need = [], n
+    for _ in range(50):
+        k = need + need // 2 + 4
+        D = world_to_local(rig, fill_world_deltas(rig, FAMILIES[name](rng, k, rig), k))
+        D = D[self_penetration_m(rig, D) <= limit][:need]
+        parts.append(D)
+        need -= len(D)
+        if need <= 0:
+            return remove_heading(np.concatenate(parts))
+    raise RuntimeError(f"pose family {name}: fewer than {n} draws free of self-overlap; widen its ranges")
+
+
 def build_pose_bank(mocap_dir: Path, rng: np.random.Generator, n_procedural: int,
                     families: tuple[str, ...] | None = None, radius_m: float = DEDUP_RADIUS_M) -> dict:
     """Mocap under mocap_dir plus n_procedural poses split evenly over the procedural `families` (all if None).
     Returns {"rotations": (M, 104, 3, 3) float32, "family": (M,) str, "bone_labels": (104,) str}."""
-    from .pose_families import FAMILIES, sample_family
     rig = load_rig()
     rots, fams = read_mocap(mocap_dir, rig, radius_m)
     names = tuple(FAMILIES) if families is None else families
@@ -186,13 +204,11 @@ def build_pose_bank(mocap_dir: Path, rng: np.random.Generator, n_procedural: int
 
 
 def save_pose_bank(bank: dict, path: Path) -> None:
-    """Write the bank as .npz, atomically (temp file beside the target, then os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, rotations=bank["rotations"].astype(np.float32), family=np.asarray(bank["family"], str),
+    """Write the bank as .npz, whole or not at all (mugcli.export.write_atomic)."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, rotations=bank["rotations"].astype(np.float32), family=np.asarray(bank["family"], str),
                         bone_labels=np.asarray(bank["bone_labels"], str))
-    os.replace(tmp, path)
+    write_atomic(Path(path), buf.getvalue())
 
 
 def load_pose_bank(path: Path) -> dict:

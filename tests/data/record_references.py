@@ -11,7 +11,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
 from mugcli.detect import SSDLITE_PATH, Detector  # noqa: E402
-from mugcli.pose2d import LANDMARK_PATH, MULTIPOSE_PATH, MultiPoseEstimator, PoseEstimator  # noqa: E402
+from mugcli.multipose import MULTIPOSE_PATH, MultiPoseEstimator  # noqa: E402
+from mugcli.pose2d import LANDMARK_PATH, PoseEstimator  # noqa: E402
 from mugcli.runtime import create_session  # noqa: E402
 from tests.test_detect import make_detector_input  # noqa: E402
 from tests.test_pose2d import make_landmark_input, make_multipose_input  # noqa: E402

@@ -1,0 +1,84 @@
+"""The 2D stage on one image: which stage runs (bottom-up or top-down), its thresholds, and the fallback.
+
+BGR (H, W, 3) uint8 image -> Keypoints2D (poses.py: 19 joints in JOINT_NAMES order, image pixels). The stages
+themselves: multipose.py (bottom-up, the default), detect.py + pose2d.py (top-down).
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from .constants import STAGES
+from .detect import DETECTOR_MIN_SCORE, SSDLITE_PATH, Detector
+from .errors import MugError
+from .multipose import MULTIPOSE_MAX, MULTIPOSE_MIN_SCORE, MultiPoseEstimator
+from .pose2d import load_pose_estimator
+from .poses import Keypoints2D
+from .runtime import DEFAULT_THREADS
+
+log = logging.getLogger(__name__)
+
+
+class Stage2D:
+    """The 2D stage: BGR image -> Keypoints2D.
+
+    stage "bottom-up" (the default): MoveNet MultiPose on the whole image (pose2d.MultiPoseEstimator, one model
+    call, or a few square windows across a wide photo). Its model returns at most MULTIPOSE_MAX people: an image
+    where one call finds that many (there may be more) goes through the top-down stage instead, unless max_people
+    is at most MULTIPOSE_MAX.
+    stage "top-down": person boxes by Detector (whole image + 2x2 tiles), then 2D joints by the pose model
+    (BlazePose, two passes); detector_model / pose_model: None for the bundled models, or a user's ONNX file (see
+    detect.py and pose2d.py for the accepted shapes). A user's model makes "top-down" the default.
+    min_score: the person threshold, None for the stage's own (bottom-up: MoveNet's person score, default
+    pose2d.MULTIPOSE_MIN_SCORE; top-down: the detector's box score, default DETECTOR_MIN_SCORE). tiles and
+    second_pass apply to the top-down stage. The README's 2D section compares the two stages."""
+
+    def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
+                 min_score: float | None = None, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
+                 threads: int = DEFAULT_THREADS, stage: str | None = None):
+        own_models = detector_model is not None or pose_model is not None
+        stage = stage or ("top-down" if own_models else "bottom-up")
+        if stage not in STAGES:
+            raise MugError(f"2D stage {stage!r} is unknown; use one of {', '.join(STAGES)}")
+        self.max_people, self.stage = max_people, stage
+        if stage == "bottom-up":
+            if own_models:
+                raise MugError("the bottom-up stage runs its own model (MoveNet MultiPose); --detector-model and "
+                               "--pose-model need --stage top-down")
+            self.detector = None
+            self.pose = MultiPoseEstimator(min_pose_score=MULTIPOSE_MIN_SCORE if min_score is None else min_score,
+                                           threads=threads)
+            # The top-down stage for an image with more people than MultiPose returns: its own threshold.
+            self._full, self._full_args = None, dict(max_people=max_people, tiles=tiles, second_pass=second_pass,
+                                                     threads=threads, stage="top-down")
+            return
+        # Twice as many boxes as people may come out: part-body boxes of one person merge in the pose stage.
+        self.detector = Detector(detector_model or SSDLITE_PATH,
+                                 min_score=DETECTOR_MIN_SCORE if min_score is None else min_score,
+                                 max_people=2 * max_people,
+                                 tiles=tiles, threads=threads)
+        self.pose = load_pose_estimator(pose_model, second_pass=second_pass, threads=threads)
+
+    def __call__(self, image: np.ndarray) -> Keypoints2D:
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
+        if self.detector is None:
+            people, full = self.pose.run(image)
+            if full and self.max_people > MULTIPOSE_MAX:
+                # The model's limit: there may be more people than it can return. The full stage sees them all.
+                log.info("MultiPose found %d people in one window, its model's limit: the top-down stage reads "
+                         "this image", MULTIPOSE_MAX)
+                if self._full is None:
+                    self._full = Stage2D(**self._full_args)
+                return self._full(image)
+        else:
+            detections = self.detector(image)
+            people = self.pose(image, detections)
+            log.debug("%d boxes -> %d people", len(detections.score), people.num_people)
+        if people.num_people > self.max_people:
+            order = np.argsort(-people.person_score, kind="stable")[: self.max_people]
+            people = Keypoints2D(people.xy[order], people.score[order], people.person_score[order],
+                                 people.box_xyxy[order])
+        return people
