@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from .constants import DEFAULT_FOV_DEG, EPSILON_PX, MAX_PEOPLE, STAGES
+from .constants import DEFAULT_FOV_DEG, EPSILON_PX, FOCAL_RANGE_PX, FOV_RANGE_DEG, MAX_PEOPLE, STAGES
 from .errors import MugError
 from .export import FORMATS
 from .graph.edges import INTER_MODES
@@ -51,10 +51,12 @@ class MugGroup(click.Group):
             sys.exit(1)
 
 
-def _positive_finite(ctx, param, value):
-    if value is not None and not (math.isfinite(value) and value > 0):
-        raise click.BadParameter(f"{value!r} is not a positive finite number", ctx, param)
-    return value
+def _in_range(lo: float, hi: float, unit: str):
+    def check(ctx, param, value):
+        if value is not None and not (math.isfinite(value) and lo <= value <= hi):
+            raise click.BadParameter(f"{value!r} is not a number of {unit} from {lo:g} to {hi:g}", ctx, param)
+        return value
+    return check
 
 
 def _read_intrinsics(path: Path | None) -> dict | None:
@@ -86,9 +88,9 @@ def main(verbose: bool) -> None:
 @click.option("--axes", type=click.Choice(["opencv", "opengl"]), default=None,
               help="Axes of the files: opencv (y down, z forward), opengl (y up, z backward, as glTF and Blender). "
               "Default: opencv, and glTF's own (opengl) for GLB.")
-@click.option("--focal", type=float, callback=_positive_finite,
+@click.option("--focal", type=float, callback=_in_range(*FOCAL_RANGE_PX, "pixels"),
               help="Focal length in pixels, principal point at the centre.")
-@click.option("--fov", type=float, callback=_positive_finite,
+@click.option("--fov", type=float, callback=_in_range(*FOV_RANGE_DEG, "degrees"),
               help=f"Field of view across the long side, degrees (default: the photo's EXIF, else "
               f"{DEFAULT_FOV_DEG:g}).")
 @click.option("--intrinsics", type=click.Path(path_type=Path), help='JSON {"fx", "fy", "cx", "cy"} in pixels.')
@@ -150,7 +152,10 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
         if rec.status == "failed":
             printed[0] += 1
             if printed[0] <= MAX_ERROR_LINES:
-                (bar.write if bar is not None else click.echo)(f"error: {rec.error}", file=sys.stderr)
+                from .images import STDERR_LOCK
+
+                with STDERR_LOCK:  # not while a decoder's stderr is captured in the reader thread
+                    (bar.write if bar is not None else click.echo)(f"error: {rec.error}", file=sys.stderr)
 
     if engine == "ray":
         from . import distributed

@@ -7,14 +7,44 @@ decompression bomb), and its structure must be complete (a truncated file is ref
 """
 from __future__ import annotations
 
+import logging
 import os
 import struct
+import sys
+import tempfile
+import threading
+import warnings
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from .errors import MugError
+
+log = logging.getLogger(__name__)
+
+STDERR_LOCK = threading.Lock()
+"""Held while a decoder's stderr is captured (libjpeg and libpng print warnings such as "Corrupt JPEG data" straight
+to file descriptor 2); whoever prints to stderr while images are decoded in another thread holds it too (cli.py)."""
+
+
+@contextmanager
+def _decoder_messages(path: Path):
+    """Capture what C decoders print on fd 2 during the block and log it (debug) instead of letting it leak."""
+    with STDERR_LOCK, tempfile.TemporaryFile() as tmp:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read().decode(errors="replace").strip()
+            if text:
+                log.debug("%s: decoder said: %s", path, text.replace("\n", "; "))
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 MAX_IMAGE_PIXELS = 150_000_000  # 150 Mpx (~450 MB decoded): more than any phone camera takes
@@ -143,7 +173,8 @@ def read_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarr
                        f"{max_pixels / 1e6:.0f} Mpx limit (not decoded); resize the photo")
     if not complete:
         raise MugError(f"{path}: truncated {fmt} file ({len(data)} bytes); re-export or re-copy the photo")
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    with _decoder_messages(path):
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if image is None or image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
         raise MugError(f"{path}: cannot decode {fmt} data (corrupt file); {_WHAT_TO_DO}")
     return image
@@ -164,7 +195,8 @@ def exif_focal_px(path: str | Path, width: int, height: int) -> float | None:
     try:
         from PIL import Image
 
-        with Image.open(path) as im:  # reads the header only, never decodes the pixels
+        with warnings.catch_warnings(), Image.open(path) as im:  # reads the header only, never decodes the pixels
+            warnings.simplefilter("ignore")  # "Possibly corrupt EXIF data" and the like: EXIF is only a hint
             f35 = im.getexif().get_ifd(_EXIF_IFD).get(_FOCAL_35MM)
     except Exception:  # noqa: BLE001 - Pillow raises many kinds for odd files; EXIF is a hint, not required
         return None

@@ -4,14 +4,28 @@ Image frame: origin at the top-left pixel corner, x right, y down, pixels.
 
 Poses JSON schema (what `mug infer --poses` reads and `--save-poses` writes):
 
-    {"images": [{"name": "a.jpg", "width": W, "height": H,
-                 "intrinsics": {"fx": ..., "fy": ..., "cx": ..., "cy": ...},      # optional
-                 "people": [{"keypoints": [[x, y, confidence], ...],            # 17 (COCO) or 19 rows
-                             "score": 0.9,                                       # optional
-                             "bbox": [x0, y0, x1, y1]}]}]}                       # optional
+    {"layout": "coco17",                                                          # optional, see below
+     "images": [{"name": "a.jpg", "width": W, "height": H,                       # pixels, 1 .. MAX_IMAGE_SIDE_PX
+                 "intrinsics": {"fx": ..., "fy": ..., "cx": ..., "cy": ...},     # optional, pixels (fy: fx, c: centre)
+                 "people": [{"keypoints": [[x, y, confidence], ...],           # one row per joint of the layout
+                             "score": 0.9,                                      # optional, 0..1
+                             "bbox": [x0, y0, x1, y1]}]}]}                      # optional, pixels
 
-COCO keypoint results are read too: a list of {"image_id", "keypoints": [51 numbers], "score"}
+Layout: the joints and their order in "keypoints", a key of joints.LAYOUTS (coco17, h36m17, mpii16, body25, halpe26,
+mug19 = our 19 joints in JOINT_NAMES order). load_poses' `layout` (--layout) decides, else the file's "layout", else
+each person's row count: 17 coco17 (never h36m17: name it), 19 mug19, 16 mpii16, 25 body25, 26 halpe26. Rows are
+[x, y, confidence] or [x, y] (confidence 1), or one flat list [x, y, c, x, y, c, ...]; a confidence is clipped to 0..1;
+[0, 0, 0] is an absent joint. `--save-poses` writes "layout": "mug19", so its file reads back the same.
+
+COCO keypoint results are read too: a list of {"image_id", "keypoints": [x, y, v, ...], "score", "bbox": [x, y, w, h]}
 together with a COCO-style file whose "images" give each id's file_name, width and height.
+
+Refused, each as one MugError naming the file and the entry (an image of our schema; a COCO detection or image
+record), the other entries going on when load_poses has an on_error: values that are not (finite) numbers; names that
+are not non-empty strings; width/height outside 1 .. MAX_IMAGE_SIDE_PX; fx, fy outside FOCAL_RANGE_PX; a principal
+point, keypoint or box corner far outside the image (x outside [-10 W, 11 W], y outside [-10 H, 11 H]); scores outside
+0..1; more than MAX_PEOPLE people in one image; a row count that does not fit the layout. A file over MAX_POSES_BYTES
+is refused before it is read; more than MAX_BAD_ENTRIES bad entries stop the file.
 """
 from __future__ import annotations
 
@@ -22,10 +36,19 @@ from pathlib import Path
 
 import numpy as np
 
+from .constants import FOCAL_RANGE_PX, MAX_IMAGE_SIDE_PX, MAX_PEOPLE
 from .errors import MugError
-from .joints import JOINT_NAMES, NUM_JOINTS, coco17_to_19
+from .joints import JOINT_NAMES, LAYOUTS, NUM_JOINTS, layout_for_count, layout_to_19
 
-
+MAX_POSES_BYTES = 512 * 2**20
+"""A poses (or COCO image list) file larger than this, bytes, is refused before it is read (512 MiB)."""
+MAX_BAD_ENTRIES = 1000
+"""Bad entries of one file after which load_poses stops with one MugError: a file this broken is no poses file."""
+FAR_SIDES = 10
+"""Keypoints, box corners and principal points may lie at most this many image sizes outside the image (as
+camera.Camera's principal point): x in [-10 W, 11 W], y in [-10 H, 11 H]."""
+_MAX_ROWS = max(len(names) for names in LAYOUTS.values())
+_MAX_INT_DIGITS = 4000  # longer JSON integers are read as floats (inf), so Python's int limit never raises
 @dataclass(frozen=True)
 class Detections:
     """Person boxes in one image.
@@ -91,27 +114,6 @@ def _check(a: np.ndarray, shape: tuple[int, ...], name: str) -> None:
         raise ValueError(f"{name}: expected shape {shape}, got {got}")
 
 
-def keypoints_from_rows(rows: list, where: str) -> tuple[np.ndarray, np.ndarray]:
-    """One person's keypoint rows [[x, y, c], ...] (17 COCO or 19 ours) -> (19, 2) xy and (19,) score."""
-    try:
-        arr = np.asarray(rows, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise MugError(f"{where}: keypoints are not numbers; give [[x, y, confidence], ...]") from exc
-    if arr.ndim == 1 and arr.size in (51, 57):
-        arr = arr.reshape(-1, 3)
-    if arr.ndim != 2 or arr.shape[1] not in (2, 3) or arr.shape[0] not in (17, NUM_JOINTS):
-        raise MugError(f"{where}: keypoints have shape {arr.shape}; give 17 (COCO) or 19 rows of [x, y, confidence]")
-    if arr.shape[1] == 2:
-        arr = np.concatenate([arr, np.ones((len(arr), 1))], axis=1)
-    if not np.all(np.isfinite(arr)):
-        raise MugError(f"{where}: keypoints contain NaN or infinity; mark a missing joint with confidence 0")
-    xy, score = arr[:, :2].astype(np.float32), np.clip(arr[:, 2], 0.0, 1.0).astype(np.float32)
-    if len(arr) == 17:
-        xy19, s19 = coco17_to_19(xy[None], score[None])
-        return xy19[0], s19[0]
-    return xy, score
-
-
 def _stack_people(people: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]]) -> Keypoints2D:
     if not people:
         return Keypoints2D.empty()
@@ -122,140 +124,371 @@ def _stack_people(people: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]]
         box_xyxy=np.stack([p[3] for p in people]).astype(np.float32),
     )
 
+# ---- checking one value ----------------------------------------------------------------------------------------
 
-def read_json(path: Path, what: str = "poses file"):
+def _show(value) -> str:
+    """A short one-line picture of a JSON value for a message (never the whole of a big or deep value)."""
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    if isinstance(value, dict):
+        return f"an object with {len(value)} keys"
+    if isinstance(value, str):
+        return json.dumps(value if len(value) <= 40 else value[:40] + "...")
+    text = repr(value) if isinstance(value, (bool, float)) or value is None else str(value)
+    return text if len(text) <= 24 else f"{text[:12]}...({len(text)} digits)"
+
+
+def _show_name(name: str) -> str:
+    """An image name as messages show it: as given when printable, else JSON-escaped; at most 80 characters."""
+    short = name if len(name) <= 80 else name[:80] + "..."
+    return short if short.isprintable() else json.dumps(short)
+
+
+def _name(value, where: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise MugError(f'{where}: needs a "name" string (the image file name), got {_show(value)}')
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MugError(f"{path}: cannot read {what} ({exc.strerror}); check the path") from exc
-    except UnicodeDecodeError as exc:
-        raise MugError(f"{path}: {what} is not UTF-8 text; save it as UTF-8 JSON") from exc
+        value.encode("utf-8")
+    except UnicodeEncodeError as exc:
+        raise MugError(f"{where}: name {_show_name(value)} is not valid Unicode (a lone surrogate); fix it") from exc
+    return value
+
+
+def _number(value, where: str, what: str = "") -> float:
+    """A finite JSON number (not a bool) as a float, else MugError "<where>: <what> ..."."""
+    where = f"{where}: {what}" if what else f"{where}:"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MugError(f"{where} must be a number, got {_show(value)}")
     try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise MugError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg}); fix the file") from exc
+        out = float(value)
+    except OverflowError:
+        out = math.inf
+    if not math.isfinite(out):
+        raise MugError(f"{where} {_show(value)} is not a finite number")
+    return out
 
 
-def _positive_int(value, where: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise MugError(f"{where}: must be a positive number of pixels, got {value!r}")
-    return int(round(value))
+def _side(value, where: str) -> int:
+    """An image width or height: a number of pixels, 1 .. MAX_IMAGE_SIDE_PX, rounded to an int."""
+    if value is None:
+        raise MugError(f"{where}: missing; give the image size in pixels")
+    v = _number(value, where)
+    if not 1 <= round(v) <= MAX_IMAGE_SIDE_PX:
+        raise MugError(f"{where}: {_show(value)} px is not an image size; give a positive number of pixels, "
+                       f"at most {MAX_IMAGE_SIDE_PX}")
+    return int(round(v))
 
 
-def parse_intrinsics(obj, where: str) -> dict | None:
-    """{"fx", "fy", "cx", "cy"} in pixels (fy defaults to fx) -> dict of floats; None stays None."""
+def _score(value, where: str) -> float:
+    v = _number(value, where)
+    if not 0.0 <= v <= 1.0:
+        raise MugError(f"{where}: {v:g} is outside 0..1; give a confidence from 0 to 1")
+    return v
+
+
+def _far(v, side):
+    """Coordinates v (pixels) along image sides of `side` pixels (arrays broadcast) -> True where far outside the
+    image (FAR_SIDES); side None (no image known): only beyond what float32 holds without overflow."""
+    if side is None:
+        return np.abs(v) > (FAR_SIDES + 1) * MAX_IMAGE_SIDE_PX
+    return (v < -FAR_SIDES * np.asarray(side)) | (v > (FAR_SIDES + 1) * np.asarray(side))
+
+
+def _where_size(size: tuple[int, int] | None) -> str:
+    return "the image" if size is None else f"the {size[0]}x{size[1]} image"
+
+
+# ---- keypoints, boxes, intrinsics --------------------------------------------------------------------------------
+
+def _rows(rows, where: str) -> np.ndarray:
+    """Keypoint rows [[x, y, c] or [x, y], ...] or a flat [x, y, c, ...] -> (K, 3) float64, all finite."""
+    if isinstance(rows, (np.ndarray, tuple)):
+        rows = rows.tolist() if isinstance(rows, np.ndarray) else list(rows)
+    if not isinstance(rows, list) or not rows:
+        raise MugError(f"{where}: must be a list of [x, y, confidence] rows, got {_show(rows)}")
+    if not any(isinstance(r, (list, tuple)) for r in rows):  # flat, as COCO writes them
+        if len(rows) % 3 or len(rows) > 3 * _MAX_ROWS:
+            raise MugError(f"{where}: a flat list of {len(rows)} numbers; give x, y, confidence per joint")
+        rows = [rows[i:i + 3] for i in range(0, len(rows), 3)]
+    if len(rows) > _MAX_ROWS:
+        raise MugError(f"{where}: {len(rows)} rows; no layout has more than {_MAX_ROWS} joints")
+    for r, row in enumerate(rows):
+        if not isinstance(row, (list, tuple)) or len(row) not in (2, 3):
+            raise MugError(f"{where}[{r}]: must be [x, y, confidence], got {_show(row)}")
+        for v in row:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise MugError(f"{where}[{r}]: keypoints are not numbers ({_show(v)}); give [x, y, confidence]")
+    try:
+        out = np.array([row if len(row) == 3 else [*row, 1.0] for row in rows], np.float64)
+    except OverflowError:  # an int beyond float range
+        out = np.full((len(rows), 3), np.inf)
+    if not np.isfinite(out).all():
+        raise MugError(f"{where}: keypoints contain NaN or infinity; mark a missing joint [0, 0, 0]")
+    return out
+
+
+def keypoints_from_rows(rows, where: str, layout: str | None = None,
+                        size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One person's keypoint rows [[x, y, c], ...] in `layout` (a key of joints.LAYOUTS; None: by the row count,
+    17 -> coco17, 19 -> mug19, 16/25/26 -> mpii16/body25/halpe26) -> (19, 2) float32 xy pixels and (19,) float32
+    score in JOINT_NAMES order (joints.layout_to_19). size: the image's (width, height) in pixels; a point far outside
+    it (FAR_SIDES) is refused. Raises MugError naming `where`."""
+    arr = _rows(rows, where)
+    k = len(arr)
+    name = layout if layout is not None else layout_for_count(k)
+    if name is None:
+        counts = ", ".join(f"{len(LAYOUTS[n])} ({n})" for n in LAYOUTS if layout_for_count(len(LAYOUTS[n])) == n)
+        raise MugError(f"{where}: {k} rows fit no layout by their count; give {counts} rows or name the layout")
+    if name not in LAYOUTS:
+        raise MugError(f"{where}: layout {_show(name)} is unknown; use one of {', '.join(LAYOUTS)}")
+    if k != len(LAYOUTS[name]):
+        raise MugError(f"{where}: {k} rows, but layout {name} has {len(LAYOUTS[name])} joints; "
+                       "give one row per joint or the right layout")
+    far = np.flatnonzero(_far(arr[:, :2], size).any(axis=1))
+    if len(far):
+        x, y = arr[far[0], :2]
+        raise MugError(f"{where}[{far[0]}]: ({x:.6g}, {y:.6g}) px lies far outside {_where_size(size)}; "
+                       "give keypoints in pixels of this image")
+    xy19, s19 = layout_to_19(arr[None, :, :2], np.clip(arr[None, :, 2], 0.0, 1.0), name)
+    return xy19[0], s19[0]
+
+
+def _parse_box(bbox, where: str, size: tuple[int, int] | None, xywh: bool = False) -> np.ndarray:
+    """[x0, y0, x1, y1] (xywh: COCO's [x, y, w, h]) pixels -> (4,) float32 x0, y0, x1, y1; None -> NaN."""
+    if bbox is None:
+        return np.full(4, np.nan, np.float32)
+    form = "[x, y, width, height]" if xywh else "[x0, y0, x1, y1]"
+    if not isinstance(bbox, list) or len(bbox) != 4:
+        raise MugError(f"{where}: must be {form} in pixels, got {_show(bbox)}")
+    bad = [v for v in bbox if isinstance(v, bool) or not isinstance(v, (int, float))]
+    if bad:
+        raise MugError(f"{where}: must be {form} in pixels, got {_show(bad[0])} in it")
+    b = [_number(v, where, "a box value") for v in bbox]
+    if xywh:
+        b = [b[0], b[1], b[0] + b[2], b[1] + b[3]]
+    box = np.asarray(b, np.float64)
+    if box[2] < box[0] or box[3] < box[1]:
+        raise MugError(f"{where}: must be {form} in pixels with the far corner after the near one, got {b}")
+    if _far(box.reshape(2, 2), size).any():
+        raise MugError(f"{where}: {b} lies far outside {_where_size(size)}; give the box in pixels of this image")
+    return box.astype(np.float32)
+
+
+def parse_intrinsics(obj, where: str, size: tuple[int, int] | None = None) -> dict | None:
+    """{"fx", "fy", "cx", "cy"} in pixels (fy defaults to fx; cx, cy to None, the image centre) -> dict of floats;
+    None stays None. fx, fy must lie in FOCAL_RANGE_PX; with size (width, height) in pixels, cx and cy must lie within
+    FAR_SIDES image sizes of the image (as camera.Camera checks). Raises MugError naming `where`."""
     if obj is None:
         return None
-    if not isinstance(obj, dict) or "fx" not in obj:
-        raise MugError(f"{where}: intrinsics must be an object with fx (and fy, cx, cy) in pixels")
-    out = {}
+    if not isinstance(obj, dict) or obj.get("fx") is None:
+        raise MugError(f"{where}: intrinsics must be an object with fx (and fy, cx, cy) in pixels, got {_show(obj)}")
+    lo, hi = FOCAL_RANGE_PX
+    out: dict = {}
     for key in ("fx", "fy", "cx", "cy"):
-        value = obj.get(key, obj["fx"] if key == "fy" else None)
+        value = obj.get(key)
+        if value is None and key == "fy":
+            value = obj["fx"]
         if value is None:
             out[key] = None
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise MugError(f"{where}: intrinsics {key} = {value!r} is not a finite number")
-        out[key] = float(value)
-    if out["fx"] <= 0 or out["fy"] <= 0:
-        raise MugError(f"{where}: focal lengths must be positive, got fx={out['fx']}, fy={out['fy']}")
+        v = _number(value, where, f"intrinsics {key}")
+        side = None if size is None else size[key == "cy"]
+        if key in ("fx", "fy") and not lo <= v <= hi:
+            raise MugError(f"{where}: intrinsics {key} = {v:g} px is outside {lo:g} to {hi:g} px; "
+                           "give the camera's focal length in pixels")
+        if key in ("cx", "cy") and _far(v, side):
+            raise MugError(f"{where}: intrinsics {key} = {v:g} px lies far outside {_where_size(size)}; "
+                           "give the principal point in pixels of this image")
+        out[key] = v
     return out
 
 
-def _parse_ours(data: dict, path: Path, on_error) -> list[ImagePoses]:
+# ---- files -------------------------------------------------------------------------------------------------------
+
+def _parse_int(text: str):
+    return int(text) if len(text) <= _MAX_INT_DIGITS else float(text)
+
+
+def read_json(path: Path, what: str = "poses file", max_bytes: int | None = None):
+    """A JSON file -> its value; MugError (one line) if it is missing, larger than max_bytes (None: MAX_POSES_BYTES),
+    not UTF-8 or not JSON. NaN, Infinity and numbers too big for a float come back as float NaN / inf, for the caller
+    to refuse."""
+    path = Path(path)
+    max_bytes = MAX_POSES_BYTES if max_bytes is None else max_bytes
+    try:
+        if path.stat().st_size > max_bytes:
+            raise MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
+        with open(path, "rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except (OSError, ValueError) as exc:
+        raise MugError(f"{path}: cannot read {what} ({getattr(exc, 'strerror', None) or exc}); check the path") \
+            from exc
+    if len(data) > max_bytes:
+        raise MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise MugError(f"{path}: {what} is not UTF-8 text (byte {exc.start}); save it as UTF-8 JSON") from exc
+    del data
+    for parse_int in (None, _parse_int):  # _parse_int (slow: a call per integer) only after an over-long integer
+        try:
+            return json.loads(text, parse_int=parse_int)
+        except json.JSONDecodeError as exc:
+            raise MugError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg}); fix the file") from exc
+        except RecursionError as exc:
+            raise MugError(f"{path}: JSON nested too deeply for a {what}; fix the file") from exc
+        except ValueError as exc:  # Python's limit on the digits of an int
+            error = exc
+    raise MugError(f"{path}: cannot read the JSON of this {what} ({str(error)[:80]}); fix the file") from error
+
+
+class _Rejects:
+    """Where bad entries go: raised at once without on_error, else passed on, and the file stopped after
+    MAX_BAD_ENTRIES of them."""
+
+    def __init__(self, path: Path, on_error):
+        self.path, self.on_error, self.count = path, on_error, 0
+
+    def __call__(self, exc: MugError) -> None:
+        if self.on_error is None:
+            raise exc
+        self.count += 1
+        if self.count > MAX_BAD_ENTRIES:
+            raise MugError(f"{self.path}: more than {MAX_BAD_ENTRIES} bad entries; is this a poses file?") from exc
+        self.on_error(exc)
+
+
+def _check_layout(layout, where: str) -> str | None:
+    if layout is not None and (not isinstance(layout, str) or layout not in LAYOUTS):
+        raise MugError(f"{where}: layout {_show(layout)} is unknown; use one of {', '.join(LAYOUTS)}")
+    return layout
+
+
+def _parse_person(person, where: str, layout: str | None, size: tuple[int, int], xywh: bool = False) -> tuple:
+    if not isinstance(person, dict) or "keypoints" not in person:
+        raise MugError(f'{where}: must be an object {{"keypoints": [[x, y, confidence], ...]}}, got {_show(person)}')
+    xy, score = keypoints_from_rows(person["keypoints"], f"{where}.keypoints", layout, size)
+    box = _parse_box(person.get("bbox"), f"{where}.bbox", size, xywh)
+    s = person.get("score")
+    pscore = float(score.mean()) if s is None else _score(s, f"{where}.score")
+    return xy, score, pscore, box
+
+
+def _too_many(where: str, n: int) -> MugError:
+    return MugError(f"{where}: {n} people, more than the {MAX_PEOPLE} one image may hold; keep the best-scored "
+                    f"{MAX_PEOPLE} or split the image")
+
+
+def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
+    if not isinstance(img, dict):
+        raise MugError(f'{where}: must be an object {{"name", "width", "height", "people"}}, got {_show(img)}')
+    name = _name(img.get("name"), where)
+    where = f"{where} ({_show_name(name)})"
+    size = (_side(img.get("width"), f"{where}.width"), _side(img.get("height"), f"{where}.height"))
+    intrinsics = parse_intrinsics(img.get("intrinsics"), where, size)
+    people_in = img.get("people", [])
+    if not isinstance(people_in, list):
+        raise MugError(f'{where}.people: must be a list of {{"keypoints": [...]}}, got {_show(people_in)}')
+    if len(people_in) > MAX_PEOPLE:
+        raise _too_many(where, len(people_in))
+    people = [_parse_person(p, f"{where}.people[{k}]", layout, size) for k, p in enumerate(people_in)]
+    return ImagePoses(name, size[0], size[1], _stack_people(people), intrinsics)
+
+
+def _parse_ours(data: dict, path: Path, layout: str | None, reject: _Rejects) -> list[ImagePoses]:
     images = data.get("images")
     if not isinstance(images, list):
         raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
+    if layout is None:
+        layout = _check_layout(data.get("layout"), f"{path}: \"layout\"")
     out = []
     for i, img in enumerate(images):
         try:
-            out.append(_parse_image(img, f"{path}: images[{i}]"))
+            out.append(_parse_image(img, f"{path}: images[{i}]", layout))
         except MugError as exc:
-            if on_error is None:
-                raise
-            on_error(exc)
+            reject(exc)
     return out
 
 
-def _parse_image(img, where: str) -> ImagePoses:
-    if not isinstance(img, dict) or not isinstance(img.get("name"), str) or not img["name"]:
-        raise MugError(f'{where}: needs a "name" string')
-    where = f"{where} ({img['name']})"
-    w = _positive_int(img.get("width"), f"{where}.width")
-    h = _positive_int(img.get("height"), f"{where}.height")
-    people_in = img.get("people", [])
-    if not isinstance(people_in, list):
-        raise MugError(f'{where}.people: must be a list of {{"keypoints": [...]}}')
-    people = []
-    for k, person in enumerate(people_in):
-        pw = f"{where}.people[{k}]"
-        if not isinstance(person, dict) or "keypoints" not in person:
-            raise MugError(f'{pw}: needs "keypoints"')
-        xy, score = keypoints_from_rows(person["keypoints"], pw)
-        bbox = person.get("bbox")
-        box = np.full(4, np.nan, np.float32) if bbox is None else _parse_box(bbox, pw)
-        pscore = float(person.get("score", float(score.mean())))
-        people.append((xy, score, pscore, box))
-    return ImagePoses(img["name"], w, h, _stack_people(people), parse_intrinsics(img.get("intrinsics"), where))
+def _coco_id(value, where: str, what: str = "image_id"):
+    if isinstance(value, bool) or not isinstance(value, (int, str)):
+        raise MugError(f"{where}: {what} must be an integer or a string, got {_show(value)}")
+    return value
 
 
-def _parse_box(bbox, where: str) -> np.ndarray:
-    arr = np.asarray(bbox, dtype=np.float64) if isinstance(bbox, (list, tuple)) else np.zeros(0)
-    if arr.shape != (4,) or not np.all(np.isfinite(arr)):
-        raise MugError(f"{where}.bbox: must be [x0, y0, x1, y1] in pixels")
-    return arr.astype(np.float32)
-
-
-def _parse_coco_results(results: list, images_path: Path | None, path: Path) -> list[ImagePoses]:
+def _parse_coco_results(results: list, images_path: Path | None, path: Path, layout: str | None,
+                        reject: _Rejects) -> list[ImagePoses]:
     if images_path is None:
         raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
-    meta = read_json(images_path)
+    meta = read_json(images_path, "COCO image list")
     if not isinstance(meta, dict) or not isinstance(meta.get("images"), list):
         raise MugError(f'{images_path}: expected a COCO-style file with '
                        '"images": [{"id", "file_name", "width", "height"}]')
-    by_id: dict = {}
-    order = []
-    for img in meta["images"]:
+    images: dict = {}  # id -> [where, name, (w, h), people]
+    refused: set = set()  # ids of image records refused (their detections go with them, unreported)
+    for i, rec in enumerate(meta["images"]):
+        where = f"{images_path}: images[{i}]"
         try:
-            where = f"{images_path}: image {img['id']}"
-            by_id[img["id"]] = (str(img["file_name"]), _positive_int(img["width"], f"{where} width"),
-                                _positive_int(img["height"], f"{where} height"), [])
-            order.append(img["id"])
-        except (KeyError, TypeError) as exc:
-            raise MugError(f"{images_path}: each image needs id, file_name, width, height") from exc
+            if not isinstance(rec, dict):
+                raise MugError(f'{where}: must be an object {{"id", "file_name", "width", "height"}}, '
+                               f"got {_show(rec)}")
+            key = _coco_id(rec.get("id"), where, "id")
+            if key in images or key in refused:
+                raise MugError(f"{where}: id {_show(key)} appears twice; give each image its own id")
+            refused.add(key)  # until the record proves good
+            name = _name(rec.get("file_name"), f"{where} (id {_show(key)})")
+            where = f"{where} (id {_show(key)}, {_show_name(name)})"
+            size = (_side(rec.get("width"), f"{where}.width"), _side(rec.get("height"), f"{where}.height"))
+            images[key] = [where, name, size, []]
+            refused.discard(key)
+        except MugError as exc:
+            reject(exc)
     for k, det in enumerate(results):
         where = f"{path}: [{k}]"
-        if not isinstance(det, dict) or "image_id" not in det or "keypoints" not in det:
-            raise MugError(f'{where}: a COCO result needs "image_id" and "keypoints"')
-        if det["image_id"] not in by_id:
-            raise MugError(f"{where}: image_id {det['image_id']!r} is not in {images_path}")
-        xy, score = keypoints_from_rows(det["keypoints"], where)
-        # COCO results carry visibility-like scores; "bbox" is x, y, w, h.
-        box = np.full(4, np.nan, np.float32)
-        if "bbox" in det:
-            b = _parse_box(det["bbox"], where)
-            box = np.array([b[0], b[1], b[0] + b[2], b[1] + b[3]], np.float32)
-        by_id[det["image_id"]][3].append((xy, score, float(det.get("score", score.mean())), box))
-    return [ImagePoses(by_id[i][0], by_id[i][1], by_id[i][2], _stack_people(by_id[i][3])) for i in order]
+        try:
+            if not isinstance(det, dict) or "image_id" not in det or "keypoints" not in det:
+                raise MugError(f'{where}: a COCO result needs "image_id" and "keypoints", got {_show(det)}')
+            key = _coco_id(det["image_id"], where)
+            if key in refused:
+                continue
+            if key not in images:
+                raise MugError(f"{where}: image_id {_show(key)} is not in {images_path}")
+            _, name, size, people = images[key]
+            people.append(_parse_person(det, f"{where} (image_id {_show(key)})", layout, size, xywh=True))
+        except MugError as exc:
+            reject(exc)
+    out = []
+    for where, name, size, people in images.values():
+        if len(people) > MAX_PEOPLE:
+            reject(_too_many(where, len(people)))
+            continue
+        out.append(ImagePoses(name, size[0], size[1], _stack_people(people)))
+    return out
 
 
 def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error=None,
                layout: str | None = None) -> list[ImagePoses]:
-    """Read a poses file in our schema, or COCO keypoint results plus a COCO-style image list.
+    """Read a poses file in our schema, or COCO keypoint results plus a COCO-style image list (see the top).
 
-    A malformed image entry raises MugError, or, when on_error is given, is passed to on_error(MugError)
-    and left out so the other images go on (our schema only; a bad COCO file fails whole)."""
+    layout: the keypoints' layout (a key of joints.LAYOUTS); None: the file's "layout", else each person's row count.
+    Raises only MugError. A bad entry (an image of our schema; a COCO detection or image record) raises, or, when
+    on_error is given, is passed to on_error(MugError) and left out while every good entry comes out; more than
+    MAX_BAD_ENTRIES of them stop the file with one MugError. A whole-file problem (unreadable, not JSON, no
+    "images", an unknown layout) always raises."""
     path = Path(path)
+    layout = _check_layout(layout, "layout")
+    reject = _Rejects(path, on_error)
     data = read_json(path)
     if isinstance(data, list):
-        return _parse_coco_results(data, None if coco_images is None else Path(coco_images), path)
+        return _parse_coco_results(data, None if coco_images is None else Path(coco_images), path, layout, reject)
     if isinstance(data, dict):
-        return _parse_ours(data, path, on_error)
+        return _parse_ours(data, path, layout, reject)
     raise MugError(f'{path}: expected {{"images": [...]}} or a list of COCO keypoint results')
 
 
 def poses_to_json(entries: list[ImagePoses]) -> dict:
-    """The inverse of load_poses for our schema (19 keypoints a person, in JOINT_NAMES order)."""
+    """The inverse of load_poses for our schema: "layout": "mug19", 19 keypoints a person in JOINT_NAMES order,
+    x, y to 0.01 px, scores to 4 decimals (so the file reads back to the same file)."""
     images = []
     for e in entries:
         kp = e.keypoints
@@ -274,4 +507,4 @@ def poses_to_json(entries: list[ImagePoses]) -> dict:
             f = round(float(e.exif_focal_px), 2)
             item["intrinsics"] = {"fx": f, "fy": f, "cx": e.width / 2.0, "cy": e.height / 2.0}
         images.append(item)
-    return {"joints": list(JOINT_NAMES), "images": images}
+    return {"layout": "mug19", "joints": list(JOINT_NAMES), "images": images}

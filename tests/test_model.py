@@ -247,7 +247,9 @@ def test_a_network_from_before_new_features_is_refused_as_onnx_and_reexported_fr
     assert "\n" not in str(err.value)
     torch.save({"model": old.state_dict(), "model_config": asdict(old.cfg), "joint_names": list(JOINT_NAMES),
                 "step": 1}, tmp_path / "old.pt")
-    export_checkpoint(tmp_path / "old.pt", tmp_path / "new.onnx")
+    assert export_checkpoint(tmp_path / "old.pt", tmp_path / "new.onnx", weights_out=tmp_path / "w" / "new.pt") \
+        == tmp_path / "w" / "new.pt"
+    assert (tmp_path / "w" / "new.pt").is_file() and not (tmp_path / "new.pt").exists()
     g = random_graph(np.random.default_rng(6), 2, assets)
     out = MugSession(tmp_path / "new.onnx")(g)
     with torch.no_grad():

@@ -1,5 +1,6 @@
 """A few CPU training steps on a handful of scenes: the loop runs, checkpoints, resumes, and learns."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -355,3 +356,79 @@ def test_bf16_autocast_only_where_the_hardware_has_it(tmp_path):
     (tmp_path / "plain").write_text("flags\t\t: fpu sse avx512f avx512_vnni\n")
     assert bf16_fast("cpu", tmp_path / "amx") and not bf16_fast("cpu", tmp_path / "plain")
     assert not bf16_fast("cpu", tmp_path / "missing")
+
+
+def test_without_torch_train_export_and_eval_say_how_to_install_it(tmp_path, monkeypatch):
+    """`mug train`, `mug export`, `mug eval` without torch: a one-line MugError naming the install command."""
+    import sys
+
+    from mugcli.train import evaluate, require_torch
+    from mugcli.train.export import export_checkpoint
+
+    monkeypatch.setitem(sys.modules, "torch", None)  # `import torch` raises ImportError
+    with pytest.raises(MugError, match=r"^training needs torch: pip install torch==2\.13\.0 && pip install "):
+        require_torch("training")
+    with pytest.raises(MugError, match="^training needs torch"):
+        main(TrainConfig(out=tmp_path / "run"))
+    with pytest.raises(MugError, match="^exporting needs torch"):
+        export_checkpoint(tmp_path / "ckpt.pt", tmp_path / "m.onnx")
+    with pytest.raises(MugError, match="^mug eval needs torch"):
+        evaluate.run(tmp_path / "m.onnx", 2, tmp_path)
+    assert not (tmp_path / "m.onnx").exists() and not (tmp_path / "m.pt").exists()
+
+
+def test_exported_weights_never_go_into_the_package(tmp_path):
+    from mugcli.models import MODELS_DIR, MUG_ONNX
+    from mugcli.train.export import default_weights_path
+
+    assert default_weights_path(MUG_ONNX) == Path("checkpoints/mug.pt")
+    assert default_weights_path(MODELS_DIR / "other.onnx") == Path("checkpoints/other.pt")
+    assert default_weights_path(tmp_path / "net" / "my.onnx") == tmp_path / "net" / "my.pt"
+
+
+def test_bad_checkpoints_and_init_paths_are_one_line_errors(tmp_path, assets):
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(MugError, match="junk.pt: cannot read checkpoint") as err:
+        load_model(tmp_path / "junk.pt", assets)
+    assert "\n" not in str(err.value)
+    torch.save({"weights": {}}, tmp_path / "other.pt")
+    with pytest.raises(MugError, match="other.pt: not a mugcli checkpoint"):
+        load_model(tmp_path / "other.pt", assets)
+    with pytest.raises(MugError, match="--init .*missing.pt: no such file"):
+        main(TrainConfig(out=tmp_path / "run", init=tmp_path / "missing.pt"))
+
+
+def test_no_import_cycles_in_the_package():
+    """No module of mugcli imports one that imports it back, also through imports inside functions."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1] / "mugcli"
+
+    def name(p: Path) -> str:
+        parts = p.relative_to(root.parent).with_suffix("").parts
+        return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+    files = {name(p): p for p in root.rglob("*.py")}
+    deps = {}
+    for mod, path in files.items():
+        package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                base = package.split(".")[:len(package.split(".")) - node.level + 1] if node.level else []
+                target = ".".join(base + ([node.module] if node.module else []))
+                found |= {t for t in [target] + [f"{target}.{a.name}" for a in node.names] if t in files}
+            elif isinstance(node, ast.Import):
+                found |= {a.name for a in node.names if a.name in files}
+        deps[mod] = found - {mod}
+
+    def reaches(start: str) -> set:
+        seen, todo = set(), list(deps[start])
+        while todo:
+            m = todo.pop()
+            if m not in seen:
+                seen.add(m)
+                todo += deps[m]
+        return seen
+
+    assert [m for m in files if m in reaches(m)] == []
