@@ -2,8 +2,8 @@
 synthetic scenes (built with the variant's own graph rule).
 
     python benchmarks/ablation.py --study inter --minutes 15 --hidden 96 --out runs/ablation
-    python benchmarks/ablation.py --study depth --init models/mug.pt --steps 150 --out runs/ablation_depth
-    python benchmarks/ablation.py --study scene --init models/mug.pt --minutes 10 --out runs/ablation_scene
+    python benchmarks/ablation.py --study depth --init checkpoints/mug.pt --steps 150 --out runs/ablation_depth
+    python benchmarks/ablation.py --study scene --init checkpoints/mug.pt --minutes 10 --out runs/ablation_scene
 
 Studies: "inter" is the paper's inter-human edge ablation (no inter-human edges, root-to-root only, root +
 epsilon edges with epsilon = 100 / 200 / 300 px); "depth" compares the paper's depth head and loss (linear
@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 from pathlib import Path
 
-STUDIES = {
+from mugcli.constants import EPSILON_PX
+
+STUDIES = {  # "inter": epsilon 100 / 300 px around the default EPSILON_PX (200 px, the paper's best)
     "inter": {"none": {"inter": "none", "epsilon_px": 0.0}, "root": {"inter": "root", "epsilon_px": 0.0},
-              "eps100": {"epsilon_px": 100.0}, "eps200": {"epsilon_px": 200.0}, "eps300": {"epsilon_px": 300.0}},
+              "eps100": {"epsilon_px": 100.0}, f"eps{EPSILON_PX:.0f}": {"epsilon_px": EPSILON_PX},
+              "eps300": {"epsilon_px": 300.0}},
     "depth": {"paper": {"depth_head": "direct", "depth_space": "measure", "rel_depth": 20.0},
               "ours": {"depth_head": "scaled", "depth_space": "log", "rel_depth": 1.0}},
     "scene": {"scene": {"scene_mode": "scene"}, "self": {"scene_mode": "self"}},
@@ -46,12 +48,14 @@ def main() -> None:
     ap.add_argument("--depth-buffer", type=int, default=8000, help="scenes in the scene study's buffer")
     args = ap.parse_args()
 
-    from mugcli.app import export_checkpoint
     from mugcli.body import load_body_assets
-    from mugcli.runtime import MugNet
+    from mugcli.export import json_bytes, write_atomic
+    from mugcli.runtime import MugSession
     from mugcli.train import data as D
+    from mugcli.train.config import TrainConfig
     from mugcli.train.evaluate import evaluate_synthetic
-    from mugcli.train.loop import TrainConfig, heldout_scenes, pose_sampler
+    from mugcli.train.export import export_checkpoint
+    from mugcli.train.loop import heldout_scenes, pose_sampler
     from mugcli.train.loop import main as train
 
     assets = load_body_assets()
@@ -72,11 +76,11 @@ def main() -> None:
         export_checkpoint(args.out / name / "ckpt.pt", onnx)
         maker = D.BodyMaker(assets, pose_sampler(cfg))
         held = heldout_scenes(maker, assets, scene, args.scenes, noise=True)
-        rows[name] = evaluate_synthetic(MugNet(onnx), held, assets)
+        rows[name] = evaluate_synthetic(MugSession(onnx), held, assets)
         rows[name]["variant"] = v
         rows[name]["train"] = {"steps": args.steps, "minutes": args.minutes, "hidden": args.hidden,
                                "init": str(args.init), "scene": dataclasses.asdict(scene)}
-        (args.out / f"{args.study}.json").write_text(json.dumps(rows, indent=1))
+        write_atomic(args.out / f"{args.study}.json", json_bytes(rows))
     print(f"| {args.study} variant | depth order | root depth err (median) | children's | PA-MPJPE | MPJPE |")
     print("|---|---|---|---|---|---|")
     for name, r in rows.items():

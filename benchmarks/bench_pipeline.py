@@ -45,6 +45,7 @@ from mugcli.graph.features import MIN_PRESENT_JOINTS, build_scene_graph
 from mugcli.images import exif_focal_px, read_image
 from mugcli.joints import ROOT
 from mugcli.models import BODY_ASSETS, MOVENET_MULTIPOSE, MUG_ONNX, file_sha256
+from mugcli.multipose import multipose_windows
 from mugcli.pipeline import PersonMesh, SceneResult
 from mugcli.poses import Keypoints2D
 from mugcli.runtime import create_session
@@ -57,7 +58,23 @@ FORMATS = ("obj", "ply", "glb", "npz", "none")
 KS = (1, 2, 4, 8, 16, 32, 64)
 HRNET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 HRNET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+GNU_TIME = "/usr/bin/time" if os.access("/usr/bin/time", os.X_OK) else None
 SUMMARY = re.compile(r"; ([\d.]+) s \(([\d.]+) images/s\)")
+
+# numpy's BLAS on a small product of the pipeline (the joint regressor on one person), in a fresh process
+BLAS_CHILD = r"""
+import json, time
+import numpy as np
+from mugcli.body import load_body_assets
+r = load_body_assets().regressor
+v = np.random.default_rng(0).standard_normal((r.shape[1], 3)).astype(np.float32)
+ts = []
+for i in range(60):
+    t = time.perf_counter()
+    r @ v
+    ts.append(time.perf_counter() - t)
+print(json.dumps({"ms": 1000 * float(np.median(ts[10:]))}))
+"""
 
 # A child process that times what `mug infer PHOTO` does before and for its first result.
 STARTUP_CHILD = r"""
@@ -65,8 +82,10 @@ import json, sys, time
 t = [time.perf_counter()]
 import mugcli.cli  # noqa
 t.append(time.perf_counter())
-import cv2, onnxruntime, tqdm, trimesh  # noqa  (what a GLB run imports after the CLI module)
+import cv2, onnxruntime, tqdm  # noqa  (what a run imports after the CLI module)
 from mugcli import app, export, images, pipeline, render, stage2d  # noqa
+t.append(time.perf_counter())
+import trimesh  # noqa  (GLB only: export.export_scene_glb)
 t.append(time.perf_counter())
 from pathlib import Path
 from mugcli.body import load_body_assets
@@ -88,31 +107,48 @@ def med(xs) -> float:
     return float(statistics.median(xs))
 
 
-def time_ms(fn, repeat: int, warmup: int = 2) -> float:
-    """Median wall time of fn() in ms, after `warmup` untimed calls."""
+def timed(fn, repeat: int, warmup: int = 2) -> tuple[float, float]:
+    """Median wall time and median CPU time (this process, all its threads) of fn() in ms, after `warmup` untimed
+    calls. CPU below wall: the call waited (for a core, the disk); CPU above wall: it ran on several cores."""
     for _ in range(warmup):
         fn()
-    ts = []
+    walls, cpus = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        c, t = time.process_time(), time.perf_counter()
         fn()
-        ts.append(time.perf_counter() - t)
-    return 1000.0 * med(ts)
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    return 1000.0 * med(walls), 1000.0 * med(cpus)
 
 
-def run_child(cmd: list[str]) -> dict:
-    """Run a command to its end: wall s, exit code, its own peak RSS (MB, os.wait4), CPU s, stdout, stderr."""
-    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+def time_ms(fn, repeat: int, warmup: int = 2) -> float:
+    """Median wall time of fn() in ms, after `warmup` untimed calls."""
+    return timed(fn, repeat, warmup)[0]
+
+
+def run_child(cmd: list[str], env: dict | None = None) -> dict:
+    """Run a command to its end: wall s, exit code, its own peak RSS (MB), CPU s, stdout, stderr.
+
+    Peak RSS by GNU time (/usr/bin/time -f %M): os.wait4's ru_maxrss of a child spawned from this process is at
+    least this process's own RSS (the child is vfork'ed from it and the kernel keeps the old address space's peak
+    across exec), so it cannot show a child smaller than the benchmark itself. Without /usr/bin/time, wait4's."""
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err, \
+            tempfile.NamedTemporaryFile("r", suffix=".time") as tf:
+        full = ([GNU_TIME, "-f", "%M %U %S", "-o", tf.name] if GNU_TIME else []) + cmd
         t = time.perf_counter()
-        p = subprocess.Popen(cmd, stdout=out, stderr=err, stdin=subprocess.DEVNULL)
+        p = subprocess.Popen(full, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
+                             env=None if env is None else {**os.environ, **env})
         _, status, ru = os.wait4(p.pid, 0)
         wall = time.perf_counter() - t
         p.returncode = os.waitstatus_to_exitcode(status)
+        rss_kb, cpu = ru.ru_maxrss, ru.ru_utime + ru.ru_stime
+        if GNU_TIME:
+            fields = tf.read().split()[-3:]
+            rss_kb, cpu = float(fields[0]), float(fields[1]) + float(fields[2])
         out.seek(0)
         err.seek(0)
-        return {"wall_s": wall, "rc": p.returncode, "maxrss_mb": ru.ru_maxrss / 1024.0,
-                "cpu_s": ru.ru_utime + ru.ru_stime, "stdout": out.read().decode(errors="replace"),
-                "stderr": err.read().decode(errors="replace")}
+        return {"wall_s": wall, "rc": p.returncode, "maxrss_mb": rss_kb / 1024.0, "cpu_s": cpu,
+                "stdout": out.read().decode(errors="replace"), "stderr": err.read().decode(errors="replace")}
 
 
 def check(r: dict, what: str) -> dict:
@@ -173,48 +209,75 @@ def rest_stage(recon, name, kp, graph, out, camera, dropped):
     return SceneResult(name, camera, people, dropped, recon.net.trained, recon.net.step)
 
 
-def image_stages(path: Path, worker: Worker, tmp: Path, repeat: int) -> dict:
+def image_stages(path: Path, worker: Worker, tmp: Path, repeat: int, detail: bool = False) -> dict:
     """Median ms of each stage of one photo (each alone, on the same inputs), plus file sizes."""
     recon, stage, faces = worker.recon, worker.stage, worker.recon.assets.faces
     image = read_image(path)
     h, w = image.shape[:2]
     t: dict = {"people_2d": 0}
-    t["decode"] = time_ms(lambda: read_image(path), repeat)
-    t["camera"] = time_ms(lambda: make_camera(w, h, None, None, exif_focal_px(path, w, h), None), repeat)
+
+    def m(key, fn):
+        t[key], t[key + "_cpu"] = timed(fn, repeat)
+
+    m("decode", lambda: read_image(path))
+    m("camera", lambda: make_camera(w, h, None, None, exif_focal_px(path, w, h), None))
     camera = make_camera(w, h, None, None, exif_focal_px(path, w, h), None)
-    t["2d"] = time_ms(lambda: stage(image), repeat)
+    m("2d", lambda: stage(image))
     keypoints = stage(image)
     t["people_2d"] = keypoints.num_people
-    t["graph"] = time_ms(lambda: graph_stage(recon, keypoints, camera), repeat)
+    t["windows"] = len(multipose_windows(w, h))
+    m("graph", lambda: graph_stage(recon, keypoints, camera))
     kp, graph, dropped = graph_stage(recon, keypoints, camera)
     t["people"] = kp.num_people
-    t["mug"] = time_ms(lambda: recon.net(graph), repeat)
+    m("mug", lambda: recon.net(graph))
     out = recon.net(graph)
-    t["rest"] = time_ms(lambda: rest_stage(recon, path.name, kp, graph, out, camera, dropped), repeat)
-    t["upsample_only"] = time_ms(lambda: recon.assets.upsample(out.vertices), repeat)
-    t["reconstruct"] = time_ms(lambda: recon.reconstruct(path.name, keypoints, camera), repeat)
+    m("rest", lambda: rest_stage(recon, path.name, kp, graph, out, camera, dropped))
+    m("upsample_only", lambda: recon.assets.upsample(out.vertices))
+    m("reconstruct", lambda: recon.reconstruct(path.name, keypoints, camera))
     result = recon.reconstruct(path.name, keypoints, camera)
     counter = iter(range(10 ** 9))
     for fmt in FORMATS:
-        t[f"writer_{fmt}"] = time_ms(partial(export.result_files, result, faces, fmt), repeat)
+        m(f"writer_{fmt}", partial(export.result_files, result, faces, fmt))
         files = export.result_files(result, faces, fmt)
         t[f"bytes_{fmt}"] = sum(len(b) for b in files.values())
         t[f"files_{fmt}"] = len(files)
         root = tmp / "disk" / fmt
         # a fresh folder each call, as a run into a new --out writes
-        t[f"disk_{fmt}"] = time_ms(lambda r=root, f=files: export.write_result_folder(r, (f"i{next(counter)}",), f),
-                                   repeat)
+        m(f"disk_{fmt}", lambda r=root, f=files: export.write_result_folder(r, (f"i{next(counter)}",), f))
         shutil.rmtree(root, ignore_errors=True)
+    if detail:
+        t.update(writer_parts(result, recon, faces, out, repeat))
     job = worker.job
     for fmt in ("glb", "obj"):
         worker.job = InferJob(out=tmp / "whole" / fmt, fmt=fmt, threads=job.threads)
-        t[f"whole_{fmt}"] = time_ms(lambda: worker.process(worker.read(path, path.name), path.name,
-                                                           (f"i{next(counter)}",)), repeat)
+        m(f"whole_{fmt}", lambda: worker.process(worker.read(path, path.name), path.name, (f"i{next(counter)}",)))
         shutil.rmtree(tmp / "whole" / fmt, ignore_errors=True)
     worker.job = job
     t["keypoints"] = keypoints
     t["image"] = image
     return t
+
+
+def writer_parts(result, recon, faces, out, repeat: int) -> dict:
+    """Where the writers and the rest of reconstruct spend their time (photo (a) only)."""
+    import scipy.sparse
+
+    t = export.AXES["opengl"]
+    verts = [p.vertices for p in result.people]
+    moved = [v @ t.T for v in verts]
+    d = {"part_axes": time_ms(lambda: [v @ t.T for v in verts], repeat),
+         "part_glb_persons": time_ms(lambda: [export.export_glb(v, faces) for v in moved], repeat),
+         "part_glb_scene": time_ms(lambda: export.export_scene_glb([(f"p{i}", v, faces) for i, v in enumerate(moved)]),
+                                   repeat),
+         "part_obj_vlines": time_ms(lambda: [export.obj_vertex_lines(v) for v in verts], repeat),
+         "part_json": time_ms(lambda: export.json_bytes(export.result_to_json(result, None)), repeat),
+         "part_regressor": time_ms(lambda: [recon.assets.regressor @ v for v in verts], repeat)}
+    a = recon.assets
+    n = len(a.upsample_indices)
+    csr = scipy.sparse.csr_matrix((a.upsample_weights.ravel(), a.upsample_indices.ravel(),
+                                   np.arange(0, 3 * n + 1, 3)), shape=(n, a.num_coarse))
+    d["part_upsample_csr"] = time_ms(lambda: [csr @ c for c in out.vertices], repeat)  # not the library's code
+    return d
 
 
 # --- the MUG network alone for K people ----------------------------------------------------------------------------
@@ -244,8 +307,8 @@ def mug_one(recon, pool, k: int, repeat: int) -> dict:
     build = partial(build_scene_graph, xy, sc, w, h, recon.assets, recon.epsilon_px, recon.inter,
                     recon.net.whole_pose, camera=camera)
     graph = build()
-    ms = time_ms(partial(recon.net, graph), repeat, warmup=3)
-    return {"ms": ms, "ms_per_person": ms / k, "graph_ms": time_ms(build, max(3, repeat // 2), warmup=1),
+    ms, cpu = timed(partial(recon.net, graph), repeat, warmup=3)
+    return {"ms": ms, "cpu_ms": cpu, "ms_per_person": ms / k, "graph_ms": time_ms(build, max(3, repeat // 2), warmup=1),
             "inter_edges": int(len(graph.inter_edges)), "image_wh": [w, h]}
 
 
@@ -281,12 +344,12 @@ def hrnet_yardstick(image: np.ndarray, boxes: np.ndarray, threads: int, repeat: 
     name = sess.get_inputs()[0].name
     crop_ms = time_ms(lambda: hrnet_crops(image, boxes), repeat)
     crops = hrnet_crops(image, boxes)
-    batch = time_ms(lambda: sess.run(None, {name: crops}), repeat, warmup=2)
+    batch, batch_cpu = timed(lambda: sess.run(None, {name: crops}), repeat, warmup=2)
     single = [time_ms(lambda c=c: sess.run(None, {name: c[None]}), repeat, warmup=1) for c in crops]
     rnd = time_hrnet(path, batch=len(crops), threads=threads, repeat=max(3, repeat // 2))
-    return {"people": len(crops), "crop_ms": crop_ms, "batch_ms": batch, "per_person_ms": single,
-            "per_person_sum_ms": float(sum(single)), "random_input_batch_ms": rnd["ms_per_call"],
-            "onnx_mb": path.stat().st_size / 2 ** 20}
+    return {"people": len(crops), "crop_ms": crop_ms, "batch_ms": batch, "batch_ms_cpu": batch_cpu,
+            "per_person_ms": single, "per_person_sum_ms": float(sum(single)),
+            "random_input_batch_ms": rnd["ms_per_call"], "onnx_mb": path.stat().st_size / 2 ** 20}
 
 
 # --- report --------------------------------------------------------------------------------------------------------
@@ -295,6 +358,11 @@ def fmt_ms(x) -> str:
     if x is None:
         return "-"
     return f"{x:.1f} ms" if x < 1000 else f"{x / 1000:.2f} s"
+
+
+def wc(d: dict, key: str) -> str:
+    """Wall time, and the CPU time of this process over it."""
+    return f"{fmt_ms(d[key])} (CPU {fmt_ms(d[key + '_cpu'])})"
 
 
 def verdict(ok) -> str:
@@ -309,7 +377,12 @@ def main():
     ap.add_argument("--data", type=Path, default=DATA, help="the 15 photos (recursive)")
     ap.add_argument("--copies", type=int, default=200, help="size of the big folder for the memory check")
     ap.add_argument("--mug", type=Path, default=Path(sys.executable).with_name("mug"))
+    ap.add_argument("--from-json", type=Path, default=None, help="print the table of an earlier --json-out, no run")
     args = ap.parse_args()
+    if args.from_json:
+        res = json.loads(args.from_json.read_text())
+        report(res, res["env"]["quick"])
+        return
     q = args.quick
     rep_a, rep_b, rep_k = (5, 2, 7) if q else (20, 5, 20)
     rep_one, rep_folder, rep_imp = (2, 1, 1) if q else (5, 3, 3)
@@ -343,7 +416,7 @@ def main():
         t0 = time.perf_counter()
         _ = worker.stage
         stage_load_ms = 1000 * (time.perf_counter() - t0)
-        a = image_stages(photo_a, worker, tmp, rep_a)
+        a = image_stages(photo_a, worker, tmp, rep_a, detail=True)
         print(f"(a) stages done: {a['people_2d']} people found", flush=True)
         per_b, pool = [], []
         for p in photos:
@@ -366,6 +439,9 @@ def main():
         loads["session_mug_ms"] = time_ms(lambda: create_session(MUG_ONNX, args.threads), 3, warmup=1)
         loads["session_movenet_ms"] = time_ms(lambda: create_session(MOVENET_MULTIPOSE, args.threads), 3, warmup=1)
         res["loads"] = loads
+        res["blas_regressor_ms"] = {
+            n: json.loads(check(run_child([py, "-c", BLAS_CHILD], env=e), "BLAS child")["stdout"])["ms"]
+            for n, e in (("default", None), ("one_thread", {"OPENBLAS_NUM_THREADS": "1"}))}
 
         # 2. MUG alone for K people
         res["mug_k"] = mug_sweep(worker.recon, pool, rep_k)
@@ -379,24 +455,24 @@ def main():
             imports[mod] = 1000 * med([check(run_child([py, "-c", code]), code)["wall_s"]
                                        for _ in range(rep_imp if mod != "mugcli.cli" else rep_one)])
         res["imports_process_ms"] = imports
-        one = {}
-        for fmt in ("glb", "obj"):
-            runs = []
-            for i in range(rep_one + 1):  # the first one warms the page cache, not counted
+        # mug infer GLB, OBJ and the start-up child interleaved, so that a change of load hits them alike
+        one_runs: dict = {"glb": [], "obj": []}
+        starts = []
+        for i in range(rep_one + 1):  # the first round warms the page cache, not counted
+            for fmt in ("glb", "obj"):
                 r = check(run_child([str(args.mug), "infer", str(photo_a), "--out", str(tmp / f"one_{fmt}_{i}"),
                                      "--format", fmt, "--threads", th, "--overwrite"]), f"mug infer {fmt}")
-                runs.append(r)
-            one[fmt] = {"wall_s": med([r["wall_s"] for r in runs[1:]]), "maxrss_mb": max(r["maxrss_mb"] for r in runs),
-                        "cpu_s": med([r["cpu_s"] for r in runs[1:]])}
-        res["one_photo"] = one
-        starts = []
-        for i in range(rep_one):
+                one_runs[fmt].append(r)
             r = check(run_child([py, "-c", STARTUP_CHILD, str(photo_a), str(tmp / f"start_{i}"), "glb", th]),
                       "start-up child")
-            tt = json.loads(r["stdout"].strip().splitlines()[-1])["t"]
-            d = np.diff(tt) * 1000
-            starts.append({"import_cli": d[0], "lazy_imports": d[1], "body_assets": d[2], "mug_session": d[3],
-                           "stage2d": d[4], "first_image": d[5], "second_image": d[6], "third_image": d[7]})
+            d = np.diff(json.loads(r["stdout"].strip().splitlines()[-1])["t"]) * 1000
+            if i:
+                starts.append({"import_cli": d[0], "lazy_imports": d[1], "import_trimesh": d[2], "body_assets": d[3],
+                               "mug_session": d[4], "stage2d": d[5], "first_image": d[6], "second_image": d[7],
+                               "third_image": d[8]})
+        res["one_photo"] = {fmt: {"wall_s": med([r["wall_s"] for r in runs[1:]]),
+                                  "maxrss_mb": max(r["maxrss_mb"] for r in runs),
+                                  "cpu_s": med([r["cpu_s"] for r in runs[1:]])} for fmt, runs in one_runs.items()}
         startup = {k: med([s[k] for s in starts]) for k in starts[0]}
         res["startup_child_ms"] = startup
         print("one-photo processes done", flush=True)
@@ -420,6 +496,19 @@ def main():
                            "engine_s": med([float(x.group(1)) for x in m if x]) if all(m) else None}
             print(f"folder {fmt}: {wall:.2f} s", flush=True)
         res["folder"] = folder
+        # diagnostic: the same runs with numpy's BLAS on one thread (it wakes a second thread for small products,
+        # which waits for a core the models' threads hold)
+        blas1 = {}
+        for fmt in ("glb", "obj"):
+            runs = []
+            for i in range(rep_folder):
+                out = tmp / f"blas1_{fmt}_{i}"
+                runs.append(check(run_child([str(args.mug), "infer", str(args.data), "--recursive", "--out", str(out),
+                                             "--format", fmt, "--threads", th, "--overwrite"],
+                                            env={"OPENBLAS_NUM_THREADS": "1"}), f"folder {fmt} BLAS 1"))
+                shutil.rmtree(out, ignore_errors=True)
+            blas1[fmt] = {"wall_s": med([r["wall_s"] for r in runs])}
+        res["folder_blas1"] = blas1
 
         # 5. a big folder (hard links, else copies) for memory
         big = tmp / "big"
@@ -444,18 +533,20 @@ def main():
         boxes = kp_a.box_xyxy[np.isfinite(kp_a.box_xyxy).all(1)]
         res["hrnet"] = hrnet_yardstick(a["image"], boxes, args.threads, rep_a)
         res["env"]["load_end"] = os.getloadavg()
-        report(res, len(photos), args)
-        if args.json_out:
+        res["n_b"], res["data"] = len(photos), str(args.data)
+        if args.json_out:  # before the table, so that a failing report loses nothing (--from-json prints it again)
             args.json_out.parent.mkdir(parents=True, exist_ok=True)
             args.json_out.write_text(json.dumps(res, indent=1, default=float) + "\n")
-            print(f"\nwritten {args.json_out}")
+            print(f"written {args.json_out}")
+        report(res, args.quick)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def report(res: dict, n_b: int, args) -> None:
+def report(res: dict, quick: bool) -> None:
     a, b, k, one, folder, big, hr = (res[x] for x in ("a", "b_sum", "mug_k", "one_photo", "folder", "big", "hrnet"))
     st, imp, loads = res["startup_child_ms"], res["imports_process_ms"], res["loads"]
+    n_b, cores = res["n_b"], min(res["env"]["threads"], res["env"]["affinity"])
     rows = []  # (measure, (a), (b), target, met, notes)
 
     def row(name, va, vb, target="", ok=None, notes=""):
@@ -463,36 +554,42 @@ def report(res: dict, n_b: int, args) -> None:
 
     pa, pb = a["people"], int(b["people"])
     row("people (2D stage found / kept)", f"{a['people_2d']} / {pa}", f"{int(b['people_2d'])} / {pb}")
-    row("decode (images.read_image)", fmt_ms(a["decode"]), fmt_ms(b["decode"]), notes="(b): sum over the 15 photos")
-    row("EXIF focal + camera (exif_focal_px, make_camera)", fmt_ms(a["camera"]), fmt_ms(b["camera"]),
+    row("decode (images.read_image)", wc(a, "decode"), wc(b, "decode"), notes="(b): sum over the 15 photos")
+    row("EXIF focal + camera (exif_focal_px, make_camera)", wc(a, "camera"), wc(b, "camera"),
         notes="Pillow opens the header")
-    row("2D stage (Stage2D, MoveNet MultiPose)", fmt_ms(a["2d"]), fmt_ms(b["2d"]),
-        notes="wide photos (> 3:2) run 2+ windows")
-    row("graph + features (build_scene_graph)", fmt_ms(a["graph"]), fmt_ms(b["graph"]))
-    row("MUG (MugSession.__call__)", fmt_ms(a["mug"]), fmt_ms(b["mug"]),
+    row("2D stage (Stage2D, MoveNet MultiPose)", wc(a, "2d"), wc(b, "2d"),
+        notes=f"MoveNet calls (windows): (a) {a['windows']}, (b) {int(b['windows'])} (photos wider than 3:2 run "
+        "several square windows)")
+    row("graph + features (build_scene_graph)", wc(a, "graph"), wc(b, "graph"))
+    row("MUG (MugSession.__call__)", wc(a, "mug"), wc(b, "mug"),
         notes=f"(a) {a['mug'] / max(pa, 1):.2f} ms/person; (b) {b['mug'] / max(pb, 1):.2f} ms/person")
-    row("upsample + back-projection (rest of reconstruct)", fmt_ms(a["rest"]), fmt_ms(b["rest"]),
-        notes=f"of which BodyAssets.upsample {fmt_ms(a['upsample_only'])} / {fmt_ms(b['upsample_only'])}")
-    row("= Reconstructor.reconstruct (check)", fmt_ms(a["reconstruct"]), fmt_ms(b["reconstruct"]),
+    row("upsample + back-projection (rest of reconstruct)", wc(a, "rest"), wc(b, "rest"),
+        notes=f"of which BodyAssets.upsample {fmt_ms(a['upsample_only'])} / {fmt_ms(b['upsample_only'])} (as a "
+        f"scipy CSR product: (a) {fmt_ms(a['part_upsample_csr'])}), joint regressor (a) {fmt_ms(a['part_regressor'])}")
+    row("= Reconstructor.reconstruct (check)", wc(a, "reconstruct"), wc(b, "reconstruct"),
         notes="graph + MUG + rest, one call")
     models_a = a["2d"] + a["mug"]
-    row("models (2D stage + MUG run)", fmt_ms(models_a), fmt_ms(b["2d"] + b["mug"]), "(a) <= 80 ms",
+    row("models (2D stage + MUG run, not their loads)", fmt_ms(models_a), fmt_ms(b["2d"] + b["mug"]), "(a) <= 80 ms",
         models_a <= 80, f"model loads (not run time): Worker {fmt_ms(loads['reconstructor_ms'])} + "
         f"Stage2D {fmt_ms(loads['stage2d_ms'])} in this process")
+    parts = {"obj": f"; (a) obj_vertex_lines {fmt_ms(a['part_obj_vlines'])}",
+             "glb": f"; (a) axes {fmt_ms(a['part_axes'])}, export_glb per person {fmt_ms(a['part_glb_persons'])}, "
+                    f"scene {fmt_ms(a['part_glb_scene'])}",
+             "none": f"; (a) result.json {fmt_ms(a['part_json'])}"}
     for fmt in FORMATS:
-        row(f"writer {fmt} (export.result_files)", fmt_ms(a[f"writer_{fmt}"]), fmt_ms(b[f"writer_{fmt}"]),
+        row(f"writer {fmt} (export.result_files)", wc(a, f"writer_{fmt}"), wc(b, f"writer_{fmt}"),
             notes=f"(a) {a[f'files_{fmt}']} files, {a[f'bytes_{fmt}'] / 2 ** 20:.2f} MiB; (b) "
-            f"{b[f'bytes_{fmt}'] / 2 ** 20:.1f} MiB")
+            f"{b[f'bytes_{fmt}'] / 2 ** 20:.1f} MiB" + parts.get(fmt, ""))
     for fmt in FORMATS:
         mib_s = a[f"bytes_{fmt}"] / 2 ** 20 / max(a[f"disk_{fmt}"] / 1000, 1e-9)
-        row(f"disk write {fmt} (write_result_folder)", fmt_ms(a[f"disk_{fmt}"]), fmt_ms(b[f"disk_{fmt}"]),
+        row(f"disk write {fmt} (write_result_folder)", wc(a, f"disk_{fmt}"), wc(b, f"disk_{fmt}"),
             notes=f"(a) {mib_s:.0f} MiB/s, fresh folder each call")
     for fmt in ("glb", "obj"):
-        row(f"whole per-image work {fmt.upper()} (Worker.read + reconstruct + write)", fmt_ms(a[f"whole_{fmt}"]),
-            fmt_ms(b[f"whole_{fmt}"]),
+        row(f"whole per-image work {fmt.upper()} (Worker.read + reconstruct + write)", wc(a, f"whole_{fmt}"),
+            wc(b, f"whole_{fmt}"),
             notes=f"in this process, models loaded; (b) {n_b / (b[f'whole_{fmt}'] / 1000):.1f} images/s sequential")
     ours = a["whole_glb"]
-    row("HRNet-W32 256x192 on the crops (batch of 4)", fmt_ms(hr["batch_ms"]), "", "slower than our whole pipeline",
+    row("HRNet-W32 256x192 on the crops (batch of 4)", wc(hr, "batch_ms"), "", "slower than our whole pipeline",
         ours < hr["batch_ms"], f"crops {hr['people']}; per person {', '.join(f'{x:.0f}' for x in hr['per_person_ms'])}"
         f" ms (sum {fmt_ms(hr['per_person_sum_ms'])}); random input {fmt_ms(hr['random_input_batch_ms'])}; "
         f"crop prep {fmt_ms(hr['crop_ms'])}; network only, no detector")
@@ -502,8 +599,9 @@ def report(res: dict, n_b: int, args) -> None:
                                                                                "click")) + " (each alone, minus start)")
     lazy = st["lazy_imports"]
     loads_child = st["body_assets"] + st["mug_session"] + st["stage2d"]
-    row("first result: imports after the CLI (cv2, onnxruntime, trimesh, ...)", fmt_ms(lazy), "",
-        notes="in a fresh process (start-up child)")
+    row("first result: import mugcli.cli + what a run imports later (cv2, onnxruntime, ...) + trimesh (GLB only)",
+        f"{fmt_ms(st['import_cli'])} + {fmt_ms(lazy)} + {fmt_ms(st['import_trimesh'])}", "",
+        notes="in a fresh process (start-up child); trimesh pulls in scipy.sparse and scipy.spatial")
     sha = {n: loads[f"sha256_{n}_ms"] for n in (MUG_ONNX.name, MOVENET_MULTIPOSE.name, BODY_ASSETS.name)}
     row("first result: model loads (body assets + MUG session + Stage2D)", fmt_ms(loads_child), "",
         notes=f"assets {st['body_assets']:.0f}, MugSession {st['mug_session']:.0f}, Stage2D {st['stage2d']:.0f} ms; "
@@ -513,12 +611,13 @@ def report(res: dict, n_b: int, args) -> None:
         notes=f"2nd {fmt_ms(st['second_image'])}, 3rd {fmt_ms(st['third_image'])} (GLB, disk write included)")
     for fmt in ("glb", "obj"):
         w = one[fmt]["wall_s"] * 1000
-        rest = w - imp["mugcli.cli"] - lazy - loads_child - st["first_image"]
+        imports_ms = imp["pass"] + st["import_cli"] + lazy + (st["import_trimesh"] if fmt == "glb" else 0.0)
+        rest = w - imports_ms - loads_child - st["first_image"]
         row(f"whole process `mug infer PHOTO --format {fmt}`", fmt_ms(w), "", "(a) <= 1.0 s" if fmt == "glb" else "",
             w <= 1000 if fmt == "glb" else None,
-            f"imports {imp['mugcli.cli'] + lazy:.0f} + loads {loads_child:.0f} + work {st['first_image']:.0f} + "
-            f"other {rest:.0f} ms (click, engine threads, exit); peak RSS {one[fmt]['maxrss_mb']:.0f} MB; "
-            f"CPU {one[fmt]['cpu_s']:.2f} s")
+            f"start + imports{' (trimesh too)' if fmt == 'glb' else ''} {imports_ms:.0f} + loads {loads_child:.0f} + "
+            f"work {st['first_image']:.0f} (GLB) + other {rest:.0f} ms (click, engine threads, exit); "
+            f"peak RSS {one[fmt]['maxrss_mb']:.0f} MB; CPU {one[fmt]['cpu_s']:.2f} s")
     targets = {"glb": ">= 10 images/s", "obj": ">= 8 images/s"}
     for fmt in FORMATS:
         f = folder[fmt]
@@ -527,7 +626,15 @@ def report(res: dict, n_b: int, args) -> None:
             if f["engine_s"] else ""
         row(f"folder of {n_b}, whole process, --format {fmt}", "", f"{f['wall_s']:.2f} s = {f['images_per_s']:.1f} "
             "images/s", targets.get(fmt, ""), ok, f"{eng}peak RSS {f['maxrss_mb']:.0f} MB; CPU {f['cpu_s']:.1f} s "
-            f"({f['cpu_s'] / f['wall_s']:.2f} cores)")
+            f"({f['cpu_s'] / f['wall_s']:.2f} cores busy; its CPU work on {cores} free cores: at most "
+            f"{n_b / (f['cpu_s'] / cores):.1f} images/s)")
+    for fmt in ("glb", "obj"):
+        w = res["folder_blas1"][fmt]["wall_s"]
+        row(f"  same, --format {fmt}, OPENBLAS_NUM_THREADS=1 (diagnostic)", "",
+            f"{w:.2f} s = {n_b / w:.1f} images/s", "", None, "numpy's BLAS on one thread")
+    bl = res["blas_regressor_ms"]
+    row("  numpy BLAS: joint regressor on one person (19x13718 @ 13718x3)", f"{bl['default']:.2f} ms", "", "", None,
+        f"OPENBLAS_NUM_THREADS=1: {bl['one_thread']:.2f} ms (fresh process, machine as loaded now)")
     ratio = folder["obj"]["wall_s"] / folder["glb"]["wall_s"]
     row("OBJ / GLB folder time", "", f"{ratio:.2f}x", "<= 1.3x", ratio <= 1.3)
     rss = max([f["maxrss_mb"] for f in folder.values()] + [big["maxrss_mb"]])
@@ -540,12 +647,13 @@ def report(res: dict, n_b: int, args) -> None:
         kk = int(kk)
         tgt, ok = ("<= 2 ms/person", v["ms_per_person"] <= 2) if kk == 4 else \
             (("<= 1 ms/person", v["ms_per_person"] <= 1) if kk >= 16 else ("", None))
-        row(f"MUG alone, K = {kk}", f"{v['ms']:.1f} ms = {v['ms_per_person']:.2f} ms/person", "", tgt, ok,
+        row(f"MUG alone, K = {kk}", f"{v['ms']:.1f} ms = {v['ms_per_person']:.2f} ms/person (CPU {v['cpu_ms']:.0f} ms)",
+            "", tgt, ok,
             f"graph build {v['graph_ms']:.1f} ms; {v['inter_edges']} inter-human edges")
 
     load = res["env"]
-    print(f"\nphoto (a): {res['photo_a']}; (b): the {n_b} photos of {args.data}; {args.threads} threads; "
-          f"medians after warm-up{' (--quick)' if args.quick else ''}")
+    print(f"\nphoto (a): {res['photo_a']}; (b): the {n_b} photos of {res['data']}; {load['threads']} threads; "
+          f"medians after warm-up{' (--quick)' if quick else ''}; (CPU x): CPU time of the process over the same call")
     print(f"load average: start {' '.join(f'{x:.2f}' for x in load['load_start'])}, end "
           f"{' '.join(f'{x:.2f}' for x in load['load_end'])} ({load['affinity']} cores)\n")
     print("| stage / measure | (a) 640x480, 4 people | (b) 15 photos | target | met | notes |")
@@ -553,7 +661,8 @@ def report(res: dict, n_b: int, args) -> None:
     for r in rows:
         print("| " + " | ".join(str(c) for c in r) + " |")
     print(f"\nour whole pipeline {ours:.0f} ms vs HRNet-W32 on the crops {hr['batch_ms']:.0f} ms "
-          f"({hr['people']} crops of photo (a) in one batch; one by one {hr['per_person_sum_ms']:.0f} ms)")
+          f"({hr['people']} crops of photo (a) in one batch; one by one {hr['per_person_sum_ms']:.0f} ms; CPU time "
+          f"{a['whole_glb_cpu']:.0f} ms vs {hr['batch_ms_cpu']:.0f} ms)")
     print("\nTargets:")
     for r in rows:
         if r[3]:

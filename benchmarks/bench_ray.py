@@ -6,7 +6,8 @@ Two sources: the shared photos (recursive) and a flat folder of `--copies` copie
 folder). Each engine writes into its own temporary --out. Ray runs on one in-process instance (ray.init once, its
 start-up timed apart); a Ray row's seconds include its actors' start-up (sessions loaded once per actor), shown
 apart as "first result"; the local row's run excludes loading its sessions (wall includes it).
-images/s = images done / the run's seconds (app.Report.seconds).
+images/s = images done / the run's seconds (app.Report.seconds); steady images/s leaves out the first and the last
+quarter of the records (start-up, the pool's tail).
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import argparse
 import logging
 import os
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -33,11 +35,14 @@ def make_copies(photos: list[Path], n: int, folder: Path) -> Path:
     return folder
 
 
-def timed(run) -> tuple[app.Report, float | None]:
-    """(report, seconds from the start to the first record) of one engine run."""
-    t0, first = time.time(), []
-    report = run(lambda rec: first or first.append(time.time() - t0))
-    return report, (first[0] if first else None)
+def timed(run) -> tuple[app.Report, float, float]:
+    """(report, seconds from the start to the first record, steady images/s) of one engine run; steady: the
+    records between the first and the last quarter of the run, over the time between them."""
+    t0, stamps = time.time(), []
+    report = run(lambda rec: stamps.append(time.time() - t0))
+    a, b = len(stamps) // 4, 3 * len(stamps) // 4
+    steady = (b - a) / (stamps[b] - stamps[a]) if b > a and stamps[b] > stamps[a] else float("nan")
+    return report, (stamps[0] if stamps else float("nan")), steady
 
 
 def main() -> None:
@@ -46,13 +51,15 @@ def main() -> None:
     ap.add_argument("--copies", type=int, default=200)
     ap.add_argument("--format", default="obj")
     ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--repeats", type=int, default=2, help="rounds over all engines, interleaved; medians shown")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     import ray
 
     photos = list_images(args.images, recursive=True)
     tmp = Path(tempfile.mkdtemp(prefix="bench_ray_"))
-    rows = []
+    runs: dict[tuple[str, str], list] = {}
+    load0 = os.getloadavg()
     try:
         sources = [(f"{len(photos)} photos", args.images)]
         if args.copies:
@@ -61,34 +68,41 @@ def main() -> None:
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
         init_s = time.time() - t0
         cpus = ray.cluster_resources()["CPU"]
-        for label, src in sources:
-            n_out = len(rows)
-
-            def local(on_record, src=src, n_out=n_out):
-                job = app.InferJob(out=tmp / f"out{n_out}", fmt=args.format)
-                return app.run_images(job, app.Worker(job), [src], recursive=True, on_record=on_record)
-
-            t0 = time.time()
-            report, first = timed(local)
-            rows.append((label, f"local ({DEFAULT_THREADS} threads)", report, first, time.time() - t0))
-            for workers in (1, 2):
-                plan = distributed.plan_actors(cpus, workers=workers)
-                job = app.InferJob(out=tmp / f"out{len(rows)}", fmt=args.format)
-                t0 = time.time()
-                report, first = timed(lambda on_record, job=job, workers=workers, src=src: distributed.run(
-                    job, [src], workers=workers, batch_size=args.batch_size, recursive=True, on_record=on_record))
-                rows.append((label, f"ray, {workers} actor{'s' * (workers > 1)} ({plan.cpus:g} CPU, "
-                             f"{plan.threads} thread)", report, first, time.time() - t0))
+        for _ in range(args.repeats):
+            for label, src in sources:
+                for workers in (None, 1, 2):  # None: the local engine
+                    out = tmp / f"out{sum(map(len, runs.values()))}"
+                    job = app.InferJob(out=out, fmt=args.format)
+                    if workers is None:
+                        engine = f"local ({DEFAULT_THREADS} threads)"
+                        t0 = time.time()
+                        got = timed(lambda cb, job=job, src=src: app.run_images(job, app.Worker(job), [src], True,
+                                                                                on_record=cb))
+                    else:
+                        plan = distributed.plan_actors(cpus, workers=workers)
+                        engine = (f"ray, {workers} actor{'s' * (workers > 1)} ({plan.cpus:g} CPU, {plan.threads} "
+                                  "thread each)")
+                        t0 = time.time()
+                        got = timed(lambda cb, job=job, src=src, w=workers: distributed.run(
+                            job, [src], workers=w, batch_size=args.batch_size, recursive=True, on_record=cb))
+                    runs.setdefault((label, engine), []).append((*got, time.time() - t0))
+                    shutil.rmtree(out, ignore_errors=True)
         ray.shutdown()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f"{os.cpu_count()} cores, ray.init {init_s:.1f} s (not in the rows), --format {args.format}, "
-          f"batch size {args.batch_size}")
-    print("| source | engine | images | people | first result s | run s | wall s | images/s |")
-    print("|---|---|---|---|---|---|---|---|")
-    for label, engine, r, first, wall in rows:
-        print(f"| {label} | {engine} | {r.done} | {r.people} | {first or 0:.1f} | {r.seconds:.1f} | {wall:.1f} | "
-              f"{r.done / r.seconds:.2f} |")
+    load1 = os.getloadavg()
+    print(f"{os.cpu_count()} cores, load average {load0[0]:.1f} before / {load1[0]:.1f} after, ray.init {init_s:.1f} s "
+          f"(not in the rows), --format {args.format}, batch size {args.batch_size}, median of {args.repeats} runs "
+          "(range of images/s in brackets)")
+    print("| source | engine | images | people | first result s | run s | wall s | images/s | steady images/s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for (label, engine), got in runs.items():
+        r = got[0][0]
+        med = [statistics.median(g[i] for g in got) for i in (1, 2, 3)]
+        rate = [g[0].done / g[0].seconds for g in got]
+        print(f"| {label} | {engine} | {r.done} | {r.people} | {med[0]:.1f} | "
+              f"{statistics.median(g[0].seconds for g in got):.1f} | {med[2]:.1f} | {statistics.median(rate):.2f} "
+              f"[{min(rate):.2f}–{max(rate):.2f}] | {med[1]:.2f} |")
 
 
 if __name__ == "__main__":

@@ -28,7 +28,9 @@ import torch
 import torch.nn as nn
 
 from mugcli.body import DEFAULT_ASSETS, load_body_assets
+from mugcli.constants import FRAME_PX
 from mugcli.graph.features import ray_features, ray_rotations, to_frame
+from mugcli.joints import NUM_JOINTS
 from mugcli.metrics import pa_mpjpe, rotation_error_deg
 from mugcli.train import data as D
 from mugcli.train.config import TrainConfig
@@ -36,7 +38,7 @@ from mugcli.train.loop import heldout_scenes, pose_sampler
 
 
 def person_inputs(scenes, inputs: str = "frame") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Inputs, (N, 57) targets and (N, 3, 3) camera -> lifter axes rotations of every person of the scenes."""
+    """Inputs, (N, 3J) targets and (N, 3, 3) camera -> lifter axes rotations of every person of the scenes."""
     xs, ys, rs = [], [], []
     for s in scenes:
         g = s.graph
@@ -50,7 +52,7 @@ def person_inputs(scenes, inputs: str = "frame") -> tuple[np.ndarray, np.ndarray
             ys.append((s.joints @ np.swapaxes(r, 1, 2)).reshape(len(uv), -1))
             rs.append(r)
             continue
-        frame = to_frame(g.xy_px, s.camera.width, s.camera.height) / 500.0 - 1.0  # (N, J, 2)
+        frame = to_frame(g.xy_px, s.camera.width, s.camera.height) / (FRAME_PX / 2) - 1.0  # (N, J, 2) in [-1, 1]
         mean = frame.mean(1)
         std = np.sqrt(((frame - mean[:, None]) ** 2).mean((1, 2)))
         standard = (frame - mean[:, None]) / np.maximum(std, 1e-4)[:, None, None]
@@ -129,8 +131,8 @@ def train_and_score(form: str, scenes, held, minutes: float) -> None:
     for noise in (False, True):
         x, y, r = person_inputs(held[noise], form)
         with torch.no_grad():
-            pred = model(torch.as_tensor(x)).numpy().reshape(-1, 19, 3) @ r  # back to camera axes
-        gt = y.reshape(-1, 19, 3) @ r
+            pred = model(torch.as_tensor(x)).numpy().reshape(-1, NUM_JOINTS, 3) @ r  # back to camera axes
+        gt = y.reshape(-1, NUM_JOINTS, 3) @ r
         print(f"inputs {form}, {'noisy' if noise else 'clean'}: {len(x)} people, "
               f"PA-MPJPE {pa_mpjpe(pred, gt).mean():.1f} mm, "
               f"MPJPE {np.linalg.norm(pred - gt, axis=-1).mean() * 1000:.1f} mm, "

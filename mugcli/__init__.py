@@ -77,7 +77,7 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
     """2D poses you already have -> SceneResult. xy: (N, K, 2) pixels, score: (N, K) 0..1, in `layout`'s joint order
     (joints.LAYOUTS: coco17, h36m17, mpii16, body25, halpe26, mug19); width, height: the image's size in pixels."""
     from .joints import layout_to_19
-    from .poses import Keypoints2D
+    from .keypoints import Keypoints2D
 
     xy = np.asarray(xy, np.float32)
     score = np.asarray(score, np.float32)

@@ -25,13 +25,20 @@ from typing import Callable
 from . import export
 from .camera import make_camera
 from .errors import MugError
-from .poses import ImagePoses, poses_to_json
+from .keypoints import ImagePoses
+from .poses import poses_to_json
 
 log = logging.getLogger(__name__)
 
 PREFETCH = 2
 """Images decoded ahead of the models, and result folders waiting for the writer, at most."""
 DISK_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EIO, errno.EACCES, errno.EPERM}
+
+
+def _named(name: str, exc: Exception) -> str:
+    """The error's message, with the image's name in front unless it already names it (or its path)."""
+    msg = str(exc)
+    return msg if name in msg.split(":", 1)[0] or msg.startswith(name) else f"{name}: {msg}"
 
 
 class OutputError(MugError):
@@ -169,11 +176,11 @@ class Worker:
     def process(self, entry: ImagePoses | MugError, name: str, parts: tuple[str, ...]) -> ImageRecord:
         """The whole of one image, written; a bad input is a failed record, a disk fault raises OutputError."""
         if isinstance(entry, MugError):
-            return ImageRecord(name, "failed", error=str(entry))
+            return ImageRecord(name, "failed", error=_named(name, entry))
         try:
             files, rec = self.reconstruct(entry)
         except MugError as exc:
-            return ImageRecord(name, "failed", error=str(exc))
+            return ImageRecord(name, "failed", error=_named(name, exc))
         return self.write(parts, files, rec)
 
 
@@ -208,9 +215,9 @@ def _finish(job: InferJob, report: Report, t0: float) -> Report:
 def write_failures(out: Path, report: Report) -> None:
     """failures.jsonl in --out: one {"input", "error"} line per failure (removed when a run has none)."""
     path = Path(out) / "failures.jsonl"
-    lines = [json.dumps({"input": name, "error": err}, ensure_ascii=False) for name, err in report.failures]
+    lines = [json.dumps({"input": name, "error": err}) for name, err in report.failures]  # ASCII: any file name
     if report.stopped:
-        lines.append(json.dumps({"input": None, "error": report.stopped}, ensure_ascii=False))
+        lines.append(json.dumps({"input": None, "error": report.stopped}))
     try:
         if lines:
             export.write_atomic(path, ("\n".join(lines) + "\n").encode())
@@ -245,7 +252,7 @@ def run_entries(job: InferJob, worker: Worker, items: list, read: Callable, on_r
             continue
         seen.add(name)
         if isinstance(parts, MugError):
-            record(ImageRecord(name, "failed", error=str(parts)))
+            record(ImageRecord(name, "failed", error=_named(name, parts)))
         elif worker.done_already(parts):
             if read_skipped:
                 read(item)
@@ -268,12 +275,12 @@ def run_entries(job: InferJob, worker: Worker, items: list, read: Callable, on_r
                 if nxt is not None:
                     reads.append(reader.submit(read, nxt[1]))
                 if isinstance(entry, MugError):
-                    record(ImageRecord(name, "failed", error=str(entry)))
+                    record(ImageRecord(name, "failed", error=_named(name, entry)))
                     continue
                 try:
                     files, rec = worker.reconstruct(entry)
                 except MugError as exc:
-                    record(ImageRecord(name, "failed", error=str(exc)))
+                    record(ImageRecord(name, "failed", error=_named(name, exc)))
                     continue
                 writes.append((writer.submit(worker.write, parts, files, rec), rec))
                 while len(writes) > PREFETCH or (writes and writes[0][0].done()):

@@ -18,7 +18,7 @@ from .constants import DEFAULT_FOV_DEG, EPSILON_PX, FOCAL_RANGE_PX, FOV_RANGE_DE
 from .errors import MugError
 from .export import FORMATS
 from .graph.edges import INTER_MODES
-from .joints import DEFAULT_LAYOUT, LAYOUTS
+from .joints import LAYOUTS
 from .runtime import DEFAULT_MODEL, MAX_THREADS
 
 MAX_ERROR_LINES = 50
@@ -81,7 +81,8 @@ def main(verbose: bool) -> None:
 @click.option("--coco-images", type=click.Path(path_type=Path),
               help="COCO-style file with image sizes, for COCO results.")
 @click.option("--layout", type=click.Choice(sorted(LAYOUTS)), default=None,
-              help=f"Keypoint layout of --poses (default: the file's \"layout\" key, else {DEFAULT_LAYOUT}).")
+              help="Keypoint layout of --poses (default: the file's \"layout\" key, else each person's row count: 17 "
+              "coco17, 19 mug19, 16 mpii16, 25 body25, 26 halpe26; h36m17 must be named).")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder (one sub-folder per image).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="obj", show_default=True,
               help="Mesh files: obj/ply/glb per person + scene; npz one array file; none only result.json.")
@@ -175,8 +176,8 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
                 report = app.run_poses(job, worker, entries, lambda r: on_record(r, bar))
             else:
                 report = app.run_images(job, worker, list(inputs), recursive, save_poses, lambda r: on_record(r, bar))
-    for exc in bad:  # entries of the poses file that could not be read at all
-        report.failures.insert(0, (str(poses), str(exc)))
+    report.failures[:0] = [(str(poses), str(exc)) for exc in bad]  # entries of the poses file that could not be read
+    for exc in bad:
         printed[0] += 1
         if printed[0] <= MAX_ERROR_LINES:
             _fail(str(exc))

@@ -30,8 +30,8 @@ import cv2
 import numpy as np
 
 from .errors import MugError
+from .keypoints import Detections
 from .models import SSDLITE_PERSON
-from .poses import Detections
 from .runtime import DEFAULT_THREADS, create_session
 
 log = logging.getLogger(__name__)

@@ -14,12 +14,14 @@ relative paths against its working folder before sending them. Ray is an optiona
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import glob
 import logging
 import math
 import os
 import re
+import socket
 import time
 import warnings
 from pathlib import Path
@@ -38,6 +40,8 @@ image that kills its worker every time cannot loop forever; Ray Data's own defau
 MAX_ACTOR_CPUS = 4
 """An actor's CPUs (= its onnxruntime threads) at most, unless --threads asks for more: the models are small and
 more threads per image gain little, more actors scale."""
+MAX_BLOCKS = 10_000
+"""Blocks of the input dataset at most: one a batch up to there (beyond, a task takes several batches)."""
 RECORD_COLUMNS = ("index", "name", "status", "people", "error", "camera_source", "folder")
 _GLOB_CHARS = re.compile(r"[*?\[]")
 _URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+:/")
@@ -178,16 +182,30 @@ def _import_ray():
 def _absolute(job: app.InferJob) -> app.InferJob:
     """The job with every path absolute: the actors do not run in the driver's working folder."""
     def a(p):
-        return None if p is None else Path(p).expanduser().resolve()
+        return None if p is None else Path(p).absolute()
 
     stage = {k: (a(v) if k in ("detector_model", "pose_model") else v) for k, v in job.stage.items()}
     return dataclasses.replace(job, out=a(job.out), model=a(job.model), assets=a(job.assets), stage=stage)
 
 
+def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """A host:port (or ray://host:port) address must answer before ray.init, which would wait minutes for it."""
+    m = re.fullmatch(r"(?:ray://)?\[?([^\]/]+?)\]?:(\d+)/?", address)
+    if m is None:
+        return  # "auto", "local" and the like: Ray finds them itself
+    try:
+        socket.create_connection((m[1], int(m[2])), timeout=timeout_s).close()
+    except OSError as exc:
+        raise MugError(f"--address {address}: nothing answers there ({exc.strerror or exc}); check the head's address "
+                       "(`ray status` on the head), or leave --address out for a Ray on this machine") from exc
+
+
 def _connect(ray, address: str | None) -> bool:
-    """ray.init quietly unless Ray already runs in this process; True when we started (and must stop) it."""
+    """ray.init quietly unless Ray already runs in this process; True when we called it (and must shut down)."""
     if ray.is_initialized():
         return False
+    if address:
+        _check_reachable(address)
     try:
         ray.init(address=address or None, include_dashboard=False, log_to_driver=False,
                  logging_level=logging.WARNING)
@@ -204,9 +222,13 @@ def _cluster_cpus(ray) -> tuple[float, float]:
     return float(ray.cluster_resources().get("CPU", 0.0)), float(max(nodes, default=0.0)) or None
 
 
-def _record(row: dict) -> app.ImageRecord:
-    return app.ImageRecord(str(row["name"]), str(row["status"]), int(row["people"]), str(row["error"]) or None,
-                           str(row["folder"]) or None, str(row["camera_source"]) or None)
+def _records(ds):
+    """The dataset's records as each batch is done (iter_rows would hold one batch back)."""
+    for batch in ds.iter_batches(batch_size=None, batch_format="numpy", prefetch_batches=0):
+        for values in zip(*(batch[c] for c in RECORD_COLUMNS)):
+            row = dict(zip(RECORD_COLUMNS, values))
+            yield app.ImageRecord(str(row["name"]), str(row["status"]), int(row["people"]), str(row["error"]) or None,
+                                  str(row["folder"]) or None, str(row["camera_source"]) or None)
 
 
 def run(job: app.InferJob, inputs: list[Path | str], address: str | None = None, workers: int | None = None,
@@ -221,10 +243,10 @@ def run(job: app.InferJob, inputs: list[Path | str], address: str | None = None,
     failures.jsonl in job.out), `stopped` set when a disk fault, an unusable model or Ray itself (workers dead
     past MAX_RESTARTS) stopped the job, `interrupted` on Ctrl-C. What was finished is kept either way."""
     t0 = time.time()
-    ray = _import_ray()
     if _URI.match(str(job.out)):
         raise MugError(f"--out {job.out}: URIs are not supported; mount the bucket or share (s3fs, gcsfuse, NFS) on "
                        "every node and give its path")
+    ray = _import_ray()
     job = _absolute(job)
     items = collect_sources(list(inputs), recursive)
     report = app.Report()
@@ -246,7 +268,7 @@ def run(job: app.InferJob, inputs: list[Path | str], address: str | None = None,
         elif not job.overwrite and (job.out.joinpath(*parts) / "result.json").is_file():  # Worker.done_already
             record(app.ImageRecord(name, "skipped"))
         else:
-            rows.append({"index": i, "path": str(Path(path).expanduser().resolve()), "name": name,
+            rows.append({"index": i, "path": str(Path(path).absolute()), "name": name,
                          "folder": "/".join(parts)})
     if rows:
         _run_rows(ray, job, rows, address, workers, batch_size, report, record)
@@ -257,29 +279,34 @@ def run(job: app.InferJob, inputs: list[Path | str], address: str | None = None,
 
 
 def _run_rows(ray, job, rows, address, workers, batch_size, report, record) -> None:
-    started = _connect(ray, address)
+    ours = _connect(ray, address)
     ctx = ray.data.DataContext.get_current()
     saved = ctx.print_on_execution_start
     try:
         plan = plan_actors(*_cluster_cpus(ray), workers=workers, threads=job.threads)
-        log.info("Ray: %d actors of %g CPUs, %d onnxruntime threads each, %d images", plan.actors, plan.cpus,
-                 plan.threads, len(rows))
+        # One task a batch (small retries, steady progress); a short list is split so that every actor gets work,
+        # and no more actors start than there are batches.
+        batch = max(1, min(batch_size, math.ceil(len(rows) / plan.actors)))
+        blocks = min(math.ceil(len(rows) / batch), MAX_BLOCKS)
+        actors = min(plan.actors, blocks)
+        log.info("Ray: %d actors of %g CPUs, %d onnxruntime threads each, %d images in batches of %d", actors,
+                 plan.cpus, plan.threads, len(rows), batch)
         ctx.print_on_execution_start = log.isEnabledFor(logging.INFO)
         with warnings.catch_warnings():
             # Ray Data takes actor options only as **ray_remote_args, deprecated since 2.51 with nothing in their
             # place yet: without them a batch that kills its actor is retried forever.
             warnings.simplefilter("ignore", DeprecationWarning)
-            ds = ray.data.from_items(rows).map_batches(
+            ds = ray.data.from_items(rows, override_num_blocks=blocks).map_batches(
                 ImageActor, fn_constructor_args=(dataclasses.replace(job, threads=plan.threads),),
-                batch_size=batch_size, batch_format="numpy", num_cpus=plan.cpus,
-                compute=ray.data.ActorPoolStrategy(size=plan.actors, max_tasks_in_flight_per_actor=1),
+                batch_size=batch, batch_format="numpy", num_cpus=plan.cpus,
+                compute=ray.data.ActorPoolStrategy(size=actors, max_tasks_in_flight_per_actor=1),
                 max_restarts=MAX_RESTARTS, max_task_retries=MAX_RESTARTS)
-        for row in ds.iter_rows():
-            rec = _record(row)
-            if rec.status == "stopped":
-                report.stopped = rec.error
-                break
-            record(rec)
+        with contextlib.closing(_records(ds)) as records:  # closing it stops the dataset's execution
+            for rec in records:
+                if rec.status == "stopped":
+                    report.stopped = rec.error
+                    break
+                record(rec)
     except KeyboardInterrupt:
         report.interrupted = True
     except ray.exceptions.RayError as exc:
@@ -289,7 +316,7 @@ def _run_rows(ray, job, rows, address, workers, batch_size, report, record) -> N
                           "results are kept, run the same command again to resume")
     finally:
         ctx.print_on_execution_start = saved
-        if started:
+        if ours:  # stops the Ray we started, or leaves the cluster we joined
             ray.shutdown()
 
 

@@ -267,6 +267,7 @@ _UNSAFE = re.compile(r'[\x00-\x1f\x7f<>:"|?*]')
 
 
 def _safe_component(part: str) -> str:
+    part = part.encode("utf-8", "surrogateescape").decode("utf-8", "replace")  # names that are not UTF-8 bytes
     part = unicodedata.normalize("NFC", _UNSAFE.sub("_", part)).rstrip(" .")
     if not part or part in (".", ".."):
         return ""

@@ -17,8 +17,8 @@ where the GCN network after ~4 CPU hours had 70.6 / 85.1: a GCN with shared weig
 the whole pose through local convolutions over a 431-vertex mesh, and costs ~60x more per person.
 
 Without the pose GCN (`pose_gcn` False, needs the lifter): the joint branch makes only the depth; the pose is the
-lifter's. MugNet.drop_pose_gcn() makes it from a network whose GCN pose heads are zero (reset_pose_heads), with
-the same outputs: the mesh branch is ~95 % of the network's time on a CPU. `mirror_average`: the lifter also
+lifter's. train/surgery.py drop_pose_gcn makes it from a network whose GCN pose heads are zero (reset_pose_heads),
+with the same outputs: the mesh branch is ~95 % of the network's time on a CPU. `mirror_average`: the lifter also
 lifts the mirrored 2D pose (x -> -x, left and right swapped) and its pose, mirrored back (BodyAssets.coarse_mirror
 for the vertices), is averaged with the plain one; measured in MODEL_CARD.md (`mug export --no-mirror` without).
 
@@ -175,7 +175,7 @@ class PersonLifter(nn.Module):
         din = self.input_dim(num_joints, form)
 
         self.inp = nn.Sequential(*self._layer(din, width))
-        self.blocks = nn.ModuleList([self._block(width) for _ in range(blocks)])
+        self.blocks = nn.ModuleList([self.residual_block(width) for _ in range(blocks)])
         self.out = nn.Linear(width, 3 * (num_joints + num_coarse))
 
     @staticmethod
@@ -183,7 +183,7 @@ class PersonLifter(nn.Module):
         return [nn.Linear(a, b), nn.LayerNorm(b), nn.ReLU()]
 
     @classmethod
-    def _block(cls, width: int) -> nn.Sequential:
+    def residual_block(cls, width: int) -> nn.Sequential:
         """A residual block: two Linear-LayerNorm-ReLU layers (index 4 is the second LayerNorm)."""
         return nn.Sequential(*cls._layer(width, width), *cls._layer(width, width))
 
@@ -229,16 +229,6 @@ class PersonLifter(nn.Module):
 
     def forward(self, x):
         return self.to_camera(x, *self.decode(self.encode(x)[1]))
-
-    def deepen(self, blocks: int) -> None:
-        """Append residual blocks up to `blocks` that add almost nothing yet: their last LayerNorm's shift is zero
-        and its scale 1e-3 (not 0: ReLU has no gradient at 0), so the lifter computes nearly what it did (within
-        0.1 % of its output in tests/test_model.py) and trains on from there."""
-        while len(self.blocks) < blocks:
-            block = self._block(self.out.in_features).to(self.out.weight.device)
-            nn.init.constant_(block[4].weight, 1e-3)
-            nn.init.zeros_(block[4].bias)
-            self.blocks.append(block)
 
 
 class SceneLayer(nn.Module):
@@ -349,7 +339,7 @@ class MugNet(nn.Module):
             self.scene = SceneDepth(cfg.num_joints, cfg.person_width, cfg.scene_width, cfg.scene_layers,
                                     mode=cfg.scene_mode, lifter_input=cfg.lifter_input)
         # Outputs start at zero offsets (and a typical depth measure), not at the random scale of a deep stack.
-        for head in self._pose_heads() + [self.depth_out]:
+        for head in self.pose_heads() + [self.depth_out]:
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
         if cfg.depth_head not in DEPTH_HEADS:
@@ -362,28 +352,15 @@ class MugNet(nn.Module):
         bias = SCALED_DEPTH_BIAS if self.cfg.depth_head == "scaled" else DIRECT_DEPTH_BIAS
         nn.init.constant_(self.depth_out.bias, bias)
 
-    def _pose_heads(self) -> list:
+    def pose_heads(self) -> list:
+        """The last layers of the GCN joint and mesh branches (none without them)."""
         return [self.joints_out, self.mesh_out.lin] if self.cfg.pose_gcn else []
 
     def reset_pose_heads(self) -> None:
         """Zero the GCN joint and mesh heads: the output is then the person lifter's alone."""
-        for head in self._pose_heads():
+        for head in self.pose_heads():
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
-
-    def pose_heads_zero(self) -> bool:
-        return not any(bool(t.any()) for h in self._pose_heads() for t in (h.weight, h.bias))
-
-    def drop_pose_gcn(self) -> "MugNet":
-        """Remove the GCN joint and mesh branches (pose_gcn False); the same outputs, as their heads must be zero."""
-        if not self.cfg.pose_gcn:
-            return self
-        if self.person is None or not self.pose_heads_zero():
-            raise ValueError("the GCN pose heads are not zero (or there is no person lifter): dropping them "
-                             "would change the network's output")
-        self.cfg = replace(self.cfg, pose_gcn=False)
-        self.joints_block = self.joints_out = self.connect = self.mesh1 = self.mesh_blocks = self.mesh_out = None
-        return self
 
     def mirror_pose(self, joints, vertices):
         """Root-relative joints (P, J, 3) and coarse vertices (P, Vc, 3) of a body -> those of its mirror image."""

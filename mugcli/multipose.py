@@ -13,8 +13,8 @@ import numpy as np
 from .decoders import remove_duplicates
 from .errors import MugError
 from .joints import coco17_to_19
+from .keypoints import Detections, Keypoints2D
 from .models import MOVENET_MULTIPOSE
-from .poses import Detections, Keypoints2D
 from .runtime import DEFAULT_THREADS, create_session
 
 MULTIPOSE_PATH = MOVENET_MULTIPOSE

@@ -20,7 +20,7 @@ from .constants import EPSILON_PX, MIN_JOINT_SCORE
 from .errors import MugError
 from .graph.features import MIN_PRESENT_JOINTS, build_scene_graph
 from .joints import ROOT
-from .poses import Keypoints2D
+from .keypoints import Keypoints2D
 from .runtime import DEFAULT_MODEL, DEFAULT_THREADS, MugSession
 
 log = logging.getLogger(__name__)

@@ -40,8 +40,8 @@ from .decoders import (
 )
 from .errors import MugError
 from .joints import coco17_to_19
+from .keypoints import Detections, Keypoints2D
 from .models import BLAZEPOSE_DETECTOR, BLAZEPOSE_LANDMARK
-from .poses import Detections, Keypoints2D
 from .runtime import DEFAULT_THREADS, create_session
 
 log = logging.getLogger(__name__)

@@ -31,14 +31,14 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from .constants import FOCAL_RANGE_PX, MAX_IMAGE_SIDE_PX, MAX_PEOPLE
 from .errors import MugError
-from .joints import JOINT_NAMES, LAYOUTS, NUM_JOINTS, layout_for_count, layout_to_19
+from .joints import JOINT_NAMES, LAYOUTS, layout_for_count, layout_to_19
+from .keypoints import ImagePoses, stack_people
 
 MAX_POSES_BYTES = 512 * 2**20
 """A poses (or COCO image list) file larger than this, bytes, is refused before it is read (512 MiB)."""
@@ -49,82 +49,7 @@ FAR_SIDES = 10
 camera.Camera's principal point): x in [-10 W, 11 W], y in [-10 H, 11 H]."""
 _MAX_ROWS = max(len(names) for names in LAYOUTS.values())
 _MAX_INT_DIGITS = 4000  # longer JSON integers are read as floats (inf), so Python's int limit never raises
-@dataclass(frozen=True)
-class Detections:
-    """Person boxes in one image.
-    box_xyxy: (N, 4) float32, pixels, image frame (x0, y0, x1, y1); score: (N,) float32 0..1"""
 
-    box_xyxy: np.ndarray
-    score: np.ndarray
-
-    def __post_init__(self):
-        _check(self.box_xyxy, (-1, 4), "box_xyxy")
-        _check(self.score, (len(self.box_xyxy),), "score")
-
-
-@dataclass(frozen=True)
-class Keypoints2D:
-    """2D joints of N people in JOINT_NAMES order.
-    xy: (N, J, 2) float32, pixels, image frame; score: (N, J) float32 0..1 per-joint confidence;
-    person_score: (N,) float32 0..1; box_xyxy: (N, 4) float32 pixels, NaN rows where no box is known."""
-
-    xy: np.ndarray
-    score: np.ndarray
-    person_score: np.ndarray
-    box_xyxy: np.ndarray
-
-    def __post_init__(self):
-        _check(self.xy, (-1, NUM_JOINTS, 2), "xy")
-        n = len(self.xy)
-        _check(self.score, (n, NUM_JOINTS), "score")
-        _check(self.person_score, (n,), "person_score")
-        _check(self.box_xyxy, (n, 4), "box_xyxy")
-
-    @property
-    def num_people(self) -> int:
-        return len(self.xy)
-
-    @staticmethod
-    def empty() -> "Keypoints2D":
-        return Keypoints2D(np.zeros((0, NUM_JOINTS, 2), np.float32), np.zeros((0, NUM_JOINTS), np.float32),
-                           np.zeros(0, np.float32), np.zeros((0, 4), np.float32))
-
-
-@dataclass(frozen=True)
-class ImagePoses:
-    """One image's entry of a poses file: its name, size in pixels, optional intrinsics, and people."""
-
-    name: str
-    width: int
-    height: int
-    keypoints: Keypoints2D
-    intrinsics: dict | None = None  # {"fx", "fy", "cx", "cy"} in pixels, or None
-    exif_focal_px: float | None = None  # a photo's EXIF focal length, pixels (images.exif_focal_px)
-    image: np.ndarray | None = None  # the decoded photo (H, W, 3) uint8 BGR, for previews; None in poses mode
-
-    def without_image(self) -> "ImagePoses":
-        return replace(self, image=None)
-
-
-def _check(a: np.ndarray, shape: tuple[int, ...], name: str) -> None:
-    if not isinstance(a, np.ndarray) or a.ndim != len(shape) or any(
-        s != -1 and s != d for s, d in zip(shape, a.shape)
-    ):
-        got = getattr(a, "shape", type(a).__name__)
-        raise ValueError(f"{name}: expected shape {shape}, got {got}")
-
-
-def _stack_people(people: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]]) -> Keypoints2D:
-    if not people:
-        return Keypoints2D.empty()
-    return Keypoints2D(
-        xy=np.stack([p[0] for p in people]).astype(np.float32),
-        score=np.stack([p[1] for p in people]).astype(np.float32),
-        person_score=np.asarray([p[2] for p in people], np.float32),
-        box_xyxy=np.stack([p[3] for p in people]).astype(np.float32),
-    )
-
-# ---- checking one value ----------------------------------------------------------------------------------------
 
 def _show(value) -> str:
     """A short one-line picture of a JSON value for a message (never the whole of a big or deep value)."""
@@ -177,13 +102,6 @@ def _side(value, where: str) -> int:
         raise MugError(f"{where}: {_show(value)} px is not an image size; give a positive number of pixels, "
                        f"at most {MAX_IMAGE_SIDE_PX}")
     return int(round(v))
-
-
-def _score(value, where: str) -> float:
-    v = _number(value, where)
-    if not 0.0 <= v <= 1.0:
-        raise MugError(f"{where}: {v:g} is outside 0..1; give a confidence from 0 to 1")
-    return v
 
 
 def _far(v, side):
@@ -342,20 +260,19 @@ def read_json(path: Path, what: str = "poses file", max_bytes: int | None = None
     raise MugError(f"{path}: cannot read the JSON of this {what} ({str(error)[:80]}); fix the file") from error
 
 
-class _Rejects:
-    """Where bad entries go: raised at once without on_error, else passed on, and the file stopped after
-    MAX_BAD_ENTRIES of them."""
+def _rejecter(path: Path, on_error):
+    """Where bad entries go: raised at once without on_error, else passed on, the file stopped after MAX_BAD_ENTRIES."""
+    count = [0]
 
-    def __init__(self, path: Path, on_error):
-        self.path, self.on_error, self.count = path, on_error, 0
-
-    def __call__(self, exc: MugError) -> None:
-        if self.on_error is None:
+    def reject(exc: MugError) -> None:
+        if on_error is None:
             raise exc
-        self.count += 1
-        if self.count > MAX_BAD_ENTRIES:
-            raise MugError(f"{self.path}: more than {MAX_BAD_ENTRIES} bad entries; is this a poses file?") from exc
-        self.on_error(exc)
+        count[0] += 1
+        if count[0] > MAX_BAD_ENTRIES:
+            raise MugError(f"{path}: more than {MAX_BAD_ENTRIES} bad entries; is this a poses file?") from exc
+        on_error(exc)
+
+    return reject
 
 
 def _check_layout(layout, where: str) -> str | None:
@@ -369,8 +286,10 @@ def _parse_person(person, where: str, layout: str | None, size: tuple[int, int],
         raise MugError(f'{where}: must be an object {{"keypoints": [[x, y, confidence], ...]}}, got {_show(person)}')
     xy, score = keypoints_from_rows(person["keypoints"], f"{where}.keypoints", layout, size)
     box = _parse_box(person.get("bbox"), f"{where}.bbox", size, xywh)
-    s = person.get("score")
-    pscore = float(score.mean()) if s is None else _score(s, f"{where}.score")
+    pscore = person.get("score")
+    pscore = float(score.mean()) if pscore is None else _number(pscore, f"{where}.score")
+    if not 0.0 <= pscore <= 1.0:
+        raise MugError(f"{where}.score: {pscore:g} is outside 0..1; give a confidence from 0 to 1")
     return xy, score, pscore, box
 
 
@@ -392,10 +311,10 @@ def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
     if len(people_in) > MAX_PEOPLE:
         raise _too_many(where, len(people_in))
     people = [_parse_person(p, f"{where}.people[{k}]", layout, size) for k, p in enumerate(people_in)]
-    return ImagePoses(name, size[0], size[1], _stack_people(people), intrinsics)
+    return ImagePoses(name, size[0], size[1], stack_people(people), intrinsics)
 
 
-def _parse_ours(data: dict, path: Path, layout: str | None, reject: _Rejects) -> list[ImagePoses]:
+def _parse_ours(data: dict, path: Path, layout: str | None, reject) -> list[ImagePoses]:
     images = data.get("images")
     if not isinstance(images, list):
         raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
@@ -417,7 +336,7 @@ def _coco_id(value, where: str, what: str = "image_id"):
 
 
 def _parse_coco_results(results: list, images_path: Path | None, path: Path, layout: str | None,
-                        reject: _Rejects) -> list[ImagePoses]:
+                        reject) -> list[ImagePoses]:
     if images_path is None:
         raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
     meta = read_json(images_path, "COCO image list")
@@ -462,7 +381,7 @@ def _parse_coco_results(results: list, images_path: Path | None, path: Path, lay
         if len(people) > MAX_PEOPLE:
             reject(_too_many(where, len(people)))
             continue
-        out.append(ImagePoses(name, size[0], size[1], _stack_people(people)))
+        out.append(ImagePoses(name, size[0], size[1], stack_people(people)))
     return out
 
 
@@ -477,7 +396,7 @@ def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error
     "images", an unknown layout) always raises."""
     path = Path(path)
     layout = _check_layout(layout, "layout")
-    reject = _Rejects(path, on_error)
+    reject = _rejecter(path, on_error)
     data = read_json(path)
     if isinstance(data, list):
         return _parse_coco_results(data, None if coco_images is None else Path(coco_images), path, layout, reject)

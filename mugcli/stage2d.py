@@ -13,9 +13,9 @@ import numpy as np
 from .constants import STAGES
 from .detect import DETECTOR_MIN_SCORE, SSDLITE_PATH, Detector
 from .errors import MugError
+from .keypoints import Keypoints2D
 from .multipose import MULTIPOSE_MAX, MULTIPOSE_MIN_SCORE, MultiPoseEstimator
 from .pose2d import load_pose_estimator
-from .poses import Keypoints2D
 from .runtime import DEFAULT_THREADS
 
 log = logging.getLogger(__name__)

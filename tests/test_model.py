@@ -12,7 +12,7 @@ from mugcli.model import MugConfig, MugNet, count_parameters  # noqa: E402
 from mugcli.models import file_sha256  # noqa: E402
 from mugcli.runtime import MugSession  # noqa: E402
 from mugcli.train.export import export_onnx  # noqa: E402
-from mugcli.train.surgery import widen_features  # noqa: E402
+from mugcli.train.surgery import add_lifter_blocks, drop_pose_gcn, widen_features  # noqa: E402
 
 
 def assert_same_output(actual, desired):
@@ -109,7 +109,7 @@ def test_ray_axes_match_the_features_rotations():
 
 
 def test_deepened_person_lifter_computes_the_same_then_learns(assets):
-    """PersonLifter.deepen: the appended blocks add almost nothing, and they receive gradients (they can learn)."""
+    """surgery.add_lifter_blocks: the appended blocks add almost nothing, and they get gradients (they can learn)."""
     from mugcli.model import PersonLifter
 
     torch.manual_seed(2)
@@ -117,7 +117,7 @@ def test_deepened_person_lifter_computes_the_same_then_learns(assets):
     x = torch.as_tensor(random_graph(np.random.default_rng(5), 3, assets).joint_features[..., list(PERSON_CHANNELS)])
     with torch.no_grad():
         j0, v0 = lifter(x)
-    lifter.deepen(4)
+    add_lifter_blocks(lifter, 4)
     assert len(lifter.blocks) == 4
     j1, v1 = lifter(x)
     assert float((v1 - v0).abs().max()) < 1e-3 * float(v0.abs().max())
@@ -329,10 +329,10 @@ def test_without_the_pose_gcn_the_outputs_are_the_same_and_onnx_has_no_mesh_inpu
     full = randomise_heads(MugNet.from_assets(assets, MugConfig(scene_width=32, scene_layers=2))).eval()
     g = random_graph(np.random.default_rng(5), 3, assets)
     with pytest.raises(ValueError, match="not zero"):
-        full.drop_pose_gcn()
+        drop_pose_gcn(full)
     full.reset_pose_heads()
     ref = run(full, g)
-    small = full.drop_pose_gcn()
+    small = drop_pose_gcn(full)
     assert not small.cfg.pose_gcn and small.mesh_blocks is None
     for a, b in zip(run(small, g), ref):
         assert_same_output(a, b)

@@ -7,6 +7,7 @@ import pytest
 from mugcli.decoders import box_affine, decode_heatmaps, decode_simcc, square_affine, to_image_px
 from mugcli.errors import MugError
 from mugcli.joints import JOINT_INDEX, NUM_JOINTS
+from mugcli.keypoints import Detections
 from mugcli.pose2d import (
     LANDMARK_PATH,
     PoseEstimator,
@@ -19,7 +20,6 @@ from mugcli.pose2d import (
     refine_from_heatmap,
     remove_duplicates,
 )
-from mugcli.poses import Detections
 from tests.test_detect import constant_model
 
 DATA = Path(__file__).parent / "data"
@@ -390,8 +390,8 @@ def test_multipose_places_each_windows_people_in_the_image(tmp_path):
 
 def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
     """Six people in one call is the model's limit: the bottom-up Stage2D reads such an image top-down."""
+    from mugcli.keypoints import Keypoints2D
     from mugcli.multipose import MultiPoseEstimator
-    from mugcli.poses import Keypoints2D
     from mugcli.stage2d import Stage2D
 
     rows = np.zeros((6, 56))

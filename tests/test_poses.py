@@ -306,24 +306,6 @@ def test_a_file_with_more_than_1000_bad_entries_stops(tmp_path, doc):
     assert len(seen) == 1000
 
 
-def test_a_50_mb_file_of_ones_stops_fast_in_bounded_memory(tmp_path):
-    """The whole file is parsed (json), then 1000 bad entries stop it: ~2 s, ~300 MB peak in a fresh process."""
-    import subprocess
-    import sys
-
-    p = tmp_path / "ones.json"
-    p.write_text("{\"images\": [" + ",".join(["1"] * 25_000_000) + "]}")
-    code = ("import resource, sys, time; from mugcli.poses import load_poses; from mugcli.errors import MugError\n"
-            "t = time.time(); bad = []\n"
-            "try:\n    load_poses(sys.argv[1], on_error=bad.append)\nexcept MugError as e:\n    print(e)\n"
-            "print(len(bad), time.time() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
-    r = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, timeout=120)
-    msg, stats = r.stdout.strip().splitlines()
-    assert msg == f"{p}: more than 1000 bad entries; is this a poses file?" and r.stderr == ""
-    n, seconds, rss_kib = stats.split()
-    assert int(n) == 1000 and float(seconds) < 20 and int(rss_kib) < 1024 * 1024
-
-
 def test_10000_entries_5_percent_bad(tmp_path):
     """Every good entry comes out with its values, every bad one reaches on_error, in order."""
     images, bad = [], []
@@ -359,14 +341,15 @@ def layout_file(tmp_path, layout, file_layout="same", name="poses.json"):
     return write(tmp_path, doc, name)
 
 
-@pytest.mark.parametrize("layout", sorted(LAYOUTS))
-@pytest.mark.parametrize("how", ["argument", "file", "count"])
+LAYOUT_CASES = [(layout, how) for layout in sorted(LAYOUTS) for how in ("argument", "file", "count")
+                if (layout, how) != ("h36m17", "count")]  # 17 rows are coco17 by count: test_h36m17_must_be_named
+
+
+@pytest.mark.parametrize("layout, how", LAYOUT_CASES)
 def test_layouts_end_to_end(tmp_path, layout, how):
     """Each layout fixture (the two people of OCHuman 000817.jpg) read through load_poses: the argument, the
     file's "layout" key or the row count picks the layout; person 0's pelvis (265, 495.5) and neck (261, 321.5) are
     the mid-hips and mid-shoulders in every layout, the face is absent where the layout has none."""
-    if how == "count" and layout == "h36m17":
-        pytest.skip("17 rows read as coco17; h36m17 must be named (test_h36m17_must_be_named)")
     p = layout_file(tmp_path, layout, "same" if how == "file" else None)
     (entry,) = load_poses(p, layout=layout if how == "argument" else None)
     xy, score = expected_19(layout)

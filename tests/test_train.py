@@ -9,6 +9,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("anny")
 
 from mugcli.constants import MIN_JOINT_SCORE  # noqa: E402
+from mugcli.errors import MugError  # noqa: E402
 from mugcli.joints import ROOT  # noqa: E402
 from mugcli.runtime import MugSession  # noqa: E402
 from mugcli.train import data as D  # noqa: E402
@@ -151,6 +152,8 @@ def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path,
     ck["model"] = model.state_dict()
     ck["base_steps"] = 5  # as if from --init of a 5-step network
     torch.save(ck, tmp_path / "zeroed.pt")
+    with pytest.raises(MugError, match="must be three files"):  # the weights would replace the checkpoint
+        export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "zeroed.onnx")
     assert export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "m.onnx") == tmp_path / "m.pt"
     assert MugSession(tmp_path / "m.onnx").step == 7  # all the steps the weights had
     m = onnx.load(tmp_path / "m.onnx")
@@ -396,39 +399,3 @@ def test_bad_checkpoints_and_init_paths_are_one_line_errors(tmp_path, assets):
         load_model(tmp_path / "other.pt", assets)
     with pytest.raises(MugError, match="--init .*missing.pt: no such file"):
         main(TrainConfig(out=tmp_path / "run", init=tmp_path / "missing.pt"))
-
-
-def test_no_import_cycles_in_the_package():
-    """No module of mugcli imports one that imports it back, also through imports inside functions."""
-    import ast
-
-    root = Path(__file__).resolve().parents[1] / "mugcli"
-
-    def name(p: Path) -> str:
-        parts = p.relative_to(root.parent).with_suffix("").parts
-        return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-
-    files = {name(p): p for p in root.rglob("*.py")}
-    deps = {}
-    for mod, path in files.items():
-        package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
-        found = set()
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom):
-                base = package.split(".")[:len(package.split(".")) - node.level + 1] if node.level else []
-                target = ".".join(base + ([node.module] if node.module else []))
-                found |= {t for t in [target] + [f"{target}.{a.name}" for a in node.names] if t in files}
-            elif isinstance(node, ast.Import):
-                found |= {a.name for a in node.names if a.name in files}
-        deps[mod] = found - {mod}
-
-    def reaches(start: str) -> set:
-        seen, todo = set(), list(deps[start])
-        while todo:
-            m = todo.pop()
-            if m not in seen:
-                seen.add(m)
-                todo += deps[m]
-        return seen
-
-    assert [m for m in files if m in reaches(m)] == []

@@ -110,8 +110,7 @@ def _limb_directions(rig, D):
 
 def test_retarget_of_anny_skeleton_reproduces_bone_directions(rig, tmp_path):
     from mugcli.train.bvh import local_to_world
-    from mugcli.train.pose_families import sample_family
-    from mugcli.train.poses import retarget_bvh
+    from mugcli.train.poses import retarget_bvh, sample_family
     rng = np.random.default_rng(0)
     D = np.concatenate([sample_family(f, rng, 2, rig) for f in ("sit-chair", "crouch", "wave", "lie-side")])
     G = local_to_world(rig, D)
@@ -132,8 +131,7 @@ def test_retarget_of_anny_skeleton_reproduces_bone_directions(rig, tmp_path):
 
 def test_mirror_is_an_involution_and_mirrors_joints(rig):
     from mugcli.train.bvh import bone_heads, local_to_world
-    from mugcli.train.pose_families import sample_family
-    from mugcli.train.poses import mirror_poses
+    from mugcli.train.poses import mirror_poses, sample_family
     D = sample_family("wave", np.random.default_rng(1), 3, rig)
     M = mirror_poses(D, rig)
     np.testing.assert_allclose(mirror_poses(M, rig), D, atol=1e-12)
@@ -155,7 +153,7 @@ def test_remove_heading_keeps_tilt_only(rig):
 
 
 def _tiny_bank(rig):
-    from mugcli.train.pose_families import sample_family
+    from mugcli.train.poses import sample_family
     rng = np.random.default_rng(2)
     names = ["sit-chair", "lie-back", "walk", "mocap-x", "makehuman"]
     rots = np.concatenate([sample_family(f if i < 3 else "stand", rng, 4, rig) for i, f in enumerate(names)])
@@ -225,8 +223,7 @@ def test_self_penetration_flags_an_arm_through_the_chest(rig):
 
 def test_build_pose_bank_from_a_folder(rig, tmp_path):
     from mugcli.train.bvh import local_to_world
-    from mugcli.train.pose_families import sample_family
-    from mugcli.train.poses import build_pose_bank
+    from mugcli.train.poses import build_pose_bank, sample_family
     D = sample_family("walk", np.random.default_rng(4), 2, rig)
     G = local_to_world(rig, D[[0, 0, 0, 1, 1]])                     # 5 frames, 2 distinct
     (tmp_path / "sub").mkdir()
@@ -243,7 +240,8 @@ def test_every_family_keeps_its_arm_twist_on_the_arm_axis(rig):
     """Splitting the upper-arm twist with its twist bone must not move elbows or wrists (one variant's bones never
     mix with another's)."""
     from mugcli.train.bvh import bone_heads, local_to_world
-    from mugcli.train.pose_families import FAMILIES, sample_family
+    from mugcli.train.pose_families import FAMILIES
+    from mugcli.train.poses import sample_family
     rng = np.random.default_rng(5)
     for name in FAMILIES:
         D = sample_family(name, rng, 6, rig)

@@ -24,6 +24,7 @@ os.environ.setdefault("ANNY_CACHE_DIR", str(Path(__file__).resolve().parents[2] 
 
 def main() -> None:
     from mugcli.errors import MugError
+    from mugcli.train import require_torch
     from mugcli.train.pose_families import FAMILIES
     from mugcli.train.poses import DEDUP_RADIUS_M, build_pose_bank, save_pose_bank
 
@@ -38,12 +39,14 @@ def main() -> None:
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
-    import torch
-    torch.set_num_threads(1)
     t0 = time.time()
     families = tuple(f for f in args.families.split(",") if f) or None
     n_procedural = args.per_family * len(families or FAMILIES)
     try:
+        require_torch("building the pose bank")  # Anny runs on torch
+        import torch
+
+        torch.set_num_threads(1)
         bank = build_pose_bank(args.mocap, np.random.default_rng(args.seed), n_procedural, families=families,
                                radius_m=args.dedup_cm / 100)
         save_pose_bank(bank, args.out)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import MugError
 from ..export import write_atomic
 from ..joints import JOINT_NAMES
 from ..models import MODELS_DIR
@@ -38,15 +39,20 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None, *
     require_torch("exporting")
     from ..body import DEFAULT_ASSETS, load_body_assets
     from ..models import file_sha256
+    from . import surgery
     from .checkpoint import load_model, write_torch
 
     assets = assets or DEFAULT_ASSETS
     weights_out = default_weights_path(out) if weights_out is None else Path(weights_out)
+    paths = [Path(p).resolve() for p in (checkpoint, out, weights_out)]
+    if len(set(paths)) < 3:  # e.g. `mug export run/ckpt.pt --out run/ckpt.onnx`: the weights would replace ckpt.pt
+        raise MugError(f"{checkpoint}, {out}, {weights_out}: the checkpoint, the ONNX file and the weights must be "
+                       "three files; pass another --out or --weights-out")
     model, ck = load_model(Path(checkpoint), load_body_assets(assets))
     if mirror and model.person is not None:
         model.cfg = replace(model.cfg, mirror_average=True)
-    if drop_pose_gcn and model.person is not None and model.cfg.pose_gcn and model.pose_heads_zero():
-        model.drop_pose_gcn()
+    if drop_pose_gcn and model.person is not None and model.cfg.pose_gcn and surgery.pose_heads_zero(model):
+        surgery.drop_pose_gcn(model)
     # mug.step: all optimizer steps the weights had (the run's own, its --init's and its pretraining stages'), so a run
     # from --init that only trains stages is not reported as step 0.
     steps = ck["step"] + ck.get("base_steps", 0)

@@ -2,8 +2,9 @@
 
 Each function returns the same network changed in place (or unchanged when there is nothing to do) and says in its
 docstring what the change keeps: the same outputs (widen_features, border inputs, dropped-in modules that start at
-zero), nearly the same (deepen_person_lifter, frame -> ray inputs), or all but one reset layer (convert_depth_head).
-adapt_to_config applies them in the one order that works (loop.py, for --init).
+zero, drop_pose_gcn), nearly the same (deepen_person_lifter, frame -> ray inputs), or all but one reset layer
+(convert_depth_head). adapt_to_config applies them in the one order that works (loop.py, for --init); export.py
+drops a zeroed pose GCN.
 """
 from __future__ import annotations
 
@@ -109,12 +110,24 @@ def convert_lifter_input(model: MugNet, form: str) -> MugNet:
     return model
 
 
+def add_lifter_blocks(lifter: PersonLifter, blocks: int) -> PersonLifter:
+    """The lifter with residual blocks appended up to `blocks` that add almost nothing yet: their last LayerNorm's
+    shift is zero and its scale 1e-3 (not 0: ReLU has no gradient at 0), so it computes nearly what it did (within
+    0.1 % of its output in tests/test_model.py) and trains on from there."""
+    while len(lifter.blocks) < blocks:
+        block = PersonLifter.residual_block(lifter.out.in_features).to(lifter.out.weight.device)
+        torch.nn.init.constant_(block[4].weight, 1e-3)  # index 4: the block's second LayerNorm
+        torch.nn.init.zeros_(block[4].bias)
+        lifter.blocks.append(block)
+    return lifter
+
+
 def deepen_person_lifter(model: MugNet, blocks: int) -> MugNet:
     """The same network (nearly the same outputs), its person lifter grown to `blocks` residual blocks (model.py)."""
     if model.person is None or blocks <= model.cfg.person_blocks:
         return model
     log.info("person lifter: %d -> %d residual blocks (the new ones add ~0 at first)", model.cfg.person_blocks, blocks)
-    model.person.deepen(blocks)
+    add_lifter_blocks(model.person, blocks)
     model.cfg = replace(model.cfg, person_blocks=blocks)
     return model
 
@@ -139,6 +152,24 @@ def convert_depth_head(model: MugNet, head: str) -> MugNet:
     log.info("depth head %s -> %s: its last layer starts afresh", model.cfg.depth_head, head)
     model.cfg = replace(model.cfg, depth_head=head)
     model.reset_depth_head()
+    return model
+
+
+def pose_heads_zero(model: MugNet) -> bool:
+    """Whether the GCN joint and mesh heads are all zero (MugNet.reset_pose_heads): the pose is the lifter's alone."""
+    return not any(bool(t.any()) for h in model.pose_heads() for t in (h.weight, h.bias))
+
+
+def drop_pose_gcn(model: MugNet) -> MugNet:
+    """The same network without the GCN joint and mesh branches (pose_gcn False); the same outputs, as their heads
+    must be zero (pose_heads_zero) and there must be a person lifter."""
+    if not model.cfg.pose_gcn:
+        return model
+    if model.person is None or not pose_heads_zero(model):
+        raise ValueError("the GCN pose heads are not zero (or there is no person lifter): dropping them "
+                         "would change the network's output")
+    model.cfg = replace(model.cfg, pose_gcn=False)
+    model.joints_block = model.joints_out = model.connect = model.mesh1 = model.mesh_blocks = model.mesh_out = None
     return model
 
 
