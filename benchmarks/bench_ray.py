@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import shutil
 import statistics
@@ -25,6 +26,8 @@ from mugcli.images import list_images
 from mugcli.runtime import DEFAULT_THREADS
 
 REPO = Path(__file__).resolve().parents[1]
+MIN_STEADY = 50
+"""Records a run needs for a steady rate (fewer arrive in a few bursts of a batch each)."""
 
 
 def make_copies(photos: list[Path], n: int, folder: Path) -> Path:
@@ -41,7 +44,7 @@ def timed(run) -> tuple[app.Report, float, float]:
     t0, stamps = time.time(), []
     report = run(lambda rec: stamps.append(time.time() - t0))
     a, b = len(stamps) // 4, 3 * len(stamps) // 4
-    steady = (b - a) / (stamps[b] - stamps[a]) if b > a and stamps[b] > stamps[a] else float("nan")
+    steady = (b - a) / (stamps[b] - stamps[a]) if len(stamps) >= MIN_STEADY and stamps[b] > stamps[a] else float("nan")
     return report, (stamps[0] if stamps else float("nan")), steady
 
 
@@ -102,7 +105,7 @@ def main() -> None:
         rate = [g[0].done / g[0].seconds for g in got]
         print(f"| {label} | {engine} | {r.done} | {r.people} | {med[0]:.1f} | "
               f"{statistics.median(g[0].seconds for g in got):.1f} | {med[2]:.1f} | {statistics.median(rate):.2f} "
-              f"[{min(rate):.2f}–{max(rate):.2f}] | {med[1]:.2f} |")
+              f"[{min(rate):.2f}–{max(rate):.2f}] | {'—' if math.isnan(med[1]) else f'{med[1]:.2f}'} |")
 
 
 if __name__ == "__main__":

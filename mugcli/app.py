@@ -24,6 +24,7 @@ from typing import Callable
 
 from . import export
 from .camera import make_camera
+from .constants import EPSILON_PX
 from .errors import MugError
 from .keypoints import ImagePoses
 from .poses import poses_to_json
@@ -55,7 +56,7 @@ class InferJob:
     focal: float | None = None
     fov: float | None = None
     intrinsics: dict | None = None  # applies to images without their own intrinsics
-    epsilon: float = 200.0
+    epsilon: float = EPSILON_PX
     inter: str = "full"
     model: Path | None = None
     assets: Path | None = None

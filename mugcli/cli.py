@@ -217,8 +217,7 @@ def export(checkpoint, out, weights_out, mirror, keep_pose_gcn):
 
 
 def _train_options(f):
-    from .train import config
-    from .train.config import TrainConfig
+    from .train.config import TRAIN_HELP, TrainConfig
 
     defaults = TrainConfig()
     for name in ("out init pose_bank seed device threads hidden batch_scenes max_steps lr minutes pool_size eval_every "
@@ -228,7 +227,7 @@ def _train_options(f):
         value = getattr(defaults, name)
         kind = Path if name in ("out", "init", "pose_bank") else type(value) if value is not None else str
         f = click.option(f"--{name.replace('_', '-')}", name, type=kind, default=value, show_default=True,
-                         help=getattr(config, "TRAIN_HELP", {}).get(name, "See mugcli/train/config.py."))(f)
+                         help=TRAIN_HELP.get(name, "See mugcli/train/config.py."))(f)
     f = click.option("--no-amp", "no_amp", is_flag=True, help="Train in float32 instead of bfloat16 autocast.")(f)
     f = click.option("--loss-weights", "loss_weights", default="", show_default=False,
                      help="Override loss weights, e.g. 'joints=1,regressed=1' (see mugcli/train/losses.py).")(f)

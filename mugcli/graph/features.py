@@ -45,20 +45,22 @@ import numpy as np
 
 from ..body import BodyAssets
 from ..camera import Camera, make_camera
-from ..constants import EPSILON_PX, FRAME_PX, MIN_JOINT_SCORE
+from ..constants import EPSILON_PX, FRAME_PX, MIN_JOINT_SCORE, NUM_TEMPLATES
 from ..joints import NUM_JOINTS, PARENTS, ROOT
 from . import edges
 
 MIN_PRESENT_JOINTS = 4
-PRESENT_CHANNEL = 2 + 2 * NUM_JOINTS + 2 + 3 * 11  # (e)
+PRESENT_CHANNEL = 2 + 2 * NUM_JOINTS + 2 + 3 * NUM_TEMPLATES  # (e)
 BORDER_CHANNEL = PRESENT_CHANNEL + 1 + 2 + 3  # (h)
 FEATURE_DIM = BORDER_CHANNEL + 4
 PERSON_CHANNELS = (0, 1, 2 + 2 * NUM_JOINTS, 3 + 2 * NUM_JOINTS, PRESENT_CHANNEL)  # (a) x y, (c) x y, (e)
 RAY_CHANNELS = tuple(range(PRESENT_CHANNEL + 1, PRESENT_CHANNEL + 6)) + (PRESENT_CHANNEL,)  # (f) u v, (g) xyz, (e)
 BORDER_CHANNELS = tuple(range(BORDER_CHANNEL, BORDER_CHANNEL + 4))  # (h)
+# Feature sizes of older networks (75: before (e); 76: before (f), (g); 81: before (h)): training converts their
+# checkpoints (train/surgery.py widen_features); inference reads FEATURE_DIM only (runtime.py).
+OLD_FEATURE_DIMS = (PRESENT_CHANNEL, PRESENT_CHANNEL + 1, BORDER_CHANNEL)
 LIFTER_CHANNELS = {"frame": PERSON_CHANNELS, "ray": RAY_CHANNELS, "ray_border": RAY_CHANNELS + BORDER_CHANNELS}
 # networks before (e), before (f) and (g), and before (h)
-OLD_FEATURE_DIMS = (PRESENT_CHANNEL, PRESENT_CHANNEL + 1, BORDER_CHANNEL)
 
 
 @dataclass(frozen=True)

@@ -42,9 +42,9 @@ class SceneConfig:
 class TrainConfig:
     out: Path = Path("runs/main")  # checkpoints and log.jsonl go here
     init: Path | None = None  # start from these weights (a checkpoint .pt) when out has no checkpoint
-    assets: Path = DEFAULT_ASSETS
+    assets: Path = DEFAULT_ASSETS  # body assets the network is built for
     pose_bank: Path = DEFAULT_POSE_BANK  # tools/build_pose_bank.py; falls back to rest-pose noise if absent
-    seed: int = 1
+    seed: int = 1  # random seed of scenes, bodies and weights
     device: str = "auto"  # auto: cuda when available
     threads: int = 0  # torch CPU threads, 0 = all cores
     hidden: int = 192  # GCN channels (MugConfig)
@@ -58,9 +58,9 @@ class TrainConfig:
     pool_size: int = 4096  # posed bodies kept in memory
     refresh_every: int = 20  # steps between pool refreshes
     refresh_count: int = 256  # bodies replaced per refresh
-    eval_every: int = 200
+    eval_every: int = 200  # steps between held-out evaluations
     eval_scenes: int = 96  # held-out scenes for the running estimate (mug eval uses more)
-    ckpt_every: int = 100
+    ckpt_every: int = 100  # steps between checkpoints (OUT/ckpt.pt)
     depth_head: str = "scaled"  # model.py: "scaled" (ours) or "direct" (paper); --init converts between them
     depth_space: str = "log"  # losses.py: depth terms on "log" D~ (ours) or the "measure" itself (paper)
     amp: bool = True  # bfloat16 autocast, all stages, where it is fast (loop.bf16_fast: CUDA, CPUs with AMX or
@@ -83,3 +83,20 @@ class TrainConfig:
     depth_buffer: int = 24_000  # scenes kept in memory for it
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     scene: SceneConfig = field(default_factory=SceneConfig)
+
+
+def _field_comments(cls) -> dict[str, str]:
+    """{field: its trailing comment} from the class's source: the one place each setting is explained, shown by
+    `mug train --help`."""
+    import inspect
+
+    out = {}
+    for line in inspect.getsource(cls).splitlines():
+        name, sep, rest = line.strip().partition(":")
+        if sep and name.isidentifier() and "#" in rest:
+            out[name] = rest.split("#", 1)[1].strip()
+    return out
+
+
+TRAIN_HELP = _field_comments(TrainConfig)
+
