@@ -9,6 +9,11 @@ matched people, with errors divided by the person's size as the simulator define
 reported missing (score < 0.1), the share of people better explained left/right mirrored, and the mean score of
 good (< 0.05 x size) and bad (> 0.1 x size) joints. Then the same figures for simulate_detector applied `--draws`
 times to the same GT joints (missing joints and people truncated at the border are not simulated there).
+Then, real next to simulated, the error percentiles (p50, p75, p90, p95, in units of the person's size) by joint
+group (face, arms, legs), by place (a joint within 0.1 x size of the image border or past it: "border", else
+"inside") and by crowding (another GT person's box overlaps the person's: "crowded", else "alone").
+--model picks the simulator's noise model(s) (data.simulate_detector: "v1", the held-out set's, or "fitted", the
+training scenes').
 """
 from __future__ import annotations
 
@@ -28,9 +33,12 @@ from mugcli.constants import STAGES  # noqa: E402
 from mugcli.images import read_image  # noqa: E402
 from mugcli.joints import FLIP_INDEX  # noqa: E402
 from mugcli.stage2d import Stage2D  # noqa: E402
-from mugcli.train.data import simulate_detector  # noqa: E402
+from mugcli.train.data import NOISE_MODELS, simulate_detector  # noqa: E402
 
 GOOD, OUTLIER, MISSING = 0.05, 0.1, 0.1
+GROUPS = {"face": slice(0, 5), "arms": slice(5, 11), "legs": slice(11, 17)}  # COCO order
+BORDER = 0.1  # a joint this close to the image border (x person size) or past it counts as "border"
+PERCENTILES = (50, 75, 90, 95)
 
 
 def match(gt_boxes: np.ndarray, pred_boxes: np.ndarray) -> dict[int, int]:
@@ -69,44 +77,94 @@ def stats(people) -> dict[str, float]:
             "score good": sc[e < GOOD].mean(), "score bad": sc[e > OUTLIER].mean() if (e > OUTLIER).any() else 0.0}
 
 
+def context(xy: np.ndarray, vis: np.ndarray, box: np.ndarray, others: np.ndarray, wh) -> tuple:
+    """Per joint (17,): near or past the image border; the person: crowded (another box overlaps its box)."""
+    s = person_size(xy, vis)
+    w, h = wh
+    d = np.minimum.reduce([xy[:, 0], xy[:, 1], w - xy[:, 0], h - xy[:, 1]])
+    ix = np.clip(np.minimum(box[2], others[:, 2]) - np.maximum(box[0], others[:, 0]), 0, None)
+    iy = np.clip(np.minimum(box[3], others[:, 3]) - np.maximum(box[1], others[:, 1]), 0, None)
+    return d < BORDER * s, bool((ix * iy > 0).any()) if len(others) else False
+
+
+def split_table(people, ctx) -> dict[str, np.ndarray]:
+    """{subset: joint errors / size}: all, face, arms, legs, border, inside, crowded, alone (visible joints)."""
+    parts: dict[str, list] = {k: [] for k in ("all", *GROUPS, "border", "inside", "crowded", "alone")}
+    for (xy, vis, pxy, _), (near, crowded) in zip(people, ctx, strict=True):
+        e = np.linalg.norm(pxy - xy, axis=1) / person_size(xy, vis)
+        parts["all"].append(e[vis])
+        for g, sl in GROUPS.items():
+            parts[g].append(e[sl][vis[sl]])
+        parts["border"].append(e[vis & near])
+        parts["inside"].append(e[vis & ~near])
+        parts["crowded" if crowded else "alone"].append(e[vis])
+    return {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+
+
+def print_split(rows) -> None:
+    """rows: [(name, split_table)] -> one line per subset, percentiles of each row side by side."""
+    head = " ".join(f"{name[:16]:>{6 * len(PERCENTILES) + 6}s}" for name, _ in rows)
+    print(f"\n{'':8s} {head}")
+    print(f"{'':8s} " + " ".join(f"{'n':>5s} " + " ".join(f"p{q:<4d}" for q in PERCENTILES) for _ in rows))
+    for key in rows[0][1]:
+        cells = []
+        for _, t in rows:
+            e = t[key]
+            cells.append(f"{len(e):5d} " + " ".join(f"{np.percentile(e, q):5.3f}" if len(e) else "    -"
+                                                    for q in PERCENTILES))
+        print(f"{key:8s} " + " ".join(cells))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "images")
     ap.add_argument("--draws", type=int, default=200)
     ap.add_argument("--level", type=float, nargs="+", default=[1.0], help="simulator strengths to compare")
+    ap.add_argument("--model", nargs="+", choices=NOISE_MODELS, default=list(NOISE_MODELS),
+                    help="simulator noise models to compare")
     ap.add_argument("--stage", choices=STAGES, help="the 2D stage, as mug infer --stage (default: bottom-up)")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"no data at {args.data}")
         return 1
     stage = Stage2D(stage=args.stage)
-    real, gt_people = [], []
+    real, real_ctx, gt_people = [], [], []
     for folder in sorted(p for p in args.data.iterdir() if p.is_dir() and p.name in TO_COCO):
         for path, gts in load_folder(folder):
-            kp = stage(read_image(path))
+            img = read_image(path)
+            kp = stage(img)
+            wh = (img.shape[1], img.shape[0])
             boxes = np.array([g[0] for g in gts]).reshape(-1, 4)
+            ctx = [context(xy, vis, boxes[g], np.delete(boxes, g, 0), wh) if vis.sum() >= 4 else None
+                   for g, (_, xy, vis) in enumerate(gts)]
             for g, p in match(boxes, kp.box_xyxy).items():
                 _, xy, vis = gts[g]
                 if vis.sum() >= 4:
                     real.append((xy, vis, kp.xy[p, :17], kp.score[p, :17]))
-            gt_people.append([(xy, vis) for _, xy, vis in gts if vis.sum() >= 4])
+                    real_ctx.append(ctx[g])
+            gt_people.append([(xy, vis, ctx[g]) for g, (_, xy, vis) in enumerate(gts) if vis.sum() >= 4])
     rows = [("real 2D stage", stats(real))]
-    for level in args.level:
-        rng = np.random.default_rng(0)
-        sim = []
-        for _ in range(args.draws):
-            for people in gt_people:
-                if not people:
-                    continue
-                xy = np.stack([p[0] for p in people])
-                size = np.array([person_size(*p) for p in people])
-                nxy, nscore = simulate_detector(rng, xy, size, level=level)
-                sim += [(p[0], p[1], nxy[i], nscore[i]) for i, p in enumerate(people)]
-        rows.append((f"simulated {level:g}", stats(sim)))
+    splits = [("real 2D stage", split_table(real, real_ctx))]
+    for model in args.model:
+        for level in args.level:
+            rng = np.random.default_rng(0)
+            sim, sim_ctx = [], []
+            for _ in range(args.draws):
+                for people in gt_people:
+                    if not people:
+                        continue
+                    xy = np.stack([p[0] for p in people])
+                    size = np.array([person_size(p[0], p[1]) for p in people])
+                    nxy, nscore = simulate_detector(rng, xy, size, level=level, model=model)
+                    sim += [(p[0], p[1], nxy[i], nscore[i]) for i, p in enumerate(people)]
+                    sim_ctx += [p[2] for p in people]
+            rows.append((f"{model} {level:g}", stats(sim)))
+            splits.append((f"{model} {level:g}", split_table(sim, sim_ctx)))
     keys = list(rows[0][1])
     print(f"{'':14s} " + " ".join(f"{k:>10s}" for k in keys))
     for name, r in rows:
         print(f"{name:14s} " + " ".join(f"{r[k]:10d}" if isinstance(r[k], int) else f"{r[k]:10.3f}" for k in keys))
+    print_split(splits)
     return 0
 
 

@@ -166,6 +166,10 @@ class Worker:
     def write(self, parts: tuple[str, ...], files: dict[str, bytes], rec: ImageRecord) -> ImageRecord:
         try:
             folder = export.write_result_folder(self.job.out, parts, files)
+        except OutputError:
+            raise
+        except MugError as exc:  # this image's folder is refused (a link or a file in the way): it fails alone
+            return ImageRecord(rec.name, "failed", error=_named(rec.name, exc))
         except OSError as exc:
             if exc.errno in DISK_ERRNOS:
                 raise OutputError(f"{self.job.out}: cannot write results ({exc.strerror}); free space or fix "

@@ -59,8 +59,8 @@ class ActorPlan:
 
 def plan_actors(cluster_cpus: float, node_cpus: float | None = None, workers: int | None = None,
                 threads: int | None = None) -> ActorPlan:
-    """Size the actor pool from the cluster's CPUs so Ray Data's own tasks always find a free CPU (a pool that
-    takes every CPU stalls: measured on 2 cores with two 1-CPU actors).
+    """Size the actor pool from the cluster's CPUs so Ray Data's own tasks always find a free CPU (two 1-CPU
+    actors on 2 cores left none for a dataset's read tasks and stalled; from_items has none, but keep the room).
 
     One CPU is kept free on clusters of 4 CPUs or more, a quarter of them on smaller ones. By default a big cluster
     gets one 1-CPU actor per remaining CPU, a small one an actor per core on fractional CPUs (2 CPUs: two actors of
@@ -212,7 +212,7 @@ def _connect(ray, address: str | None) -> bool:
     except (ConnectionError, ValueError, RuntimeError) as exc:
         where = f"--address {address}" if address else "a local Ray instance"
         raise MugError(f"{where}: cannot start or join Ray ({str(exc).splitlines()[0]}); check the head's address "
-                       "(ray status on the head), or leave --address out for a Ray on this machine") from exc
+                       "(`ray status` on the head), or leave --address out for a Ray on this machine") from exc
     return True
 
 

@@ -419,6 +419,8 @@ def remove_leftovers(out_root: Path) -> int:
 def check_output_root(out_root: Path) -> Path:
     """--out must be (or become) a folder we can write into: checked before any work, one line if not."""
     out_root = Path(out_root)
+    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+:/", str(out_root)):
+        raise MugError(f"--out {out_root}: URIs are not supported; mount the bucket or share and give its path")
     if out_root.exists() and not out_root.is_dir():
         raise MugError(f"--out {out_root}: is a file, not a folder; give a folder (it is created if missing)")
     try:

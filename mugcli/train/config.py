@@ -33,9 +33,22 @@ class SceneConfig:
     min_spacing_m: float = 0.55  # roots at least this far apart on the ground
     outside_frac: float = 0.15  # how far past the image edge (fraction of the half FOV) a root may be
     noise: bool = True  # simulate 2D detector errors
+    noise_model: str = "v1"  # data.simulate_detector's model: "v1" (held-out set, mug eval) or "fitted" (photos)
+    cut_frac: float = 0.0  # share of scenes whose image window is cut through one person (chest..knees, or a side)
+    face_miss: float = 0.0  # share of people whose face joints (nose, eyes, ears) are all hidden
+    legs_miss: float = 0.0  # share of people whose knees and ankles are hidden
+    side_miss: float = 0.0  # share of people with one side's arm and leg hidden
+    behind_miss: float = 0.0  # chance that a joint inside a nearer person's joint box is hidden
     epsilon_px: float = EPSILON_PX
     inter: str = "full"
     whole_pose: str = "standardised"  # form of node feature (b) (graph/features.py)
+
+
+# The training scenes' departures from SceneConfig's defaults (which stay the held-out set's, so that mug eval stays
+# comparable across runs): people as photos show them (issue 19). Measured on 400 seeded scenes
+# (tests/test_train_data.py): see data.photo_scene.
+PHOTO_SCENE = {"noise_model": "fitted", "fov_deg": (20.0, 85.0), "cut_frac": 0.3, "face_miss": 0.16,
+               "legs_miss": 0.05, "side_miss": 0.04, "behind_miss": 0.5}
 
 
 @dataclass
@@ -81,6 +94,7 @@ class TrainConfig:
     depth_batch: int = 128  # scenes per step of that stage
     depth_lr: float = 3e-4  # Adam lr of that stage (drops 10x at lr_drop_at of depth_minutes)
     depth_buffer: int = 24_000  # scenes kept in memory for it
+    scene_style: str = "photo"  # training scenes: "photo" (SceneConfig with PHOTO_SCENE) or "heldout" (as mug eval's)
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     scene: SceneConfig = field(default_factory=SceneConfig)
 
