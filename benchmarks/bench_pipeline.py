@@ -46,8 +46,7 @@ from mugcli.images import exif_focal_px, read_image
 from mugcli.joints import ROOT
 from mugcli.models import BODY_ASSETS, MOVENET_MULTIPOSE, MUG_ONNX, file_sha256
 from mugcli.multipose import multipose_windows
-from mugcli.pipeline import PersonMesh, SceneResult
-from mugcli.poses import Keypoints2D
+from mugcli.pipeline import Keypoints2D, PersonMesh, SceneResult
 from mugcli.runtime import create_session
 
 REPO = Path(__file__).resolve().parents[1]

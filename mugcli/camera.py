@@ -119,3 +119,27 @@ def project_points(points_m: np.ndarray, camera: Camera) -> np.ndarray:
     p = np.asarray(points_m, np.float64)
     z = p[..., 2]
     return np.stack([camera.fx * p[..., 0] / z + camera.cx, camera.fy * p[..., 1] / z + camera.cy], axis=-1)
+
+
+def place_roots(root_xy_px: np.ndarray, joints_xy_px: np.ndarray, present: np.ndarray, joints_rel_m: np.ndarray,
+                depth_m: np.ndarray, root_present: np.ndarray, camera: Camera) -> np.ndarray:
+    """(N, 3) camera-space roots, metres, at the predicted depths.
+
+    A person whose root joint was seen: on the ray of its pixel (backproject). One whose root was not seen (cut by
+    the frame at the waist, hidden): the ray of a filled-in pixel would be a guess, so x and y are those that make
+    its root-relative joints (N, J, 3) m project onto its present 2D joints (N, J, 2) px, least squares in pixels
+    (closed form at a fixed depth: each joint k wants x = (u_k - cx) z_k / fx - X_k, weighted by 1 / z_k^2).
+    present: (N, J) bool; root_present: (N,) bool."""
+    roots = backproject(root_xy_px, depth_m, camera)
+    for n in np.flatnonzero(~np.asarray(root_present, bool)):
+        rel = np.asarray(joints_rel_m[n], np.float64)[present[n]]
+        uv = np.asarray(joints_xy_px[n], np.float64)[present[n]]
+        z = float(depth_m[n]) + rel[:, 2]
+        ok = z > 0.05
+        if not ok.any():
+            continue
+        w = 1.0 / z[ok] ** 2
+        x = ((uv[ok, 0] - camera.cx) * z[ok] / camera.fx - rel[ok, 0]) @ w / w.sum()
+        y = ((uv[ok, 1] - camera.cy) * z[ok] / camera.fy - rel[ok, 1]) @ w / w.sum()
+        roots[n] = [x, y, float(depth_m[n])]
+    return roots

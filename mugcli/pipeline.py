@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .body import DEFAULT_ASSETS, BodyAssets, load_body_assets
-from .camera import Camera, backproject, measure_to_depth
+from .camera import Camera, measure_to_depth, place_roots
 from .constants import EPSILON_PX, MIN_JOINT_SCORE
 from .errors import MugError
 from .graph.features import MIN_PRESENT_JOINTS, build_scene_graph
@@ -74,12 +74,14 @@ class Reconstructor:
                                   self.inter, self.net.whole_pose, camera=camera)
         out = self.net(graph)
         depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
-        roots = backproject(graph.xy_px[:, ROOT], depth, camera)
         full = self.assets.upsample(out.vertices)  # (N, V, 3) root-relative
+        rel_joints = np.einsum("jv,nvd->njd", self.assets.regressor, full)  # (N, J, 3) what result.json holds
+        roots = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, rel_joints, depth,
+                            graph.present[:, ROOT], camera)
         people = []
         for n in range(kp.num_people):
             verts = (full[n] + roots[n]).astype(np.float32)
-            people.append(PersonMesh(verts, (self.assets.regressor @ verts).astype(np.float32), roots[n],
+            people.append(PersonMesh(verts, (rel_joints[n] + roots[n]).astype(np.float32), roots[n],
                                      float(out.depth_measure[n]), kp.xy[n], kp.score[n], float(kp.person_score[n]),
                                      kp.box_xyxy[n]))
         return SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step)

@@ -46,3 +46,19 @@ def test_bad_camera_is_a_user_error():
         Camera(100.0, 100.0, -1e308, 5.0, 10, 10, "intrinsics")
     with pytest.raises(MugError, match="field of view"):
         make_camera(10, 10, fov_deg=180.0)
+
+
+def test_a_root_that_was_not_seen_is_placed_by_the_joints_that_were():
+    """Cut at the waist: the pelvis is absent, its filled-in pixel a guess. The root comes out where the person's
+    root-relative joints project onto its seen 2D joints: exactly the true root for exact joints."""
+    from mugcli.camera import place_roots
+
+    cam = Camera(1000.0, 1000.0, 640.0, 360.0, 1280, 720, "focal")
+    rel = np.array([[[0.0, -0.5, 0.02], [0.2, -0.45, 0.0], [-0.2, -0.45, 0.05], [0.1, 0.4, -0.1]]])  # (1, 4, 3)
+    root = np.array([0.7, -0.3, 4.0])
+    xy = project_points(rel + root, cam)  # (1, 4, 2)
+    present = np.array([[True, True, True, False]])  # the last joint (below the frame) not seen
+    got = place_roots(np.array([[900.0, 900.0]]), xy, present, rel, np.array([4.0]), np.array([False]), cam)
+    np.testing.assert_allclose(got[0], root, rtol=1e-9, atol=1e-9)
+    seen = place_roots(xy[:, 3], xy, present, rel, np.array([4.0]), np.array([True]), cam)  # a seen root: its ray
+    np.testing.assert_allclose(project_points(seen[0], cam), xy[0, 3], atol=1e-6)

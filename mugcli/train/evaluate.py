@@ -5,6 +5,9 @@ path as `mug infer` (graph -> ONNX network -> depth -> back-projected root), wit
 simulated detector errors. Joints are the regressor applied to the output mesh (what result.json holds).
 Real: the four Human3.6M frames in ../shared/data/real3d/h36m with their ground-truth 2D as input and
 their own intrinsics; limbs compared after mid-hip alignment (evaluation only, never training).
+Also (issue 19): the reprojection error of the output joints against the 2D input (eval_rows.py says how), and rows
+for groups: people cut at the knees or the waist by the bottom border, the face removed, the h36m17 keypoint layout,
+and the default camera (camera.make_camera, DEFAULT_FOV_DEG) instead of the real frames' intrinsics.
 """
 from __future__ import annotations
 
@@ -14,12 +17,15 @@ from pathlib import Path
 import numpy as np
 
 from ..body import DEFAULT_ASSETS, load_body_assets
-from ..camera import Camera, backproject, measure_to_depth
+from ..camera import Camera, make_camera, measure_to_depth, place_roots
+from ..constants import MIN_JOINT_SCORE
 from ..graph.features import build_scene_graph
 from ..joints import JOINT_INDEX, LIMB_NAMES, ROOT, SKELETON_EDGES
 from ..metrics import depth_order_correct, mpjpe, pa_mpjpe, rotation_error_deg
 from ..runtime import MugSession
+from . import eval_rows as R
 from . import require_torch
+from .eval_rows import H36M_TO_OURS
 
 PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
 # Small bodies: total length of the 20 skeleton edges (joints.SKELETON_EDGES) below this. Held-out adults: median
@@ -32,17 +38,24 @@ MANY_MISSING = 6  # people with at least this many of the 19 joints missing (mos
 # 2D pose of the same body differs by perspective (model.py PersonLifter, "ray" form)
 NEAR_AXIS_DEG, OFF_AXIS_DEG = 10.0, 20.0
 
-# Human3.6M 17-joint order of the real3d file -> our joint names (None: not compared / not given).
-H36M_TO_OURS = ["pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle", None,
-                "neck", "nose", None, "left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_elbow",
-                "right_wrist"]
+# The extra rows (issue 19), after the model card's: key in the synthetic result / in an H36M frame's "variants",
+# and the row's label.
+GROUP_BINS = (("cut_knees", "cut at the knees (both ankles below the image)"),
+            ("cut_waist", "cut at the waist (knees and ankles below)"),
+            ("root_given", "pelvis given"), ("root_absent", "pelvis absent (root back-projected at its filled 2D)"))
+H36M_VARIANTS = (("gt", "GT 2D, coco17-mapped, own intrinsics"), ("gt_h36m17", "GT 2D, h36m17 layout (face absent)"),
+                 ("gt_cut_knees", "GT 2D, image cut above the ankles"),
+                 ("gt_cut_waist", "GT 2D, image cut above the knees"),
+                 ("gt_default_camera", "GT 2D, default camera (60° across)"), ("photo", "photo, own intrinsics"),
+                 ("photo_no_face", "photo, face joints removed"),
+                 ("photo_default_camera", "photo, default camera (60° across)"))
 
 
 def _predict(net: MugSession, graph, camera: Camera, reg_coarse: np.ndarray):
     out = net(graph)
     depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
-    root = backproject(graph.xy_px[:, ROOT], depth, camera)
     joints = np.einsum("jv,nvd->njd", reg_coarse, out.vertices)
+    root = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, joints, depth, graph.present[:, ROOT], camera)
     return out, root, joints
 
 
@@ -53,6 +66,12 @@ def evaluate_synthetic(net: MugSession, scenes: list, assets) -> dict:
         out, root, joints = _predict(net, s.graph, s.camera, assets.regressor_coarse)
         gt_joints = s.joints
         full = assets.upsample(out.vertices)
+        score = s.graph.present.astype(np.float32)
+        height = R.height_px(s.xy_true)
+        cam_joints = joints + root[:, None]  # (N, J, 3) m, camera frame: result.json's joints
+        reproj = R.reprojection_error_pct(cam_joints, s.camera, s.graph.xy_px, score, height)
+        reproj_true = R.reprojection_error_pct(cam_joints, s.camera, s.xy_true, score, height)
+        cut = R.legs_cut(s.xy_true, s.camera)
         for n in range(s.graph.num_people):
             rows.append({
                 "people": s.graph.num_people,
@@ -65,6 +84,8 @@ def evaluate_synthetic(net: MugSession, scenes: list, assets) -> dict:
                 "mpvpe": float(mpjpe(full[n], s.vertices_full[n])) if s.vertices_full is not None else np.nan,
                 "depth_abs": float(abs(root[n, 2] - s.root_cam[n, 2])),
                 "depth_rel": float(abs(root[n, 2] - s.root_cam[n, 2]) / s.root_cam[n, 2]),
+                "reproj": float(reproj[n]), "reproj_true": float(reproj_true[n]), "cut": int(cut[n]),
+                "root_given": bool(s.graph.present[n, ROOT]),
             })
         ok, tot = depth_order_correct(root[:, 2], s.root_cam[:, 2])
         order_ok, order_n = order_ok + ok, order_n + tot
@@ -77,7 +98,9 @@ def evaluate_synthetic(net: MugSession, scenes: list, assets) -> dict:
                 "root_depth_err_m": np.mean([r["depth_abs"] for r in sel]),
                 "root_depth_err_pct": 100 * np.mean([r["depth_rel"] for r in sel]),
                 "root_depth_err_median_pct": 100 * np.median([r["depth_rel"] for r in sel]),
-                "orient_median_deg": np.median([r["orient_deg"] for r in sel])}
+                "orient_median_deg": np.median([r["orient_deg"] for r in sel]),
+                **{f"{k}_pct_{m}": v for k in ("reproj", "reproj_true")
+                   for m, v in R.mean_median([r[k] for r in sel]).items()}}
 
     res = {"all": summary(rows), "depth_order_pct": 100.0 * order_ok / max(order_n, 1), "pairs": order_n}
     for lo, hi in PEOPLE_BINS:
@@ -88,6 +111,10 @@ def evaluate_synthetic(net: MugSession, scenes: list, assets) -> dict:
     res["many_missing"] = summary([r for r in rows if r["missing"] >= MANY_MISSING])
     res["near_axis"] = summary([r for r in rows if r["ray_deg"] < NEAR_AXIS_DEG])
     res["off_axis"] = summary([r for r in rows if r["ray_deg"] >= OFF_AXIS_DEG])
+    res["cut_knees"] = summary([r for r in rows if r["cut"] == R.CUT_KNEES])
+    res["cut_waist"] = summary([r for r in rows if r["cut"] == R.CUT_WAIST])
+    res["root_given"] = summary([r for r in rows if r["root_given"]])
+    res["root_absent"] = summary([r for r in rows if not r["root_given"]])
     return {k: ({a: float(b) for a, b in v.items()} if isinstance(v, dict) else float(v)) for k, v in res.items()}
 
 
@@ -115,9 +142,27 @@ def _photo_person(front, image_path: Path, gt_xy: np.ndarray):
     return kp.xy[k:k + 1], kp.score[k:k + 1], float(d[k])
 
 
+def _h36m_variant(net: MugSession, assets, xy: np.ndarray, score: np.ndarray, cam: Camera, gt: np.ndarray,
+                  gt_xy: np.ndarray, gt_score: np.ndarray, height: np.ndarray) -> dict:
+    """One real frame through one route: xy (1, J, 2) px and score (1, J) given, gt (17, 3) m the H36M 3D joints,
+    gt_xy (1, J, 2) px / gt_score (1, J) our joints of the GT 2D, height (1,) px its extent in y."""
+    graph = build_scene_graph(xy, score, cam.width, cam.height, assets, whole_pose=net.whole_pose, camera=cam)
+    _, root, joints = _predict(net, graph, cam, assets.regressor_coarse)
+    mp, pa = _limb_errors(joints[0], gt)
+    cam_joints = joints + root[:, None]
+    both = np.where(gt_score > 0, score, 0.0)  # against the GT 2D: the given joints the GT has
+    depth, true_d = float(root[0, 2]), float(gt[0, 2])
+    return {"limb_mpjpe_mm": mp, "limb_pa_mpjpe_mm": pa, "root_depth_m": depth, "depth_err_m": abs(depth - true_d),
+            "depth_err_pct": 100 * abs(depth - true_d) / true_d,
+            "reproj_pct": float(R.reprojection_error_pct(cam_joints, cam, xy, score, height)[0]),
+            "reproj_true_pct": float(R.reprojection_error_pct(cam_joints, cam, gt_xy, both, height)[0]),
+            "joints_given": int((score >= MIN_JOINT_SCORE).sum())}
+
+
 def evaluate_h36m(net: MugSession, folder: Path, assets, front=None) -> dict | None:
     """Per-frame limb MPJPE (mid-hip aligned) and PA-MPJPE on the four real frames; None if absent.
-    With `front` (a stage2d.Stage2D), also from the photos through the image path."""
+    With `front` (a stage2d.Stage2D), also from the photos through the image path. Each frame's "variants" hold
+    the routes of H36M_VARIANTS (with root depth and reprojection errors); "variants" the means over the frames."""
     npz, cams = folder / "test_h36m_body3d.npz", folder / "cameras.pkl"
     if not npz.is_file() or not cams.is_file():
         return None
@@ -130,35 +175,42 @@ def evaluate_h36m(net: MugSession, folder: Path, assets, front=None) -> dict | N
         c = cameras[(subject, cam_id)]
         f, cc = np.asarray(c["f"]).ravel(), np.asarray(c["c"]).ravel()
         cam = Camera(float(f[0]), float(f[1]), float(cc[0]), float(cc[1]), int(c["w"]), int(c["h"]), "intrinsics")
-        xy = np.zeros((1, 19, 2), np.float32)
-        score = np.zeros((1, 19), np.float32)
-        for i, n in enumerate(H36M_TO_OURS):
-            if n is not None and n not in ("pelvis", "neck"):
-                xy[0, JOINT_INDEX[n]] = d["part"][k, i, :2]
-                score[0, JOINT_INDEX[n]] = 1.0
-        for mid, (a, b) in {"pelvis": ("left_hip", "right_hip"), "neck": ("left_shoulder", "right_shoulder")}.items():
-            xy[0, JOINT_INDEX[mid]] = 0.5 * (xy[0, JOINT_INDEX[a]] + xy[0, JOINT_INDEX[b]])
-            score[0, JOINT_INDEX[mid]] = 1.0
-        graph = build_scene_graph(xy, score, cam.width, cam.height, assets, whole_pose=net.whole_pose, camera=cam)
-        _, root, joints = _predict(net, graph, cam, assets.regressor_coarse)
+        default_cam = make_camera(cam.width, cam.height)
+        xy, score = R.h36m_direct_19(d["part"][k])
+        height = R.height_px(np.where(score[..., None] > 0, xy, np.nan))
         gt = d["S"][k, :, :3]
-        mp, pa = _limb_errors(joints[0], gt)
-        row = {"limb_mpjpe_mm": mp, "limb_pa_mpjpe_mm": pa, "root_depth_m": float(root[0, 2]),
-               "true_depth_m": float(gt[0, 2])}
+        truth = (gt, xy, score, height)
+        v = {"gt": _h36m_variant(net, assets, xy, score, cam, *truth),
+             "gt_h36m17": _h36m_variant(net, assets, *R.h36m_layout_19(d["part"][k]), cam, *truth),
+             "gt_default_camera": _h36m_variant(net, assets, xy, score, default_cam, *truth)}
+        for key, y_cut in R.cut_rows(xy, score).items():
+            cut_cam, cut_score = R.crop_bottom(cam, xy, score, y_cut)
+            v["gt_" + key] = _h36m_variant(net, assets, xy, cut_score, cut_cam, *truth)
+        row = {m: v["gt"][m] for m in ("limb_mpjpe_mm", "limb_pa_mpjpe_mm", "root_depth_m")}
+        row["true_depth_m"] = float(gt[0, 2])
         if front is not None and (folder / stem).is_file():
             found = _photo_person(front, folder / stem, d["part"][k, :, :2])
             if found is not None:
-                g = build_scene_graph(found[0], found[1], cam.width, cam.height, assets, whole_pose=net.whole_pose,
-                                      camera=cam)
-                _, root_p, joints_p = _predict(net, g, cam, assets.regressor_coarse)
-                row["photo_limb_mpjpe_mm"], row["photo_limb_pa_mpjpe_mm"] = _limb_errors(joints_p[0], gt)
-                row["photo_root_depth_m"] = float(root_p[0, 2])
+                v["photo"] = _h36m_variant(net, assets, found[0], found[1], cam, *truth)
+                v["photo_no_face"] = _h36m_variant(net, assets, found[0], R.drop_face(found[1]), cam, *truth)
+                v["photo_default_camera"] = _h36m_variant(net, assets, found[0], found[1], default_cam, *truth)
+                row["photo_limb_mpjpe_mm"] = v["photo"]["limb_mpjpe_mm"]
+                row["photo_limb_pa_mpjpe_mm"] = v["photo"]["limb_pa_mpjpe_mm"]
+                row["photo_root_depth_m"] = v["photo"]["root_depth_m"]
                 row["photo_2d_err_px"] = found[2]
+        row["variants"] = v
         frames[stem.split(".")[0]] = row
     keys = ("limb_mpjpe_mm", "limb_pa_mpjpe_mm", "photo_limb_mpjpe_mm", "photo_limb_pa_mpjpe_mm")
     mean = {m: float(np.mean([f[m] for f in frames.values() if m in f])) for m in keys
             if any(m in f for f in frames.values())}
-    return {"frames": frames, "mean": mean}
+    variants = {}
+    for key, _ in H36M_VARIANTS:
+        got = [f["variants"][key] for f in frames.values() if key in f["variants"]]
+        if got:
+            variants[key] = {"frames": len(got), **{m: float(np.mean([g[m] for g in got])) for m in got[0]},
+                             **{f"{m}_{s}": x for m in ("reproj_pct", "reproj_true_pct")
+                                for s, x in R.mean_median([g[m] for g in got]).items()}}
+    return {"frames": frames, "mean": mean, "variants": variants}
 
 
 def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS, noise_level: float = 1.0,
@@ -179,7 +231,10 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
               "noise_level": noise_level}
     for noise in (False, True):
         held = heldout_scenes(maker, assets, cfg.scene, scenes, noise=noise, keep_full=True, noise_level=noise_level)
-        report["synthetic_noisy" if noise else "synthetic_clean"] = evaluate_synthetic(net, held, assets)
+        key = "synthetic_noisy" if noise else "synthetic_clean"
+        report[key] = evaluate_synthetic(net, held, assets)
+        no_face = [f for f in (R.remove_face(h, assets, cfg.scene, net.whole_pose) for h in held) if f is not None]
+        report[key + "_no_face"] = evaluate_synthetic(net, no_face, assets)
     from ..stage2d import Stage2D
 
     front = Stage2D(stage=stage)
@@ -229,4 +284,42 @@ def format_report(r: dict) -> str:
         lines.append(f"| mean | {m['limb_mpjpe_mm']:.1f} | {m['limb_pa_mpjpe_mm']:.1f} | | "
                      f"{m.get('photo_limb_mpjpe_mm', float('nan')):.1f} | "
                      f"{m.get('photo_limb_pa_mpjpe_mm', float('nan')):.1f} | |")
-    return "\n".join(lines)
+    return "\n".join(lines + _format_extra(r, noisy))
+
+
+def _format_extra(r: dict, noisy: str) -> list[str]:
+    """The issue-19 tables after the model card's: reprojection error and the group rows."""
+    def reproj(m, key):
+        return f"{m[key + '_pct_mean']:.1f} % ({m[key + '_pct_median']:.1f} %)"
+
+    lines = ["", "Reprojection error: the output joints (result.json's) projected with the image's camera, against the "
+             f"2D input on its joints with score >= {MIN_JOINT_SCORE:g}; per person the mean in % of its true 2D "
+             "height (y extent of its 19 exact projections; Human3.6M: of its GT 2D joints); mean (median) over "
+             "people.",
+             "| 2D input | group | persons | MPJPE | PA-MPJPE | MPVPE | root depth err (median) | orientation err "
+             "(median) | depth order | reprojection vs given 2D | vs true 2D |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", noisy)):
+        groups = [(r[key], "all", "all"), *((r[key], b, name) for b, name in GROUP_BINS)]
+        if key + "_no_face" in r:
+            groups.append((r[key + "_no_face"], "all", "face joints removed (all)"))
+        for s, bin_, name in groups:
+            m = s.get(bin_) or {}
+            if not m:
+                continue
+            order = f"{s['depth_order_pct']:.1f} % of {s['pairs']:.0f}" if bin_ == "all" else ""
+            lines.append(f"| {label} | {name} | {m['persons']:.0f} | {m['mpjpe_mm']:.1f} | {m['pa_mpjpe_mm']:.1f} | "
+                         f"{m['mpvpe_mm']:.1f} | {m['root_depth_err_m']:.2f} m ({m['root_depth_err_pct']:.1f} %; "
+                         f"{m['root_depth_err_median_pct']:.1f} %) | {m['orient_median_deg']:.1f}° | {order} | "
+                         f"{reproj(m, 'reproj')} | {reproj(m, 'reproj_true')} |")
+    v = (r.get("h36m") or {}).get("variants")
+    if v:
+        lines += ["", "| Human3.6M, mean over frames | frames | joints given | limb MPJPE (mid-hip) | PA-MPJPE | "
+                  "root depth err | reprojection vs given 2D | vs GT 2D |", "|---|---|---|---|---|---|---|---|"]
+        for key, name in H36M_VARIANTS:
+            if key in v:
+                m = v[key]
+                lines.append(f"| {name} | {m['frames']} | {m['joints_given']:.1f} | {m['limb_mpjpe_mm']:.1f} | "
+                             f"{m['limb_pa_mpjpe_mm']:.1f} | {m['depth_err_m']:.2f} m ({m['depth_err_pct']:.1f} %) | "
+                             f"{reproj(m, 'reproj')} | {reproj(m, 'reproj_true')} |")
+    return lines
