@@ -11,7 +11,7 @@ import numpy as np
 
 from mugcli.body import DEFAULT_ASSETS, load_body_assets
 from mugcli.graph.features import build_scene_graph
-from mugcli.runtime import MugNet
+from mugcli.runtime import MugSession
 
 
 def main():
@@ -26,7 +26,7 @@ def main():
     xy = rng.uniform(100, 900, (args.people, 19, 2)).astype(np.float32)
     graph = build_scene_graph(xy, np.ones((args.people, 19), np.float32), 1280, 960, assets)
     for path in args.models:
-        net = MugNet(path, threads=args.threads)
+        net = MugSession(path, threads=args.threads)
         for _ in range(3):
             net(graph)
         times = []

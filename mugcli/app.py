@@ -114,7 +114,8 @@ class Worker:
     """The per-image work of a job, with its sessions loaded once: the Reconstructor (network + body assets) at
     construction, the 2D stage on the first image."""
 
-    def __init__(self, job: InferJob):
+    def __init__(self, job: InferJob, images: bool = False):
+        """images: the job reads photos, so the 2D stage is loaded at once, in a thread beside the network."""
         from .pipeline import Reconstructor
         from .runtime import DEFAULT_THREADS
 
@@ -125,15 +126,23 @@ class Worker:
             kw["model"] = job.model
         if job.assets is not None:
             kw["assets"] = job.assets
-        self.recon = Reconstructor(**kw)
         self._stage = None
+        self._stage_future: Future | None = None
+        if images:  # the 2D stage's imports and session load alongside the network's (~0.3 s of a one-photo run)
+            self._loader = ThreadPoolExecutor(1, thread_name_prefix="mug-load")
+            self._stage_future = self._loader.submit(self._make_stage)
+            self._loader.shutdown(wait=False)
+        self.recon = Reconstructor(**kw)
+
+    def _make_stage(self):
+        from .stage2d import Stage2D
+
+        return Stage2D(threads=self.threads, **self.job.stage)
 
     @property
     def stage(self):
         if self._stage is None:
-            from .stage2d import Stage2D
-
-            self._stage = Stage2D(threads=self.threads, **self.job.stage)
+            self._stage = self._stage_future.result() if self._stage_future is not None else self._make_stage()
         return self._stage
 
     def done_already(self, parts: tuple[str, ...]) -> bool:

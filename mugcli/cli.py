@@ -164,7 +164,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
         report = distributed.run(job, list(inputs), address=address, workers=workers, batch_size=batch_size,
                                  recursive=recursive, on_record=on_record)
     else:
-        worker = app.Worker(job)
+        worker = app.Worker(job, images=not poses)
         if not worker.recon.net.trained:
             click.echo(f"warning: {model} is an UNTRAINED network (initial weights): its meshes are not results; "
                        "train one with `mug train` and export it with `mug export`", err=True)

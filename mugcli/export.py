@@ -6,9 +6,9 @@ unless the user asks otherwise, so that every glTF viewer shows the people uprig
 its numbers and of each file.
 
 Writers return bytes (`export_<fmt>(vertices, faces) -> bytes`, EXPORTERS by suffix); write_atomic and
-write_result_folder are the only functions here that touch the disk. OBJ and PLY are formatted by numpy in one
-pass over the whole arrays (trimesh's OBJ text export takes ~85 ms a person); the numbers are those of Python's
-"%.8f" of each coordinate (see _fixed8).
+write_result_folder are the only functions here that touch the disk. OBJ, PLY and GLB are written by numpy in one
+pass over the whole arrays (trimesh's OBJ text export took ~85 ms a person, and importing trimesh ~1 s); the OBJ
+numbers are those of Python's "%.8f" of each coordinate (see _fixed8). The tests read every file back with trimesh.
 """
 from __future__ import annotations
 
@@ -140,27 +140,46 @@ def export_ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
     return header + v.tobytes() + rec.tobytes()
 
 
-def _trimesh(vertices: np.ndarray, faces: np.ndarray):
-    import trimesh
-
-    return trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces), process=False)
-
-
-def export_glb(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    """(V, 3), (F, 3) -> binary glTF (trimesh)."""
-    return export_scene_glb([("person", vertices, faces)])
+def _pad4(data: bytes, fill: bytes) -> bytes:
+    return data + fill * (-len(data) % 4)
 
 
 def export_scene_glb(meshes: list[tuple[str, np.ndarray, np.ndarray]]) -> bytes:
-    """[(name, vertices, faces), ...] (at least one) -> one GLB with a named node per person."""
-    import trimesh
+    """[(name, vertices, faces), ...] (at least one) -> binary glTF 2.0 with a named node and mesh per person.
 
-    scene = trimesh.Scene()
+    Written with numpy: float32 positions (with their min/max, which glTF requires) and uint32 indices in one buffer,
+    triangles, no materials. trimesh's exporter gives the same file contents but its import alone costs ~1 s (it pulls
+    in scipy), more than the rest of a one-photo run (benchmarks/bench_pipeline.py)."""
+    views, accessors, gmeshes, nodes, blobs, offset = [], [], [], [], [], 0
     for name, v, f in meshes:
+        v = np.ascontiguousarray(v, "<f4").reshape(-1, 3)
         if not np.isfinite(v).all():
             raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
-        scene.add_geometry(_trimesh(v, f), node_name=name, geom_name=name)
-    return scene.export(file_type="glb")
+        f = np.ascontiguousarray(f, "<u4").reshape(-1)
+        for data, target in ((v.tobytes(), 34962), (f.tobytes(), 34963)):  # ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER
+            views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(data), "target": target})
+            blobs.append(_pad4(data, b"\0"))
+            offset += len(blobs[-1])
+        accessors.append({"bufferView": len(views) - 2, "componentType": 5126, "count": len(v), "type": "VEC3",
+                          "min": v.min(0).tolist() if len(v) else [0.0] * 3,
+                          "max": v.max(0).tolist() if len(v) else [0.0] * 3})
+        accessors.append({"bufferView": len(views) - 1, "componentType": 5125, "count": len(f), "type": "SCALAR"})
+        gmeshes.append({"name": name, "primitives": [{"attributes": {"POSITION": len(accessors) - 2},
+                                                       "indices": len(accessors) - 1, "mode": 4}]})
+        nodes.append({"name": name, "mesh": len(gmeshes) - 1})
+    doc = {"asset": {"version": "2.0", "generator": "mugcli"}, "scene": 0,
+           "scenes": [{"nodes": list(range(len(nodes)))}], "nodes": nodes, "meshes": gmeshes,
+           "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": offset}]}
+    js = _pad4(json.dumps(doc, separators=(",", ":")).encode(), b" ")
+    binary = b"".join(blobs)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    return b"".join([b"glTF", np.array([2, total], "<u4").tobytes(), np.array([len(js)], "<u4").tobytes(), b"JSON",
+                     js, np.array([len(binary)], "<u4").tobytes(), b"BIN\0", binary])
+
+
+def export_glb(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    """(V, 3), (F, 3) -> binary glTF (one node)."""
+    return export_scene_glb([("person", vertices, faces)])
 
 
 EXPORTERS = {"obj": export_obj, "ply": export_ply, "glb": export_glb}

@@ -75,7 +75,9 @@ class Reconstructor:
         out = self.net(graph)
         depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
         full = self.assets.upsample(out.vertices)  # (N, V, 3) root-relative
-        rel_joints = np.einsum("jv,nvd->njd", self.assets.regressor, full)  # (N, J, 3) what result.json holds
+        # (N, J, 3) the joint regressor on the full mesh, computed on the coarse one (regressor_coarse = regressor @ U,
+        # the same joints to float rounding, 30x less work and no BLAS threads fighting the sessions for the cores)
+        rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, out.vertices)
         roots = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, rel_joints, depth,
                             graph.present[:, ROOT], camera)
         people = []

@@ -158,3 +158,21 @@ def test_leftovers_of_a_killed_run_are_removed(tmp_path):
     (tmp_path / "ok" / f"{TMP_PREFIX}x.tmp").write_text("half")
     assert remove_leftovers(tmp_path) == 2
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["ok", "result.json"]
+
+
+def test_glb_is_a_valid_gltf_with_a_named_node_per_person():
+    import json as js
+    import struct
+
+    data = export_scene([("person_00", TET_V, TET_F), ("person_01", TET_V + 1, TET_F)], "glb")
+    magic, version, length = struct.unpack_from("<4sII", data)
+    assert (magic, version, length) == (b"glTF", 2, len(data)) and length % 4 == 0
+    jlen, jtype = struct.unpack_from("<I4s", data, 12)
+    doc = js.loads(data[20:20 + jlen])
+    assert jtype == b"JSON" and [n["name"] for n in doc["nodes"]] == ["person_00", "person_01"]
+    pos = doc["accessors"][doc["meshes"][1]["primitives"][0]["attributes"]["POSITION"]]
+    np.testing.assert_allclose(pos["min"], (TET_V + 1).min(0), rtol=1e-6)
+    np.testing.assert_allclose(pos["max"], (TET_V + 1).max(0), rtol=1e-6)
+    scene = trimesh.load(io.BytesIO(data), file_type="glb")
+    assert sorted(scene.geometry) == ["person_00", "person_01"]
+    np.testing.assert_allclose(scene.geometry["person_01"].vertices, TET_V + 1, rtol=1e-6)

@@ -42,7 +42,7 @@ NEAR_AXIS_DEG, OFF_AXIS_DEG = 10.0, 20.0
 # and the row's label.
 GROUP_BINS = (("cut_knees", "cut at the knees (both ankles below the image)"),
             ("cut_waist", "cut at the waist (knees and ankles below)"),
-            ("root_given", "pelvis given"), ("root_absent", "pelvis absent (root back-projected at its filled 2D)"))
+            ("root_given", "pelvis given"), ("root_absent", "pelvis absent (root placed by its seen joints)"))
 H36M_VARIANTS = (("gt", "GT 2D, coco17-mapped, own intrinsics"), ("gt_h36m17", "GT 2D, h36m17 layout (face absent)"),
                  ("gt_cut_knees", "GT 2D, image cut above the ankles"),
                  ("gt_cut_waist", "GT 2D, image cut above the knees"),
