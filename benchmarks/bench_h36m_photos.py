@@ -1,7 +1,7 @@
 """MUG on the four real Human3.6M photos through a 2D stage: per frame, the matched person's mean 2D joint error
 against the ground-truth 2D (px) and MUG's limb MPJPE / PA-MPJPE (mm) from the photo and from the GT 2D.
 
-    .venv/bin/python benchmarks/bench_h36m_photos.py [--stage bottom-up|top-down] [--model models/mug.onnx]
+    .venv/bin/python benchmarks/bench_h36m_photos.py [--stage bottom-up|top-down] [--model mugcli/models/mug.onnx]
         [--data ../shared/data/real3d/h36m]
 
 The same numbers as the Human3.6M rows of `mug eval` (train/evaluate.py evaluate_h36m), without its synthetic

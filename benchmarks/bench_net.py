@@ -1,6 +1,6 @@
 """Speed of the MUG network alone under onnxruntime (no 2D stage): median ms for one scene of N people.
 
-    python benchmarks/bench_net.py models/mug.onnx [other.onnx ...] --people 4 --threads 2
+    python benchmarks/bench_net.py mugcli/models/mug.onnx [other.onnx ...] --people 4 --threads 2
 """
 from __future__ import annotations
 

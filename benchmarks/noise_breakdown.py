@@ -1,6 +1,6 @@
 """What each kind of simulated detector error costs the shipped network, on mug eval's held-out scenes.
 
-    python benchmarks/noise_breakdown.py [--model models/mug.onnx] [--scenes 400]
+    python benchmarks/noise_breakdown.py [--model mugcli/models/mug.onnx] [--scenes 400]
 
 Rows: clean 2D; each kind of train/data.py DETECTOR_ERRORS alone; all of them (mug eval's "detector noise"
 row). The same 3D scenes and the same random draws in every row (simulate_detector draws them whichever

@@ -1,4 +1,4 @@
-"""Error of the coarse -> full upsampling (models/body_assets.npz) on realistic posed, shaped bodies.
+"""Error of the coarse -> full upsampling (mugcli/models/body_assets.npz) on realistic posed, shaped bodies.
 
     python benchmarks/upsampling_error.py [--bodies 512] [--pose-bank cache/pose_bank.npz]
 

@@ -3,7 +3,7 @@
 Image frame as in poses.py: origin at the top-left pixel corner, x right, y down, pixels; images are
 (H, W, 3) uint8 BGR as images.read_image returns them.
 
-The bundled model is SSDlite MobileNetV2 trained for persons (models/ssdlite_person.onnx, converted by
+The bundled model is SSDlite MobileNetV2 trained for persons (mugcli/models/ssdlite_person.onnx, converted by
 tools/convert_ssdlite.py), run on the whole image and on 2x2 overlapping tiles (DESIGN.md, "2D stage":
 tiles find the small people), merged by NMS. A box that touches an inner tile edge is a cut-off part of a
 person; it is dropped when most of it lies inside another box and kept otherwise.

@@ -190,8 +190,7 @@ def exif_focal_px(path: str | Path, width: int, height: int) -> float | None:
     """The photo's focal length in pixels from its EXIF FocalLengthIn35mmFilm (what phones and most cameras
     write), for the width x height image as decoded: f_px = f35 * image diagonal / 43.27 mm. None when the file has
     no such tag (or an implausible one, outside 8-2000 mm); EXIF is optional, so an unreadable one is None too.
-    Why: mug's default f = 1500 px is about half a 12 Mpx phone photo's (26 mm: ~3000 px), and the root depths
-    scale with f (camera.measure_to_depth), so without it a phone photo's people would come out about half as far."""
+    Why: the root depths scale with f (camera.measure_to_depth); a photo's own focal length beats any default."""
     try:
         from PIL import Image
 

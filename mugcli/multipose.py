@@ -31,7 +31,7 @@ MULTIPOSE_MIN_SCORE = 0.15
 
 class MultiPoseEstimator:
     """Bottom-up 2D pose, the default stage (`mug infer --stage bottom-up`): the whole image through Google's
-    MoveNet MultiPose Lightning (models/movenet_multipose.onnx, tools/convert_movenet.py) in one call, no person
+    MoveNet MultiPose Lightning (mugcli/models/movenet_multipose.onnx, tools/convert_movenet.py) in one call, no person
     detector.
 
     The image (or each window of a landscape image wider than 3:2, see multipose_windows) is scaled so that its

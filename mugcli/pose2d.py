@@ -4,12 +4,12 @@ The second half of the top-down stage (`mug infer --stage top-down`, stage2d.Sta
 multipose.py. Image frame as in poses.py; images are (H, W, 3) uint8 BGR. Crop geometry and decoders live in
 decoders.py.
 
-PoseEstimator runs MediaPipe's BlazePose landmark model (models/pose_landmark_full.onnx, converted by
+PoseEstimator runs MediaPipe's BlazePose landmark model (mugcli/models/pose_landmark_full.onnx, converted by
 tools/convert_blazepose.py): an upright square crop 1.5x the person box (1.25x cuts sitting and crouching
 people), then a second crop aligned with the first pass' hips and shoulders (MediaPipe's PoseLandmarksToRoi);
 the pass whose COCO joints have the higher mean confidence is kept. All crops of one pass go through one
 model call. A box that is not clearly upright (wider than tall, LYING_ASPECT: lying, reclining, sitting on
-the floor) first goes through MediaPipe's pose detector (models/pose_detection.onnx, RotationFinder): when it
+the floor) first goes through MediaPipe's pose detector (mugcli/models/pose_detection.onnx, RotationFinder): when it
 sees the body turned by more than ROTATED_DEG, the first crop is its rotated ROI, as MediaPipe's own pipeline
 does; the landmark model reads a person lying sideways in an upright crop badly (S5_SittingDown of Human3.6M,
 reclined on the floor: 55-72 px mean joint error upright, 16-17 px in a crop turned 90°) and its confidences

@@ -102,7 +102,7 @@ class MugSession:
         self.whole_pose = meta.get("mug.whole_pose", "frame")  # networks without the key used the paper's form
         if assets_path is not None and self.assets_sha256 and file_sha256(assets_path) != self.assets_sha256:
             raise MugError(f"{self.path}: trained with other body assets than {assets_path}; "
-                           "use the matching models/body_assets.npz")
+                           "use the matching mugcli/models/body_assets.npz")
 
     def __call__(self, graph: SceneGraph) -> NetOutput:
         n = graph.num_people

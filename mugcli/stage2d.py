@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 class Stage2D:
     """The 2D stage: BGR image -> Keypoints2D.
 
-    stage "bottom-up" (the default): MoveNet MultiPose on the whole image (pose2d.MultiPoseEstimator, one model
+    stage "bottom-up" (the default): MoveNet MultiPose on the whole image (multipose.MultiPoseEstimator, one model
     call, or a few square windows across a wide photo). Its model returns at most MULTIPOSE_MAX people: an image
     where one call finds that many (there may be more) goes through the top-down stage instead, unless max_people
     is at most MULTIPOSE_MAX.

@@ -1,7 +1,7 @@
-"""Build models/body_assets.npz from the Anny body model: everything inference needs of the body.
+"""Build mugcli/models/body_assets.npz from the Anny body model: everything inference needs of the body.
 
     pip install torch==2.13.0 && pip install -e .[train]
-    python tools/build_body_assets.py [--out models/body_assets.npz] [--coarse 431]
+    python tools/build_body_assets.py [--out mugcli/models/body_assets.npz] [--coarse 431]
 
 Writes, in the camera frame convention of mugcli.body (OpenCV axes, metres, root-relative):
 full faces, the coarse mesh (a subset of the full vertices, by pymeshlab quadric decimation), the
@@ -76,7 +76,7 @@ def upsampling_matrix(vertices: np.ndarray, coarse_index: np.ndarray, coarse_fac
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("models/body_assets.npz"))
+    ap.add_argument("--out", type=Path, default=Path("mugcli/models/body_assets.npz"))
     ap.add_argument("--coarse", type=int, default=431, help="coarse mesh vertices (the paper: 431)")
     ap.add_argument("--eval-bodies", type=int, default=256, help="posed bodies to measure the upsampling error on")
     args = ap.parse_args()

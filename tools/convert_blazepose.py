@@ -1,11 +1,11 @@
 """Convert MediaPipe's BlazePose models from the mediapipe wheel (or the @mediapipe/pose npm package) to ONNX.
 
-From the wheel: models/pose_landmark_full.onnx (landmarks; the batch dimension made dynamic so that all crops
+From the wheel: mugcli/models/pose_landmark_full.onnx (landmarks; the batch dimension made dynamic so that all crops
 of one image go through one call; only the landmark, pose-flag and heatmap outputs are kept) and
-models/pose_detection.onnx (BlazePose person detector; its sparse DENSIFY fp16 weights are folded into
+mugcli/models/pose_detection.onnx (BlazePose person detector; its sparse DENSIFY fp16 weights are folded into
 dense constants first, which tf2onnx cannot read). From the npm package `@mediapipe/pose` (Apache-2.0, the same
 MediaPipe release: its pose_landmark_full.tflite is byte-identical to the wheel's), which also holds the other
-two sizes of the landmark model: models/pose_landmark_lite.onnx and models/pose_landmark_heavy.onnx, made the
+two sizes of the landmark model: pose_landmark_lite.onnx and pose_landmark_heavy.onnx (in --out-dir), made the
 same way as the full one.
 Each converted model is checked against the TFLite interpreter on a seeded input.
 
@@ -276,7 +276,7 @@ def main(argv=None) -> int:
     ap.add_argument("source", type=Path,
                     help="mediapipe-0.10.21-*.whl from `pip download --no-deps mediapipe==0.10.21`, "
                     "or mediapipe-pose-0.5.1675469404.tgz from `npm pack @mediapipe/pose@0.5.1675469404`")
-    ap.add_argument("--out-dir", type=Path, default=REPO / "models")
+    ap.add_argument("--out-dir", type=Path, default=REPO / "mugcli" / "models")
     args = ap.parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     for name, member, src_sha, onnx_sha in convert(args.source, args.out_dir):
