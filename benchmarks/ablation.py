@@ -49,7 +49,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from mugcli.body import load_body_assets
-    from mugcli.export import json_bytes, write_atomic
+    from mugcli.export import json_bytes
+    from mugcli.outputs import write_atomic
     from mugcli.runtime import MugSession
     from mugcli.train import data as D
     from mugcli.train.config import TrainConfig

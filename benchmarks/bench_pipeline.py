@@ -7,7 +7,7 @@ Measured on (a) one 640x480 JPEG with 4 people and (b) the 15 photos of ../share
   - each stage alone, in this process: decode (images.read_image), the 2D stage (stage2d.Stage2D), graph + features
     (graph.features.build_scene_graph as pipeline.Reconstructor calls it), MUG (runtime.MugSession.__call__), upsample +
     back-projection (the rest of Reconstructor.reconstruct), each format's writer (export.result_files) and the disk
-    write (export.write_result_folder into a temporary folder), and the whole per-image work (app.Worker);
+    write (outputs.write_result_folder into a temporary folder), and the whole per-image work (app.Worker);
   - whole processes (`mug infer`, start-up included): one photo (median of 5), its time to first result split into
     imports, model loads and work; the folder of 15 per format (median of 3: images/s, OBJ / GLB); peak RSS (os.wait4)
     of the folder runs and of a folder of --copies hard-linked copies of the 15 (memory must not grow with the folder);
@@ -37,7 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mugcli import export
+from mugcli import export, outputs
 from mugcli.app import InferJob, Worker, collect_images
 from mugcli.camera import backproject, make_camera, measure_to_depth
 from mugcli.constants import MIN_JOINT_SCORE
@@ -242,7 +242,7 @@ def image_stages(path: Path, worker: Worker, tmp: Path, repeat: int, detail: boo
         t[f"files_{fmt}"] = len(files)
         root = tmp / "disk" / fmt
         # a fresh folder each call, as a run into a new --out writes
-        m(f"disk_{fmt}", lambda r=root, f=files: export.write_result_folder(r, (f"i{next(counter)}",), f))
+        m(f"disk_{fmt}", lambda r=root, f=files: outputs.write_result_folder(r, (f"i{next(counter)}",), f))
         shutil.rmtree(root, ignore_errors=True)
     if detail:
         t.update(writer_parts(result, recon, faces, out, repeat))

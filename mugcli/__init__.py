@@ -95,7 +95,7 @@ def write(scene: "SceneResult", out: str | Path, fmt: str = "obj", axes: str | N
           preview: bool = False, image: np.ndarray | None = None) -> Path:
     """Write a SceneResult as `mug infer` does: out/<image name>/ with the mesh files, result.json (and preview.jpg);
     returns that folder. axes: None for each format's own (camera axes; glTF's for GLB)."""
-    from . import export
+    from . import export, outputs
     from .body import load_body_assets
     from .render import preview_jpeg
 
@@ -103,8 +103,8 @@ def write(scene: "SceneResult", out: str | Path, fmt: str = "obj", axes: str | N
     files = export.result_files(scene, faces, fmt, axes)
     if preview:
         files["preview.jpg"] = preview_jpeg(scene, faces, image)
-    out = export.check_output_root(Path(out))
-    return export.write_result_folder(out, export.folder_parts(scene.name), files)
+    out = outputs.check_output_root(Path(out))
+    return outputs.write_result_folder(out, outputs.folder_parts(scene.name), files)
 
 
 def __getattr__(name: str):  # the result types, without importing the pipeline at `import mugcli`

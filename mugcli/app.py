@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from . import export
+from . import export, outputs
 from .camera import make_camera
 from .constants import EPSILON_PX
 from .errors import MugError
@@ -174,7 +174,7 @@ class Worker:
 
     def write(self, parts: tuple[str, ...], files: dict[str, bytes], rec: ImageRecord) -> ImageRecord:
         try:
-            folder = export.write_result_folder(self.job.out, parts, files)
+            folder = outputs.write_result_folder(self.job.out, parts, files)
         except OutputError:
             raise
         except MugError as exc:  # this image's folder is refused (a link or a file in the way): it fails alone
@@ -214,8 +214,8 @@ def collect_images(inputs: list[Path], recursive: bool) -> list[tuple[Path, str]
 
 
 def _prepare(job: InferJob) -> None:
-    export.check_output_root(job.out)
-    removed = export.remove_leftovers(job.out)
+    outputs.check_output_root(job.out)
+    removed = outputs.remove_leftovers(job.out)
     if removed:
         log.info("%s: removed %d folders left by an interrupted run", job.out, removed)
 
@@ -234,7 +234,7 @@ def write_failures(out: Path, report: Report) -> None:
         lines.append(json.dumps({"input": None, "error": report.stopped}))
     try:
         if lines:
-            export.write_atomic(path, ("\n".join(lines) + "\n").encode())
+            outputs.write_atomic(path, ("\n".join(lines) + "\n").encode())
         else:
             path.unlink(missing_ok=True)
     except OSError as exc:
@@ -250,7 +250,7 @@ def run_entries(job: InferJob, worker: Worker, items: list, read: Callable, on_r
     t0 = time.time()
     report = Report()
     _prepare(job)
-    folders = export.assign_folders([name for name, _ in items])
+    folders = outputs.assign_folders([name for name, _ in items])
     emit = on_record or (lambda rec: None)
 
     def record(rec: ImageRecord) -> None:
@@ -340,7 +340,7 @@ def run_images(job: InferJob, worker: Worker, inputs: list[Path], recursive: boo
                          read_skipped=save_poses is not None)
     if save_poses is not None:
         try:
-            export.write_atomic(save_poses, export.json_bytes(poses_to_json([saved[n] for _, n in items
+            outputs.write_atomic(save_poses, export.json_bytes(poses_to_json([saved[n] for _, n in items
                                                                              if n in saved])))
         except OSError as exc:
             report.stopped = f"--save-poses {save_poses}: cannot write ({exc.strerror}); the results are written"
@@ -354,8 +354,8 @@ def check_writable_file(path: Path, what: str) -> None:
         raise MugError(f"{what} {path}: is a folder; give a file name")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        probe = path.parent / f"{export.TMP_PREFIX}probe"
-        export.write_atomic(probe, b"")
+        probe = path.parent / f"{outputs.TMP_PREFIX}probe"
+        outputs.write_atomic(probe, b"")
         probe.unlink()
     except OSError as exc:
         raise MugError(f"{what} {path}: cannot write there ({exc.strerror or exc}); choose a writable place") from exc

@@ -91,7 +91,7 @@ def save_body_assets(path: Path, *, faces, coarse_index, coarse_faces, upsample,
         template_vertices=template_vertices.astype(np.float32), template_joints=template_joints.astype(np.float32),
         nearest_joints=nearest_joints.astype(np.int32), rest_vertices=rest_vertices.astype(np.float32),
         joint_names=np.array(JOINT_NAMES), upsample_error_mm=np.asarray(upsample_error_mm, np.float32))
-    from .export import write_atomic
+    from .outputs import write_atomic
 
     write_atomic(path, buf.getvalue())
 

@@ -276,7 +276,8 @@ def evaluate(model, scenes, real, noise_level, stage, json_out):
     from .train import require_torch
 
     require_torch("mug eval")
-    from .export import json_bytes, write_atomic
+    from .export import json_bytes
+    from .outputs import write_atomic
     from .train import evaluate as ev
 
     report = ev.run(model, scenes, real, noise_level=noise_level, stage=stage)

@@ -1,13 +1,13 @@
 """`mug infer --engine ray`: the local engine's per-image work (app.Worker) as Ray Data batch inference on a cluster.
 
 The driver lists the images (a folder, a text file of paths, a glob), assigns their output folders
-(export.assign_folders, the local engine's rule), skips those whose result.json exists, and hands the rest to
+(outputs.assign_folders, the local engine's rule), skips those whose result.json exists, and hands the rest to
 Ray Data: `from_items` rows (index, path, name, folder) -> `map_batches` over a fixed pool of actors. Each actor
 builds ONE app.Worker (sessions and body assets loaded once per actor) and, for each row, runs `Worker.read` and
 `Worker.process`, which writes the image's result folder itself, atomically, with the local engine's code; only
 a small record per image comes back to the driver. There is no scheduler of ours: Ray Data batches, balances,
 restarts a dead actor and retries its batch (MAX_RESTARTS). A killed run leaves complete folders and temporary
-ones (export.TMP_PREFIX) that the next run removes before it starts (app._prepare); that run skips what is done.
+ones (outputs.TMP_PREFIX) that the next run removes before it starts (app._prepare); that run skips what is done.
 
 Every node must see the images and --out at the same absolute path (a shared file system); the driver resolves
 relative paths against its working folder before sending them. Ray is an optional extra, imported inside run().
@@ -27,7 +27,7 @@ import warnings
 from pathlib import Path
 from typing import Callable
 
-from . import app, export
+from . import app, outputs
 from .errors import MugError
 from .images import IMAGE_SUFFIXES, list_images
 
@@ -251,7 +251,7 @@ def run(job: app.InferJob, inputs: list[Path | str], address: str | None = None,
     items = collect_sources(list(inputs), recursive)
     report = app.Report()
     app._prepare(job)
-    folders = export.assign_folders([name for _, name in items])
+    folders = outputs.assign_folders([name for _, name in items])
     emit = on_record or (lambda rec: None)
     order: dict[str, int] = {}
 

@@ -1,12 +1,12 @@
-"""Everything that leaves the process: mesh writers, result.json, output folders, and the one atomic write.
+"""What an image's folder holds, as bytes: mesh files (OBJ, PLY, GLB, NPZ) and result.json.
 
 Axes: OBJ, PLY and NPZ hold the camera frame (OpenCV axes: x right, y down, z forward), metres, unless the user asks
 for "opengl" (x right, y up, z backward). GLB holds glTF's own frame by definition (y up, metres: the "opengl" axes)
 unless the user asks otherwise, so that every glTF viewer shows the people upright. result.json names the axes of
 its numbers and of each file.
 
-Writers return bytes (`export_<fmt>(vertices, faces) -> bytes`, EXPORTERS by suffix); write_atomic and
-write_result_folder are the only functions here that touch the disk. OBJ, PLY and GLB are written by numpy in one
+Writers return bytes (`export_<fmt>(vertices, faces) -> bytes`, EXPORTERS by suffix); nothing here touches the
+disk (outputs.py writes). OBJ, PLY and GLB are written by numpy in one
 pass over the whole arrays (trimesh's OBJ text export took ~85 ms a person, and importing trimesh ~1 s); the OBJ
 numbers are those of Python's "%.8f" of each coordinate (see _fixed8). The tests read every file back with trimesh.
 """
@@ -15,13 +15,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
-import re
-import shutil
-import stat
-import tempfile
-import unicodedata
-from pathlib import Path, PurePosixPath
 
 import numpy as np
 
@@ -31,11 +24,6 @@ AXES = {"opencv": np.diag([1.0, 1.0, 1.0]), "opengl": np.diag([1.0, -1.0, -1.0])
 FORMATS = ("obj", "ply", "glb", "npz", "none")
 FORMAT_AXES = {"obj": "opencv", "ply": "opencv", "glb": "opengl", "npz": "opencv", "none": "opencv"}
 """The axes of each format's file when the user names none (--axes)."""
-TMP_PREFIX = ".mug-tmp-"
-"""Folders and files being written start with this; the next run over the same --out removes any left by a kill."""
-MAX_NAME_BYTES = 120
-"""Longest output path component, bytes of UTF-8 (file systems allow 255; the temporary name adds to it)."""
-MAX_NAME_DEPTH = 16
 
 
 # --- mesh writers -----------------------------------------------------------------------------------------------
@@ -278,175 +266,3 @@ def json_bytes(obj) -> bytes:
         return (json.dumps(obj, indent=1, allow_nan=False) + "\n").encode()
     except ValueError as exc:
         raise MugError("result has a value that is not finite (NaN or infinity); nothing written for it") from exc
-
-
-# --- output folders ---------------------------------------------------------------------------------------------
-
-_UNSAFE = re.compile(r'[\x00-\x1f\x7f<>:"|?*]')
-
-
-def _safe_component(part: str) -> str:
-    part = part.encode("utf-8", "surrogateescape").decode("utf-8", "replace")  # names that are not UTF-8 bytes
-    part = unicodedata.normalize("NFC", _UNSAFE.sub("_", part)).rstrip(" .")
-    if not part or part in (".", ".."):
-        return ""
-    if part.startswith("."):
-        part = "_" + part  # hidden names (and our temporary names) are never an image's folder
-    if len(part.encode()) > MAX_NAME_BYTES:
-        digest = hashlib.sha256(part.encode()).hexdigest()[:10]
-        part = part.encode()[: MAX_NAME_BYTES - 11].decode(errors="ignore") + "~" + digest
-    return part
-
-
-def folder_parts(name: str, keep_suffix: bool = False) -> tuple[str, ...]:
-    """An image name -> the path components of its output folder inside --out: sub-folders kept, the extension
-    dropped (kept with keep_suffix), "..", roots, control characters and :*?"<>| removed or replaced, each
-    component at most MAX_NAME_BYTES. Raises MugError when nothing is left."""
-    parts = [p for p in PurePosixPath(str(name).replace("\\", "/")).parts if p not in ("", ".", "..", "/")]
-    if parts and not keep_suffix:
-        parts[-1] = PurePosixPath(parts[-1]).stem or parts[-1]
-    parts = [s for s in (_safe_component(p) for p in parts) if s][-MAX_NAME_DEPTH:]
-    if not parts:
-        raise MugError(f"image name {name!r} gives no output folder; give the image a name with letters or digits")
-    return tuple(parts)
-
-
-def assign_folders(names: list[str]) -> dict[str, tuple[str, ...] | MugError]:
-    """The output folder of each image name of one run: {name: components, or the MugError refusing it}.
-
-    The rule (documented in the README): an image's folder is its name without the extension (sub-folders kept).
-    Where two names of the run would share a folder (a.jpg and a.png), or one's folder would hold another's (a.jpg
-    and a/b.jpg), those names keep their extension (a.jpg/, a.png/). Names that still collide (the same name twice
-    in a poses file) are refused after the first. Folders are compared case-insensitively, as macOS and Windows
-    file systems do. The same set of names always gives the same folders."""
-    def key(parts):
-        return tuple(p.casefold() for p in parts)
-
-    out: dict[str, tuple[str, ...] | MugError] = {}
-    plain: dict[str, tuple[str, ...]] = {}
-    for n in dict.fromkeys(names):
-        try:
-            plain[n] = folder_parts(n)
-        except MugError as exc:
-            out[n] = exc
-    count: dict[tuple, int] = {}
-    prefixes: set[tuple] = set()
-    for parts in plain.values():
-        k = key(parts)
-        count[k] = count.get(k, 0) + 1
-        prefixes.update(k[:i] for i in range(1, len(k)))
-    taken: dict[tuple, str] = {}
-    for n, parts in plain.items():
-        k = key(parts)
-        if count[k] > 1 or k in prefixes:
-            parts = folder_parts(n, keep_suffix=True)
-            k = key(parts)
-        if k in taken or k in prefixes:
-            other = taken.get(k, "another image's folder")
-            out[n] = MugError(f"{n}: its output folder {'/'.join(parts)}/ is taken by {other}; rename one of them")
-            continue
-        taken[k] = n
-        out[n] = parts
-    return out
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _check_no_symlink(root: Path, parts: tuple[str, ...]) -> None:
-    p = root
-    for part in parts:
-        p = p / part
-        try:
-            st = os.lstat(p)
-        except FileNotFoundError:
-            return
-        if stat.S_ISLNK(st.st_mode):
-            raise MugError(f"{p}: is a symbolic link inside --out; nothing is written through links, remove it")
-        if p != root / Path(*parts) and not stat.S_ISDIR(st.st_mode):
-            raise MugError(f"{p}: a file stands where an output folder goes; move it away")
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write bytes to path through a temporary file beside it (then os.replace), so a reader never sees half a
-    file; the file gets the user's normal permissions. OSError (disk full, read-only) is raised as it is."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=TMP_PREFIX, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_result_folder(out_root: Path, parts: tuple[str, ...], files: dict[str, bytes]) -> Path:
-    """Create out_root/<parts> holding exactly `files`: built in a temporary folder beside it, then renamed, so an
-    interrupted run leaves the old folder or the complete new one (plus a TMP_PREFIX folder that
-    remove_leftovers clears). An existing result folder is replaced; anything else in the way (a file, a link, a
-    folder that holds no result.json) is refused."""
-    out_root = Path(out_root)
-    target = out_root.joinpath(*parts)
-    _check_no_symlink(out_root, parts)
-    if target.exists() and not (target / "result.json").is_file() and any(target.iterdir()):
-        raise MugError(f"{target}: exists and is not a result folder; move it away or choose another --out")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=TMP_PREFIX, suffix=".tmp"))
-    try:
-        os.chmod(tmp, 0o777 & ~_umask())
-        for name, data in files.items():
-            with open(tmp / name, "wb") as fh:
-                fh.write(data)
-            os.chmod(tmp / name, 0o666 & ~_umask())
-        if target.exists():
-            old = Path(tempfile.mkdtemp(dir=target.parent, prefix=TMP_PREFIX, suffix=".old"))
-            os.replace(target, old / "x")
-            os.replace(tmp, target)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return target
-
-
-def remove_leftovers(out_root: Path) -> int:
-    """Delete the temporary folders and files a killed run left anywhere under out_root; returns how many."""
-    n = 0
-    if not Path(out_root).is_dir():
-        return 0
-    for root, dirs, files in os.walk(out_root):
-        for d in [d for d in dirs if d.startswith(TMP_PREFIX)]:
-            shutil.rmtree(Path(root) / d, ignore_errors=True)
-            dirs.remove(d)
-            n += 1
-        for f in files:
-            if f.startswith(TMP_PREFIX):
-                (Path(root) / f).unlink(missing_ok=True)
-                n += 1
-        dirs[:] = [d for d in dirs if not os.path.islink(Path(root) / d)]
-    return n
-
-
-def check_output_root(out_root: Path) -> Path:
-    """--out must be (or become) a folder we can write into: checked before any work, one line if not."""
-    out_root = Path(out_root)
-    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+:/", str(out_root)):
-        raise MugError(f"--out {out_root}: URIs are not supported; mount the bucket or share and give its path")
-    if out_root.exists() and not out_root.is_dir():
-        raise MugError(f"--out {out_root}: is a file, not a folder; give a folder (it is created if missing)")
-    try:
-        out_root.mkdir(parents=True, exist_ok=True)
-        write_atomic(out_root / f"{TMP_PREFIX}probe", b"")
-        (out_root / f"{TMP_PREFIX}probe").unlink()
-    except OSError as exc:
-        raise MugError(f"--out {out_root}: cannot write there ({exc.strerror or exc}); choose a writable folder") \
-            from exc
-    return out_root

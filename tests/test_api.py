@@ -53,7 +53,7 @@ def test_every_option_of_every_command_has_help():
 def test_the_threaded_folder_engine_writes_what_a_plain_loop_writes(tmp_path):
     """run_poses reads ahead and writes behind in threads; its files are byte for byte those of one image after the
     other through Worker.process."""
-    from mugcli.export import assign_folders
+    from mugcli.outputs import assign_folders
     from mugcli.poses import load_poses
 
     (one,) = load_poses(EXAMPLE)

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-from mugcli import app, distributed, export
+from mugcli import app, distributed, outputs
 from mugcli.cli import main
 from mugcli.errors import MugError
 from tests.conftest import SHARED_DATA
@@ -88,7 +88,7 @@ def test_the_ray_engine_writes_what_the_local_engine_writes_and_resumes(ray, pho
     good = 2 + (3 if (photos / "real").is_dir() else 0)
     assert f"{good} done" in r.output and local.done == good
     assert _files(tmp_path / "ray") == _files(tmp_path / "local")  # same folders, same file names
-    assert not any(export.TMP_PREFIX in f for f in _files(tmp_path / "ray"))
+    assert not any(outputs.TMP_PREFIX in f for f in _files(tmp_path / "ray"))
     for f in sorted(_files(tmp_path / "local")):
         _same_file(tmp_path / "local" / f, tmp_path / "ray" / f)
     failures = [json.loads(ln) for ln in (tmp_path / "ray" / "failures.jsonl").read_text().splitlines()]

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from mugcli import export
+from mugcli import export, outputs
 from mugcli.cli import main
 from tests.conftest import REPO
 
@@ -68,7 +68,7 @@ def test_a_bad_name_fails_alone(tmp_path, bad):
     if isinstance(bad, str) and bad.startswith("xxx"):  # a long name is shortened, not refused
         assert r.exit_code == 0
         (folder,) = [p for p in (tmp_path / "o").iterdir() if p.name.startswith("xxx")]
-        assert len(folder.name) <= export.MAX_NAME_BYTES
+        assert len(folder.name) <= outputs.MAX_NAME_BYTES
     elif bad == "a\x00b":
         assert r.exit_code == 0 and (tmp_path / "o" / "a_b" / "result.json").is_file()
     else:
@@ -120,7 +120,7 @@ def test_out_is_a_file_or_read_only(tmp_path):
 
 
 def test_a_full_disk_stops_the_run_with_one_line_and_keeps_earlier_results(tmp_path, monkeypatch):
-    real = export.write_result_folder
+    real = outputs.write_result_folder
     calls = []
 
     def filling(out_root, parts, files):
@@ -129,15 +129,15 @@ def test_a_full_disk_stops_the_run_with_one_line_and_keeps_earlier_results(tmp_p
             raise OSError(errno.ENOSPC, "No space left on device")
         return real(out_root, parts, files)
 
-    monkeypatch.setattr(export, "write_result_folder", filling)
+    monkeypatch.setattr(outputs, "write_result_folder", filling)
     r = run("infer", "--poses", poses_file(tmp_path / "p.json", [f"im{i:02d}.jpg" for i in range(15)]), "--out",
             tmp_path / "o", "--format", "none")
     assert r.exit_code == 1 and "No space left" in r.output and "3 done" in r.output, r.output
     assert "Traceback" not in r.output and len([ln for ln in errors(r) if "space" in ln]) == 1
     done = sorted(p.name for p in (tmp_path / "o").iterdir() if (p / "result.json").is_file())
     assert done == ["im00", "im01", "im02"]
-    assert not [p for p in (tmp_path / "o").rglob(f"{export.TMP_PREFIX}*")]
-    monkeypatch.setattr(export, "write_result_folder", real)
+    assert not [p for p in (tmp_path / "o").rglob(f"{outputs.TMP_PREFIX}*")]
+    monkeypatch.setattr(outputs, "write_result_folder", real)
     r = run("infer", "--poses", tmp_path / "p.json", "--out", tmp_path / "o", "--format", "none")
     assert r.exit_code == 0 and "3 skipped" in r.output and "12 done" in r.output
 
@@ -194,7 +194,7 @@ def test_kill_9_mid_run_then_resume_gives_the_same_results(tmp_path):
     assert len(list((tmp_path / "o").glob("*/result.json"))) < len(names)
     r = subprocess.run(_mug("infer", "--poses", poses, "--out", tmp_path / "o"), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert not list((tmp_path / "o").rglob(f"{export.TMP_PREFIX}*"))
+    assert not list((tmp_path / "o").rglob(f"{outputs.TMP_PREFIX}*"))
     clean = subprocess.run(_mug("infer", "--poses", poses, "--out", tmp_path / "clean"), capture_output=True)
     assert clean.returncode == 0
     for n in names:
@@ -205,7 +205,7 @@ def test_kill_9_mid_run_then_resume_gives_the_same_results(tmp_path):
 
 @pytest.mark.slow
 def test_ctrl_c_keeps_finished_work_and_exits_130(tmp_path):
-    poses = poses_file(tmp_path / "p.json", [f"im{i:03d}.jpg" for i in range(60)])
+    poses = poses_file(tmp_path / "p.json", [f"im{i:03d}.jpg" for i in range(2000)])  # ~35 a second on a free CPU
     proc = subprocess.Popen(_mug("infer", "--poses", poses, "--out", tmp_path / "o", "--format", "none"),
                             stderr=subprocess.PIPE, text=True)
     t0 = time.time()

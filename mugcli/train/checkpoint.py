@@ -21,10 +21,10 @@ from pathlib import Path
 import torch
 
 from ..errors import MugError
-from ..export import write_atomic
 from ..graph.features import FEATURE_DIM
 from ..joints import JOINT_NAMES
 from ..model import MugConfig, MugNet
+from ..outputs import write_atomic
 from .config import TrainConfig
 from .surgery import widen_features
 
@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 
 
 def write_torch(path: Path, obj) -> None:
-    """torch.save(obj) to path through mugcli.export.write_atomic: a reader never sees half a file."""
+    """torch.save(obj) to path through mugcli.outputs.write_atomic: a reader never sees half a file."""
     buf = io.BytesIO()
     torch.save(obj, buf)
     write_atomic(path, buf.getvalue())

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MugError
-from ..export import write_atomic
 from ..joints import JOINT_NAMES
 from ..models import MODELS_DIR
+from ..outputs import write_atomic
 from . import require_torch
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MugError
-from ..export import write_atomic
+from ..outputs import write_atomic
 from .bvh import (
     AnnyRig,
     bone_heads,
@@ -204,7 +204,7 @@ def build_pose_bank(mocap_dir: Path, rng: np.random.Generator, n_procedural: int
 
 
 def save_pose_bank(bank: dict, path: Path) -> None:
-    """Write the bank as .npz, whole or not at all (mugcli.export.write_atomic)."""
+    """Write the bank as .npz, whole or not at all (mugcli.outputs.write_atomic)."""
     buf = io.BytesIO()
     np.savez_compressed(buf, rotations=bank["rotations"].astype(np.float32), family=np.asarray(bank["family"], str),
                         bone_labels=np.asarray(bank["bone_labels"], str))
