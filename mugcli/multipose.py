@@ -22,6 +22,8 @@ REBUILD_MOVENET = "rebuild it with tools/convert_movenet.py (see tools/README.md
 MULTIPOSE_SIDE = 256  # MoveNet MultiPose input: the image's long side, px (the model's recommended size)
 MULTIPOSE_STRIDE = 32  # both input sides must be multiples of this
 MULTIPOSE_ROW = 56  # per person: 17 x (y, x, score), ymin, xmin, ymax, xmax, person score
+ROW_BOX_XYXY = [52, 51, 54, 53]  # xmin, ymin, xmax, ymax within a row (the model writes y before x)
+ROW_SCORE = 55
 MULTIPOSE_MAX = 6  # people the model returns at most
 MULTIPOSE_WIDE = 1.5  # images wider than this x their height go through square windows (multipose_windows)
 MULTIPOSE_OVERLAP = 0.25
@@ -66,13 +68,13 @@ class MultiPoseEstimator:
 
     def postprocess(self, out: np.ndarray, to_px: np.ndarray, image_wh: tuple[int, int]) -> Keypoints2D:
         rows = out.reshape(-1, MULTIPOSE_ROW).astype(np.float64)
-        rows = rows[rows[:, 55] >= self.min_pose_score]
-        rows = rows[np.argsort(-rows[:, 55], kind="stable")]
+        rows = rows[rows[:, ROW_SCORE] >= self.min_pose_score]
+        rows = rows[np.argsort(-rows[:, ROW_SCORE], kind="stable")]
         kp = rows[:, :51].reshape(-1, 17, 3)
         xy = kp[..., [1, 0]] * to_px
-        box = np.clip(rows[:, [52, 51, 54, 53]] * np.tile(to_px, 2), 0.0, np.tile(np.asarray(image_wh, float), 2))
+        box = np.clip(rows[:, ROW_BOX_XYXY] * np.tile(to_px, 2), 0.0, np.tile(np.asarray(image_wh, float), 2))
         xy19, s19 = coco17_to_19(xy, np.clip(kp[..., 2], 0.0, 1.0))
-        return Keypoints2D(xy19.astype(np.float32), s19.astype(np.float32), rows[:, 55].astype(np.float32),
+        return Keypoints2D(xy19.astype(np.float32), s19.astype(np.float32), rows[:, ROW_SCORE].astype(np.float32),
                            box.astype(np.float32))
 
     def run(self, image: np.ndarray) -> tuple[Keypoints2D, bool]:
