@@ -206,8 +206,10 @@ def test_kill_9_mid_run_then_resume_gives_the_same_results(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_keeps_finished_work_and_exits_130(tmp_path):
     poses = poses_file(tmp_path / "p.json", [f"im{i:03d}.jpg" for i in range(2000)])  # ~35 a second on a free CPU
+    # SIGINT as a terminal sends it; a shell's background job starts with SIGINT ignored, so restore the default
     proc = subprocess.Popen(_mug("infer", "--poses", poses, "--out", tmp_path / "o", "--format", "none"),
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     t0 = time.time()
     while time.time() - t0 < 60 and len(list((tmp_path / "o").glob("*/result.json"))) < 2:
         time.sleep(0.05)

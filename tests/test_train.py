@@ -99,8 +99,11 @@ def test_detector_error_level_scales_the_errors():
 
 
 def test_three_steps_learn_and_resume(tmp_path):
+    # the held-out style of scenes (photo-style cuts and occlusions make six steps too few to show the depth fall;
+    # tests/test_train_data.py checks those scenes)
     cfg = dict(out=tmp_path / "run", max_steps=6, batch_scenes=3, pool_size=48, eval_every=3, eval_scenes=6,
-               ckpt_every=3, warmup_steps=1, refresh_every=2, refresh_count=8, hidden=32, lr=1e-3)
+               ckpt_every=3, warmup_steps=1, refresh_every=2, refresh_count=8, hidden=32, lr=1e-3,
+               scene_style="heldout")
     main(TrainConfig(**cfg))
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     held = [r["heldout"] for r in log if "heldout" in r]
