@@ -86,7 +86,9 @@ class Reconstructor:
             people.append(PersonMesh(verts, (rel_joints[n] + roots[n]).astype(np.float32), roots[n],
                                      float(out.depth_measure[n]), kp.xy[n], kp.score[n], float(kp.person_score[n]),
                                      kp.box_xyxy[n]))
-        return SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step)
+        result = SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step)
+        self.check_finite(result)
+        return result
 
     def check_finite(self, result: "SceneResult") -> None:
         """Every number of a result finite, or MugError naming the image (extreme cameras or coordinates can
