@@ -36,6 +36,7 @@ class SceneConfig:
     noise_model: str = "v1"  # data.simulate_detector's model: "v1" (held-out set, mug eval) or "fitted" (photos)
     cut_frac: float = 0.0  # share of scenes whose image window is cut through one person (chest..knees, or a side)
     face_miss: float = 0.0  # share of people whose face joints (nose, eyes, ears) are all hidden
+    eyes_ears_miss: float = 0.0  # share of the others whose eyes and ears are hidden, the nose kept (H36M, MPII)
     legs_miss: float = 0.0  # share of people whose knees and ankles are hidden
     side_miss: float = 0.0  # share of people with one side's arm and leg hidden
     behind_miss: float = 0.0  # chance that a joint inside a nearer person's joint box is hidden
@@ -48,7 +49,7 @@ class SceneConfig:
 # comparable across runs): people as photos show them (issue 19). Measured on 400 seeded scenes
 # (tests/test_train_data.py): see data.photo_scene.
 PHOTO_SCENE = {"noise_model": "fitted", "fov_deg": (20.0, 85.0), "cut_frac": 0.3, "face_miss": 0.16,
-               "legs_miss": 0.05, "side_miss": 0.04, "behind_miss": 0.5}
+               "eyes_ears_miss": 0.12, "legs_miss": 0.05, "side_miss": 0.04, "behind_miss": 0.5}
 
 
 @dataclass

@@ -218,7 +218,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
     if not people:
         return None
     xy_true = np.stack(xy_true)  # (N, J, 2)
-    photo = cfg.cut_frac > 0 or cfg.face_miss > 0 or cfg.legs_miss > 0 or cfg.side_miss > 0 or cfg.behind_miss > 0
+    photo = max(cfg.cut_frac, cfg.face_miss, cfg.eyes_ears_miss, cfg.legs_miss, cfg.side_miss, cfg.behind_miss) > 0
     photo_rng = np.random.default_rng(rng.integers(2**63)) if photo else None  # v1 scenes: no extra draws
     if photo and photo_rng.random() < cfg.cut_frac:
         new = cut_frame(photo_rng, cam, xy_true)

@@ -175,7 +175,8 @@ def cut_frame(rng, cam: Camera, xy: np.ndarray) -> Camera:
 
 
 def occlusion_misses(rng, cfg: SceneConfig, xy: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """(N, 17) joints hidden by occlusion runs: the face (cfg.face_miss of the people), both legs (legs_miss), one
+    """(N, 17) joints hidden by occlusion runs: the face (cfg.face_miss of the people; of the others, eyes_ears_miss
+    keep only the nose, as Human3.6M-style layouts give it), both legs (legs_miss), one
     side (side_miss), and joints inside a nearer person's joint box (behind_miss each). xy: (N, 17, 2) pixels,
     depth: (N,) root depths, m."""
     n = len(xy)
@@ -183,6 +184,8 @@ def occlusion_misses(rng, cfg: SceneConfig, xy: np.ndarray, depth: np.ndarray) -
     for p in range(n):
         if rng.random() < cfg.face_miss:
             hidden[p, _FACE] = True
+        elif rng.random() < cfg.eyes_ears_miss:
+            hidden[p, _FACE[1:]] = True
         if rng.random() < cfg.legs_miss:
             hidden[p, _LEGS] = True
         if rng.random() < cfg.side_miss:

@@ -1,4 +1,5 @@
-"""Procedural pose families on Anny's rig: sitting, crouching, kneeling, bending, reaching, lying, arm gestures, gait.
+"""Procedural pose families on Anny's rig: sitting, crouching, kneeling, bending, reaching, lying, arm gestures, gait,
+sports (lunges, kicks, tackles, sprints).
 
 Each family draws its parameters uniformly within ranges chosen inside human joint limits and builds the body with
 train/pose_build.py (angles in degrees, conventions there). FAMILIES maps a family name to its generator:
@@ -9,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import pose_build as pb
+from .pose_sports import gait, kick, lunge, tackle
 
 
 # ---- families: (rng, n, rig) -> solved world deltas ----
@@ -312,49 +314,25 @@ def _touch_body(rng, n, rig):
     return sv
 
 
-def _gait(rng, n, rig, run: bool):
+def _sit_table(rng, n, rig):
+    """Sitting at a table or desk: the legs as on a chair, the forearms forward on the table top (writing, eating,
+    typing), now and then one hand at the face."""
     u = pb.Uniform(rng, n)
-    lean = u(5, 18) if run else u(-3, 6)
-    phase = u(0, 2 * np.pi)
-    sv = pb.torso(rig, n, pb.pitch_roll(n, lean), (u(0, 10), u(-4, 4), 10 * np.sin(phase)), (u(-15, 10), 0, u(-15, 15)))
-    amp, knee_amp = (u(30, 50), u(60, 110)) if run else (u(15, 30), u(30, 60))
-    for s, ph in ((1.0, phase), (-1.0, phase + np.pi)):
-        flex = amp * np.sin(ph) + (10 if run else 0)
-        knee = 5 + knee_amp * np.clip(np.cos(ph - 0.5), 0, None) ** 1.5 + (20 if run else 0) * u.pick(0.5)
-        pb.leg(rig, sv, s, flex + lean, u(0, 8), knee, rot=u(-5, 10), ankle=u(-15, 25))
-        ua = pb.limb_dir(s, -(u(20, 50) if run else u(8, 25)) * np.sin(ph), u(5, 15))
-        pb.arm(rig, sv, s, ua, pb.bend_dir(ua, u(70, 100) if run else u(5, 35), pb.vec(s, 1.0, -0.3, 0.2)))
-    return sv
-
-
-def _lunge(rng, n, rig):
-    """One foot far forward with the knee bent, the other leg stretched back (lunges, stretching, sports)."""
-    u = pb.Uniform(rng, n)
-    lean = u(-10, 30)
-    sv = pb.torso(rig, n, pb.pitch_roll(n, lean), (u(-10, 20), u(-8, 8), u(-25, 25)), (u(-20, 10), 0, u(-20, 20)))
-    left_front = u.pick(0.5)
-    for s, S, _ in pb.SIDES:
-        front = u(60, 100)
-        pb.either(sv, S, pb.LEG, left_front if s > 0 else ~left_front,
-                lambda s=s, f=front: pb.leg(rig, sv, s, f + lean, u(0, 15), f - u(-10, 20), flat=True),
-                lambda s=s: pb.leg(rig, sv, s, -u(20, 45) + lean, u(0, 15), u(0, 90), ankle=u(-30, 10)))
-    pb.free_arms(rig, sv, u)
-    return sv
-
-
-def _kick(rng, n, rig):
-    """Standing on one leg, the other kicking forward or sideways, or pulled up (kicks, dance, balance)."""
-    u = pb.Uniform(rng, n)
-    lean = u(-20, 15)
-    sv = pb.torso(rig, n, pb.pitch_roll(n, lean, u(-15, 15)), (u(-10, 20), u(-10, 10), u(-20, 20)), (u(-20, 10), 0, 0))
-    left_up = u.pick(0.5)
-    for s, S, _ in pb.SIDES:
-        pb.either(sv, S, pb.LEG, left_up if s > 0 else ~left_up,
-                lambda s=s: pb.leg(rig, sv, s, u(30, 110), u(0, 60), u(0, 120), rot=u(-20, 30), ankle=u(-10, 40)),
-                lambda s=s: pb.leg(rig, sv, s, lean + u(-5, 10), u(0, 10), u(0, 25), flat=True))
+    pitch = u(-10, 25)
+    sv = pb.torso(rig, n, pb.pitch_roll(n, pitch), (u(0, 30), u(-8, 8), u(-15, 15)), (u(-10, 35), 0, u(-30, 30)))
     for s in (1.0, -1.0):
-        ua = pb.limb_dir(s, u(-30, 90), u(20, 90))
-        pb.arm(rig, sv, s, ua, pb.bend_dir(ua, u(0, 100), pb.vec(s, 1.0, -0.3, 0.5)))
+        world = u(70, 100)
+        pb.leg(rig, sv, s, world + pitch, u(0, 25), world - u(-25, 20), rot=u(-10, 20), flat=u.pick(0.7),
+               ankle=u(-10, 30))
+    chin = u.pick(0.2)
+    chin_left = u.pick(0.5)
+    for s, S, _ in pb.SIDES:
+        ua = pb.limb_dir(s, u(5, 50), u(5, 35))
+        target = pb.point(rig, sv, "head", pb.offset_m(s, u(0.06, 0.1), -u(0.0, 0.05), -u(0.08, 0.12)), "head")
+        pb.either(sv, S, pb.ARM, chin & (chin_left if s > 0 else ~chin_left),
+                  lambda s=s, t=target: pb.arm_to(rig, sv, s, t, pb.vec(s, 0.3, 1.0, -1.0)),
+                  lambda s=s, ua=ua: pb.arm(rig, sv, s, ua, pb.bend_dir(ua, u(60, 110), pb.vec(s, 1.0, -0.6, 0.1)),
+                                            wrist=(u(-30, 10), u(-15, 15), 0)))
     return sv
 
 
@@ -406,9 +384,12 @@ FAMILIES = {
     "wave": lambda rng, n, rig: _gesture(rng, n, rig, "wave"),
     "point": lambda rng, n, rig: _gesture(rng, n, rig, "point"),
     "phone": lambda rng, n, rig: _gesture(rng, n, rig, "phone"),
-    "walk": lambda rng, n, rig: _gait(rng, n, rig, run=False),
-    "run": lambda rng, n, rig: _gait(rng, n, rig, run=True),
-    "lunge": _lunge,
-    "kick": _kick,
+    "walk": lambda rng, n, rig: gait(rng, n, rig, "walk"),
+    "run": lambda rng, n, rig: gait(rng, n, rig, "run"),
+    "sprint": lambda rng, n, rig: gait(rng, n, rig, "sprint"),
+    "tackle": tackle,
+    "sit-table": _sit_table,
+    "lunge": lunge,
+    "kick": kick,
     "all-fours": _all_fours,
 }
