@@ -115,6 +115,27 @@ def print_split(rows) -> None:
         print(f"{key:8s} " + " ".join(cells))
 
 
+def border_rows(xy, vis, pxy, pscore, wh, annotated) -> np.ndarray:
+    """(k, 3): per annotated COCO joint of one matched person, its distance to the image border (x the long side),
+    its score, and whether it was right (visible ground truth within OUTLIER x the person's size)."""
+    j = np.unique(annotated[annotated >= 0])
+    d = np.minimum(pxy[j], np.array(wh) - 1 - pxy[j]).min(1) / max(wh)
+    good = (vis[j] > 0) & (np.linalg.norm(pxy[j] - xy[j], axis=1) < OUTLIER * person_size(xy, vis))
+    return np.stack([d, pscore[j], good], 1)
+
+
+def print_border(rows: np.ndarray) -> None:
+    print("joints of matched people, by distance to the image border (x long side) and score: count, share right")
+    print("| border | score | joints | right |")
+    print("|---|---|---|---|")
+    for lo, hi in ((-1, 0.02), (0.02, 0.04), (0.04, 2)):
+        for slo, shi in ((MISSING, 0.2), (0.2, 0.3), (0.3, 0.5), (0.5, 1.01)):
+            m = (rows[:, 0] >= lo) & (rows[:, 0] < hi) & (rows[:, 1] >= slo) & (rows[:, 1] < shi)
+            if m.any():
+                print(f"| {max(lo, 0):.2f}-{min(hi, 1):.2f} | {slo:.1f}-{min(shi, 1):.1f} | {int(m.sum())} | "
+                      f"{rows[m, 2].mean():.2f} |")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "images")
@@ -123,12 +144,15 @@ def main(argv=None) -> int:
     ap.add_argument("--model", nargs="+", choices=NOISE_MODELS, default=list(NOISE_MODELS),
                     help="simulator noise models to compare")
     ap.add_argument("--stage", choices=STAGES, help="the 2D stage, as mug infer --stage (default: bottom-up)")
+    ap.add_argument("--border", action="store_true",
+                    help="instead: the stage's joints near the image border (before stage2d.drop_border_guesses), "
+                         "by distance to the border and score, and how many had visible ground truth nearby")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"no data at {args.data}")
         return 1
-    stage = Stage2D(stage=args.stage)
-    real, real_ctx, gt_people = [], [], []
+    stage = Stage2D(stage=args.stage, border_guesses=args.border)
+    real, real_ctx, gt_people, border = [], [], [], []
     for folder in sorted(p for p in args.data.iterdir() if p.is_dir() and p.name in TO_COCO):
         for path, gts in load_folder(folder):
             img = read_image(path)
@@ -142,7 +166,12 @@ def main(argv=None) -> int:
                 if vis.sum() >= 4:
                     real.append((xy, vis, kp.xy[p, :17], kp.score[p, :17]))
                     real_ctx.append(ctx[g])
+                    border.append(border_rows(xy, vis, kp.xy[p, :17], kp.score[p, :17], wh,
+                                              np.asarray(TO_COCO[folder.name])))
             gt_people.append([(xy, vis, ctx[g]) for g, (_, xy, vis) in enumerate(gts) if vis.sum() >= 4])
+    if args.border:
+        print_border(np.concatenate(border))
+        return 0
     rows = [("real 2D stage", stats(real))]
     splits = [("real 2D stage", split_table(real, real_ctx))]
     for model in args.model:

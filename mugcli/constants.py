@@ -31,6 +31,13 @@ are connected (the paper's best in its ablation)."""
 MIN_JOINT_SCORE = 0.1
 """A 2D joint with a confidence below this is treated as missing by the node features (see graph/features.py)."""
 
+BORDER_MARGIN = 0.02
+BORDER_MIN_SCORE = 0.3
+"""The image 2D stage's joints within BORDER_MARGIN x the long side of the image border and scored below
+BORDER_MIN_SCORE are treated as missing: the models put a joint outside the frame on the border with a low score
+(on the shared photos none of the 9 such joints was right, the astronaut's hips and the cameraman's
+ankles among them; `python benchmarks/noise_model.py --border`), and training marks joints outside the frame missing."""
+
 NUM_TEMPLATES = 11
 """Template bodies in the node features: the Anny default plus 10 fixed bodies."""
 

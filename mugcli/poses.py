@@ -18,7 +18,9 @@ each person's row count: 17 coco17 (never h36m17: name it), 19 mug19, 16 mpii16,
 [0, 0, 0] is an absent joint. `--save-poses` writes "layout": "mug19", so its file reads back the same.
 
 COCO keypoint results are read too: a list of {"image_id", "keypoints": [x, y, v, ...], "score", "bbox": [x, y, w, h]}
-together with a COCO-style file whose "images" give each id's file_name, width and height.
+together with a COCO-style file whose "images" give each id's file_name, width and height; and a COCO dataset file
+itself ({"images": [{"id", "file_name", "width", "height"}], "annotations": [...]}: the ground truth; a visibility
+flag v of 1 or 2 counts as confidence 1, 0 as absent).
 
 Refused, each as one MugError naming the file and the entry (an image of our schema; a COCO detection or image
 record), the other entries going on when load_poses has an on_error: values that are not (finite) numbers; names that
@@ -315,6 +317,8 @@ def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
 
 
 def _parse_ours(data: dict, path: Path, layout: str | None, reject) -> list[ImagePoses]:
+    if isinstance(data.get("annotations"), list):  # a COCO dataset file: its own images and annotations
+        return _parse_coco_results(data["annotations"], None, path, layout, reject, meta=data)
     images = data.get("images")
     if not isinstance(images, list):
         raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
@@ -336,10 +340,14 @@ def _coco_id(value, where: str, what: str = "image_id"):
 
 
 def _parse_coco_results(results: list, images_path: Path | None, path: Path, layout: str | None,
-                        reject) -> list[ImagePoses]:
-    if images_path is None:
-        raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
-    meta = read_json(images_path, "COCO image list")
+                        reject, meta: dict | None = None) -> list[ImagePoses]:
+    """COCO keypoint results (or a COCO dataset's "annotations"), with the image records of images_path (or of
+    meta, the dataset file itself)."""
+    if meta is None:
+        if images_path is None:
+            raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
+        meta = read_json(images_path, "COCO image list")
+    images_path = images_path or path
     if not isinstance(meta, dict) or not isinstance(meta.get("images"), list):
         raise MugError(f'{images_path}: expected a COCO-style file with '
                        '"images": [{"id", "file_name", "width", "height"}]')

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .constants import STAGES
+from .constants import BORDER_MARGIN, BORDER_MIN_SCORE, STAGES
 from .detect import DETECTOR_MIN_SCORE, SSDLITE_PATH, Detector
 from .errors import MugError
 from .keypoints import Keypoints2D
@@ -37,7 +37,8 @@ class Stage2D:
 
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
                  min_score: float | None = None, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
-                 threads: int = DEFAULT_THREADS, stage: str | None = None):
+                 threads: int = DEFAULT_THREADS, stage: str | None = None, border_guesses: bool = False):
+        self.border_guesses = border_guesses  # keep the joints guessed on the border (drop_border_guesses)
         own_models = detector_model is not None or pose_model is not None
         stage = stage or ("top-down" if own_models else "bottom-up")
         if stage not in STAGES:
@@ -52,7 +53,7 @@ class Stage2D:
                                            threads=threads)
             # The top-down stage for an image with more people than MultiPose returns: its own threshold.
             self._full, self._full_args = None, dict(max_people=max_people, tiles=tiles, second_pass=second_pass,
-                                                     threads=threads, stage="top-down")
+                                                     threads=threads, stage="top-down", border_guesses=border_guesses)
             return
         # Twice as many boxes as people may come out: part-body boxes of one person merge in the pose stage.
         self.detector = Detector(detector_model or SSDLITE_PATH,
@@ -81,4 +82,17 @@ class Stage2D:
             order = np.argsort(-people.person_score, kind="stable")[: self.max_people]
             people = Keypoints2D(people.xy[order], people.score[order], people.person_score[order],
                                  people.box_xyxy[order])
+        return people if self.border_guesses else drop_border_guesses(people, image.shape[1], image.shape[0])
+
+
+def drop_border_guesses(people: Keypoints2D, width: int, height: int) -> Keypoints2D:
+    """people with the joints guessed on the image border (within BORDER_MARGIN of the long side, scored below
+    BORDER_MIN_SCORE) marked missing (score 0): the models' stand-in for a joint outside the frame."""
+    margin = BORDER_MARGIN * max(width, height)
+    x, y = people.xy[..., 0], people.xy[..., 1]
+    near = (x < margin) | (y < margin) | (x > width - 1 - margin) | (y > height - 1 - margin)
+    guess = near & (people.score < BORDER_MIN_SCORE)
+    if not guess.any():
         return people
+    return Keypoints2D(people.xy, np.where(guess, 0.0, people.score).astype(people.score.dtype), people.person_score,
+                       people.box_xyxy)

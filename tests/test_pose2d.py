@@ -463,3 +463,25 @@ def test_bottom_up_stage_finds_two_people_in_a_real_photo():
     assert np.all(kp.person_score >= 0.15)
     # the two people stand side by side: their pelvises are far apart, their boxes hold their joints
     assert abs(kp.xy[0, JOINT_INDEX["pelvis"], 0] - kp.xy[1, JOINT_INDEX["pelvis"], 0]) > 50
+
+
+def test_joints_guessed_on_the_border_are_dropped():
+    """A low-scored joint within BORDER_MARGIN of the border is missing; a confident one there, or a low-scored one
+    inside, stays."""
+    from mugcli.constants import BORDER_MARGIN, BORDER_MIN_SCORE
+    from mugcli.keypoints import Keypoints2D
+    from mugcli.stage2d import drop_border_guesses
+
+    xy = np.full((1, NUM_JOINTS, 2), 300.0, np.float32)
+    score = np.full((1, NUM_JOINTS), 0.2, np.float32)
+    xy[0, 0] = [300, 479]          # bottom border of 640 x 480, low score: dropped
+    xy[0, 1] = [639 - 0.5 * BORDER_MARGIN * 640, 300]  # right border: dropped
+    xy[0, 2] = [300, 479]
+    score[0, 2] = BORDER_MIN_SCORE  # confident enough: kept
+    xy[0, 3] = [300, 479 - 2 * BORDER_MARGIN * 640]    # inside: kept
+    kp = Keypoints2D(xy, score, np.ones(1, np.float32), np.full((1, 4), np.nan, np.float32))
+    out = drop_border_guesses(kp, 640, 480)
+    assert out.score[0, 0] == 0 and out.score[0, 1] == 0
+    assert out.score[0, 2] == BORDER_MIN_SCORE and out.score[0, 3] == np.float32(0.2)
+    np.testing.assert_array_equal(out.xy, xy)
+    assert drop_border_guesses(Keypoints2D.empty(), 640, 480).num_people == 0

@@ -417,3 +417,19 @@ def test_keypoints_from_rows_17_19_and_layouts():
         keypoints_from_rows(fixture_people("mpii16")[0], "p", "coco17")
     with pytest.raises(MugError, match=r"p\[0\]: \(1e\+39, 0\) px lies far outside the image"):
         keypoints_from_rows([[1e39, 0, 1]] * 17, "p")  # no size: only what float32 holds
+
+
+def test_a_coco_dataset_file_reads_as_poses(tmp_path):
+    """A COCO ground-truth file (images + annotations): visibility 1 or 2 is a present joint, 0 an absent one."""
+    kps = [v for i in range(17) for v in (100 + i, 20 + 2 * i, 0 if i == 3 else (1 if i == 4 else 2))]
+    data = {"images": [{"id": 1, "file_name": "a.jpg", "width": 640, "height": 480},
+                       {"id": 2, "file_name": "b.jpg", "width": 320, "height": 240}],
+            "annotations": [{"image_id": 1, "keypoints": kps, "bbox": [90, 10, 40, 50], "num_keypoints": 16},
+                            {"image_id": 1, "keypoints": kps, "bbox": [90, 10, 40, 50], "num_keypoints": 16}],
+            "categories": [{"id": 1, "name": "person"}]}
+    out = load_poses(write(tmp_path, data))
+    assert [(o.name, o.width, o.keypoints.num_people) for o in out] == [("a.jpg", 640, 2), ("b.jpg", 320, 0)]
+    score = out[0].keypoints.score[0]
+    assert score[3] == 0 and score[4] == 1 and score[0] == 1
+    np.testing.assert_allclose(out[0].keypoints.xy[0, 5], [105, 30])
+    np.testing.assert_allclose(out[0].keypoints.box_xyxy[0], [90, 10, 130, 60])
