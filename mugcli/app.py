@@ -58,6 +58,7 @@ class InferJob:
     intrinsics: dict | None = None  # applies to images without their own intrinsics
     epsilon: float = EPSILON_PX
     inter: str = "full"
+    align: int = 0  # Gauss-Newton steps pulling each mesh onto its 2D joints (align.py); 0 = the network's meshes
     model: Path | None = None
     assets: Path | None = None
     overwrite: bool = False
@@ -121,7 +122,7 @@ class Worker:
 
         self.job = job
         self.threads = job.threads or DEFAULT_THREADS
-        kw = {"epsilon_px": job.epsilon, "inter": job.inter, "threads": self.threads}
+        kw = {"epsilon_px": job.epsilon, "inter": job.inter, "threads": self.threads, "align_steps": job.align}
         if job.model is not None:
             kw["model"] = job.model
         if job.assets is not None:

@@ -98,6 +98,9 @@ def main(verbose: bool) -> None:
 @click.option("--epsilon", type=click.FloatRange(0, 1e4), default=EPSILON_PX, show_default=True,
               help="Inter-human edge threshold, px in the 1000-px frame; 0 = root edges only.")
 @click.option("--inter", type=click.Choice(INTER_MODES), default="full", show_default=True, help="Inter-human edges.")
+@click.option("--align", "align_steps", type=click.IntRange(0, 50), default=0, show_default=True,
+              help="Gauss-Newton steps pulling each mesh's joints onto its 2D joints (mugcli/align.py): the meshes "
+              "line up better with the photo; 3D accuracy is not better (docs/accuracy.md). 0 = off.")
 @click.option("--model", type=click.Path(path_type=Path), default=DEFAULT_MODEL, help="MUG network (.onnx).")
 @click.option("--overwrite", is_flag=True, help="Redo images whose result.json already exists (default: skip them).")
 @click.option("--recursive", is_flag=True, help="Look for images in sub-folders too.")
@@ -126,8 +129,8 @@ def main(verbose: bool) -> None:
               help="Ray: actors running the models (default: sized from the cluster's CPUs).")
 @click.option("--batch-size", type=click.IntRange(1, 4096), default=8, show_default=True,
               help="Ray: images per batch handed to an actor.")
-def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrinsics, epsilon, inter, model,
-          overwrite, recursive, save_poses, detector_model, pose_model, min_score, max_people, stage, no_tiles,
+def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrinsics, epsilon, inter, align_steps,
+          model, overwrite, recursive, save_poses, detector_model, pose_model, min_score, max_people, stage, no_tiles,
           preview, threads, engine, address, workers, batch_size):
     """Reconstruct everyone in photos (INPUTS: images, folders, a text file of paths or a glob with --engine ray)
     or in a poses JSON (--poses)."""
@@ -141,7 +144,8 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
     stage_opts = dict(detector_model=detector_model, pose_model=pose_model, min_score=min_score,
                       max_people=max_people, tiles=not no_tiles, stage=stage)
     job = app.InferJob(out=out, fmt=fmt, axes=axes, focal=focal, fov=fov, intrinsics=_read_intrinsics(intrinsics),
-                       epsilon=epsilon, inter=inter, model=model, overwrite=overwrite, threads=threads or None,
+                       epsilon=epsilon, inter=inter, align=align_steps, model=model, overwrite=overwrite,
+                       threads=threads or None,
                        preview=preview, stage=stage_opts)
     bad: list = []
     entries = load_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load

@@ -242,7 +242,8 @@ def result_to_json(res, mesh_names: list[str] | None, axes: str = "opencv", mesh
     return {"image": {"name": res.name, "width": cam.width, "height": cam.height},
             "camera": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in cam.to_json().items()},
             "axes": axes, "mesh_axes": mesh_axes or axes, "units": "m", "joints": list(JOINT_NAMES),
-            "model": {"trained": res.trained, "step": res.step}, "dropped_people": res.dropped, "people": people}
+            "model": {"trained": res.trained, "step": res.step, "align_steps": res.align_steps},
+            "dropped_people": res.dropped, "people": people}
 
 
 def result_files(res, faces: np.ndarray, fmt: str = "obj", axes: str | None = None) -> dict[str, bytes]:

@@ -1,7 +1,8 @@
 """2D people of one image + its camera -> camera-space meshes (Reconstructor).
 
 The chain after the 2D stage: scene graph (graph/) -> MUG network (runtime.MugSession) -> depth and
-back-projection (camera.py) -> upsampled full meshes (body.py). Reconstructor holds the loaded network and body
+back-projection (camera.py) -> optional alignment toward the 2D (align.py, --align) -> upsampled full meshes
+(body.py). Reconstructor holds the loaded network and body
 assets; the poses-JSON mode enters at `reconstruct` with Keypoints2D it read from a file. Writing files is
 export.py's; running many images is app.py's.
 Frames: camera (OpenCV axes, metres) for everything 3D; image pixels for everything 2D.
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .align import align
 from .body import DEFAULT_ASSETS, BodyAssets, load_body_assets
 from .camera import Camera, measure_to_depth, place_roots
 from .constants import EPSILON_PX, MIN_JOINT_SCORE
@@ -52,16 +54,18 @@ class SceneResult:
     dropped: int  # people given but left out: fewer than MIN_PRESENT_JOINTS confident joints
     trained: bool
     step: int
+    align_steps: int = 0  # alignment steps toward the 2D (align.py) the meshes had; 0: the network's meshes
 
 
 class Reconstructor:
     """2D people of one image + its camera -> SceneResult."""
 
     def __init__(self, model: str | Path = DEFAULT_MODEL, assets: str | Path = DEFAULT_ASSETS,
-                 epsilon_px: float = EPSILON_PX, inter: str = "full", threads: int = DEFAULT_THREADS):
+                 epsilon_px: float = EPSILON_PX, inter: str = "full", threads: int = DEFAULT_THREADS,
+                 align_steps: int = 0):
         self.assets: BodyAssets = load_body_assets(assets)
         self.net = MugSession(model, assets, threads)
-        self.epsilon_px, self.inter = epsilon_px, inter
+        self.epsilon_px, self.inter, self.align_steps = epsilon_px, inter, align_steps
 
     def reconstruct(self, name: str, keypoints: Keypoints2D, camera: Camera) -> SceneResult:
         keep = (keypoints.score >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
@@ -74,19 +78,25 @@ class Reconstructor:
                                   self.inter, self.net.whole_pose, camera=camera)
         out = self.net(graph)
         depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
-        full = self.assets.upsample(out.vertices)  # (N, V, 3) root-relative
         # (N, J, 3) the joint regressor on the full mesh, computed on the coarse one (regressor_coarse = regressor @ U,
         # the same joints to float rounding, 30x less work and no BLAS threads fighting the sessions for the cores)
-        rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, out.vertices)
+        coarse = out.vertices
+        rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
         roots = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, rel_joints, depth,
                             graph.present[:, ROOT], camera)
+        if self.align_steps > 0:  # the weights mug eval measures (train/evaluate.py): the joints given, not scores
+            coarse, roots = align(coarse, rel_joints, roots, graph.xy_px, graph.present.astype(np.float32), camera,
+                                  self.assets.nearest_joints, self.align_steps)
+            rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
+        full = self.assets.upsample(coarse)  # (N, V, 3) root-relative
         people = []
         for n in range(kp.num_people):
             verts = (full[n] + roots[n]).astype(np.float32)
             people.append(PersonMesh(verts, (rel_joints[n] + roots[n]).astype(np.float32), roots[n],
                                      float(out.depth_measure[n]), kp.xy[n], kp.score[n], float(kp.person_score[n]),
                                      kp.box_xyxy[n]))
-        result = SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step)
+        result = SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step,
+                             self.align_steps)
         self.check_finite(result)
         return result
 

@@ -11,11 +11,14 @@ and the default camera (camera.make_camera, DEFAULT_FOV_DEG) instead of the real
 """
 from __future__ import annotations
 
+import dataclasses
+import functools
 import pickle
 from pathlib import Path
 
 import numpy as np
 
+from ..align import align
 from ..body import DEFAULT_ASSETS, load_body_assets
 from ..camera import Camera, make_camera, measure_to_depth, place_roots
 from ..constants import MIN_JOINT_SCORE
@@ -51,19 +54,26 @@ H36M_VARIANTS = (("gt", "GT 2D, coco17-mapped, own intrinsics"), ("gt_h36m17", "
                  ("photo_default_camera", "photo, default camera (60° across)"))
 
 
-def _predict(net: MugSession, graph, camera: Camera, reg_coarse: np.ndarray):
+def _predict(net: MugSession, graph, camera: Camera, assets, align_steps: int = 0):
+    """The path of mug infer (pipeline.Reconstructor): network, depth, roots, and align_steps alignment steps."""
+    reg_coarse = assets.regressor_coarse
     out = net(graph)
     depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
     joints = np.einsum("jv,nvd->njd", reg_coarse, out.vertices)
     root = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, joints, depth, graph.present[:, ROOT], camera)
+    if align_steps > 0:
+        verts, root = align(out.vertices, joints, root, graph.xy_px, graph.present.astype(np.float32), camera,
+                            assets.nearest_joints, align_steps)
+        out = dataclasses.replace(out, vertices=verts)
+        joints = np.einsum("jv,nvd->njd", reg_coarse, verts)
     return out, root, joints
 
 
-def evaluate_synthetic(net: MugSession, scenes: list, assets) -> dict:
+def evaluate_synthetic(net: MugSession, scenes: list, assets, align_steps: int = 0) -> dict:
     rows = []
     order_ok = order_n = 0
     for s in scenes:
-        out, root, joints = _predict(net, s.graph, s.camera, assets.regressor_coarse)
+        out, root, joints = _predict(net, s.graph, s.camera, assets, align_steps)
         gt_joints = s.joints
         full = assets.upsample(out.vertices)
         score = s.graph.present.astype(np.float32)
@@ -142,12 +152,12 @@ def _photo_person(front, image_path: Path, gt_xy: np.ndarray):
     return kp.xy[k:k + 1], kp.score[k:k + 1], float(d[k])
 
 
-def _h36m_variant(net: MugSession, assets, xy: np.ndarray, score: np.ndarray, cam: Camera, gt: np.ndarray,
-                  gt_xy: np.ndarray, gt_score: np.ndarray, height: np.ndarray) -> dict:
+def _h36m_variant(net: MugSession, assets, align_steps: int, xy: np.ndarray, score: np.ndarray, cam: Camera,
+                  gt: np.ndarray, gt_xy: np.ndarray, gt_score: np.ndarray, height: np.ndarray) -> dict:
     """One real frame through one route: xy (1, J, 2) px and score (1, J) given, gt (17, 3) m the H36M 3D joints,
     gt_xy (1, J, 2) px / gt_score (1, J) our joints of the GT 2D, height (1,) px its extent in y."""
     graph = build_scene_graph(xy, score, cam.width, cam.height, assets, whole_pose=net.whole_pose, camera=cam)
-    _, root, joints = _predict(net, graph, cam, assets.regressor_coarse)
+    _, root, joints = _predict(net, graph, cam, assets, align_steps)
     mp, pa = _limb_errors(joints[0], gt)
     cam_joints = joints + root[:, None]
     both = np.where(gt_score > 0, score, 0.0)  # against the GT 2D: the given joints the GT has
@@ -159,7 +169,7 @@ def _h36m_variant(net: MugSession, assets, xy: np.ndarray, score: np.ndarray, ca
             "joints_given": int((score >= MIN_JOINT_SCORE).sum())}
 
 
-def evaluate_h36m(net: MugSession, folder: Path, assets, front=None) -> dict | None:
+def evaluate_h36m(net: MugSession, folder: Path, assets, front=None, align_steps: int = 0) -> dict | None:
     """Per-frame limb MPJPE (mid-hip aligned) and PA-MPJPE on the four real frames; None if absent.
     With `front` (a stage2d.Stage2D), also from the photos through the image path. Each frame's "variants" hold
     the routes of H36M_VARIANTS (with root depth and reprojection errors); "variants" the means over the frames."""
@@ -169,6 +179,7 @@ def evaluate_h36m(net: MugSession, folder: Path, assets, front=None) -> dict | N
     d = np.load(npz)
     cameras = pickle.load(open(cams, "rb"))
     frames = {}
+    variant = functools.partial(_h36m_variant, net, assets, align_steps)
     for k, name in enumerate(d["imgname"]):
         stem = Path(str(name)).name
         subject, cam_id = stem.split("_")[0], stem.split(".")[1].split("_")[0]
@@ -180,20 +191,20 @@ def evaluate_h36m(net: MugSession, folder: Path, assets, front=None) -> dict | N
         height = R.height_px(np.where(score[..., None] > 0, xy, np.nan))
         gt = d["S"][k, :, :3]
         truth = (gt, xy, score, height)
-        v = {"gt": _h36m_variant(net, assets, xy, score, cam, *truth),
-             "gt_h36m17": _h36m_variant(net, assets, *R.h36m_layout_19(d["part"][k]), cam, *truth),
-             "gt_default_camera": _h36m_variant(net, assets, xy, score, default_cam, *truth)}
+        v = {"gt": variant(xy, score, cam, *truth),
+             "gt_h36m17": variant(*R.h36m_layout_19(d["part"][k]), cam, *truth),
+             "gt_default_camera": variant(xy, score, default_cam, *truth)}
         for key, y_cut in R.cut_rows(xy, score).items():
             cut_cam, cut_score = R.crop_bottom(cam, xy, score, y_cut)
-            v["gt_" + key] = _h36m_variant(net, assets, xy, cut_score, cut_cam, *truth)
+            v["gt_" + key] = variant(xy, cut_score, cut_cam, *truth)
         row = {m: v["gt"][m] for m in ("limb_mpjpe_mm", "limb_pa_mpjpe_mm", "root_depth_m")}
         row["true_depth_m"] = float(gt[0, 2])
         if front is not None and (folder / stem).is_file():
             found = _photo_person(front, folder / stem, d["part"][k, :, :2])
             if found is not None:
-                v["photo"] = _h36m_variant(net, assets, found[0], found[1], cam, *truth)
-                v["photo_no_face"] = _h36m_variant(net, assets, found[0], R.drop_face(found[1]), cam, *truth)
-                v["photo_default_camera"] = _h36m_variant(net, assets, found[0], found[1], default_cam, *truth)
+                v["photo"] = variant(found[0], found[1], cam, *truth)
+                v["photo_no_face"] = variant(found[0], R.drop_face(found[1]), cam, *truth)
+                v["photo_default_camera"] = variant(found[0], found[1], default_cam, *truth)
                 row["photo_limb_mpjpe_mm"] = v["photo"]["limb_mpjpe_mm"]
                 row["photo_limb_pa_mpjpe_mm"] = v["photo"]["limb_pa_mpjpe_mm"]
                 row["photo_root_depth_m"] = v["photo"]["root_depth_m"]

@@ -1,0 +1,168 @@
+"""Alignment toward the 2D (optional stage after the network): a few Gauss-Newton steps on each person's root and
+limb-bone rotations that bring the mesh's projected joints onto the 2D input, regularised by the network's pose.
+
+Unknowns per person: a root offset t (3, metres) and one rotation vector per segment (SEGMENTS: the whole body, the
+upper body, and upper arm, forearm, thigh, shin on each side: 10 x 3), applied in the camera frame about the
+segment's pivot joint, a parent's rotation carrying its children. Residuals: the visible joints' (score >=
+MIN_JOINT_SCORE) reprojection error in units of the person's 2D size (the diagonal of its present joints' extent),
+weighted by sqrt(score) and Huber-weighted beyond HUBER (IRLS; a step is taken only where it lowers the Huber cost);
+and priors sqrt(PRIOR_ROT) x each rotation (radians), sqrt(PRIOR_XY) x t_x, t_y and sqrt(PRIOR_Z) x t_z, both over
+the root's depth. The Jacobian is numerical (forward differences), all people at once. The coarse mesh follows its
+bones (rigid segments blended over the first BLEND of each bone from its parent's joint, so that the surface stays
+whole); the joints are the regressor on the aligned mesh, as without alignment.
+Frames: camera (OpenCV axes, metres); pixels for 2D.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Camera, project_points
+from .constants import MIN_JOINT_SCORE
+from .joints import JOINT_INDEX, NUM_JOINTS, ROOT
+
+ITERATIONS = 5
+PRIOR_ROT = 0.02
+PRIOR_XY = 0.5
+PRIOR_Z = 50.0
+HUBER = 0.05
+DAMPING = 1e-4
+BLEND = 0.25
+_EPS = 1e-4
+_J = JOINT_INDEX
+_UPPER = [_J[n] for n in ("nose", "left_eye", "right_eye", "left_ear", "right_ear", "neck")] + [
+    _J[f"{s}_{j}"] for s in ("left", "right") for j in ("shoulder", "elbow", "wrist")]
+# Rotating segments, parents first: (pivot joint, the joints it carries). The whole body about the root; the upper
+# body (spine bend) about the root; then upper arm, forearm, thigh and shin of each side about their proximal joint.
+SEGMENTS = ((ROOT, tuple(range(NUM_JOINTS))), (ROOT, tuple(_UPPER))) + tuple(
+    seg for s in ("left", "right") for a, b, c in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"))
+    for seg in ((_J[f"{s}_{a}"], (_J[f"{s}_{b}"], _J[f"{s}_{c}"])), (_J[f"{s}_{b}"], (_J[f"{s}_{c}"],))))
+# Bones whose surface blends from the proximal joint's motion to the distal one's (vertex_bones)
+BONES = ((ROOT, _J["neck"]),) + tuple((_J[f"{s}_{a}"], _J[f"{s}_{b}"]) for s in ("left", "right")
+                                      for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"),
+                                                   ("knee", "ankle")))
+NUM_PARAMS = 3 + 3 * len(SEGMENTS)
+
+
+def rodrigues(w: np.ndarray) -> np.ndarray:
+    """(..., 3) rotation vectors, radians -> (..., 3, 3) rotation matrices."""
+    theta = np.linalg.norm(w, axis=-1)[..., None, None]
+    k = w / np.maximum(theta[..., 0], 1e-12)
+    K = np.zeros(w.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * (K @ K)
+
+
+def _transforms(joints: np.ndarray, params: np.ndarray):
+    """Per joint the rigid motion x' = R x + t that the segments carrying it compose to (each rotation about its
+    pivot's moved position). joints (..., J, 3) root-relative m, params (..., NUM_PARAMS) -> R (..., J, 3, 3),
+    t (..., J, 3); the root offset params[..., :3] is not included."""
+    shape = joints.shape[:-2]
+    R = np.broadcast_to(np.eye(3), shape + (NUM_JOINTS, 3, 3)).copy()
+    t = np.zeros(shape + (NUM_JOINTS, 3))
+    for k, (pivot, carried) in enumerate(SEGMENTS):
+        Rs = rodrigues(params[..., 3 + 3 * k: 6 + 3 * k])[..., None, :, :]
+        c = (np.einsum("...ij,...j->...i", R[..., pivot, :, :], joints[..., pivot, :]) + t[..., pivot, :])[..., None, :]
+        idx = list(carried)
+        R[..., idx, :, :] = Rs @ R[..., idx, :, :]
+        t[..., idx, :] = c + np.einsum("...ij,...j->...i", Rs, t[..., idx, :] - c)
+    return R, t
+
+
+def _move(points: np.ndarray, R, t, joint: np.ndarray) -> np.ndarray:
+    """points (..., K, 3) moved by the motion of joint[k] (a (K,) index array)."""
+    return np.einsum("...kij,...kj->...ki", R[..., joint, :, :], points) + t[..., joint, :]
+
+
+def posed_joints(joints: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """(..., J, 3) root-relative joints moved by the segment rotations of params, plus the root offset."""
+    R, t = _transforms(joints, params)
+    return _move(joints, R, t, np.arange(NUM_JOINTS)) + params[..., None, :3]
+
+
+def vertex_bones(nearest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Vc,) proximal and distal joint of each coarse vertex's bone (BONES), from its two nearest joints
+    (BodyAssets); both the nearest joint where the two are not a bone (the vertex follows that joint)."""
+    bones = {**{(p, d): (p, d) for p, d in BONES}, **{(d, p): (p, d) for p, d in BONES}}
+    prox, dist = nearest_joints[:, 0].copy(), nearest_joints[:, 0].copy()
+    for v, (j1, j2) in enumerate(nearest_joints):
+        if (int(j1), int(j2)) in bones:
+            prox[v], dist[v] = bones[(int(j1), int(j2))]
+    return prox, dist
+
+
+def pose_vertices(vertices: np.ndarray, joints: np.ndarray, params: np.ndarray, prox: np.ndarray,
+                  dist: np.ndarray) -> np.ndarray:
+    """(N, Vc, 3) root-relative coarse vertices moved with their bones (blended from the proximal joint's motion
+    over the first BLEND of the bone); the root offset params[:, :3] goes to the root, not here."""
+    R, t = _transforms(joints, params)
+    axis = joints[:, dist] - joints[:, prox]
+    s = np.einsum("nvd,nvd->nv", vertices - joints[:, prox], axis) / np.maximum((axis ** 2).sum(-1), 1e-12)
+    w = np.where(prox == dist, 1.0, np.clip(s / BLEND, 0.0, 1.0))[..., None]
+    return (1 - w) * _move(vertices, R, t, prox) + w * _move(vertices, R, t, dist)
+
+
+def _residuals(params, joints, roots, xy, weight, size, camera: Camera) -> np.ndarray:
+    """(..., 2 J + NUM_PARAMS) residuals for params (..., NUM_PARAMS); the other arrays broadcast against it."""
+    joints = np.broadcast_to(joints, params.shape[:-1] + joints.shape[-2:])
+    cam = posed_joints(joints, params) + roots[..., None, :]
+    z = np.maximum(cam[..., 2], 1e-3)
+    proj = np.stack([camera.fx * cam[..., 0] / z + camera.cx, camera.fy * cam[..., 1] / z + camera.cy], -1)
+    r2d = (proj - xy) * (weight / size[..., None])[..., None]
+    depth = roots[..., 2:3]
+    prior = np.concatenate([np.sqrt(PRIOR_XY) * params[..., :2] / depth, np.sqrt(PRIOR_Z) * params[..., 2:3] / depth,
+                            np.sqrt(PRIOR_ROT) * params[..., 3:]], -1)
+    return np.concatenate([r2d.reshape(r2d.shape[:-2] + (-1,)), prior], -1)
+
+
+def align(vertices: np.ndarray, joints: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.ndarray,
+          camera: Camera, nearest_joints: np.ndarray, iterations: int = ITERATIONS) -> tuple[np.ndarray, np.ndarray]:
+    """Aligned (N, Vc, 3) root-relative coarse vertices and (N, 3) roots. vertices / joints (N, J, 3): the network's,
+    root-relative, m; roots (N, 3) m camera frame; xy (N, J, 2) px and score (N, J) the 2D input."""
+    n = len(vertices)
+    if n == 0 or iterations <= 0:
+        return vertices, roots
+    joints, roots = np.asarray(joints, np.float64), np.asarray(roots, np.float64)
+    present = score >= MIN_JOINT_SCORE
+    xy = np.where(present[..., None], np.asarray(xy, np.float64), 0.0)
+    base = np.sqrt(np.where(present, np.clip(score, 0, 1), 0.0))
+    pts = np.where(present[..., None], xy, np.nan)
+    pts[~present.any(1)] = 0.0
+    size = np.nan_to_num(np.linalg.norm(np.nanmax(pts, 1) - np.nanmin(pts, 1), axis=-1), nan=1.0)
+    size = np.maximum(size, 1.0)
+    params = np.zeros((n, NUM_PARAMS))
+    steps = np.concatenate([np.zeros((1, NUM_PARAMS)), _EPS * np.eye(NUM_PARAMS)])   # (P + 1, P)
+
+    def residuals(p, weight):
+        return _residuals(p, joints, roots, xy, weight, size, camera)
+
+    def robust(p):
+        """The Huber cost and the IRLS weights of the 2D residuals at p."""
+        r = residuals(p, base)
+        e = np.linalg.norm(r[..., :2 * NUM_JOINTS].reshape(r.shape[:-1] + (NUM_JOINTS, 2)), axis=-1)
+        cost = np.where(e < HUBER, e ** 2, 2 * HUBER * e - HUBER ** 2).sum(-1) + (r[..., 2 * NUM_JOINTS:] ** 2).sum(-1)
+        return cost, base * np.sqrt(np.minimum(1.0, HUBER / np.maximum(e, 1e-12)))
+
+    cost, weight = robust(params)
+    for _ in range(iterations):
+        trial = params[:, None] + steps[None]                                          # (N, P + 1, P)
+        rr = _residuals(trial, joints[:, None], roots[:, None], xy[:, None], weight[:, None], size[:, None], camera)
+        jac = np.swapaxes((rr[:, 1:] - rr[:, :1]) / _EPS, 1, 2)                        # (N, R, P)
+        h = np.swapaxes(jac, 1, 2) @ jac + DAMPING * np.eye(NUM_PARAMS)
+        delta = np.linalg.solve(h, np.einsum("nrp,nr->np", jac, rr[:, 0])[..., None])[..., 0]
+        for alpha in (1.0, 0.5, 0.25):  # a step is taken only where it lowers the cost
+            new_cost, new_weight = robust(params - alpha * delta)
+            better = new_cost < cost
+            params = np.where(better[:, None], params - alpha * delta, params)
+            cost, weight = np.where(better, new_cost, cost), np.where(better[:, None], new_weight, weight)
+            delta = np.where(better[:, None], 0.0, delta)
+    prox, dist = vertex_bones(nearest_joints)
+    moved = pose_vertices(np.asarray(vertices, np.float64), joints, params, prox, dist)
+    return moved.astype(np.float32), roots + params[:, :3]
+
+
+def reprojection_px(joints_cam: np.ndarray, camera: Camera, xy: np.ndarray, score: np.ndarray) -> np.ndarray:
+    """(N,) mean pixel distance of the projected joints to the present 2D joints (a check for tests and benches)."""
+    present = score >= MIN_JOINT_SCORE
+    d = np.linalg.norm(project_points(joints_cam, camera) - xy, axis=-1)
+    return np.where(present, d, 0).sum(1) / np.maximum(present.sum(1), 1)

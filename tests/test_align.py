@@ -1,0 +1,94 @@
+"""The alignment step (mugcli/align.py): a known bend of the arm and leg, seen in 2D, is pulled back onto; the mesh
+follows its joints; a body that already fits does not move; absent joints do not count."""
+import numpy as np
+import pytest
+
+from mugcli import align as A
+from mugcli.camera import Camera, project_points
+from mugcli.joints import JOINT_INDEX, NUM_JOINTS
+
+CAM = Camera(1000.0, 1000.0, 640.0, 360.0, 1280, 720, "focal")
+
+
+def body(assets):
+    verts = assets.template_vertices[:1].astype(np.float64)             # (1, Vc, 3) root-relative, camera axes
+    joints = np.einsum("jv,nvd->njd", assets.regressor_coarse, verts)
+    return verts, joints, np.array([[0.2, 0.1, 4.0]])
+
+
+def bent(joints):
+    """Known parameters: the left forearm 30 degrees, the right thigh 20 degrees, the root 5 cm to the side."""
+    p = np.zeros((1, A.NUM_PARAMS))
+    p[0, :3] = [0.05, 0.0, 0.0]
+    seg = {s: k for k, s in enumerate(A.SEGMENTS)}
+    fore = seg[(JOINT_INDEX["left_elbow"], (JOINT_INDEX["left_wrist"],))]
+    thigh = seg[(JOINT_INDEX["right_hip"], (JOINT_INDEX["right_knee"], JOINT_INDEX["right_ankle"]))]
+    p[0, 3 + 3 * fore: 6 + 3 * fore] = np.radians([0, 0, 30])
+    p[0, 3 + 3 * thigh: 6 + 3 * thigh] = np.radians([20, 0, 0])
+    return A.posed_joints(joints, p)
+
+
+def test_a_bent_arm_and_leg_seen_in_2d_are_pulled_onto(assets):
+    verts, joints, root = body(assets)
+    target = project_points(bent(joints) + root[:, None], CAM)
+    score = np.ones((1, NUM_JOINTS), np.float32)
+    before = A.reprojection_px(joints + root[:, None], CAM, target, score)[0]
+    v2, r2 = A.align(verts, joints, root, target, score, CAM, assets.nearest_joints, iterations=10)
+    j2 = np.einsum("jv,nvd->njd", assets.regressor_coarse, v2.astype(np.float64)) + r2[:, None]
+    after = A.reprojection_px(j2, CAM, target, score)[0]
+    assert before > 8.0 and after < 0.25 * before
+    wrist = JOINT_INDEX["left_wrist"]
+    assert np.linalg.norm(project_points(j2, CAM)[0, wrist] - target[0, wrist]) < 0.5 * np.linalg.norm(
+        project_points(joints + root[:, None], CAM)[0, wrist] - target[0, wrist])
+
+
+def test_the_mesh_follows_its_joints(assets):
+    verts, joints, _ = body(assets)
+    p = np.random.default_rng(0).normal(0, 0.2, (1, A.NUM_PARAMS))
+    p[0, :3] = 0
+    prox, dist = A.vertex_bones(assets.nearest_joints)
+    moved = A.pose_vertices(verts, joints, p, prox, dist)
+    regressed = np.einsum("jv,nvd->njd", assets.regressor_coarse, moved)
+    limbs = [JOINT_INDEX[f"{s}_{j}"] for s in ("left", "right") for j in ("elbow", "wrist", "knee", "ankle")]
+    np.testing.assert_allclose(regressed[0, limbs], A.posed_joints(joints, p)[0, limbs], atol=0.02)
+    # rigid parts: the left forearm's vertices past the blend near the elbow keep their distances to each other
+    e, w = JOINT_INDEX["left_elbow"], JOINT_INDEX["left_wrist"]
+    axis = joints[0, w] - joints[0, e]
+    s = (verts[0] - joints[0, e]) @ axis / (axis @ axis)
+    fore = np.flatnonzero((prox == e) & (dist == w) & (s > A.BLEND))
+    assert len(fore) >= 5
+
+    def gaps(v):
+        return np.linalg.norm(v[0, fore, None] - v[0, None, fore], axis=-1)
+    np.testing.assert_allclose(gaps(moved), gaps(verts), atol=1e-9)
+    assert np.abs(moved[0, fore] - verts[0, fore]).max() > 0.01  # and it did move
+
+
+def test_a_body_that_fits_stays_and_absent_joints_do_not_count(assets):
+    verts, joints, root = body(assets)
+    xy = project_points(joints + root[:, None], CAM)
+    score = np.ones((1, NUM_JOINTS), np.float32)
+    xy[0, JOINT_INDEX["left_wrist"]] = [5000.0, -3000.0]   # garbage where the joint is absent
+    score[0, JOINT_INDEX["left_wrist"]] = 0.0
+    v2, r2 = A.align(verts, joints, root, xy, score, CAM, assets.nearest_joints, iterations=5)
+    np.testing.assert_allclose(v2, verts, atol=2e-4)
+    np.testing.assert_allclose(r2, root, atol=2e-4)
+    v0, r0 = A.align(verts, joints, root, xy, score, CAM, assets.nearest_joints, iterations=0)
+    assert v0 is verts and r0 is root
+
+
+@pytest.mark.parametrize("steps", [0, 5])
+def test_reconstructor_with_alignment(two_people, steps):
+    from mugcli.camera import make_camera
+    from mugcli.keypoints import Keypoints2D
+    from mugcli.pipeline import Reconstructor
+
+    xy, score = two_people
+    kp = Keypoints2D(xy, score, np.ones(2, np.float32), np.full((2, 4), np.nan, np.float32))
+    cam = make_camera(1000, 600)
+    res = Reconstructor(align_steps=steps).reconstruct("t", kp, cam)
+    err = A.reprojection_px(np.stack([p.joints for p in res.people]), cam, xy, score)
+    assert res.align_steps == steps and np.isfinite(err).all()
+    if steps:
+        base = Reconstructor().reconstruct("t", kp, cam)
+        assert err.mean() < A.reprojection_px(np.stack([p.joints for p in base.people]), cam, xy, score).mean()
