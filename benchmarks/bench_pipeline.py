@@ -84,8 +84,6 @@ t.append(time.perf_counter())
 import cv2, onnxruntime, tqdm  # noqa  (what a run imports after the CLI module)
 from mugcli import app, export, images, pipeline, render, stage2d  # noqa
 t.append(time.perf_counter())
-import trimesh  # noqa  (GLB only: export.export_scene_glb)
-t.append(time.perf_counter())
 from pathlib import Path
 from mugcli.body import load_body_assets
 load_body_assets()
@@ -448,7 +446,7 @@ def main():
 
         # 3. whole process, one photo; start-up split
         imports = {}
-        for mod in ("pass", "numpy", "cv2", "onnxruntime", "trimesh", "click", "mugcli.cli"):
+        for mod in ("pass", "numpy", "cv2", "onnxruntime", "click", "mugcli.cli"):
             code = "pass" if mod == "pass" else f"import {mod}"
             check(run_child([py, "-c", code]), code)
             imports[mod] = 1000 * med([check(run_child([py, "-c", code]), code)["wall_s"]
@@ -466,9 +464,9 @@ def main():
                       "start-up child")
             d = np.diff(json.loads(r["stdout"].strip().splitlines()[-1])["t"]) * 1000
             if i:
-                starts.append({"import_cli": d[0], "lazy_imports": d[1], "import_trimesh": d[2], "body_assets": d[3],
-                               "mug_session": d[4], "stage2d": d[5], "first_image": d[6], "second_image": d[7],
-                               "third_image": d[8]})
+                starts.append({"import_cli": d[0], "lazy_imports": d[1], "body_assets": d[2],
+                               "mug_session": d[3], "stage2d": d[4], "first_image": d[5], "second_image": d[6],
+                               "third_image": d[7]})
         res["one_photo"] = {fmt: {"wall_s": med([r["wall_s"] for r in runs[1:]]),
                                   "maxrss_mb": max(r["maxrss_mb"] for r in runs),
                                   "cpu_s": med([r["cpu_s"] for r in runs[1:]])} for fmt, runs in one_runs.items()}
@@ -594,13 +592,13 @@ def report(res: dict, quick: bool) -> None:
         f"crop prep {fmt_ms(hr['crop_ms'])}; network only, no detector")
     row("process start: `python -c pass`", fmt_ms(imp["pass"]), "")
     row("process: `python -c 'import mugcli.cli'`", fmt_ms(imp["mugcli.cli"]), "",
-        notes="; ".join(f"import {m} {imp[m] - imp['pass']:.0f} ms" for m in ("numpy", "cv2", "onnxruntime", "trimesh",
+        notes="; ".join(f"import {m} {imp[m] - imp['pass']:.0f} ms" for m in ("numpy", "cv2", "onnxruntime",
                                                                                "click")) + " (each alone, minus start)")
     lazy = st["lazy_imports"]
     loads_child = st["body_assets"] + st["mug_session"] + st["stage2d"]
-    row("first result: import mugcli.cli + what a run imports later (cv2, onnxruntime, ...) + trimesh (GLB only)",
-        f"{fmt_ms(st['import_cli'])} + {fmt_ms(lazy)} + {fmt_ms(st['import_trimesh'])}", "",
-        notes="in a fresh process (start-up child); trimesh pulls in scipy.sparse and scipy.spatial")
+    row("first result: import mugcli.cli + what a run imports later (cv2, onnxruntime, ...)",
+        f"{fmt_ms(st['import_cli'])} + {fmt_ms(lazy)}", "",
+        notes="in a fresh process (start-up child); GLB is written by numpy, no trimesh")
     sha = {n: loads[f"sha256_{n}_ms"] for n in (MUG_ONNX.name, MOVENET_MULTIPOSE.name, BODY_ASSETS.name)}
     row("first result: model loads (body assets + MUG session + Stage2D)", fmt_ms(loads_child), "",
         notes=f"assets {st['body_assets']:.0f}, MugSession {st['mug_session']:.0f}, Stage2D {st['stage2d']:.0f} ms; "
@@ -610,11 +608,11 @@ def report(res: dict, quick: bool) -> None:
         notes=f"2nd {fmt_ms(st['second_image'])}, 3rd {fmt_ms(st['third_image'])} (GLB, disk write included)")
     for fmt in ("glb", "obj"):
         w = one[fmt]["wall_s"] * 1000
-        imports_ms = imp["pass"] + st["import_cli"] + lazy + (st["import_trimesh"] if fmt == "glb" else 0.0)
+        imports_ms = imp["pass"] + st["import_cli"] + lazy
         rest = w - imports_ms - loads_child - st["first_image"]
         row(f"whole process `mug infer PHOTO --format {fmt}`", fmt_ms(w), "", "(a) <= 1.0 s" if fmt == "glb" else "",
             w <= 1000 if fmt == "glb" else None,
-            f"start + imports{' (trimesh too)' if fmt == 'glb' else ''} {imports_ms:.0f} + loads {loads_child:.0f} + "
+            f"start + imports {imports_ms:.0f} + loads {loads_child:.0f} + "
             f"work {st['first_image']:.0f} (GLB) + other {rest:.0f} ms (click, engine threads, exit); "
             f"peak RSS {one[fmt]['maxrss_mb']:.0f} MB; CPU {one[fmt]['cpu_s']:.2f} s")
     targets = {"glb": ">= 10 images/s", "obj": ">= 8 images/s"}
