@@ -253,3 +253,32 @@ def test_every_family_keeps_its_arm_twist_on_the_arm_axis(rig):
         for bone in ("lowerarm01.L", "wrist.L", "lowerarm01.R", "wrist.R"):
             err = np.linalg.norm(H[:, rig.index(bone)] - Hm[:, rig.index(bone)], axis=-1)
             assert err.max() < 0.002, (name, bone, err.max())
+
+
+def test_the_sports_and_table_families_make_their_poses(rig):
+    """tackle: the trunk far forward; sprint: one thigh swung well forward, the other back; sit-table: thighs level,
+    hands in front of the chest at about elbow height (Anny axes: z up, -y forward)."""
+    from mugcli.train.bvh import bone_heads, local_to_world
+    from mugcli.train.poses import sample_family
+
+    def heads(name):
+        H = bone_heads(rig, local_to_world(rig, sample_family(name, np.random.default_rng(3), 40, rig)))
+        return {b: H[:, rig.index(b)] for b in ("root", "neck01", "upperleg01.L", "lowerleg01.L", "upperleg01.R",
+                                                 "lowerleg01.R", "wrist.L", "wrist.R", "lowerarm01.L", "spine01")}
+
+    def thigh_deg(h, S):  # forward swing of a thigh from hanging straight down
+        v = h["lowerleg01." + S] - h["upperleg01." + S]
+        return np.degrees(np.arctan2(-v[:, 1], -v[:, 2]))
+
+    t = heads("tackle")
+    trunk = t["neck01"] - t["root"]
+    assert np.median(np.degrees(np.arctan2(-trunk[:, 1], trunk[:, 2]))) > 35
+    s = heads("sprint")
+    swing = np.abs(thigh_deg(s, "L") - thigh_deg(s, "R"))
+    assert np.median(swing) > 50
+    w = heads("walk")
+    assert np.median(np.abs(thigh_deg(w, "L") - thigh_deg(w, "R"))) < np.median(swing)
+    st = heads("sit-table")
+    assert np.median(np.minimum(thigh_deg(st, "L"), thigh_deg(st, "R"))) > 55
+    ahead = -(st["wrist.L"][:, 1] - st["spine01"][:, 1])
+    assert np.median(ahead) > 0.15 and np.median(np.abs(st["wrist.L"][:, 2] - st["lowerarm01.L"][:, 2])) < 0.15

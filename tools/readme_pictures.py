@@ -1,8 +1,8 @@
-"""The README's two pictures, made by the current code: `mug infer --preview` on a public-domain photo and on the
-shipped poses example.
+"""The README's and the model card's pictures, made by the current code: `mug infer --preview` on two public-domain
+photos of scikit-image and on the shipped poses example.
 
-    pip install scikit-image   # only for its public-domain sample photo (NASA: the astronaut Eileen Collins)
-    python tools/readme_pictures.py            # writes docs/images/astronaut_preview.jpg, three_people_preview.jpg
+    pip install scikit-image   # only for its sample photos: NASA's astronaut Eileen Collins; the cameraman
+    python tools/readme_pictures.py   # docs/images/astronaut_preview.jpg, camera_preview.jpg, three_people_preview.jpg
 """
 from __future__ import annotations
 
@@ -23,13 +23,14 @@ def main() -> None:
 
     OUT.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        photo = Path(tmp) / "astronaut.png"
-        cv2.imwrite(str(photo), skimage.data.astronaut()[..., ::-1])
+        photos = [Path(tmp) / "astronaut.png", Path(tmp) / "camera.png"]
+        cv2.imwrite(str(photos[0]), skimage.data.astronaut()[..., ::-1])
+        cv2.imwrite(str(photos[1]), skimage.data.camera())
         mug = [sys.executable, "-m", "mugcli.cli"]
-        subprocess.run(mug + ["infer", str(photo), "--out", tmp, "--preview", "--format", "none"], check=True)
+        subprocess.run(mug + ["infer", *map(str, photos), "--out", tmp, "--preview", "--format", "none"], check=True)
         subprocess.run(mug + ["infer", "--poses", str(REPO / "examples" / "three_people.json"), "--out", tmp,
                               "--preview", "--format", "none"], check=True)
-        for name in ("astronaut", "three_people"):
+        for name in ("astronaut", "camera", "three_people"):
             shutil.copyfile(Path(tmp) / name / "preview.jpg", OUT / f"{name}_preview.jpg")
             print("wrote", OUT / f"{name}_preview.jpg")
 
