@@ -56,16 +56,16 @@ def inter_human_edges(xy_frame: np.ndarray, present: np.ndarray, epsilon_px: flo
     if n < 2 or mode == "none":
         return np.zeros((0, 2), np.int64)
     pa, pb = np.triu_indices(n, k=1)
-    edges = [np.stack([pa * NUM_JOINTS + ROOT, pb * NUM_JOINTS + ROOT], 1)]
     if mode == "full" and epsilon_px > 0:
         flat = xy_frame.reshape(-1, 2)
         ok = present.reshape(-1)
         person = np.repeat(np.arange(n), NUM_JOINTS)
         d = np.linalg.norm(flat[:, None] - flat[None], axis=-1)
-        close = (d < epsilon_px) & ok[:, None] & ok[None] & (person[:, None] < person[None])
-        edges.append(np.argwhere(close))
-    e = np.unique(np.concatenate(edges).astype(np.int64), axis=0)
-    return e
+        pairs = (d < epsilon_px) & ok[:, None] & ok[None] & (person[:, None] < person[None])
+    else:
+        pairs = np.zeros((n * NUM_JOINTS, n * NUM_JOINTS), bool)
+    pairs[pa * NUM_JOINTS + ROOT, pb * NUM_JOINTS + ROOT] = True
+    return np.argwhere(pairs).astype(np.int64)  # row-major: sorted and unique, as np.unique(axis=0) gave
 
 
 def scene_joint_adjacency(num_people: int, inter_edges: np.ndarray) -> np.ndarray:
