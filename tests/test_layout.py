@@ -120,8 +120,8 @@ def test_public_api_names():
 
 @pytest.mark.slow
 def test_shipped_network_outputs_are_unchanged_on_the_example(tmp_path):
-    """The example file through the library gives what the shipped network gave before the reorganisation
-    (tests/data/example_reference.json, recorded with commit 10e8052's `mug infer --poses`)."""
+    """The example file through the library gives what the shipped network gave when it was shipped
+    (tests/data/example_reference.json, written by tests/data/record_references.py record_example)."""
     import mugcli
     from mugcli.poses import load_poses
 

@@ -24,7 +24,7 @@ BLAZEPOSE_LANDMARK = MODELS_DIR / "pose_landmark_full.onnx"
 BLAZEPOSE_DETECTOR = MODELS_DIR / "pose_detection.onnx"
 
 SHA256 = {
-    "mug.onnx": "6580b3f76684e988f3addd6fbb2758438fea25612704e22fc79c7414ccd4ef81",
+    "mug.onnx": "cae7cff4b58bab9da78e71e8218980747e8162d253644f1e6f4119e8742889b4",
     "body_assets.npz": "6166635bcf0617ca7c74542d30366ea7eccbf7c5e6dfbccb01021b2fee8a5766",
     "movenet_multipose.onnx": "255a998b0efdadc9008cd15d0a10b77d23e5e3c401495dd4abdf9ff1461206a9",
     "ssdlite_person.onnx": "61992ed0188c4591207c13ce635d0809b915f2068c85c05b5c7b45613516901e",

@@ -1,6 +1,7 @@
 """Record the shipped models' outputs on fixed inputs (run again after re-converting a model).
 
-    .venv/bin/python tests/data/record_references.py
+    .venv/bin/python tests/data/record_references.py            # all
+    .venv/bin/python -c "from tests.data.record_references import record_example; record_example()"  # MUG only
 """
 import sys
 from pathlib import Path
@@ -37,6 +38,27 @@ def main() -> None:
     mp = MultiPoseEstimator(MULTIPOSE_PATH, threads=1)
     rows = mp.session.run(None, {mp.input_name: make_multipose_input()})[0][0]
     np.savez_compressed(HERE / "multipose_reference.npz", rows=rows)
+    record_example()
+
+
+def record_example() -> None:
+    """The shipped MUG network on examples/three_people.json (tests/test_layout.py; again after shipping a network)."""
+    import json
+
+    import mugcli
+    from mugcli.poses import load_poses
+
+    entry = load_poses(HERE.parents[1] / "examples" / "three_people.json")[0]
+    scene = mugcli.reconstruct_poses(entry.keypoints.xy, entry.keypoints.score, entry.width, entry.height,
+                                     layout="mug19", intrinsics=entry.intrinsics, name=entry.name)
+
+    def r(a, d=4):
+        return np.round(np.asarray(a, np.float64), d).tolist()
+    ref = {"roots": r([p.root for p in scene.people]), "depth_measure": r([p.depth_measure for p in scene.people], 6),
+           "joints": r([p.joints for p in scene.people]),
+           "vertices": [{"n": len(p.vertices), "first": r(p.vertices[:5]), "mean": r(p.vertices.mean(0))}
+                        for p in scene.people]}
+    (HERE / "example_reference.json").write_text(json.dumps(ref, indent=1) + "\n")
 
 
 if __name__ == "__main__":
