@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..align import rodrigues
 from ..errors import MugError
 
 log = logging.getLogger(__name__)
@@ -227,13 +228,8 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def rotvec_to_matrix(rv: np.ndarray) -> np.ndarray:
-    """Rodrigues: (..., 3) axis * angle (radians) -> (..., 3, 3)."""
-    th = np.linalg.norm(rv, axis=-1)[..., None, None]
-    k = rv / np.maximum(th[..., 0], 1e-12)
-    K = np.zeros(rv.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+    """Rodrigues: (..., 3) axis * angle (radians) -> (..., 3, 3) (align.rodrigues)."""
+    return rodrigues(rv)
 
 
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
