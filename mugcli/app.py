@@ -64,6 +64,7 @@ class InferJob:
     overwrite: bool = False
     threads: int | None = None
     preview: bool = False  # also write preview.jpg (meshes over the photo + bird's-eye view)
+    photos: Path | None = None  # poses mode: the folder of the poses file, where previews look for the photos
     stage: dict = field(default_factory=dict)  # the 2D stage's options (stage2d.Stage2D keyword arguments)
 
 
@@ -170,8 +171,26 @@ class Worker:
         result = self.recon.reconstruct(entry.name, entry.keypoints, camera)
         files = export.result_files(result, self.recon.assets.faces, job.fmt, job.axes)
         if job.preview:
-            files["preview.jpg"] = preview_jpeg(result, self.recon.assets.faces, entry.image)
+            image = entry.image if entry.image is not None else self._photo_of(entry)
+            files["preview.jpg"] = preview_jpeg(result, self.recon.assets.faces, image)
         return files, ImageRecord(entry.name, "done", len(result.people), camera_source=camera.source)
+
+    def _photo_of(self, entry: ImagePoses):
+        """Poses mode: the photo a poses entry names, in the poses file's folder (job.photos) and of the entry's
+        size, for its preview; None (a grey background) when there is none."""
+        from .images import read_image
+
+        if self.job.photos is None:
+            return None
+        root = self.job.photos.resolve()
+        path = (root / entry.name).resolve()
+        if root not in path.parents or not path.is_file():
+            return None
+        try:
+            image = read_image(path)
+        except MugError:
+            return None
+        return image if image.shape[:2] == (entry.height, entry.width) else None
 
     def write(self, parts: tuple[str, ...], files: dict[str, bytes], rec: ImageRecord) -> ImageRecord:
         try:

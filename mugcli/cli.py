@@ -119,7 +119,8 @@ def main(verbose: bool) -> None:
               "the default with --detector-model or --pose-model).")
 @click.option("--no-tiles", is_flag=True, help="Top-down stage: detect on the whole image only (faster, misses small "
               "people).")
-@click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view.")
+@click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view "
+              "(--poses: over the photo each entry names, when it is beside the poses file).")
 @click.option("--threads", type=click.IntRange(0, MAX_THREADS), default=0, help="CPU threads for the models "
               "(0: the machine's cores, at most 4; --engine ray: per actor).")
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
@@ -146,7 +147,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
     job = app.InferJob(out=out, fmt=fmt, axes=axes, focal=focal, fov=fov, intrinsics=_read_intrinsics(intrinsics),
                        epsilon=epsilon, inter=inter, align=align_steps, model=model, overwrite=overwrite,
                        threads=threads or None,
-                       preview=preview, stage=stage_opts)
+                       preview=preview, photos=Path(poses).parent if poses else None, stage=stage_opts)
     bad: list = []
     entries = load_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load
     printed = [0]

@@ -212,3 +212,37 @@ def test_inference_needs_neither_torch_nor_anny(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "three_people" / "result.json").is_file()
+
+
+def test_poses_preview_uses_the_photo_beside_the_poses_file(tmp_path):
+    """--poses --preview: the photo each entry names, beside the poses file and of its size, is under the meshes; a
+    missing photo, one of another size, or a name leading outside the folder gives the grey background."""
+    import cv2
+
+    (tmp_path / "in").mkdir()
+    poses = tmp_path / "in" / "three_people.json"
+    poses.write_text(EXAMPLE.read_text())
+    photo = np.zeros((720, 1280, 3), np.uint8)
+    photo[:, :, 2] = 255  # pure red: the grey background has none of it
+    cv2.imwrite(str(tmp_path / "in" / "three_people.jpg"), photo)
+
+    def corner_red(out):
+        r = run("infer", "--poses", poses, "--out", out, "--preview", "--format", "none")
+        assert r.exit_code == 0, r.output
+        pic = cv2.imread(str(out / "three_people" / "preview.jpg"))
+        return pic[:20, :20].mean(axis=(0, 1))  # (B, G, R) of the photo side's top-left corner, no one there
+
+    b, g, r = corner_red(tmp_path / "a")
+    assert r > 200 and b < 60 and g < 60
+    cv2.imwrite(str(tmp_path / "in" / "three_people.jpg"), photo[:360])  # another size: not this entry's photo
+    b, g, r = corner_red(tmp_path / "b")
+    assert abs(r - g) < 20 and abs(r - b) < 20
+    cv2.imwrite(str(tmp_path / "outside.jpg"), photo)  # named through "..": not read
+    data = json.loads(EXAMPLE.read_text())
+    data["images"][0]["name"] = "../outside.jpg"
+    poses.write_text(json.dumps(data))
+    r = run("infer", "--poses", poses, "--out", tmp_path / "c", "--preview", "--format", "none")
+    assert r.exit_code == 0, r.output
+    (preview,) = (tmp_path / "c").rglob("preview.jpg")
+    b, g, r = cv2.imread(str(preview))[:20, :20].mean(axis=(0, 1))
+    assert abs(r - g) < 20 and abs(r - b) < 20
