@@ -33,6 +33,29 @@ FITTED = {"median": 0.026, "sigma": 0.85, "person_sigma": 0.45, "face": 0.5, "ar
 _GROUP_OF_JOINT = np.array(["face"] * 5 + ["arms"] * 6 + ["legs"] * 6)
 
 
+def _swap_limbs(rng, xy: np.ndarray, p: int, errors: frozenset) -> None:
+    """Person p's arm or leg mirrored onto the other side, each pair with chance 0.02 (in place)."""
+    for pair in _SWAPPED_LIMBS:
+        if rng.random() < 0.02 and "limb swap" in errors:
+            a = list(pair)
+            b = [FLIP_INDEX[k] for k in a]
+            xy[p, a + b] = xy[p, b + a]
+
+
+def _take_from_neighbour(rng, xy: np.ndarray, p: int, s: float, rate: float, errors: frozenset) -> np.ndarray:
+    """With chance `rate`, a quarter of person p's joints taken from the nearest person (mean joint distance under
+    0.6 x p's size s), in place; returns the (17,) bool mask of the joints taken."""
+    steal = np.zeros(17, bool)
+    if len(xy) > 1 and rng.random() < rate and "other person" in errors:
+        d = np.linalg.norm(xy[p, None] - xy[:, :], axis=-1).mean(1)
+        d[p] = np.inf
+        q = int(np.argmin(d))
+        if d[q] < 0.6 * s:
+            steal = rng.random(17) < 0.25
+            xy[p, steal] = xy[q, steal]
+    return steal
+
+
 def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray, errors: frozenset = DETECTOR_ERRORS,
                       level: float = 1.0, model: str = "v1") -> tuple[np.ndarray, np.ndarray]:
     """Detector-like errors on (N, 17, 2) exact COCO joints; size_px (N,) person size. Returns xy, score.
@@ -62,19 +85,9 @@ def simulate_detector(rng, xy: np.ndarray, size_px: np.ndarray, errors: frozense
             score[p, bad] = rng.uniform(MIN_JOINT_SCORE, 0.6, bad.sum())  # detected, wrongly: present
         if rng.random() < 0.04 and "inversion" in errors:  # whole-body left/right inversion (front/back confusion)
             xy[p] = xy[p, list(FLIP_INDEX[:17])]
-        for pair in _SWAPPED_LIMBS:  # one arm or one leg mirrored onto the other side
-            if rng.random() < 0.02 and "limb swap" in errors:
-                a = list(pair)
-                b = [FLIP_INDEX[k] for k in a]
-                xy[p, a + b] = xy[p, b + a]
-        if n > 1 and rng.random() < 0.15 * level and "other person" in errors:  # joints taken from a nearby person
-            d = np.linalg.norm(xy[p, None] - xy[:, :], axis=-1).mean(1)
-            d[p] = np.inf
-            q = int(np.argmin(d))
-            if d[q] < 0.6 * s:
-                steal = rng.random(17) < 0.25
-                xy[p, steal] = xy[q, steal]
-                score[p, steal] *= 0.6
+        _swap_limbs(rng, xy, p, errors)
+        steal = _take_from_neighbour(rng, xy, p, s, 0.15 * level, errors)
+        score[p, steal] *= 0.6
         miss = rng.random(17) < 0.05
         if rng.random() < 0.05:  # a whole limb missed
             limb = _MISSED_LIMBS[int(rng.integers(len(_MISSED_LIMBS)))]
@@ -106,18 +119,8 @@ def _simulate_fitted(rng, xy: np.ndarray, size_px: np.ndarray, errors: frozenset
             xy[p] += (r * s)[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
         if rng.random() < f["inversion"] and "inversion" in errors:
             xy[p] = xy[p, list(FLIP_INDEX[:17])]
-        for pair in _SWAPPED_LIMBS:
-            if rng.random() < 0.02 and "limb swap" in errors:
-                a = list(pair)
-                b = [FLIP_INDEX[k] for k in a]
-                xy[p, a + b] = xy[p, b + a]
-        if n > 1 and rng.random() < 0.15 * np.sqrt(level) and "other person" in errors:
-            d = np.linalg.norm(xy[p, None] - xy[:, :], axis=-1).mean(1)
-            d[p] = np.inf
-            q = int(np.argmin(d))
-            if d[q] < 0.6 * s:
-                steal = rng.random(17) < 0.25
-                xy[p, steal] = xy[q, steal]
+        _swap_limbs(rng, xy, p, errors)
+        _take_from_neighbour(rng, xy, p, s, 0.15 * np.sqrt(level), errors)
     err = np.linalg.norm(xy - exact, axis=-1) / np.maximum(size_px, 1e-6)[:, None]
     score = f["score_at"] - f["score_slope"] * np.log(np.maximum(err, 1e-4) / f["score_ref"])
     score = np.clip(score + rng.normal(0.0, f["score_sigma"], score.shape), MIN_JOINT_SCORE, 1.0)
