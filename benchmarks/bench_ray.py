@@ -68,7 +68,11 @@ def main() -> None:
         if args.copies:
             sources.append((f"{args.copies} copies", make_copies(photos, args.copies, tmp / "copies")))
         t0 = time.time()
+        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # the node on 127.0.0.1, not the machine's other address
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+        addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
+        if addresses != {"127.0.0.1"}:
+            raise SystemExit(f"Ray's node is not on loopback: {addresses}")
         init_s = time.time() - t0
         cpus = ray.cluster_resources()["CPU"]
         for _ in range(args.repeats):

@@ -206,6 +206,8 @@ def _connect(ray, address: str | None) -> bool:
         return False
     if address:
         _check_reachable(address)
+    else:  # a Ray of this machine alone: its node on 127.0.0.1 (Ray picks the machine's other address otherwise)
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         ray.init(address=address or None, include_dashboard=False, log_to_driver=False,
                  logging_level=logging.WARNING)

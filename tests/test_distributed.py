@@ -29,6 +29,10 @@ def run(*args):
 def ray():
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
+    if addresses != {"127.0.0.1"}:
+        ray.shutdown()
+        pytest.fail(f"Ray's node is not on loopback: {addresses}")
     yield ray
     ray.shutdown()
 
