@@ -1,6 +1,10 @@
 """Throughput of `mug infer --engine ray` with 1 and 2 actors against the local engine, in one process and run.
 
     .venv/bin/python benchmarks/bench_ray.py [--images ../shared/data/images] [--copies 200] [--format obj]
+    .venv/bin/python benchmarks/bench_ray.py --nodes 1 2 3 [--copies 60]   # a cluster of N single-CPU nodes
+
+With --nodes, each N starts a cluster of N single-CPU nodes simulated on this machine (ray.cluster_utils.Cluster,
+every node and the driver on 127.0.0.1, asserted) and runs the Ray engine on the copies; images/s per N.
 
 Two sources: the shared photos (recursive) and a flat folder of `--copies` copies of them (made in a temporary
 folder). Each engine writes into its own temporary --out. Ray runs on one in-process instance (ray.init once, its
@@ -48,6 +52,43 @@ def timed(run) -> tuple[app.Report, float, float]:
     return report, (stamps[0] if stamps else float("nan")), steady
 
 
+def _loopback(ray) -> None:
+    addresses = {n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]}
+    if addresses != {"127.0.0.1"}:
+        raise SystemExit(f"Ray's nodes are not on loopback: {addresses}")
+
+
+def cluster_rows(args, src: Path) -> None:
+    """images/s of the Ray engine on clusters of 1, 2, 3 … single-CPU nodes (one actor a node)."""
+    import ray
+    from ray.cluster_utils import Cluster
+
+    print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; --format {args.format}, {args.copies} "
+          f"images, median of {args.repeats} runs; the cluster's start is not in the rows")
+    print("| nodes (1 CPU each) | actors | images | run s | images/s |")
+    print("|---|---|---|---|---|")
+    for n in args.nodes:
+        c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+        for _ in range(n - 1):
+            c.add_node(num_cpus=1)
+        c.wait_for_nodes()
+        ray.init(address=c.address, log_to_driver=False, logging_level=logging.WARNING)
+        try:
+            _loopback(ray)
+            plan = distributed.plan_actors(*distributed._cluster_cpus(ray))
+            got = []
+            for k in range(args.repeats):
+                out = Path(tempfile.mkdtemp(prefix=f"bench_ray_{n}_{k}_"))
+                got.append(distributed.run(app.InferJob(out=out, fmt=args.format), [src],
+                                           batch_size=args.batch_size))
+                shutil.rmtree(out, ignore_errors=True)
+            secs = statistics.median(r.seconds for r in got)
+            print(f"| {n} | {plan.actors} | {got[0].done} | {secs:.1f} | {got[0].done / secs:.2f} |")
+        finally:
+            ray.shutdown()
+            c.shutdown()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--images", type=Path, default=REPO.parent / "shared" / "data" / "images")
@@ -55,9 +96,20 @@ def main() -> None:
     ap.add_argument("--format", default="obj")
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=2, help="rounds over all engines, interleaved; medians shown")
+    ap.add_argument("--nodes", type=int, nargs="*", help="cluster sizes (single-CPU nodes) to compare instead")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # nodes on 127.0.0.1, not the machine's other address
     import ray
+
+    if args.nodes:
+        photos = list_images(args.images, recursive=True)
+        tmp = Path(tempfile.mkdtemp(prefix="bench_ray_"))
+        try:
+            cluster_rows(args, make_copies(photos, args.copies, tmp / "copies"))
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return
 
     photos = list_images(args.images, recursive=True)
     tmp = Path(tempfile.mkdtemp(prefix="bench_ray_"))
@@ -68,11 +120,8 @@ def main() -> None:
         if args.copies:
             sources.append((f"{args.copies} copies", make_copies(photos, args.copies, tmp / "copies")))
         t0 = time.time()
-        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # the node on 127.0.0.1, not the machine's other address
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
-        addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
-        if addresses != {"127.0.0.1"}:
-            raise SystemExit(f"Ray's node is not on loopback: {addresses}")
+        _loopback(ray)
         init_s = time.time() - t0
         cpus = ray.cluster_resources()["CPU"]
         for _ in range(args.repeats):
