@@ -166,3 +166,77 @@ def reprojection_px(joints_cam: np.ndarray, camera: Camera, xy: np.ndarray, scor
     present = score >= MIN_JOINT_SCORE
     d = np.linalg.norm(project_points(joints_cam, camera) - xy, axis=-1)
     return np.where(present, d, 0).sum(1) / np.maximum(present.sum(1), 1)
+
+
+# --- placement: each person's root (and with it the size on screen) solved against the seen 2D joints ------------
+
+PLACE_ITERATIONS = 8
+PLACE_MIN_SCORE = 0.3  # joints this sure are "seen" for the placement (the benchmark's and the preview's threshold)
+PLACE_PRIOR_DEPTH = 0.3  # weight of log(z / z_network)^2 against the 2D residuals (units of the person's 2D size)
+PLACE_PRIOR_SCALE = 0.05  # weight of log(body scale)^2; the screen-size correction splits between depth and scale
+PLACE_MAX_LOG = 0.7  # |log| of the depth and of the scale change at most (a factor of 2)
+PLACE_HUBER = 0.05
+
+
+def _place_residuals(params, rel, z0, uv, weight, size, camera: Camera) -> np.ndarray:
+    """(..., 2 J + 2) residuals of params (..., 4) = [x, y, log depth factor, log scale]; the rest broadcast."""
+    root = np.concatenate([params[..., :2], (z0 * np.exp(params[..., 2]))[..., None]], -1)
+    cam = np.exp(params[..., 3])[..., None, None] * rel + root[..., None, :]
+    z = np.maximum(cam[..., 2], 1e-3)
+    proj = np.stack([camera.fx * cam[..., 0] / z + camera.cx, camera.fy * cam[..., 1] / z + camera.cy], -1)
+    r2d = (proj - uv) * (weight / size[..., None])[..., None]
+    prior = np.stack([np.sqrt(PLACE_PRIOR_DEPTH) * params[..., 2], np.sqrt(PLACE_PRIOR_SCALE) * params[..., 3]], -1)
+    return np.concatenate([r2d.reshape(r2d.shape[:-2] + (-1,)), prior], -1)
+
+
+def place(joints_rel: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.ndarray, camera: Camera,
+          iterations: int = PLACE_ITERATIONS) -> tuple[np.ndarray, np.ndarray]:
+    """Each person's root and body scale solved against its seen 2D joints: (N, 3) roots m and (N,) scales.
+
+    Unknowns per person: the root's x, y (metres), log of its depth over the network's (roots[:, 2]) and the log of a
+    uniform scale of the root-relative body (joints_rel (N, J, 3) m). The two logs change the size on screen alike;
+    their priors (PLACE_PRIOR_DEPTH, PLACE_PRIOR_SCALE) split the correction between them and hold the depth near
+    the network's, which keeps the order between people; each is clipped to +-PLACE_MAX_LOG. Residuals: the seen
+    joints' (score >= PLACE_MIN_SCORE) reprojection in units of the person's 2D size (the diagonal of their extent),
+    weighted by sqrt(score), Huber beyond PLACE_HUBER (IRLS). A person with fewer than 3 seen joints keeps its
+    roots row and scale 1. Gauss-Newton, numerical Jacobian, all people at once."""
+    n = len(roots)
+    if n == 0 or iterations <= 0:
+        return np.asarray(roots, np.float64), np.ones(n)
+    rel, roots = np.asarray(joints_rel, np.float64), np.asarray(roots, np.float64)
+    seen = score >= PLACE_MIN_SCORE
+    uv = np.where(seen[..., None], np.asarray(xy, np.float64), 0.0)
+    base = np.sqrt(np.where(seen, np.clip(score, 0, 1), 0.0))
+    pts = np.where(seen[..., None], uv, np.nan)
+    ok = seen.sum(1) >= 3
+    pts[~ok] = 0.0
+    size = np.maximum(np.linalg.norm(np.nanmax(pts, 1) - np.nanmin(pts, 1), axis=-1), 1.0)
+    z0 = np.maximum(roots[:, 2], 1e-2)
+    params = np.zeros((n, 4))
+    params[:, :2] = roots[:, :2]
+    steps = np.concatenate([np.zeros((1, 4)), 1e-5 * np.eye(4)])
+
+    def robust(p):
+        r = _place_residuals(p, rel, z0, uv, base, size, camera)
+        e = np.linalg.norm(r[:, :-2].reshape(n, -1, 2), axis=-1)
+        cost = np.where(e < PLACE_HUBER, e ** 2, 2 * PLACE_HUBER * e - PLACE_HUBER ** 2).sum(-1)
+        cost = cost + (r[:, -2:] ** 2).sum(-1)
+        return cost, base * np.sqrt(np.minimum(1.0, PLACE_HUBER / np.maximum(e, 1e-12)))
+
+    cost, weight = robust(params)
+    for _ in range(iterations):
+        trial = params[:, None] + steps[None]
+        rr = _place_residuals(trial, rel[:, None], z0[:, None], uv[:, None], weight[:, None], size[:, None], camera)
+        jac = np.swapaxes((rr[:, 1:] - rr[:, :1]) / 1e-5, 1, 2)
+        h = np.swapaxes(jac, 1, 2) @ jac + 1e-6 * np.eye(4)
+        delta = np.linalg.solve(h, np.einsum("nrp,nr->np", jac, rr[:, 0])[..., None])[..., 0]
+        for alpha in (1.0, 0.5, 0.25):
+            cand = params - alpha * delta
+            cand[:, 2:] = np.clip(cand[:, 2:], -PLACE_MAX_LOG, PLACE_MAX_LOG)
+            new_cost, new_weight = robust(cand)
+            better = (new_cost < cost) & ok
+            params = np.where(better[:, None], cand, params)
+            cost, weight = np.where(better, new_cost, cost), np.where(better[:, None], new_weight, weight)
+            delta = np.where(better[:, None], 0.0, delta)
+    out = np.concatenate([params[:, :2], (z0 * np.exp(params[:, 2]))[:, None]], -1)
+    return np.where(ok[:, None], out, roots), np.where(ok, np.exp(params[:, 3]), 1.0)

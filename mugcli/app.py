@@ -78,6 +78,7 @@ class ImageRecord:
     error: str | None = None
     folder: str | None = None
     camera_source: str | None = None
+    left_out: int = 0  # people the image's 2D stage or reconstruction left out (result.json's left_out says why)
 
 
 @dataclass
@@ -85,6 +86,7 @@ class Report:
     done: int = 0
     skipped: int = 0
     people: int = 0
+    left_out: int = 0
     default_camera: int = 0
     failures: list = field(default_factory=list)  # (input, reason)
     seconds: float = 0.0
@@ -95,6 +97,7 @@ class Report:
         if rec.status == "done":
             self.done += 1
             self.people += rec.people
+            self.left_out += rec.left_out
             self.default_camera += rec.camera_source == "default"
         elif rec.status == "skipped":
             self.skipped += 1
@@ -103,7 +106,8 @@ class Report:
 
     def summary(self) -> str:
         total = self.done + self.skipped + len(self.failures)
-        s = f"{total} images: {self.done} done ({self.people} people), {self.skipped} skipped (already done)"
+        left = f", {self.left_out} left out: see left_out in result.json" if self.left_out else ""
+        s = f"{total} images: {self.done} done ({self.people} people{left}), {self.skipped} skipped (already done)"
         s += f", {len(self.failures)} failed" if self.failures else ""
         if self.default_camera:
             s += f"; {self.default_camera} with the default camera (60° field of view: give --focal, --fov or " \
@@ -173,7 +177,8 @@ class Worker:
         if job.preview:
             image = entry.image if entry.image is not None else self._photo_of(entry)
             files["preview.jpg"] = preview_jpeg(result, self.recon.assets.faces, image)
-        return files, ImageRecord(entry.name, "done", len(result.people), camera_source=camera.source)
+        return files, ImageRecord(entry.name, "done", len(result.people), camera_source=camera.source,
+                                  left_out=result.found - len(result.people))
 
     def _photo_of(self, entry: ImagePoses):
         """Poses mode: the photo a poses entry names, in the poses file's folder (job.photos) and of the entry's
@@ -205,7 +210,8 @@ class Worker:
                                   "permissions, then run the same command again to resume") from exc
             raise OutputError(f"{self.job.out.joinpath(*parts)}: cannot write ({exc.strerror or exc}); "
                               "check --out") from exc
-        return ImageRecord(rec.name, "done", rec.people, folder=str(folder), camera_source=rec.camera_source)
+        return ImageRecord(rec.name, "done", rec.people, folder=str(folder), camera_source=rec.camera_source,
+                           left_out=rec.left_out)
 
     def process(self, entry: ImagePoses | MugError, name: str, parts: tuple[str, ...]) -> ImageRecord:
         """The whole of one image, written; a bad input is a failed record, a disk fault raises OutputError."""

@@ -112,7 +112,7 @@ def main(verbose: bool) -> None:
 @click.option("--min-score", type=click.FloatRange(0, 1), default=None,
               help="Person threshold: MoveNet's person score bottom-up (default 0.15), the detector's box score "
               "top-down (default 0.3).")
-@click.option("--max-people", type=click.IntRange(1, MAX_PEOPLE), default=20, show_default=True,
+@click.option("--max-people", type=click.IntRange(1, MAX_PEOPLE), default=MAX_PEOPLE, show_default=True,
               help="At most this many people per image (the best scored).")
 @click.option("--stage", type=click.Choice(STAGES), default=None,
               help="2D stage: bottom-up (MoveNet MultiPose, the default) or top-down (person detector + BlazePose; "

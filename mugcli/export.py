@@ -20,6 +20,10 @@ import numpy as np
 
 from .errors import MugError
 
+SEEN_SCORE = 0.3
+"""result.json's joints_seen: a joint scored this or more in the 2D was seen; the rest of the mesh is inferred
+(align.PLACE_MIN_SCORE, the joints the placement fits)."""
+
 AXES = {"opencv": np.diag([1.0, 1.0, 1.0]), "opengl": np.diag([1.0, -1.0, -1.0])}
 FORMATS = ("obj", "ply", "glb", "npz", "none")
 FORMAT_AXES = {"obj": "opencv", "ply": "opencv", "glb": "opengl", "npz": "opencv", "none": "opencv"}
@@ -237,13 +241,18 @@ def result_to_json(res, mesh_names: list[str] | None, axes: str = "opencv", mesh
             "keypoints_2d": [[*_r(xy, 2), round(float(c), 4)] for xy, c in zip(p.xy, p.score)],
             "root_cam": _r(t @ p.root), "depth_measure": round(float(p.depth_measure), 6),
             "joints_3d_cam": _r(p.joints @ t.T), "mesh": None if mesh_names is None else mesh_names[i],
+            "joints_seen": [bool(v) for v in (p.seen if p.seen is not None else p.score >= SEEN_SCORE)],
+            "body_scale": round(float(p.scale), 4),
         })
     cam = res.camera
     return {"image": {"name": res.name, "width": cam.width, "height": cam.height},
             "camera": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in cam.to_json().items()},
             "axes": axes, "mesh_axes": mesh_axes or axes, "units": "m", "joints": list(JOINT_NAMES),
-            "model": {"trained": res.trained, "step": res.step, "align_steps": res.align_steps},
-            "dropped_people": res.dropped, "people": people}
+            "model": {"trained": res.trained, "step": res.step, "align_steps": res.align_steps,
+                      "placed": bool(getattr(res, "placed", False))},
+            "dropped_people": res.dropped, "people_found": res.found,
+            "left_out": {"too_few_joints": res.dropped, "duplicates": res.duplicates, "over_max_people": res.over_max},
+            "people": people}
 
 
 def result_files(res, faces: np.ndarray, fmt: str = "obj", axes: str | None = None) -> dict[str, bytes]:

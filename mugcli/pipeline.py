@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .align import align
+from .align import PLACE_MIN_SCORE, align, place
 from .body import DEFAULT_ASSETS, BodyAssets, load_body_assets
 from .camera import Camera, measure_to_depth, place_roots
 from .constants import EPSILON_PX, MIN_JOINT_SCORE
@@ -42,6 +42,8 @@ class PersonMesh:
     score: np.ndarray
     person_score: float
     box_xyxy: np.ndarray
+    scale: float = 1.0  # the uniform body scale the placement (align.place) gave the network's body
+    seen: np.ndarray | None = None  # (J,) bool: joints seen in the 2D (score >= PLACE_MIN_SCORE); else inferred
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,15 @@ class SceneResult:
     trained: bool
     step: int
     align_steps: int = 0  # alignment steps toward the 2D (align.py) the meshes had; 0: the network's meshes
+    duplicates: int = 0  # people the 2D stage found twice (or built of another's joints) and left out
+    over_max: int = 0  # people beyond --max-people the 2D stage left out (the lowest scored)
+    placed: bool = False  # roots and body scales solved against the seen joints (align.place)
+    face_joint: np.ndarray | None = None  # (F,) the joint each full-mesh face follows (the preview's inferred parts)
+
+    @property
+    def found(self) -> int:
+        """People the 2D stage found: those reconstructed and every one left out."""
+        return len(self.people) + self.dropped + self.duplicates + self.over_max
 
 
 class Reconstructor:
@@ -62,10 +73,14 @@ class Reconstructor:
 
     def __init__(self, model: str | Path = DEFAULT_MODEL, assets: str | Path = DEFAULT_ASSETS,
                  epsilon_px: float = EPSILON_PX, inter: str = "full", threads: int = DEFAULT_THREADS,
-                 align_steps: int = 0):
+                 align_steps: int = 0, place: bool = True):
         self.assets: BodyAssets = load_body_assets(assets)
         self.net = MugSession(model, assets, threads)
         self.epsilon_px, self.inter, self.align_steps = epsilon_px, inter, align_steps
+        self.place = place  # solve each root and body scale against the seen 2D joints (align.place)
+        a = self.assets  # each full-mesh face's joint: its first vertex's main coarse vertex's nearest joint
+        main = a.upsample_indices[np.arange(len(a.upsample_indices)), np.argmax(a.upsample_weights, 1)]
+        self.face_joint = a.nearest_joints[main, 0][a.faces[:, 0]]
 
     def reconstruct(self, name: str, keypoints: Keypoints2D, camera: Camera) -> SceneResult:
         keep = (keypoints.score >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
@@ -84,6 +99,12 @@ class Reconstructor:
         rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
         roots = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, rel_joints, depth,
                             graph.present[:, ROOT], camera)
+        if self.place:  # the root (and so the size on screen) against the seen joints, the network's depth a prior
+            roots, scale = place(rel_joints, roots, kp.xy, kp.score, camera)
+            coarse = coarse * scale[:, None, None].astype(coarse.dtype)
+            rel_joints = rel_joints * scale[:, None, None]
+        else:
+            scale = np.ones(kp.num_people)
         if self.align_steps > 0:  # the weights mug eval measures (train/evaluate.py): the joints given, not scores
             coarse, roots = align(coarse, rel_joints, roots, graph.xy_px, graph.present.astype(np.float32), camera,
                                   self.assets.nearest_joints, self.align_steps)
@@ -94,9 +115,10 @@ class Reconstructor:
             verts = (full[n] + roots[n]).astype(np.float32)
             people.append(PersonMesh(verts, (rel_joints[n] + roots[n]).astype(np.float32), roots[n],
                                      float(out.depth_measure[n]), kp.xy[n], kp.score[n], float(kp.person_score[n]),
-                                     kp.box_xyxy[n]))
+                                     kp.box_xyxy[n], float(scale[n]), kp.score[n] >= PLACE_MIN_SCORE))
         result = SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step,
-                             self.align_steps)
+                             self.align_steps, int(getattr(keypoints, "duplicates", 0)),
+                             int(getattr(keypoints, "over_max", 0)), self.place, self.face_joint)
         self.check_finite(result)
         return result
 

@@ -1,9 +1,13 @@
 """Preview pictures: meshes drawn over the photo, and a bird's-eye view of where everyone stands.
 
-Painter's algorithm with OpenCV (far triangles first, flat shading by the face normal); no GPU, no
-OpenGL. Input frames: camera (OpenCV axes, metres) and image pixels.
+A z-buffer rasteriser in numpy (flat shading by the face normal, the nearest triangle per pixel; no GPU, no
+OpenGL), on a canvas whose long side is at most OVERLAY_MAX_SIDE px whatever the photo's size or shape, so that a
+preview costs a bounded time and memory. Parts of a body drawn from joints that were not seen (inferred) are drawn
+lighter. Input frames: camera (OpenCV axes, metres) and image pixels.
 """
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -11,6 +15,10 @@ from .camera import Camera, project_points
 
 COLOURS = [(66, 135, 245), (245, 150, 66), (80, 200, 120), (200, 80, 200), (60, 200, 220), (230, 90, 90),
            (150, 150, 60), (120, 120, 230)]  # BGR, one per person
+OVERLAY_MAX_SIDE = 1024  # the overlay's long side at most, px (the photo is scaled down to it first)
+PANEL_SIDE = (256, 1024)  # the bird's-eye panel: the overlay's height, within these bounds, px
+INFERRED_LIGHT = 0.55  # inferred parts: this much of the colour is replaced by white
+MAX_CANDIDATES = 30_000_000  # rasteriser work bound (pixel candidates of all triangles' boxes)
 
 
 def _shade(tri: np.ndarray) -> np.ndarray:
@@ -22,70 +30,139 @@ def _shade(tri: np.ndarray) -> np.ndarray:
     return 0.25 + 0.75 * np.abs((n * view).sum(1))
 
 
-def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, camera: Camera,
-                alpha: float = 0.7) -> np.ndarray:
-    """Overlay (V, 3) camera-space meshes on a BGR image (H, W, 3) uint8; returns a new image."""
-    import cv2
+def rasterise(px: np.ndarray, z: np.ndarray, colour: np.ndarray, height: int, width: int):
+    """Triangles (F, 3, 2) px, depth (F,) m and colour (F, 3) -> the nearest triangle's colour per pixel:
+    (H, W, 3) float image and (H, W) bool coverage. A pixel is covered when its centre (integer coordinates) is
+    inside the triangle (either winding)."""
+    img, mask = np.zeros((height * width, 3)), np.zeros(height * width, bool)
+    lo = np.floor(px.min(1)).astype(np.int64)
+    hi = np.ceil(px.max(1)).astype(np.int64)
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, [width - 1, height - 1])
+    size = np.maximum(hi - lo + 1, 0)
+    ok = (size > 0).all(1)
+    px, z, colour, lo, size = px[ok], z[ok], colour[ok], lo[ok], size[ok]
+    count = size[:, 0] * size[:, 1]
+    if count.sum() > MAX_CANDIDATES:  # triangles far larger than the canvas: keep the nearest work-bound share
+        keep = np.cumsum(count[np.argsort(z)]) <= MAX_CANDIDATES
+        sel = np.argsort(z)[keep]
+        px, z, colour, lo, size, count = px[sel], z[sel], colour[sel], lo[sel], size[sel], count[sel]
+    if not count.sum():
+        return img.reshape(height, width, 3), mask.reshape(height, width)
+    # edge functions e_k = A_k x + B_k y + C_k of each triangle, the sign of the area folded in (either winding)
+    p, q = px, np.roll(px, -1, axis=1)
+    coef = np.stack([-(q[..., 1] - p[..., 1]), q[..., 0] - p[..., 0],
+                     (q[..., 1] - p[..., 1]) * p[..., 0] - (q[..., 0] - p[..., 0]) * p[..., 1]], -1)  # (F, 3, 3)
+    area = (px[:, 1, 0] - px[:, 0, 0]) * (px[:, 2, 1] - px[:, 0, 1]) - (px[:, 1, 1] - px[:, 0, 1]) * (
+        px[:, 2, 0] - px[:, 0, 0])
+    coef = (coef * np.where(area < 0, -1.0, 1.0)[:, None, None]).reshape(-1, 9).astype(np.float32)
+    tri = np.repeat(np.arange(len(count), dtype=np.int32), count)
+    local = np.arange(count.sum(), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
+    w = size[tri, 0]
+    x = (lo[tri, 0] + local % w).astype(np.float32)
+    y = (lo[tri, 1] + local // w).astype(np.float32)
+    k = coef[tri]
+    inside = ((k[:, 0] * x + k[:, 1] * y + k[:, 2] >= 0) & (k[:, 3] * x + k[:, 4] * y + k[:, 5] >= 0)
+              & (k[:, 6] * x + k[:, 7] * y + k[:, 8] >= 0))
+    tri, pix = tri[inside], (y[inside].astype(np.int64) * width + x[inside].astype(np.int64))
+    zbuf = np.full(height * width, np.inf)
+    np.minimum.at(zbuf, pix, z[tri])
+    win = z[tri] <= zbuf[pix]
+    img[pix[win]] = colour[tri[win]]
+    mask[pix[win]] = True
+    return img.reshape(height, width, 3), mask.reshape(height, width)
 
-    canvas = image.copy()
-    tris, shades, depth, colour = [], [], [], []
+
+def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, camera: Camera,
+                alpha: float = 0.7, inferred: list[np.ndarray] | None = None) -> np.ndarray:
+    """Overlay (V, 3) camera-space meshes on a BGR image (H, W, 3) uint8 of the camera's size (or scaled: the
+    camera is scaled with it); returns a new image. inferred: per mesh (F,) bool, faces drawn lighter."""
+    h, w = image.shape[:2]
+    sx, sy = w / camera.width, h / camera.height
+    cam = SimpleNamespace(fx=camera.fx * sx, fy=camera.fy * sy, cx=(camera.cx + 0.5) * sx - 0.5,
+                          cy=(camera.cy + 0.5) * sy - 0.5)
+    pxs, zs, cols = [], [], []
     for k, v in enumerate(meshes):
-        tri = v[faces]  # (F, 3, 3)
+        tri = np.asarray(v, np.float64)[faces]  # (F, 3, 3)
         front = (tri[..., 2] > 0.05).all(1)
-        tri = tri[front]
-        tris.append(project_points(tri, camera))
-        shades.append(_shade(tri))
-        depth.append(tri[..., 2].mean(1))
-        colour.append(np.full(len(tri), k))
-    if not tris:
-        return canvas
-    px = np.concatenate(tris)
-    shade, z, who = np.concatenate(shades), np.concatenate(depth), np.concatenate(colour)
-    order = np.argsort(-z)
-    pts = np.round(px * 4).astype(np.int32)  # 2 bits of sub-pixel precision
-    base = np.array(COLOURS, np.float64)
-    for i in order:
-        c = base[who[i] % len(COLOURS)] * shade[i]
-        cv2.fillConvexPoly(canvas, pts[i], c.tolist(), lineType=cv2.LINE_AA, shift=2)
-    return cv2.addWeighted(canvas, alpha, image, 1 - alpha, 0)
+        c = np.array(COLOURS[k % len(COLOURS)], np.float64)[None] * _shade(tri[front])[:, None]
+        if inferred is not None and inferred[k] is not None:
+            light = np.asarray(inferred[k], bool)[front]
+            c[light] = (1 - INFERRED_LIGHT) * c[light] + INFERRED_LIGHT * 255.0
+        pxs.append(project_points(tri[front], cam))
+        zs.append(tri[front][..., 2].mean(1))
+        cols.append(c)
+    if not pxs or not sum(len(p) for p in pxs):
+        return image.copy()
+    col, mask = rasterise(np.concatenate(pxs), np.concatenate(zs), np.concatenate(cols), h, w)
+    out = image.astype(np.float64)
+    out[mask] = alpha * col[mask] + (1 - alpha) * out[mask]
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
 
 
 def draw_topdown(roots: np.ndarray, meshes: list[np.ndarray], size_px: int = 480, max_depth_m: float | None = None):
-    """Bird's-eye view (x right, depth up), metres grid; roots (N, 3) camera frame. Returns BGR image."""
+    """Bird's-eye view (x right, depth up), metres grid, labels scaled with size_px; roots (N, 3) camera frame.
+    Returns a BGR image."""
     import cv2
 
     img = np.full((size_px, size_px, 3), 255, np.uint8)
     far = max_depth_m or max(5.0, float(np.max(roots[:, 2], initial=0)) * 1.15)
-    scale = (size_px - 40) / far
+    u = size_px / 480.0  # labels, margins and marks grow with the panel
+    margin = int(round(20 * u))
+    scale = (size_px - 2 * margin) / far
     cx = size_px // 2
+    font, thick = 0.45 * u, max(1, int(round(u)))
 
     def to_px(x, z):
-        return np.stack([cx + x * scale, size_px - 20 - z * scale], -1)
+        return np.stack([cx + x * scale, size_px - margin - z * scale], -1)
 
     step = next(s for s in (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 10**9) if far / s <= 12)
     for m in range(0, int(far) + 1, step):  # depth grid
-        y = int(size_px - 20 - m * scale)
-        cv2.line(img, (0, y), (size_px, y), (225, 225, 225), 1)
-        cv2.putText(img, f"{m} m", (4, y - 2), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (150, 150, 150), 1)
-    cv2.circle(img, (cx, size_px - 20), 5, (0, 0, 0), -1)  # the camera
-    for k, v in enumerate(meshes):
-        pts = to_px(v[::7, 0], v[::7, 2]).astype(np.int32)
-        for p in pts:
-            cv2.circle(img, (int(p[0]), int(p[1])), 1, COLOURS[k % len(COLOURS)], -1)
+        y = int(size_px - margin - m * scale)
+        cv2.line(img, (0, y), (size_px, y), (225, 225, 225), thick)
+        cv2.putText(img, f"{m} m", (int(4 * u), y - int(3 * u)), cv2.FONT_HERSHEY_SIMPLEX, font, (120, 120, 120),
+                    thick, cv2.LINE_AA)
+    cv2.circle(img, (cx, size_px - margin), int(round(5 * u)), (0, 0, 0), -1)  # the camera
+    dot = max(1, int(round(u)))
+    for k, v in enumerate(meshes):  # every 7th vertex as a dot of dot x dot px
+        pts = np.round(to_px(v[::7, 0], v[::7, 2])).astype(np.int64)
+        for dx in range(dot):
+            for dy in range(dot):
+                x, y = pts[:, 0] + dx, pts[:, 1] + dy
+                ok = (x >= 0) & (x < size_px) & (y >= 0) & (y < size_px)
+                img[y[ok], x[ok]] = COLOURS[k % len(COLOURS)]
         r = to_px(roots[k, 0], roots[k, 2]).astype(int)
-        cv2.putText(img, str(k), (int(r[0]) + 6, int(r[1])), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+        cv2.putText(img, str(k), (int(r[0] + 6 * u), int(r[1])), cv2.FONT_HERSHEY_SIMPLEX, 1.1 * font, (0, 0, 0),
+                    thick, cv2.LINE_AA)
     return img
 
 
+def preview_size(width: int, height: int, max_side: int = OVERLAY_MAX_SIDE) -> tuple[int, int]:
+    """The overlay's (width, height) px for a width x height photo: its long side at most max_side, each side at
+    least 1 px."""
+    s = min(1.0, max_side / max(width, height))
+    return max(1, round(width * s)), max(1, round(height * s))
+
+
 def preview(image: np.ndarray | None, roots: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray,
-            camera: Camera) -> np.ndarray:
-    """The overlay (on a grey canvas when there is no photo) beside the bird's-eye view, as one BGR image."""
+            camera: Camera, inferred: list[np.ndarray] | None = None) -> np.ndarray:
+    """The overlay (on a grey canvas when there is no photo), its long side at most OVERLAY_MAX_SIDE, beside the
+    bird's-eye view (as tall as the overlay, within PANEL_SIDE; a very flat overlay is padded grey to it), as one
+    BGR image."""
     import cv2
 
+    w, h = preview_size(camera.width, camera.height)
     if image is None:
-        image = np.full((camera.height, camera.width, 3), 90, np.uint8)
-    over = draw_meshes(image, meshes, faces, camera)
-    top = draw_topdown(roots, meshes, size_px=over.shape[0])
+        small = np.full((h, w, 3), 90, np.uint8)
+    else:
+        small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape[:2] != (h, w) else image
+    over = draw_meshes(small, meshes, faces, camera, inferred=inferred)
+    side = int(np.clip(h, *PANEL_SIDE))
+    if h < side:
+        pad = np.full((side, w, 3), 90, np.uint8)
+        pad[(side - h) // 2:(side - h) // 2 + h] = over
+        over = pad
+    top = draw_topdown(roots, meshes, size_px=side)
     return cv2.hconcat([over, top])
 
 
@@ -98,13 +175,24 @@ def encode_jpeg(image: np.ndarray, quality: int = 90) -> bytes:
     return buf.tobytes()
 
 
-def preview_jpeg(res, faces: np.ndarray, image: np.ndarray | None = None, max_side: int = 1600) -> bytes:
-    """preview.jpg of a pipeline.SceneResult: the meshes over the photo (grey when none) beside a bird's-eye view."""
+def inferred_faces(res, faces: np.ndarray) -> list[np.ndarray] | None:
+    """Per person of a SceneResult, (F,) bool: the faces whose body part follows a joint that was not seen
+    (SceneResult.face_joint, PersonMesh.seen); None when the result does not say."""
+    fj = getattr(res, "face_joint", None)
+    if fj is None or len(fj) != len(faces):
+        return None
+    return [None if p.seen is None else ~np.asarray(p.seen, bool)[fj] for p in res.people]
+
+
+def preview_jpeg(res, faces: np.ndarray, image: np.ndarray | None = None, max_side: int = 2048) -> bytes:
+    """preview.jpg of a pipeline.SceneResult: the meshes over the photo (grey when none) beside a bird's-eye view,
+    the inferred parts lighter; at most max_side px on its long side."""
     import cv2
 
     roots = np.array([p.root for p in res.people]).reshape(-1, 3)
-    pic = preview(image, roots, [p.vertices for p in res.people], faces, res.camera)
+    pic = preview(image, roots, [p.vertices for p in res.people], faces, res.camera, inferred_faces(res, faces))
     s = max_side / max(pic.shape[:2])
     if s < 1:
-        pic = cv2.resize(pic, (round(pic.shape[1] * s), round(pic.shape[0] * s)), interpolation=cv2.INTER_AREA)
+        pic = cv2.resize(pic, (max(1, round(pic.shape[1] * s)), max(1, round(pic.shape[0] * s))),
+                         interpolation=cv2.INTER_AREA)
     return encode_jpeg(pic)

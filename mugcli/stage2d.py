@@ -6,11 +6,12 @@ themselves: multipose.py (bottom-up, the default), detect.py + pose2d.py (top-do
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .constants import BORDER_MARGIN, BORDER_MIN_SCORE, STAGES
+from .constants import BORDER_MARGIN, BORDER_MIN_SCORE, MAX_PEOPLE, MIN_JOINT_SCORE, STAGES
 from .detect import DETECTOR_MIN_SCORE, SSDLITE_PATH, Detector
 from .errors import MugError
 from .keypoints import Keypoints2D
@@ -19,6 +20,9 @@ from .pose2d import load_pose_estimator
 from .runtime import DEFAULT_THREADS
 
 log = logging.getLogger(__name__)
+
+COINCIDE_DIST = 0.05  # joints of two people closer than this x the smaller one's 2D size coincide (one_per_person)
+COINCIDE_MIN_JOINTS = 3  # this many coinciding joints make them share joints: each goes to the surer person
 
 
 class Stage2D:
@@ -36,8 +40,9 @@ class Stage2D:
     second_pass apply to the top-down stage. The README's 2D section compares the two stages."""
 
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
-                 min_score: float | None = None, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
-                 threads: int = DEFAULT_THREADS, stage: str | None = None, border_guesses: bool = False):
+                 min_score: float | None = None, max_people: int = MAX_PEOPLE, tiles: bool = True,
+                 second_pass: bool = True, threads: int = DEFAULT_THREADS, stage: str | None = None,
+                 border_guesses: bool = False):
         self.border_guesses = border_guesses  # keep the joints guessed on the border (drop_border_guesses)
         own_models = detector_model is not None or pose_model is not None
         stage = stage or ("top-down" if own_models else "bottom-up")
@@ -78,11 +83,60 @@ class Stage2D:
             detections = self.detector(image)
             people = self.pose(image, detections)
             log.debug("%d boxes -> %d people", len(detections.score), people.num_people)
-        if people.num_people > self.max_people:
+        people, duplicates = one_per_person(people)
+        over = max(0, people.num_people - self.max_people)
+        if over:
             order = np.argsort(-people.person_score, kind="stable")[: self.max_people]
             people = Keypoints2D(people.xy[order], people.score[order], people.person_score[order],
                                  people.box_xyxy[order])
-        return people if self.border_guesses else drop_border_guesses(people, image.shape[1], image.shape[0])
+            log.warning("%d people over --max-people %d left out (the lowest scored)", over, self.max_people)
+        people = people if self.border_guesses else drop_border_guesses(people, image.shape[1], image.shape[0])
+        return StagePeople(people.xy, people.score, people.person_score, people.box_xyxy, duplicates, over)
+
+
+@dataclass(frozen=True)
+class StagePeople(Keypoints2D):
+    """Keypoints2D of the 2D stage, with how many people it left out: duplicates (one_per_person) and over_max
+    (beyond max_people, the lowest scored). result.json and the summary report them (pipeline.SceneResult)."""
+
+    duplicates: int = 0
+    over_max: int = 0
+
+
+def one_per_person(people: Keypoints2D, dist: float = COINCIDE_DIST, min_joints: int = COINCIDE_MIN_JOINTS
+                   ) -> tuple[Keypoints2D, int]:
+    """One pose per person: where two people's seen joints (score >= MIN_JOINT_SCORE) coincide (within dist x the
+    smaller one's 2D size, the diagonal of its joints' extent) at min_joints joints or more, each coinciding joint is
+    kept by the person whose score there is higher and marked missing (score 0) in the other: a pose of joints
+    taken from a neighbour keeps only its own. A person left with fewer than half its seen joints is a duplicate and
+    dropped. Returns the people (in their order) and the number of duplicates dropped."""
+    n = people.num_people
+    if n < 2:
+        return people, 0
+    score = people.score.astype(np.float64).copy()
+    seen = score >= MIN_JOINT_SCORE
+    xy = people.xy.astype(np.float64)
+    pts = np.where(seen[..., None], xy, np.nan)
+    pts[~seen.any(1)] = 0.0
+    size = np.maximum(np.linalg.norm(np.nanmax(pts, 1) - np.nanmin(pts, 1), axis=-1), 1.0)
+    before = seen.sum(1)
+    for i in range(n):
+        for k in range(i + 1, n):
+            both = seen[i] & seen[k] & (score[i] > 0) & (score[k] > 0)
+            close = both & (np.linalg.norm(xy[i] - xy[k], axis=-1) < dist * min(size[i], size[k]))
+            if close.sum() < min_joints:
+                continue
+            i_wins = score[i] >= score[k]
+            score[k, close & i_wins] = 0.0
+            score[i, close & ~i_wins] = 0.0
+    keep = (score >= MIN_JOINT_SCORE).sum(1) * 2 >= before
+    if keep.all() and (score == people.score).all():
+        return people, 0
+    out = Keypoints2D(people.xy[keep], score[keep].astype(people.score.dtype), people.person_score[keep],
+                      people.box_xyxy[keep])
+    if (~keep).any():
+        log.info("%d duplicate people dropped (their joints coincide with another's)", int((~keep).sum()))
+    return out, int((~keep).sum())
 
 
 def drop_border_guesses(people: Keypoints2D, width: int, height: int) -> Keypoints2D:

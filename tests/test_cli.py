@@ -31,10 +31,11 @@ def test_infer_poses_writes_everything(tmp_path):
     for person in res["people"]:
         mesh = trimesh.load(folder / person["mesh"], process=False)
         assert mesh.vertices.shape == (13718, 3) and mesh.faces.shape == (27420, 3)
-        # the root lies on the ray of the pelvis pixel, in front of the camera
+        # the root projects near the pelvis pixel (placed against all seen joints: align.place), in front of the camera
         root = np.array(person["root_cam"])
         assert root[2] > 0
-        np.testing.assert_allclose(project_points(root, cam), person["keypoints_2d"][ROOT][:2], atol=0.05)
+        np.testing.assert_allclose(project_points(root, cam), person["keypoints_2d"][ROOT][:2],
+                                   atol=0.01 * max(cam.width, cam.height))
         assert len(person["joints_3d_cam"]) == 19
 
 
