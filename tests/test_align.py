@@ -92,3 +92,61 @@ def test_reconstructor_with_alignment(two_people, steps):
     if steps:
         base = Reconstructor().reconstruct("t", kp, cam)
         assert err.mean() < A.reprojection_px(np.stack([p.joints for p in base.people]), cam, xy, score).mean()
+
+
+# --- placement (align.place) ------------------------------------------------------------------------------------
+
+def test_place_fits_a_shifted_and_larger_body_and_holds_the_depth(assets):
+    _, joints, root = body(assets)
+    truth = joints * 1.25 + np.array([[0.1, -0.05, 4.0]])          # 25 % larger on screen, 10 cm right, 5 cm up
+    target = project_points(truth, CAM)
+    score = np.ones((1, NUM_JOINTS), np.float32)
+    before = A.reprojection_px(joints + root[:, None], CAM, target, score)[0]
+    roots, scale = A.place(joints, root, target, score, CAM)
+    after = A.reprojection_px(joints * scale[:, None, None] + roots[:, None], CAM, target, score)[0]
+    assert before > 20.0 and after < 1.0
+    # the size change mostly goes to the body's scale: the depth keeps near the network's (the prior)
+    size_log = np.log(scale[0] * root[0, 2] / roots[0, 2])
+    assert abs(size_log - np.log(1.25)) < 0.03 and abs(np.log(roots[0, 2] / root[0, 2])) < 0.3 * size_log
+
+
+def test_place_on_a_body_cut_at_the_waist_fits_what_was_seen(assets):
+    _, joints, root = body(assets)
+    truth = joints * 1.1 + np.array([[-0.2, 0.1, 4.0]])
+    target = project_points(truth, CAM)
+    score = np.ones((1, NUM_JOINTS), np.float32)
+    legs = [JOINT_INDEX[f"{s}_{j}"] for s in ("left", "right") for j in ("hip", "knee", "ankle")] + [A.ROOT]
+    score[0, legs] = 0.0
+    target[0, legs] = 0.0  # where a missing joint's guess lies must not matter
+    roots, scale = A.place(joints, root, target, score, CAM)
+    after = A.reprojection_px(joints * scale[:, None, None] + roots[:, None], CAM, target, score)[0]
+    assert after < 1.0
+
+
+def test_place_keeps_a_person_with_too_few_seen_joints_and_the_order_between_people(assets):
+    _, joints, root = body(assets)
+    joints2 = np.concatenate([joints, joints])
+    roots0 = np.array([[0.0, 0.0, 4.0], [1.0, 0.0, 4.4]])
+    target = project_points(joints2 * 0.9 + roots0[:, None], CAM)  # both 10 % smaller on screen
+    score = np.ones((2, NUM_JOINTS), np.float32)
+    score[1, 2:] = 0.2  # below PLACE_MIN_SCORE: the second person keeps its place
+    roots, scale = A.place(joints2, roots0, target, score, CAM)
+    assert np.array_equal(roots[1], roots0[1]) and scale[1] == 1.0
+    assert roots[0, 2] < roots[1, 2] and scale[0] < 0.95
+
+
+def test_reconstructor_places_by_default(two_people):
+    from mugcli.camera import make_camera
+    from mugcli.keypoints import Keypoints2D
+    from mugcli.pipeline import Reconstructor
+
+    xy, score = two_people
+    kp = Keypoints2D(xy, score, np.ones(2, np.float32), np.full((2, 4), np.nan, np.float32))
+    cam = make_camera(1000, 600)
+    rec = Reconstructor()
+    placed = rec.reconstruct("t", kp, cam)
+    rec.place = False
+    network = rec.reconstruct("t", kp, cam)
+    err = [A.reprojection_px(np.stack([p.joints for p in r.people]), cam, xy, score) for r in (placed, network)]
+    assert placed.placed and not network.placed and (err[0] <= err[1] + 1e-6).all() and err[0].mean() < 3.0
+    assert placed.people[0].seen.all() and placed.found == 2

@@ -91,3 +91,22 @@ def test_glb_is_a_valid_gltf_with_a_named_node_per_person():
     scene = trimesh.load(io.BytesIO(data), file_type="glb")
     assert sorted(scene.geometry) == ["person_00", "person_01"]
     np.testing.assert_allclose(scene.geometry["person_01"].vertices, TET_V + 1, rtol=1e-6)
+
+
+def test_result_json_says_what_was_seen_and_who_was_left_out():
+    from mugcli.camera import make_camera
+    from mugcli.export import result_to_json
+    from mugcli.joints import NUM_JOINTS
+    from mugcli.pipeline import PersonMesh, SceneResult
+
+    score = np.full(NUM_JOINTS, 0.9, np.float32)
+    score[[13, 15]] = [0.2, 0.0]  # a knee guessed, an ankle missing
+    p = PersonMesh(TET_V, np.zeros((NUM_JOINTS, 3), np.float32), np.array([0.0, 0.0, 3.0]), 1.0,
+                   np.zeros((NUM_JOINTS, 2), np.float32), score, 0.8, np.full(4, np.nan, np.float32), 1.05,
+                   score >= 0.3)
+    res = SceneResult("x", make_camera(100, 100), [p], 2, True, 1, duplicates=1, over_max=3, placed=True)
+    js = result_to_json(res, None)
+    seen = js["people"][0]["joints_seen"]
+    assert seen[13] is False and seen[15] is False and sum(seen) == NUM_JOINTS - 2
+    assert js["people"][0]["body_scale"] == 1.05 and js["model"]["placed"] is True
+    assert js["people_found"] == 7 and js["left_out"] == {"too_few_joints": 2, "duplicates": 1, "over_max_people": 3}

@@ -485,3 +485,50 @@ def test_joints_guessed_on_the_border_are_dropped():
     assert out.score[0, 2] == BORDER_MIN_SCORE and out.score[0, 3] == np.float32(0.2)
     np.testing.assert_array_equal(out.xy, xy)
     assert drop_border_guesses(Keypoints2D.empty(), 640, 480).num_people == 0
+
+
+# --- one pose per person (stage2d.one_per_person) -----------------------------------------------------------------
+
+def _person(offset, scale=1.0):
+    from mugcli.joints import coco17_to_19
+
+    xy17 = np.array([[320, 100], [328, 92], [312, 92], [338, 96], [302, 96], [350, 140], [290, 140], [362, 200],
+                     [278, 200], [368, 255], [272, 255], [340, 260], [300, 260], [342, 350], [298, 350], [344, 440],
+                     [296, 440]], np.float32)
+    return coco17_to_19(((xy17 - 270) * scale + 270 + np.asarray(offset, np.float32))[None],
+                        np.ones((1, 17), np.float32))
+
+
+def _people(parts, person_scores):
+    from mugcli.keypoints import Keypoints2D
+
+    xy = np.concatenate([p[0] for p in parts])
+    score = np.concatenate([p[1] for p in parts])
+    return Keypoints2D(xy, score, np.asarray(person_scores, np.float32), np.full((len(xy), 4), np.nan, np.float32))
+
+
+def test_a_duplicate_is_dropped_and_separate_people_are_kept():
+    from mugcli.stage2d import one_per_person
+
+    a, b, far = _person([0, 0]), _person([3, -2]), _person([300, 0])
+    b[1][:] = 0.6  # the duplicate is less sure of every joint
+    out, dups = one_per_person(_people([a, b, far], [0.5, 0.2, 0.4]))
+    assert dups == 1 and out.num_people == 2
+    assert np.array_equal(out.xy[0], a[0][0]) and np.array_equal(out.xy[1], far[0][0])
+    same, none = one_per_person(_people([a, far], [0.5, 0.4]))
+    assert none == 0 and np.array_equal(same.score, _people([a, far], [0.5, 0.4]).score)
+
+
+def test_joints_taken_from_a_neighbour_go_back_to_it():
+    from mugcli.joints import JOINT_INDEX
+    from mugcli.stage2d import one_per_person
+
+    front, mixed = _person([0, 0]), _person([-150, 0])
+    legs = [JOINT_INDEX[f"{s}_{j}"] for s in ("left", "right") for j in ("hip", "knee", "ankle")]
+    legs += [JOINT_INDEX["pelvis"]]
+    mixed[0][0, legs] = front[0][0, legs] + 2.0  # its legs are the front person's (a mixed pose)
+    mixed[1][0, legs] = 0.5
+    out, dups = one_per_person(_people([front, mixed], [0.3, 0.4]))
+    assert dups == 0 and out.num_people == 2
+    assert (out.score[1, legs] == 0).all() and (out.score[1, :5] == 1).all()  # the mixed one keeps its own head
+    assert (out.score[0] == 1).all()
