@@ -1,6 +1,7 @@
 """Do the meshes line up with the people? Reprojection of the seen joints on the shared photos, before/after placement.
 
     python benchmarks/bench_placement.py [--data ../shared/data/images] [--place 0 1] [--json-out f.json]
+        [--extra PHOTO ...] [--previews DIR --preview-of NAME ...]
 
 Every photo of the data folder through the default 2D stage (up to 128 people) and the reconstruction, once with the
 network's placement (camera.place_roots only: --place 0) and once with align.place (the root and body scale solved
@@ -14,7 +15,9 @@ Groups, from the seen 2D joints (in this order, the first that fits): "seated" (
 horizontal than 40 degrees in the image, or listed in SEATED); "whole" (an ankle seen); "cut at the knees" (a knee,
 no ankle); "cut at the thighs" (a hip, no knee, the frame's bottom more than 0.3 torso below the hips); "cut at the
 waist" (a hip, no knee); "cut at the chest" (no hip). "crowd": every person of a photo where 5 or more were found
-(a second grouping across the others).
+(a second grouping across the others). --extra adds photos without ground truth (the 2D stage's joints are the
+reference either way). --previews writes, per --preview-of photo (a stem: 10112, 103319, astronaut), the meshes over
+it before (left) and after (right) the placement, the inferred parts lighter, as DIR/placement_<stem>.jpg.
 """
 from __future__ import annotations
 
@@ -85,19 +88,49 @@ def summary(errs: list[float]) -> str:
             f"{int((e > 0.10).sum())} | {int((e > 0.15).sum())} | {len(e)} |")
 
 
+def write_previews(rec, kps, photos, folder: Path, stems: list[str]) -> None:
+    import cv2
+
+    from mugcli.render import draw_meshes, inferred_faces, preview_size
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for path, (kp, w, h) in kps.items():
+        if path.stem not in stems:
+            continue
+        pics = []
+        for place in (False, True):
+            rec.place = place
+            res = rec.reconstruct(path.stem, kp, make_camera(w, h))
+            sw, sh = preview_size(w, h, 640)
+            small = cv2.resize(photos[path], (sw, sh), interpolation=cv2.INTER_AREA)
+            pic = draw_meshes(small, [p.vertices for p in res.people], rec.assets.faces, res.camera,
+                              inferred=inferred_faces(res, rec.assets.faces))
+            cv2.putText(pic, "placed" if place else "network", (8, 8 + int(0.05 * sh)), cv2.FONT_HERSHEY_SIMPLEX,
+                        sh / 600, (255, 255, 255), max(1, sh // 300), cv2.LINE_AA)
+            pics.append(pic)
+        cv2.imwrite(str(folder / f"placement_{path.stem}.jpg"), cv2.hconcat(pics), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    rec.place = True
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "images")
     ap.add_argument("--place", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--json-out", type=Path)
+    ap.add_argument("--extra", type=Path, nargs="*", default=[])
+    ap.add_argument("--previews", type=Path)
+    ap.add_argument("--preview-of", nargs="*", default=[])
     args = ap.parse_args()
-    images = sorted(p for p in args.data.rglob("*.jpg"))
+    images = sorted(p for p in args.data.rglob("*.jpg")) + list(args.extra)
     front = Stage2D(max_people=128)
-    kps = {}
+    kps, photos = {}, {}
     for path in images:
         img = read_image(path)
         kps[path] = (front(img), img.shape[1], img.shape[0])
+        photos[path] = img
     rec = Reconstructor()
+    if args.previews:
+        write_previews(rec, kps, photos, args.previews, args.preview_of)
     report, roots = {}, {}
     for place in args.place:
         rec.place = bool(place)

@@ -18,16 +18,19 @@ COLOURS = [(66, 135, 245), (245, 150, 66), (80, 200, 120), (200, 80, 200), (60, 
 OVERLAY_MAX_SIDE = 1024  # the overlay's long side at most, px (the photo is scaled down to it first)
 PANEL_SIDE = (256, 1024)  # the bird's-eye panel: the overlay's height, within these bounds, px
 INFERRED_LIGHT = 0.55  # inferred parts: this much of the colour is replaced by white
-MAX_CANDIDATES = 30_000_000  # rasteriser work bound (pixel candidates of all triangles' boxes)
+MAX_CANDIDATES = 40_000_000  # rasteriser work bound (pixel candidates of all triangles' boxes)
+CHUNK = 1_000_000  # candidates per rasteriser pass (memory: ~60 bytes each)
 
 
 def _shade(tri: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) camera-space triangles -> (F,) brightness 0.25..1 from the normal facing the camera."""
+    """(F, 3, 3) camera-space triangles -> (F,) brightness 0.25..1 from the normal facing the camera, signed:
+    negative for a triangle whose front (the body's outside: Anny's winding) faces away from the camera."""
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     view = -tri.mean(1)
     view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
-    return 0.25 + 0.75 * np.abs((n * view).sum(1))
+    cos = (n * view).sum(1)
+    return np.sign(cos + 1e-12) * (0.25 + 0.75 * np.abs(cos))
 
 
 def rasterise(px: np.ndarray, z: np.ndarray, colour: np.ndarray, height: int, width: int):
@@ -56,27 +59,37 @@ def rasterise(px: np.ndarray, z: np.ndarray, colour: np.ndarray, height: int, wi
     area = (px[:, 1, 0] - px[:, 0, 0]) * (px[:, 2, 1] - px[:, 0, 1]) - (px[:, 1, 1] - px[:, 0, 1]) * (
         px[:, 2, 0] - px[:, 0, 0])
     coef = (coef * np.where(area < 0, -1.0, 1.0)[:, None, None]).reshape(-1, 9).astype(np.float32)
-    tri = np.repeat(np.arange(len(count), dtype=np.int32), count)
-    local = np.arange(count.sum(), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
-    w = size[tri, 0]
-    x = (lo[tri, 0] + local % w).astype(np.float32)
-    y = (lo[tri, 1] + local // w).astype(np.float32)
-    k = coef[tri]
-    inside = ((k[:, 0] * x + k[:, 1] * y + k[:, 2] >= 0) & (k[:, 3] * x + k[:, 4] * y + k[:, 5] >= 0)
-              & (k[:, 6] * x + k[:, 7] * y + k[:, 8] >= 0))
-    tri, pix = tri[inside], (y[inside].astype(np.int64) * width + x[inside].astype(np.int64))
+    lo, size, count = lo.astype(np.int32), size.astype(np.int32), count.astype(np.int64)
     zbuf = np.full(height * width, np.inf)
-    np.minimum.at(zbuf, pix, z[tri])
-    win = z[tri] <= zbuf[pix]
-    img[pix[win]] = colour[tri[win]]
-    mask[pix[win]] = True
+    # in chunks of about CHUNK candidates (bounded memory): a chunk's nearer triangles overwrite earlier ones' pixels
+    edges = np.searchsorted(np.cumsum(count), np.arange(CHUNK, count.sum() + CHUNK, CHUNK), side="right")
+    for a, b in zip(np.r_[0, edges[:-1]], np.r_[edges[:-1], len(count)]):
+        b = max(b, a + 1)
+        if a >= len(count):
+            break
+        n = count[a:b].astype(np.int32)
+        tri = np.repeat(np.arange(a, b, dtype=np.int32), n)
+        local = np.arange(int(n.sum()), dtype=np.int32) - np.repeat(np.cumsum(n, dtype=np.int32) - n, n)
+        w = size[tri, 0]
+        xi, yi = lo[tri, 0] + local % w, lo[tri, 1] + local // w
+        x, y = xi.astype(np.float32), yi.astype(np.float32)
+        k = coef[tri]
+        inside = k[:, 0] * x + k[:, 1] * y + k[:, 2] >= 0
+        inside &= k[:, 3] * x + k[:, 4] * y + k[:, 5] >= 0
+        inside &= k[:, 6] * x + k[:, 7] * y + k[:, 8] >= 0
+        tri, pix = tri[inside], yi[inside] * width + xi[inside]
+        np.minimum.at(zbuf, pix, z[tri])
+        win = z[tri] <= zbuf[pix]
+        img[pix[win]] = colour[tri[win]]
+        mask[pix[win]] = True
     return img.reshape(height, width, 3), mask.reshape(height, width)
 
 
 def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, camera: Camera,
-                alpha: float = 0.7, inferred: list[np.ndarray] | None = None) -> np.ndarray:
+                alpha: float = 0.7, inferred: list[np.ndarray] | None = None, cull: bool = True) -> np.ndarray:
     """Overlay (V, 3) camera-space meshes on a BGR image (H, W, 3) uint8 of the camera's size (or scaled: the
-    camera is scaled with it); returns a new image. inferred: per mesh (F,) bool, faces drawn lighter."""
+    camera is scaled with it); returns a new image. inferred: per mesh (F,) bool, faces drawn lighter. cull: leave
+    out the triangles turned away from the camera (a closed body's back, hidden by its front; half the work)."""
     h, w = image.shape[:2]
     sx, sy = w / camera.width, h / camera.height
     cam = SimpleNamespace(fx=camera.fx * sx, fy=camera.fy * sy, cx=(camera.cx + 0.5) * sx - 0.5,
@@ -84,8 +97,9 @@ def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, 
     pxs, zs, cols = [], [], []
     for k, v in enumerate(meshes):
         tri = np.asarray(v, np.float64)[faces]  # (F, 3, 3)
-        front = (tri[..., 2] > 0.05).all(1)
-        c = np.array(COLOURS[k % len(COLOURS)], np.float64)[None] * _shade(tri[front])[:, None]
+        shade = _shade(tri)
+        front = (tri[..., 2] > 0.05).all(1) & ((shade > 0) | (not cull))
+        c = np.array(COLOURS[k % len(COLOURS)], np.float64)[None] * np.abs(shade[front])[:, None]
         if inferred is not None and inferred[k] is not None:
             light = np.asarray(inferred[k], bool)[front]
             c[light] = (1 - INFERRED_LIGHT) * c[light] + INFERRED_LIGHT * 255.0
@@ -95,9 +109,9 @@ def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, 
     if not pxs or not sum(len(p) for p in pxs):
         return image.copy()
     col, mask = rasterise(np.concatenate(pxs), np.concatenate(zs), np.concatenate(cols), h, w)
-    out = image.astype(np.float64)
-    out[mask] = alpha * col[mask] + (1 - alpha) * out[mask]
-    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+    out = image.copy()
+    out[mask] = np.clip(np.round(alpha * col[mask] + (1 - alpha) * image[mask]), 0, 255).astype(np.uint8)
+    return out
 
 
 def draw_topdown(roots: np.ndarray, meshes: list[np.ndarray], size_px: int = 480, max_depth_m: float | None = None):

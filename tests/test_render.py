@@ -8,8 +8,11 @@ def test_a_near_triangle_covers_its_projection():
     cam = Camera(100.0, 100.0, 50.0, 50.0, 100, 100, "focal")
     tri = np.array([[-0.2, -0.2, 1.0], [0.2, -0.2, 1.0], [0.0, 0.2, 1.0]])  # projects to (30,30) (70,30) (50,70)
     img = np.zeros((100, 100, 3), np.uint8)
-    out = draw_meshes(img, [tri], np.array([[0, 1, 2]]), cam, alpha=1.0)
+    out = draw_meshes(img, [tri], np.array([[0, 2, 1]]), cam, alpha=1.0)  # wound as Anny's: front to the camera
     assert out[45, 50].any() and not out[10, 10].any() and not out[80, 50].any()
+    back = np.array([[0, 1, 2]])  # the other winding: the body's inside, turned away, left out unless cull=False
+    assert not draw_meshes(img, [tri], back, cam, alpha=1.0).any()
+    assert draw_meshes(img, [tri], back, cam, alpha=1.0, cull=False)[45, 50].any()
     assert not out[50, 35].any() and out[50, 45].any()  # the slanted edge x = 30 + 20 (y - 30) / 40 at y = 50: 40
 
 
@@ -17,7 +20,7 @@ def test_the_nearer_triangle_wins_and_inferred_parts_are_lighter():
     cam = Camera(100.0, 100.0, 50.0, 50.0, 100, 100, "focal")
     near = np.array([[-0.2, -0.2, 1.0], [0.2, -0.2, 1.0], [0.0, 0.2, 1.0]])
     far = near * 2.0  # the same projection, twice as far
-    faces = np.array([[0, 1, 2]])
+    faces = np.array([[0, 2, 1]])
     img = np.zeros((100, 100, 3), np.uint8)
     only_near = draw_meshes(img, [near], faces, cam, alpha=1.0)
     # each person its colour (COLOURS[k] x the shade, ~1 facing the camera): the near one's shows, in either order
