@@ -39,6 +39,11 @@ from mugcli.pipeline import Reconstructor  # noqa: E402
 from mugcli.stage2d import Stage2D  # noqa: E402
 
 SEEN = 0.3
+# The seated people of the shared photos (checked by eye), by the pixel of their nose (the 2D stage's, +-60 px)
+SEATED_PEOPLE = {"aic/fa436c914fe4a8ec1ec5474af4d3820b84d17561": [(219, 246), (545, 339), (438, 104)],
+                 "aic/054d9ce9201beffc76e5ff2169d2af2f027002ca": [(592, 266)],
+                 "mpii/052475643": [(512, 138), (351, 131)], "mpii/005808361": [(936, 173), (481, 163)]}
+SIT_DEG = 60  # a mesh sits when a thigh is at least this far from straight down (the body's down: pelvis - neck)
 CROWD = 5
 J = JOINT_INDEX
 GROUPS = ("whole", "cut at the knees", "cut at the thighs", "cut at the waist", "cut at the chest", "seated",
@@ -78,6 +83,42 @@ def person_errors(res) -> list[float]:
         d = np.linalg.norm(project_points(p.joints[seen], res.camera) - uv, axis=-1)
         out.append(float(d.mean() / size))
     return out
+
+
+def thigh_deg(joints: np.ndarray) -> float:
+    """The larger angle of the two thighs from the body's down (pelvis - neck), degrees."""
+    down = joints[J["pelvis"]] - joints[J["neck"]]
+    out = []
+    for s in ("left", "right"):
+        t = joints[J[f"{s}_knee"]] - joints[J[f"{s}_hip"]]
+        out.append(np.degrees(np.arccos(np.clip(t @ down / np.linalg.norm(t) / np.linalg.norm(down), -1, 1))))
+    return float(max(out))
+
+
+def seated_report(rec, kps) -> None:
+    print(f"\nSeated people ({sum(len(v) for v in SEATED_PEOPLE.values())} listed): thigh angle from the body's down "
+          f"(deg; sitting >= {SIT_DEG}), with align.sit off / on")
+    print("| photo | person | knees seen | legs hidden in frame | off | on |")
+    print("|---|---|---|---|---|---|")
+    sits = [0, 0]
+    for path, (kp, w, h) in kps.items():
+        key = f"{path.parent.name}/{path.stem}"
+        for nose in SEATED_PEOPLE.get(key, []):
+            d = np.linalg.norm(kp.xy[:, J["nose"]] - np.asarray(nose, np.float32), axis=-1)
+            if not len(d) or d.min() > 60:
+                print(f"| {key[:16]} | not found at {nose} | | | | |")
+                continue
+            n = int(np.argmin(d))
+            angles = []
+            for on in (False, True):
+                rec.sit = on
+                res = rec.reconstruct(path.stem, kp, make_camera(w, h))
+                angles.append(thigh_deg(res.people[n].joints))
+            knees = int((kp.score[n, [J["left_knee"], J["right_knee"]]] >= SEEN).sum())
+            sits = [a + (b >= SIT_DEG) for a, b in zip(sits, angles)]
+            print(f"| {key[:16]} | {n} | {knees} | {res.people[n].seated} | {angles[0]:.0f} | {angles[1]:.0f} |")
+    rec.sit = True
+    print(f"sitting: {sits[0]} (off), {sits[1]} (on)")
 
 
 def summary(errs: list[float]) -> str:
@@ -131,6 +172,7 @@ def main() -> None:
     rec = Reconstructor()
     if args.previews:
         write_previews(rec, kps, photos, args.previews, args.preview_of)
+    seated_report(rec, kps)
     report, roots = {}, {}
     for place in args.place:
         rec.place = bool(place)

@@ -240,3 +240,64 @@ def place(joints_rel: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.n
             delta = np.where(better[:, None], 0.0, delta)
     out = np.concatenate([params[:, :2], (z0 * np.exp(params[:, 2]))[:, None]], -1)
     return np.where(ok[:, None], out, roots), np.where(ok, np.exp(params[:, 3]), 1.0)
+
+
+# --- hidden legs of a seated body ---------------------------------------------------------------------------------
+
+SIT_KNEE_REACH = 0.8  # a standing body's knees lie about this many torso lengths below its hips (image y)
+
+
+def legs_hidden_in_frame(xy: np.ndarray, score: np.ndarray, height: int) -> np.ndarray:
+    """(N,) bool: people whose hips and shoulders were seen (score >= PLACE_MIN_SCORE), upright, but neither knee,
+    where standing knees would lie inside the image (SIT_KNEE_REACH torso lengths below the hips, above the bottom
+    edge): legs hidden behind something in the frame, as a body seated at a table or a desk is."""
+    seen = score >= PLACE_MIN_SCORE
+    hips, shoulders = [_J["left_hip"], _J["right_hip"]], [_J["left_shoulder"], _J["right_shoulder"]]
+    knees = [_J["left_knee"], _J["right_knee"]]
+    out = np.zeros(len(xy), bool)
+    for n in range(len(xy)):
+        if not (seen[n, hips].any() and seen[n, shoulders].any()) or seen[n, knees].any():
+            continue
+        hip_y = xy[n, hips, 1][seen[n, hips]].mean()
+        torso = hip_y - xy[n, shoulders, 1][seen[n, shoulders]].mean()
+        out[n] = torso > 0 and hip_y + SIT_KNEE_REACH * torso < 0.98 * height
+    return out
+
+
+def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3) rotation vectors turning directions a onto b (N, 3)."""
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=-1, keepdims=True)
+    angle = np.arctan2(s, (a * b).sum(-1, keepdims=True))
+    return axis / np.maximum(s, 1e-12) * angle
+
+
+def sit(vertices: np.ndarray, joints: np.ndarray, seated: np.ndarray, nearest_joints: np.ndarray
+        ) -> tuple[np.ndarray, np.ndarray]:
+    """The legs of the seated people (seated (N,) bool) turned to sit: each thigh forward, square to the body's up
+    (neck over pelvis), each shin straight down. vertices (N, Vc, 3) / joints (N, J, 3) root-relative m, camera
+    frame -> the same, posed (the others unchanged). Forward: the body's facing, cross(left hip - right hip, up)."""
+    seated = np.asarray(seated, bool)
+    if not seated.any():
+        return vertices, joints
+    j = np.asarray(joints, np.float64)
+    up = j[:, _J["neck"]] - j[:, ROOT]
+    up /= np.maximum(np.linalg.norm(up, axis=-1, keepdims=True), 1e-12)
+    fwd = np.cross(j[:, _J["left_hip"]] - j[:, _J["right_hip"]], up)
+    fwd -= (fwd * up).sum(-1, keepdims=True) * up
+    params = np.zeros((len(j), NUM_PARAMS))
+    seg = {s: k for k, s in enumerate(SEGMENTS)}
+    for s in ("left", "right"):
+        hip, knee, ankle = _J[f"{s}_hip"], _J[f"{s}_knee"], _J[f"{s}_ankle"]
+        thigh, shin = seg[(hip, (knee, ankle))], seg[(knee, (ankle,))]
+        w1 = _turn(j[:, knee] - j[:, hip], fwd)
+        params[:, 3 + 3 * thigh: 6 + 3 * thigh] = w1
+        w2 = _turn(np.einsum("nij,nj->ni", rodrigues(w1), j[:, ankle] - j[:, knee]), -up)
+        params[:, 3 + 3 * shin: 6 + 3 * shin] = w2
+    params[~seated] = 0.0
+    prox, dist = vertex_bones(nearest_joints)
+    moved = pose_vertices(np.asarray(vertices, np.float64), j, params, prox, dist)
+    return (np.where(seated[:, None, None], moved, vertices).astype(np.asarray(vertices).dtype),
+            np.where(seated[:, None, None], posed_joints(j, params), j))

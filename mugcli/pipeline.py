@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .align import PLACE_MIN_SCORE, align, place
+from .align import PLACE_MIN_SCORE, align, legs_hidden_in_frame, place, sit
 from .body import DEFAULT_ASSETS, BodyAssets, load_body_assets
 from .camera import Camera, measure_to_depth, place_roots
 from .constants import EPSILON_PX, MIN_JOINT_SCORE
@@ -44,6 +44,7 @@ class PersonMesh:
     box_xyxy: np.ndarray
     scale: float = 1.0  # the uniform body scale the placement (align.place) gave the network's body
     seen: np.ndarray | None = None  # (J,) bool: joints seen in the 2D (score >= PLACE_MIN_SCORE); else inferred
+    seated: bool = False  # its hidden legs were posed seated (align.sit)
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ class Reconstructor:
         self.net = MugSession(model, assets, threads)
         self.epsilon_px, self.inter, self.align_steps = epsilon_px, inter, align_steps
         self.place = place  # solve each root and body scale against the seen 2D joints (align.place)
+        self.sit = True  # hidden legs of a body seen to sit are posed seated (align.sit, legs_hidden_in_frame)
         a = self.assets  # each full-mesh face's joint: its first vertex's main coarse vertex's nearest joint
         main = a.upsample_indices[np.arange(len(a.upsample_indices)), np.argmax(a.upsample_weights, 1)]
         self.face_joint = a.nearest_joints[main, 0][a.faces[:, 0]]
@@ -99,6 +101,10 @@ class Reconstructor:
         rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
         roots = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, rel_joints, depth,
                             graph.present[:, ROOT], camera)
+        seated = legs_hidden_in_frame(kp.xy, kp.score, camera.height) if self.sit else np.zeros(kp.num_people, bool)
+        if seated.any():  # legs hidden inside the frame (a table, a desk): they sit
+            coarse, rel_joints = sit(coarse, rel_joints, seated, self.assets.nearest_joints)
+            rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
         if self.place:  # the root (and so the size on screen) against the seen joints, the network's depth a prior
             roots, scale = place(rel_joints, roots, kp.xy, kp.score, camera)
             coarse = coarse * scale[:, None, None].astype(coarse.dtype)
@@ -115,7 +121,8 @@ class Reconstructor:
             verts = (full[n] + roots[n]).astype(np.float32)
             people.append(PersonMesh(verts, (rel_joints[n] + roots[n]).astype(np.float32), roots[n],
                                      float(out.depth_measure[n]), kp.xy[n], kp.score[n], float(kp.person_score[n]),
-                                     kp.box_xyxy[n], float(scale[n]), kp.score[n] >= PLACE_MIN_SCORE))
+                                     kp.box_xyxy[n], float(scale[n]), kp.score[n] >= PLACE_MIN_SCORE,
+                                     bool(seated[n])))
         result = SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step,
                              self.align_steps, int(getattr(keypoints, "duplicates", 0)),
                              int(getattr(keypoints, "over_max", 0)), self.place, self.face_joint)

@@ -150,3 +150,38 @@ def test_reconstructor_places_by_default(two_people):
     err = [A.reprojection_px(np.stack([p.joints for p in r.people]), cam, xy, score) for r in (placed, network)]
     assert placed.placed and not network.placed and (err[0] <= err[1] + 1e-6).all() and err[0].mean() < 3.0
     assert placed.people[0].seen.all() and placed.found == 2
+
+
+def _angle(a, b):
+    return np.degrees(np.arccos(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b)))
+
+
+def test_sit_turns_the_thighs_forward_and_the_shins_down(assets):
+    verts, joints, _ = body(assets)
+    v2, j2 = A.sit(np.concatenate([verts, verts]), np.concatenate([joints, joints]), np.array([True, False]),
+                   assets.nearest_joints)
+    J = JOINT_INDEX
+    down = j2[0, J["pelvis"]] - j2[0, J["neck"]]
+    for s in ("left", "right"):
+        assert abs(_angle(j2[0, J[f"{s}_knee"]] - j2[0, J[f"{s}_hip"]], down) - 90) < 3
+        assert _angle(j2[0, J[f"{s}_ankle"]] - j2[0, J[f"{s}_knee"]], down) < 3
+    np.testing.assert_allclose(j2[0, :J["left_hip"]], joints[0, :J["left_hip"]], atol=1e-9)  # the upper body stays
+    np.testing.assert_array_equal(v2[1], verts[0])  # not seated: unchanged
+    # the mesh follows: the regressor on the posed vertices gives the posed knees
+    knees = np.einsum("jv,vd->jd", assets.regressor_coarse, v2[0].astype(np.float64))[[J["left_knee"], J["right_knee"]]]
+    assert np.abs(knees - j2[0, [J["left_knee"], J["right_knee"]]]).max() < 0.05
+
+
+def test_legs_hidden_inside_the_frame_sit_and_legs_cut_by_it_do_not():
+    from mugcli.joints import coco17_to_19
+
+    xy17 = np.array([[320, 100], [328, 92], [312, 92], [338, 96], [302, 96], [350, 140], [290, 140], [362, 200],
+                     [278, 200], [368, 255], [272, 255], [340, 260], [300, 260], [342, 350], [298, 350], [344, 440],
+                     [296, 440]], np.float32)
+    score17 = np.ones(17, np.float32)
+    score17[13:] = 0.0  # no knees, no ankles
+    xy, score = coco17_to_19(xy17[None], score17[None])
+    assert A.legs_hidden_in_frame(xy, score, 600)[0]        # knees would be at ~356 px, inside a 600 px image
+    assert not A.legs_hidden_in_frame(xy, score, 300)[0]    # the frame ends near the hips: cut, not hidden
+    score[0, 13] = 1.0
+    assert not A.legs_hidden_in_frame(xy, score, 600)[0]    # a knee seen: the network's legs
