@@ -181,7 +181,7 @@ def main() -> None:
         for path, (kp, w, h) in kps.items():
             res = rec.reconstruct(path.stem, kp, make_camera(w, h))
             errs = person_errors(res)
-            crowd = len(res.people) >= CROWD
+            crowd = len(res.people) >= CROWD or path.parent.name in ("crowdpose", "ochuman")
             for p, e in zip(res.people, errs):
                 rows.append({"image": f"{path.parent.name}/{path.stem}", "group": group_of(p.xy, p.score, h),
                              "crowd": crowd, "err": e, "depth": float(p.root[2]), "scale": p.scale})

@@ -29,6 +29,10 @@ MULTIPOSE_WIDE = 1.5  # images wider than this x their height go through square 
 MULTIPOSE_OVERLAP = 0.25
 MULTIPOSE_MAX_WINDOWS = 16
 MULTIPOSE_MIN_SCORE = 0.15
+REFINE_GROW = 1.4  # refinement crop: a square this many times the person's box's long side, about its centre
+REFINE_MAX_SIDE = 0.7  # refine only people whose crop would be smaller than this x the image's long side
+REFINE_MAX_PEOPLE = 8  # at most this many crops an image (the smallest people first)
+REFINE_MATCH_IOU = 0.3
 
 
 class MultiPoseEstimator:
@@ -43,7 +47,7 @@ class MultiPoseEstimator:
     call sees no more than 6 people and, at 256 px, few people smaller than about a tenth of the image."""
 
     def __init__(self, model_path: str | Path = MULTIPOSE_PATH, min_pose_score: float = MULTIPOSE_MIN_SCORE,
-                 side: int = MULTIPOSE_SIDE, threads: int = DEFAULT_THREADS):
+                 side: int = MULTIPOSE_SIDE, threads: int = DEFAULT_THREADS, refine: bool = False, tiles: int = 0):
         hint = REBUILD_MOVENET if Path(model_path) == MULTIPOSE_PATH else "check the model path"
         self.session = create_session(model_path, threads, hint)
         inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
@@ -54,6 +58,8 @@ class MultiPoseEstimator:
         if side % MULTIPOSE_STRIDE or side <= 0:
             raise MugError(f"MultiPose input side {side} must be a positive multiple of {MULTIPOSE_STRIDE}")
         self.input_name, self.side, self.min_pose_score = inp.name, side, min_pose_score
+        self.refine = refine  # a second call on a crop about each person found (refine_people)
+        self.tiles = tiles  # also an n x n grid of overlapping tiles (0: none)
 
     def preprocess(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """BGR image -> (1, H, W, 3) int32 RGB input and the (x, y) factors from normalised input to image px."""
@@ -77,12 +83,51 @@ class MultiPoseEstimator:
         return Keypoints2D(xy19.astype(np.float32), s19.astype(np.float32), rows[:, ROW_SCORE].astype(np.float32),
                            box.astype(np.float32))
 
+    def call(self, image: np.ndarray, x0: int, y0: int, ww: int, wh: int) -> Keypoints2D:
+        """The people of one window of a BGR image (x0, y0, width, height px; parts outside the image black),
+        in image pixels."""
+        h, w = image.shape[:2]
+        crop = np.zeros((wh, ww, 3), np.uint8)
+        ax, ay, bx, by = max(x0, 0), max(y0, 0), min(x0 + ww, w), min(y0 + wh, h)
+        crop[ay - y0:by - y0, ax - x0:bx - x0] = image[ay:by, ax:bx]
+        x, to_px = self.preprocess(crop)
+        kp = self.postprocess(self.session.run(None, {self.input_name: x})[0], to_px, (ww, wh))
+        off = np.array([x0, y0], np.float32)
+        box = np.clip(kp.box_xyxy + np.tile(off, 2), 0, np.array([w, h, w, h], np.float32))
+        return Keypoints2D(kp.xy + off, kp.score, kp.person_score, box)
+
+    def refine_people(self, image: np.ndarray, people: Keypoints2D) -> Keypoints2D:
+        """Each person small enough (REFINE_MAX_SIDE) read again from a square crop about its box (REFINE_GROW),
+        at the model's full input size: the crop's person that overlaps the box best (IoU >= REFINE_MATCH_IOU)
+        replaces it when surer (mean joint score); the crop's other people (cut by the crop) are not used."""
+        h, w = image.shape[:2]
+        box = people.box_xyxy.astype(np.float64)
+        side = REFINE_GROW * np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])
+        todo = [int(i) for i in np.argsort(side) if side[i] < REFINE_MAX_SIDE * max(w, h)][:REFINE_MAX_PEOPLE]
+        xy, score, person, boxes = (list(getattr(people, f)) for f in ("xy", "score", "person_score", "box_xyxy"))
+        for i in todo:
+            c = (box[i, :2] + box[i, 2:]) / 2
+            s = int(np.ceil(side[i]))
+            kp = self.call(image, int(round(c[0] - s / 2)), int(round(c[1] - s / 2)), s, s)
+            if not kp.num_people:
+                continue
+            iou = _iou(kp.box_xyxy.astype(np.float64), box[i])
+            k = int(np.argmax(iou))
+            if iou[k] >= REFINE_MATCH_IOU and kp.score[k].mean() > people.score[i].mean():
+                xy[i], score[i], boxes[i] = kp.xy[k], kp.score[k], kp.box_xyxy[k]
+                person[i] = max(person[i], kp.person_score[k])
+        return Keypoints2D(np.array(xy, np.float32).reshape(-1, 19, 2), np.array(score, np.float32).reshape(-1, 19),
+                           np.array(person, np.float32), np.array(boxes, np.float32).reshape(-1, 4))
+
     def run(self, image: np.ndarray) -> tuple[Keypoints2D, bool]:
         """The people of a BGR image, and whether one model call returned MULTIPOSE_MAX of them (its limit:
         there may be more)."""
         h, w = image.shape[:2]
         parts, full = [], False
-        for x0, y0, ww, wh in multipose_windows(w, h):
+        windows = multipose_windows(w, h)
+        if self.tiles > 1:
+            windows = windows + tile_windows(w, h, self.tiles)
+        for x0, y0, ww, wh in windows:
             crop = image[y0:y0 + wh, x0:x0 + ww]
             x, to_px = self.preprocess(crop)
             kp = self.postprocess(self.session.run(None, {self.input_name: x})[0], to_px,
@@ -90,19 +135,42 @@ class MultiPoseEstimator:
             full |= kp.num_people >= MULTIPOSE_MAX
             off = np.array([x0, y0], np.float32)
             parts.append(Keypoints2D(kp.xy + off, kp.score, kp.person_score, kp.box_xyxy + np.tile(off, 2)))
-        if len(parts) == 1:
-            return parts[0], full
-        xy, score, person, box = (np.concatenate([getattr(p, f) for p in parts])
-                                  for f in ("xy", "score", "person_score", "box_xyxy"))
-        # A person in two overlapping windows comes out twice, whole or cut by a window's edge: of duplicates the
-        # larger box is kept, as for the top-down stage's.
-        keep = remove_duplicates(xy.astype(np.float64), box.astype(np.float64))
-        keep = keep[np.argsort(-person[keep], kind="stable")]
-        return Keypoints2D(xy[keep], score[keep], person[keep], box[keep]), full
+        people = parts[0] if len(parts) == 1 else merge(parts)
+        if len(parts) > 1:
+            # A person in two overlapping windows comes out twice, whole or cut by a window's edge: of duplicates the
+            # larger box is kept, as for the top-down stage's.
+            keep = remove_duplicates(people.xy.astype(np.float64), people.box_xyxy.astype(np.float64))
+            keep = keep[np.argsort(-people.person_score[keep], kind="stable")]
+            people = Keypoints2D(people.xy[keep], people.score[keep], people.person_score[keep],
+                                 people.box_xyxy[keep])
+        if self.refine and people.num_people:  # two people refined onto one: stage2d.one_per_person merges them
+            people = self.refine_people(image, people)
+        return people, full
 
     def __call__(self, image: np.ndarray, detections: Detections | None = None) -> Keypoints2D:
         """Keypoints2D of the people in a BGR image (detections are not used: the model finds the people)."""
         return self.run(image)[0]
+
+
+def merge(parts: list[Keypoints2D]) -> Keypoints2D:
+    return Keypoints2D(*(np.concatenate([getattr(p, f) for p in parts])
+                         for f in ("xy", "score", "person_score", "box_xyxy")))
+
+
+def _iou(boxes: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) IoU of boxes (N, 4) xyxy with one box b (4,)."""
+    lo, hi = np.maximum(boxes[:, :2], b[:2]), np.minimum(boxes[:, 2:], b[2:])
+    inter = np.prod(np.clip(hi - lo, 0, None), axis=1)
+    area = np.prod(boxes[:, 2:] - boxes[:, :2], axis=1) + np.prod(b[2:] - b[:2])
+    return inter / np.maximum(area - inter, 1e-9)
+
+
+def tile_windows(w: int, h: int, n: int) -> list[tuple[int, int, int, int]]:
+    """An n x n grid of windows over a w x h image, each 1 / n of a side plus MULTIPOSE_OVERLAP of it."""
+    tw, th = int(np.ceil(w / n * (1 + MULTIPOSE_OVERLAP))), int(np.ceil(h / n * (1 + MULTIPOSE_OVERLAP)))
+    xs = np.round(np.linspace(0, w - tw, n)).astype(int)
+    ys = np.round(np.linspace(0, h - th, n)).astype(int)
+    return [(int(x), int(y), tw, th) for y in ys for x in xs]
 
 
 def multipose_windows(w: int, h: int) -> list[tuple[int, int, int, int]]:

@@ -42,7 +42,7 @@ class Stage2D:
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
                  min_score: float | None = None, max_people: int = MAX_PEOPLE, tiles: bool = True,
                  second_pass: bool = True, threads: int = DEFAULT_THREADS, stage: str | None = None,
-                 border_guesses: bool = False):
+                 border_guesses: bool = False, refine: bool = True, multipose_tiles: int = 0):
         self.border_guesses = border_guesses  # keep the joints guessed on the border (drop_border_guesses)
         own_models = detector_model is not None or pose_model is not None
         stage = stage or ("top-down" if own_models else "bottom-up")
@@ -55,7 +55,7 @@ class Stage2D:
                                "--pose-model need --stage top-down")
             self.detector = None
             self.pose = MultiPoseEstimator(min_pose_score=MULTIPOSE_MIN_SCORE if min_score is None else min_score,
-                                           threads=threads)
+                                           threads=threads, refine=refine, tiles=multipose_tiles)
             # The top-down stage for an image with more people than MultiPose returns: its own threshold.
             self._full, self._full_args = None, dict(max_people=max_people, tiles=tiles, second_pass=second_pass,
                                                      threads=threads, stage="top-down", border_guesses=border_guesses)

@@ -532,3 +532,26 @@ def test_joints_taken_from_a_neighbour_go_back_to_it():
     assert dups == 0 and out.num_people == 2
     assert (out.score[1, legs] == 0).all() and (out.score[1, :5] == 1).all()  # the mixed one keeps its own head
     assert (out.score[0] == 1).all()
+
+
+def test_refinement_reads_a_crop_about_each_person_in_image_pixels(tmp_path):
+    """refine_people: a crop 1.4x the person's box about its centre (partly outside the image: black), the crop's
+    people mapped back to the image; the matched one replaces the person only when surer."""
+    from mugcli.multipose import MultiPoseEstimator, tile_windows
+
+    rows = np.zeros((6, 56))
+    kp = np.zeros((17, 3))
+    kp[:, 0], kp[:, 1], kp[:, 2] = np.linspace(0.3, 0.7, 17), 0.5, 0.6
+    rows[0, :51], rows[0, 51:56] = kp.ravel(), [0.3, 0.3, 0.7, 0.7, 0.8]
+    est = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
+    img = np.zeros((256, 256, 3), np.uint8)
+    crop = est.call(img, -50, -50, 256, 256)  # the window's normalised 0.5 is image pixel 128 - 50
+    np.testing.assert_allclose(crop.xy[0, JOINT_INDEX["nose"]], [78, 0.3 * 256 - 50], atol=1e-3)
+    np.testing.assert_allclose(crop.box_xyxy[0], [0.3 * 256 - 50, 0.3 * 256 - 50, 0.7 * 256 - 50, 0.7 * 256 - 50],
+                               atol=1e-3)
+    base = est.run(img)[0]
+    est.refine = True
+    refined = est.run(img)[0]  # the crop's person: box 0.56x as wide about the same centre, IoU 0.32, as sure: kept
+    assert refined.num_people == 1 and np.array_equal(refined.xy, base.xy)
+    assert tile_windows(400, 300, 2) == [(0, 0, 250, 188), (150, 0, 250, 188), (0, 112, 250, 188),
+                                         (150, 112, 250, 188)]
