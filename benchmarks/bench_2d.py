@@ -159,8 +159,8 @@ def main(argv=None) -> int:
     ap.add_argument("--detector-model", type=Path)
     ap.add_argument("--pose-model", type=Path)
     ap.add_argument("--repeat", type=int, default=10, help="timed runs of the 640x480 image")
-    ap.add_argument("--no-refine", action="store_true", help="bottom-up: no second MultiPose call on each person's "
-                    "crop (multipose.refine_people)")
+    ap.add_argument("--refine", action="store_true", help="bottom-up: a second MultiPose call on each person's "
+                    "crop (multipose.refine_people, mug infer --refine)")
     ap.add_argument("--mp-tiles", type=int, default=0, help="bottom-up: also an n x n grid of tiles")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
@@ -168,7 +168,7 @@ def main(argv=None) -> int:
         return 1
     stage = Stage2D(args.detector_model, args.pose_model, min_score=args.min_score, max_people=args.max_people,
                       tiles=not args.no_tiles, second_pass=not args.no_second_pass, threads=args.threads,
-                      stage=args.stage, refine=not args.no_refine, multipose_tiles=args.mp_tiles)
+                      stage=args.stage, refine=args.refine, multipose_tiles=args.mp_tiles)
     print(f"{'folder':10s} {'images':>6s} {'GT':>4s} {'found':>5s} {'recall':>7s} {'pred':>5s} {'FP':>4s} "
           f"{'FP/pred':>7s} {'FP*':>4s} {'FP*/pred':>8s} {'PCK@0.2':>8s} {'ms/img':>7s}")
     rows = []

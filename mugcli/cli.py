@@ -119,8 +119,8 @@ def main(verbose: bool) -> None:
               "the default with --detector-model or --pose-model).")
 @click.option("--no-tiles", is_flag=True, help="Top-down stage: detect on the whole image only (faster, misses small "
               "people).")
-@click.option("--no-refine", is_flag=True, help="Bottom-up stage: skip the second MoveNet call on a crop about each "
-              "person found (faster; docs/2d-stage.md).")
+@click.option("--refine", is_flag=True, help="Bottom-up stage: a second MoveNet call on a crop about each person "
+              "found, at most 8 (slower; docs/2d-stage.md).")
 @click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view "
               "(--poses: over the photo each entry names, when it is beside the poses file).")
 @click.option("--threads", type=click.IntRange(0, MAX_THREADS), default=0, help="CPU threads for the models "
@@ -134,7 +134,7 @@ def main(verbose: bool) -> None:
               help="Ray: images per batch handed to an actor.")
 def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrinsics, epsilon, inter, align_steps,
           model, overwrite, recursive, save_poses, detector_model, pose_model, min_score, max_people, stage, no_tiles,
-          no_refine, preview, threads, engine, address, workers, batch_size):
+          refine, preview, threads, engine, address, workers, batch_size):
     """Reconstruct everyone in photos (INPUTS: images, folders, a text file of paths or a glob with --engine ray)
     or in a poses JSON (--poses)."""
     from . import app
@@ -145,7 +145,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
     if poses and engine == "ray":
         raise click.UsageError("--engine ray reads images; run --poses files with the local engine")
     stage_opts = dict(detector_model=detector_model, pose_model=pose_model, min_score=min_score,
-                      max_people=max_people, tiles=not no_tiles, stage=stage, refine=not no_refine)
+                      max_people=max_people, tiles=not no_tiles, stage=stage, refine=refine)
     job = app.InferJob(out=out, fmt=fmt, axes=axes, focal=focal, fov=fov, intrinsics=_read_intrinsics(intrinsics),
                        epsilon=epsilon, inter=inter, align=align_steps, model=model, overwrite=overwrite,
                        threads=threads or None,

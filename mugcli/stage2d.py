@@ -42,7 +42,7 @@ class Stage2D:
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
                  min_score: float | None = None, max_people: int = MAX_PEOPLE, tiles: bool = True,
                  second_pass: bool = True, threads: int = DEFAULT_THREADS, stage: str | None = None,
-                 border_guesses: bool = False, refine: bool = True, multipose_tiles: int = 0):
+                 border_guesses: bool = False, refine: bool = False, multipose_tiles: int = 0):
         self.border_guesses = border_guesses  # keep the joints guessed on the border (drop_border_guesses)
         own_models = detector_model is not None or pose_model is not None
         stage = stage or ("top-down" if own_models else "bottom-up")

@@ -150,6 +150,10 @@ def test_reconstructor_places_by_default(two_people):
     err = [A.reprojection_px(np.stack([p.joints for p in r.people]), cam, xy, score) for r in (placed, network)]
     assert placed.placed and not network.placed and (err[0] <= err[1] + 1e-6).all() and err[0].mean() < 3.0
     assert placed.people[0].seen.all() and placed.found == 2
+    from mugcli.stage2d import StagePeople  # what the 2D stage left out is counted
+
+    counted = rec.reconstruct("t", StagePeople(kp.xy, kp.score, kp.person_score, kp.box_xyxy, 1, 2), cam)
+    assert (counted.duplicates, counted.over_max, counted.found) == (1, 2, 5)
 
 
 def _angle(a, b):

@@ -555,3 +555,24 @@ def test_refinement_reads_a_crop_about_each_person_in_image_pixels(tmp_path):
     assert refined.num_people == 1 and np.array_equal(refined.xy, base.xy)
     assert tile_windows(400, 300, 2) == [(0, 0, 250, 188), (150, 0, 250, 188), (0, 112, 250, 188),
                                          (150, 112, 250, 188)]
+
+
+def test_people_over_max_people_are_counted_not_silently_cut(tmp_path):
+    from mugcli.multipose import MultiPoseEstimator
+    from mugcli.stage2d import Stage2D
+
+    rows = np.zeros((6, 56))
+    for i in range(3):
+        kp = np.zeros((17, 3))
+        kp[:, 0], kp[:, 1], kp[:, 2] = np.linspace(0.2, 0.8, 17), 0.2 + 0.3 * i, 0.9
+        rows[i, :51], rows[i, 51:56] = kp.ravel(), [0.2, 0.1 + 0.3 * i, 0.8, 0.3 + 0.3 * i, 0.9 - 0.1 * i]
+    stage = Stage2D(threads=1)
+    stage.pose = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
+    img = np.zeros((288, 384, 3), np.uint8)
+    assert stage.max_people == 128
+    people = stage(img)
+    assert people.num_people == 3 and people.over_max == 0 and people.duplicates == 0
+    stage.max_people = 2
+    people = stage(img)
+    assert people.num_people == 2 and people.over_max == 1
+    np.testing.assert_allclose(people.person_score, [0.9, 0.8])  # the best scored kept
