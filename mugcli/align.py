@@ -172,7 +172,7 @@ def reprojection_px(joints_cam: np.ndarray, camera: Camera, xy: np.ndarray, scor
 
 PLACE_ITERATIONS = 8
 PLACE_MIN_SCORE = 0.3  # joints this sure are "seen" for the placement (the benchmark's and the preview's threshold)
-PLACE_PRIOR_DEPTH = 0.3  # weight of log(z / z_network)^2 against the 2D residuals (units of the person's 2D size)
+PLACE_PRIOR_DEPTH = 1.0  # weight of log(z / z_network)^2 against the 2D residuals (units of the person's 2D size)
 PLACE_PRIOR_SCALE = 0.05  # weight of log(body scale)^2; the screen-size correction splits between depth and scale
 PLACE_MAX_LOG = 0.7  # |log| of the depth and of the scale change at most (a factor of 2)
 PLACE_HUBER = 0.05
