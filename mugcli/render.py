@@ -15,8 +15,9 @@ from .camera import Camera, project_points
 
 COLOURS = [(66, 135, 245), (245, 150, 66), (80, 200, 120), (200, 80, 200), (60, 200, 220), (230, 90, 90),
            (150, 150, 60), (120, 120, 230)]  # BGR, one per person
-OVERLAY_MAX_SIDE = 1024  # the overlay's long side at most, px (the photo is scaled down to it first)
-PANEL_SIDE = (256, 1024)  # the bird's-eye panel: the overlay's height, within these bounds, px
+OVERLAY_MAX_SIDE = 800  # the overlay's long side at most, px (the photo is scaled down to it first)
+PANEL_SIDE = (256, 800)  # the bird's-eye panel: the overlay's height, within these bounds, px
+PREVIEW_DETAIL = 0.5  # the preview's meshes are rasterised at half the overlay's size, scaled up smoothly
 INFERRED_LIGHT = 0.55  # inferred parts: this much of the colour is replaced by white
 MAX_CANDIDATES = 40_000_000  # rasteriser work bound (pixel candidates of all triangles' boxes)
 CHUNK = 1_000_000  # candidates per rasteriser pass (memory: ~60 bytes each)
@@ -86,17 +87,23 @@ def rasterise(px: np.ndarray, z: np.ndarray, colour: np.ndarray, height: int, wi
 
 
 def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, camera: Camera,
-                alpha: float = 0.7, inferred: list[np.ndarray] | None = None, cull: bool = True) -> np.ndarray:
+                alpha: float = 0.7, inferred: list[np.ndarray] | None = None, cull: bool = True,
+                detail: float = 1.0) -> np.ndarray:
     """Overlay (V, 3) camera-space meshes on a BGR image (H, W, 3) uint8 of the camera's size (or scaled: the
     camera is scaled with it); returns a new image. inferred: per mesh (F,) bool, faces drawn lighter. cull: leave
-    out the triangles turned away from the camera (a closed body's back, hidden by its front; half the work)."""
-    h, w = image.shape[:2]
+    out the triangles turned away from the camera (a closed body's back, hidden by its front; half the work).
+    detail < 1: the meshes are rasterised at that fraction of the image's size and scaled up smoothly (edges soft,
+    the work ~ detail^2)."""
+    import cv2
+
+    h0, w0 = image.shape[:2]
+    h, w = (max(1, round(h0 * detail)), max(1, round(w0 * detail))) if detail < 1 else (h0, w0)
     sx, sy = w / camera.width, h / camera.height
     cam = SimpleNamespace(fx=camera.fx * sx, fy=camera.fy * sy, cx=(camera.cx + 0.5) * sx - 0.5,
                           cy=(camera.cy + 0.5) * sy - 0.5)
     pxs, zs, cols = [], [], []
     for k, v in enumerate(meshes):
-        tri = np.asarray(v, np.float64)[faces]  # (F, 3, 3)
+        tri = np.asarray(v, np.float32)[faces]  # (F, 3, 3)
         shade = _shade(tri)
         front = (tri[..., 2] > 0.05).all(1) & ((shade > 0) | (not cull))
         c = np.array(COLOURS[k % len(COLOURS)], np.float64)[None] * np.abs(shade[front])[:, None]
@@ -109,6 +116,12 @@ def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, 
     if not pxs or not sum(len(p) for p in pxs):
         return image.copy()
     col, mask = rasterise(np.concatenate(pxs), np.concatenate(zs), np.concatenate(cols), h, w)
+    if (h, w) != (h0, w0):  # premultiplied: the colour of covered pixels only, the coverage as a soft alpha
+        cover = cv2.resize(mask.astype(np.float32), (w0, h0), interpolation=cv2.INTER_LINEAR)
+        col = cv2.resize((col * mask[..., None]).astype(np.float32), (w0, h0), interpolation=cv2.INTER_LINEAR)
+        a = (alpha * cover)[..., None]
+        col = col / np.maximum(cover, 1e-6)[..., None]
+        return np.clip(np.round(a * col + (1 - a) * image), 0, 255).astype(np.uint8)
     out = image.copy()
     out[mask] = np.clip(np.round(alpha * col[mask] + (1 - alpha) * image[mask]), 0, 255).astype(np.uint8)
     return out
@@ -170,7 +183,7 @@ def preview(image: np.ndarray | None, roots: np.ndarray, meshes: list[np.ndarray
         small = np.full((h, w, 3), 90, np.uint8)
     else:
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape[:2] != (h, w) else image
-    over = draw_meshes(small, meshes, faces, camera, inferred=inferred)
+    over = draw_meshes(small, meshes, faces, camera, inferred=inferred, detail=PREVIEW_DETAIL)
     side = int(np.clip(h, *PANEL_SIDE))
     if h < side:
         pad = np.full((side, w, 3), 90, np.uint8)

@@ -47,7 +47,7 @@ def test_topdown_marks_each_person_where_it_stands():
 
 
 def test_preview_is_bounded_for_huge_and_extreme_images():
-    assert preview_size(40000, 10) == (1024, 1) and preview_size(20, 40000) == (1, 1024)
+    assert preview_size(40000, 10) == (800, 1) and preview_size(20, 40000) == (1, 800)
     for w, h in ((40000, 10), (20, 40000), (5000, 3000)):
         cam = Camera(1000.0, 1000.0, w / 2, h / 2, w, h, "focal")
         pic = preview(None, np.zeros((0, 3)), [], np.zeros((0, 3), np.int64), cam)
