@@ -27,10 +27,11 @@ def _shade(tri: np.ndarray) -> np.ndarray:
     """(F, 3, 3) camera-space triangles -> (F,) brightness 0.25..1 from the normal facing the camera, signed:
     negative for a triangle whose front (the body's outside: Anny's winding) faces away from the camera."""
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    view = -tri.mean(1)
-    view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
-    cos = (n * view).sum(1)
+    view = -(tri[:, 0] + tri[:, 1] + tri[:, 2])
+    dot = n[:, 0] * view[:, 0] + n[:, 1] * view[:, 1] + n[:, 2] * view[:, 2]
+    nn = n[:, 0] ** 2 + n[:, 1] ** 2 + n[:, 2] ** 2
+    vv = view[:, 0] ** 2 + view[:, 1] ** 2 + view[:, 2] ** 2
+    cos = dot / np.sqrt(np.maximum(nn * vv, 1e-30))
     return np.sign(cos + 1e-12) * (0.25 + 0.75 * np.abs(cos))
 
 
@@ -39,12 +40,13 @@ def rasterise(px: np.ndarray, z: np.ndarray, colour: np.ndarray, height: int, wi
     (H, W, 3) float image and (H, W) bool coverage. A pixel is covered when its centre (integer coordinates) is
     inside the triangle (either winding)."""
     img, mask = np.zeros((height * width, 3)), np.zeros(height * width, bool)
-    lo = np.floor(px.min(1)).astype(np.int64)
-    hi = np.ceil(px.max(1)).astype(np.int64)
+    # the pixel centres (integer points) within each triangle's box: none for most sub-pixel triangles
+    lo = np.ceil(np.minimum(np.minimum(px[:, 0], px[:, 1]), px[:, 2])).astype(np.int64)
+    hi = np.floor(np.maximum(np.maximum(px[:, 0], px[:, 1]), px[:, 2])).astype(np.int64)
     lo = np.maximum(lo, 0)
     hi = np.minimum(hi, [width - 1, height - 1])
     size = np.maximum(hi - lo + 1, 0)
-    ok = (size > 0).all(1)
+    ok = (size[:, 0] > 0) & (size[:, 1] > 0)
     px, z, colour, lo, size = px[ok], z[ok], colour[ok], lo[ok], size[ok]
     count = size[:, 0] * size[:, 1]
     if count.sum() > MAX_CANDIDATES:  # triangles far larger than the canvas: keep the nearest work-bound share
@@ -103,15 +105,19 @@ def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, 
                           cy=(camera.cy + 0.5) * sy - 0.5)
     pxs, zs, cols = [], [], []
     for k, v in enumerate(meshes):
-        tri = np.asarray(v, np.float32)[faces]  # (F, 3, 3)
+        v = np.asarray(v, np.float32)
+        tri = v[faces]  # (F, 3, 3)
         shade = _shade(tri)
-        front = (tri[..., 2] > 0.05).all(1) & ((shade > 0) | (not cull))
-        c = np.array(COLOURS[k % len(COLOURS)], np.float64)[None] * np.abs(shade[front])[:, None]
+        z3 = tri[..., 2]
+        front = (z3[:, 0] > 0.05) & (z3[:, 1] > 0.05) & (z3[:, 2] > 0.05) & ((shade > 0) | (not cull))
+        c = np.array(COLOURS[k % len(COLOURS)], np.float32)[None] * np.abs(shade[front])[:, None]
         if inferred is not None and inferred[k] is not None:
             light = np.asarray(inferred[k], bool)[front]
             c[light] = (1 - INFERRED_LIGHT) * c[light] + INFERRED_LIGHT * 255.0
-        pxs.append(project_points(tri[front], cam))
-        zs.append(tri[front][..., 2].mean(1))
+        ok = v[:, 2] > 0.05  # each vertex projected once, then gathered per face
+        pv = project_points(np.where(ok[:, None], v, 1.0), cam)
+        pxs.append(pv[faces[front]])
+        zs.append((z3[front, 0] + z3[front, 1] + z3[front, 2]) / 3)
         cols.append(c)
     if not pxs or not sum(len(p) for p in pxs):
         return image.copy()
