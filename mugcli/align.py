@@ -1,5 +1,7 @@
-"""Alignment toward the 2D (optional stage after the network): a few Gauss-Newton steps on each person's root and
-limb-bone rotations that bring the mesh's projected joints onto the 2D input, regularised by the network's pose.
+"""Fitting the network's bodies to the 2D: placement (`place`, by default: each root and body scale against the seen
+joints, the network's depth a prior), seated hidden legs (`sit`), and the optional alignment (`align`, --align): a
+few Gauss-Newton steps on each person's root and limb-bone rotations that bring the mesh's projected joints onto the
+2D input, regularised by the network's pose.
 
 Unknowns per person: a root offset t (3, metres) and one rotation vector per segment (SEGMENTS: the whole body, the
 upper body, and upper arm, forearm, thigh, shin on each side: 10 x 3), applied in the camera frame about the
