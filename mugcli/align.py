@@ -1,5 +1,7 @@
-"""Alignment toward the 2D (optional stage after the network): a few Gauss-Newton steps on each person's root and
-limb-bone rotations that bring the mesh's projected joints onto the 2D input, regularised by the network's pose.
+"""Fitting the network's bodies to the 2D: placement (`place`, by default: each root and body scale against the seen
+joints, the network's depth a prior), seated hidden legs (`sit`), and the optional alignment (`align`, --align): a
+few Gauss-Newton steps on each person's root and limb-bone rotations that bring the mesh's projected joints onto the
+2D input, regularised by the network's pose.
 
 Unknowns per person: a root offset t (3, metres) and one rotation vector per segment (SEGMENTS: the whole body, the
 upper body, and upper arm, forearm, thigh, shin on each side: 10 x 3), applied in the camera frame about the
@@ -166,3 +168,138 @@ def reprojection_px(joints_cam: np.ndarray, camera: Camera, xy: np.ndarray, scor
     present = score >= MIN_JOINT_SCORE
     d = np.linalg.norm(project_points(joints_cam, camera) - xy, axis=-1)
     return np.where(present, d, 0).sum(1) / np.maximum(present.sum(1), 1)
+
+
+# --- placement: each person's root (and with it the size on screen) solved against the seen 2D joints ------------
+
+PLACE_ITERATIONS = 8
+PLACE_MIN_SCORE = 0.3  # joints this sure are "seen" for the placement (the benchmark's and the preview's threshold)
+PLACE_PRIOR_DEPTH = 1.0  # weight of log(z / z_network)^2 against the 2D residuals (units of the person's 2D size)
+PLACE_PRIOR_SCALE = 0.05  # weight of log(body scale)^2; the screen-size correction splits between depth and scale
+PLACE_MAX_LOG = 0.7  # |log| of the depth and of the scale change at most (a factor of 2)
+PLACE_HUBER = 0.05
+
+
+def _place_residuals(params, rel, z0, uv, weight, size, camera: Camera) -> np.ndarray:
+    """(..., 2 J + 2) residuals of params (..., 4) = [x, y, log depth factor, log scale]; the rest broadcast."""
+    root = np.concatenate([params[..., :2], (z0 * np.exp(params[..., 2]))[..., None]], -1)
+    cam = np.exp(params[..., 3])[..., None, None] * rel + root[..., None, :]
+    z = np.maximum(cam[..., 2], 1e-3)
+    proj = np.stack([camera.fx * cam[..., 0] / z + camera.cx, camera.fy * cam[..., 1] / z + camera.cy], -1)
+    r2d = (proj - uv) * (weight / size[..., None])[..., None]
+    prior = np.stack([np.sqrt(PLACE_PRIOR_DEPTH) * params[..., 2], np.sqrt(PLACE_PRIOR_SCALE) * params[..., 3]], -1)
+    return np.concatenate([r2d.reshape(r2d.shape[:-2] + (-1,)), prior], -1)
+
+
+def place(joints_rel: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.ndarray, camera: Camera,
+          iterations: int = PLACE_ITERATIONS) -> tuple[np.ndarray, np.ndarray]:
+    """Each person's root and body scale solved against its seen 2D joints: (N, 3) roots m and (N,) scales.
+
+    Unknowns per person: the root's x, y (metres), log of its depth over the network's (roots[:, 2]) and the log of a
+    uniform scale of the root-relative body (joints_rel (N, J, 3) m). The two logs change the size on screen alike;
+    their priors (PLACE_PRIOR_DEPTH, PLACE_PRIOR_SCALE) split the correction between them and hold the depth near
+    the network's, which keeps the order between people; each is clipped to +-PLACE_MAX_LOG. Residuals: the seen
+    joints' (score >= PLACE_MIN_SCORE) reprojection in units of the person's 2D size (the diagonal of their extent),
+    weighted by sqrt(score), Huber beyond PLACE_HUBER (IRLS). A person with fewer than 3 seen joints keeps its
+    roots row and scale 1. Gauss-Newton, numerical Jacobian, all people at once."""
+    n = len(roots)
+    if n == 0 or iterations <= 0:
+        return np.asarray(roots, np.float64), np.ones(n)
+    rel, roots = np.asarray(joints_rel, np.float64), np.asarray(roots, np.float64)
+    seen = score >= PLACE_MIN_SCORE
+    uv = np.where(seen[..., None], np.asarray(xy, np.float64), 0.0)
+    base = np.sqrt(np.where(seen, np.clip(score, 0, 1), 0.0))
+    pts = np.where(seen[..., None], uv, np.nan)
+    ok = seen.sum(1) >= 3
+    pts[~ok] = 0.0
+    size = np.maximum(np.linalg.norm(np.nanmax(pts, 1) - np.nanmin(pts, 1), axis=-1), 1.0)
+    z0 = np.maximum(roots[:, 2], 1e-2)
+    params = np.zeros((n, 4))
+    params[:, :2] = roots[:, :2]
+    steps = np.concatenate([np.zeros((1, 4)), 1e-5 * np.eye(4)])
+
+    def robust(p):
+        r = _place_residuals(p, rel, z0, uv, base, size, camera)
+        e = np.linalg.norm(r[:, :-2].reshape(n, -1, 2), axis=-1)
+        cost = np.where(e < PLACE_HUBER, e ** 2, 2 * PLACE_HUBER * e - PLACE_HUBER ** 2).sum(-1)
+        cost = cost + (r[:, -2:] ** 2).sum(-1)
+        return cost, base * np.sqrt(np.minimum(1.0, PLACE_HUBER / np.maximum(e, 1e-12)))
+
+    cost, weight = robust(params)
+    for _ in range(iterations):
+        trial = params[:, None] + steps[None]
+        rr = _place_residuals(trial, rel[:, None], z0[:, None], uv[:, None], weight[:, None], size[:, None], camera)
+        jac = np.swapaxes((rr[:, 1:] - rr[:, :1]) / 1e-5, 1, 2)
+        h = np.swapaxes(jac, 1, 2) @ jac + 1e-6 * np.eye(4)
+        delta = np.linalg.solve(h, np.einsum("nrp,nr->np", jac, rr[:, 0])[..., None])[..., 0]
+        for alpha in (1.0, 0.5, 0.25):
+            cand = params - alpha * delta
+            cand[:, 2:] = np.clip(cand[:, 2:], -PLACE_MAX_LOG, PLACE_MAX_LOG)
+            new_cost, new_weight = robust(cand)
+            better = (new_cost < cost) & ok
+            params = np.where(better[:, None], cand, params)
+            cost, weight = np.where(better, new_cost, cost), np.where(better[:, None], new_weight, weight)
+            delta = np.where(better[:, None], 0.0, delta)
+    out = np.concatenate([params[:, :2], (z0 * np.exp(params[:, 2]))[:, None]], -1)
+    return np.where(ok[:, None], out, roots), np.where(ok, np.exp(params[:, 3]), 1.0)
+
+
+# --- hidden legs of a seated body ---------------------------------------------------------------------------------
+
+SIT_KNEE_REACH = 0.8  # a standing body's knees lie about this many torso lengths below its hips (image y)
+
+
+def legs_hidden_in_frame(xy: np.ndarray, score: np.ndarray, height: int) -> np.ndarray:
+    """(N,) bool: people whose hips and shoulders were seen (score >= PLACE_MIN_SCORE), upright, but neither knee,
+    where standing knees would lie inside the image (SIT_KNEE_REACH torso lengths below the hips, above the bottom
+    edge): legs hidden behind something in the frame, as a body seated at a table or a desk is."""
+    seen = score >= PLACE_MIN_SCORE
+    hips, shoulders = [_J["left_hip"], _J["right_hip"]], [_J["left_shoulder"], _J["right_shoulder"]]
+    knees = [_J["left_knee"], _J["right_knee"]]
+    out = np.zeros(len(xy), bool)
+    for n in range(len(xy)):
+        if not (seen[n, hips].any() and seen[n, shoulders].any()) or seen[n, knees].any():
+            continue
+        hip_y = xy[n, hips, 1][seen[n, hips]].mean()
+        torso = hip_y - xy[n, shoulders, 1][seen[n, shoulders]].mean()
+        out[n] = torso > 0 and hip_y + SIT_KNEE_REACH * torso < 0.98 * height
+    return out
+
+
+def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3) rotation vectors turning directions a onto b (N, 3)."""
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=-1, keepdims=True)
+    angle = np.arctan2(s, (a * b).sum(-1, keepdims=True))
+    return axis / np.maximum(s, 1e-12) * angle
+
+
+def sit(vertices: np.ndarray, joints: np.ndarray, seated: np.ndarray, nearest_joints: np.ndarray
+        ) -> tuple[np.ndarray, np.ndarray]:
+    """The legs of the seated people (seated (N,) bool) turned to sit: each thigh forward, square to the body's up
+    (neck over pelvis), each shin straight down. vertices (N, Vc, 3) / joints (N, J, 3) root-relative m, camera
+    frame -> the same, posed (the others unchanged). Forward: the body's facing, cross(left hip - right hip, up)."""
+    seated = np.asarray(seated, bool)
+    if not seated.any():
+        return vertices, joints
+    j = np.asarray(joints, np.float64)
+    up = j[:, _J["neck"]] - j[:, ROOT]
+    up /= np.maximum(np.linalg.norm(up, axis=-1, keepdims=True), 1e-12)
+    fwd = np.cross(j[:, _J["left_hip"]] - j[:, _J["right_hip"]], up)
+    fwd -= (fwd * up).sum(-1, keepdims=True) * up
+    params = np.zeros((len(j), NUM_PARAMS))
+    seg = {s: k for k, s in enumerate(SEGMENTS)}
+    for s in ("left", "right"):
+        hip, knee, ankle = _J[f"{s}_hip"], _J[f"{s}_knee"], _J[f"{s}_ankle"]
+        thigh, shin = seg[(hip, (knee, ankle))], seg[(knee, (ankle,))]
+        w1 = _turn(j[:, knee] - j[:, hip], fwd)
+        params[:, 3 + 3 * thigh: 6 + 3 * thigh] = w1
+        w2 = _turn(np.einsum("nij,nj->ni", rodrigues(w1), j[:, ankle] - j[:, knee]), -up)
+        params[:, 3 + 3 * shin: 6 + 3 * shin] = w2
+    params[~seated] = 0.0
+    prox, dist = vertex_bones(nearest_joints)
+    moved = pose_vertices(np.asarray(vertices, np.float64), j, params, prox, dist)
+    return (np.where(seated[:, None, None], moved, vertices).astype(np.asarray(vertices).dtype),
+            np.where(seated[:, None, None], posed_joints(j, params), j))

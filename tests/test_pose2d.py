@@ -485,3 +485,94 @@ def test_joints_guessed_on_the_border_are_dropped():
     assert out.score[0, 2] == BORDER_MIN_SCORE and out.score[0, 3] == np.float32(0.2)
     np.testing.assert_array_equal(out.xy, xy)
     assert drop_border_guesses(Keypoints2D.empty(), 640, 480).num_people == 0
+
+
+# --- one pose per person (stage2d.one_per_person) -----------------------------------------------------------------
+
+def _person(offset, scale=1.0):
+    from mugcli.joints import coco17_to_19
+
+    xy17 = np.array([[320, 100], [328, 92], [312, 92], [338, 96], [302, 96], [350, 140], [290, 140], [362, 200],
+                     [278, 200], [368, 255], [272, 255], [340, 260], [300, 260], [342, 350], [298, 350], [344, 440],
+                     [296, 440]], np.float32)
+    return coco17_to_19(((xy17 - 270) * scale + 270 + np.asarray(offset, np.float32))[None],
+                        np.ones((1, 17), np.float32))
+
+
+def _people(parts, person_scores):
+    from mugcli.keypoints import Keypoints2D
+
+    xy = np.concatenate([p[0] for p in parts])
+    score = np.concatenate([p[1] for p in parts])
+    return Keypoints2D(xy, score, np.asarray(person_scores, np.float32), np.full((len(xy), 4), np.nan, np.float32))
+
+
+def test_a_duplicate_is_dropped_and_separate_people_are_kept():
+    from mugcli.stage2d import one_per_person
+
+    a, b, far = _person([0, 0]), _person([3, -2]), _person([300, 0])
+    b[1][:] = 0.6  # the duplicate is less sure of every joint
+    out, dups = one_per_person(_people([a, b, far], [0.5, 0.2, 0.4]))
+    assert dups == 1 and out.num_people == 2
+    assert np.array_equal(out.xy[0], a[0][0]) and np.array_equal(out.xy[1], far[0][0])
+    same, none = one_per_person(_people([a, far], [0.5, 0.4]))
+    assert none == 0 and np.array_equal(same.score, _people([a, far], [0.5, 0.4]).score)
+
+
+def test_joints_taken_from_a_neighbour_go_back_to_it():
+    from mugcli.joints import JOINT_INDEX
+    from mugcli.stage2d import one_per_person
+
+    front, mixed = _person([0, 0]), _person([-150, 0])
+    legs = [JOINT_INDEX[f"{s}_{j}"] for s in ("left", "right") for j in ("hip", "knee", "ankle")]
+    legs += [JOINT_INDEX["pelvis"]]
+    mixed[0][0, legs] = front[0][0, legs] + 2.0  # its legs are the front person's (a mixed pose)
+    mixed[1][0, legs] = 0.5
+    out, dups = one_per_person(_people([front, mixed], [0.3, 0.4]))
+    assert dups == 0 and out.num_people == 2
+    assert (out.score[1, legs] == 0).all() and (out.score[1, :5] == 1).all()  # the mixed one keeps its own head
+    assert (out.score[0] == 1).all()
+
+
+def test_refinement_reads_a_crop_about_each_person_in_image_pixels(tmp_path):
+    """refine_people: a crop 1.4x the person's box about its centre (partly outside the image: black), the crop's
+    people mapped back to the image; the matched one replaces the person only when surer."""
+    from mugcli.multipose import MultiPoseEstimator, tile_windows
+
+    rows = np.zeros((6, 56))
+    kp = np.zeros((17, 3))
+    kp[:, 0], kp[:, 1], kp[:, 2] = np.linspace(0.3, 0.7, 17), 0.5, 0.6
+    rows[0, :51], rows[0, 51:56] = kp.ravel(), [0.3, 0.3, 0.7, 0.7, 0.8]
+    est = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
+    img = np.zeros((256, 256, 3), np.uint8)
+    crop = est.call(img, -50, -50, 256, 256)  # the window's normalised 0.5 is image pixel 128 - 50
+    np.testing.assert_allclose(crop.xy[0, JOINT_INDEX["nose"]], [78, 0.3 * 256 - 50], atol=1e-3)
+    np.testing.assert_allclose(crop.box_xyxy[0], [0.3 * 256 - 50, 0.3 * 256 - 50, 0.7 * 256 - 50, 0.7 * 256 - 50],
+                               atol=1e-3)
+    base = est.run(img)[0]
+    est.refine = True
+    refined = est.run(img)[0]  # the crop's person: box 0.56x as wide about the same centre, IoU 0.32, as sure: kept
+    assert refined.num_people == 1 and np.array_equal(refined.xy, base.xy)
+    assert tile_windows(400, 300, 2) == [(0, 0, 250, 188), (150, 0, 250, 188), (0, 112, 250, 188),
+                                         (150, 112, 250, 188)]
+
+
+def test_people_over_max_people_are_counted_not_silently_cut(tmp_path):
+    from mugcli.multipose import MultiPoseEstimator
+    from mugcli.stage2d import Stage2D
+
+    rows = np.zeros((6, 56))
+    for i in range(3):
+        kp = np.zeros((17, 3))
+        kp[:, 0], kp[:, 1], kp[:, 2] = np.linspace(0.2, 0.8, 17), 0.2 + 0.3 * i, 0.9
+        rows[i, :51], rows[i, 51:56] = kp.ravel(), [0.2, 0.1 + 0.3 * i, 0.8, 0.3 + 0.3 * i, 0.9 - 0.1 * i]
+    stage = Stage2D(threads=1)
+    stage.pose = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
+    img = np.zeros((288, 384, 3), np.uint8)
+    assert stage.max_people == 128
+    people = stage(img)
+    assert people.num_people == 3 and people.over_max == 0 and people.duplicates == 0
+    stage.max_people = 2
+    people = stage(img)
+    assert people.num_people == 2 and people.over_max == 1
+    np.testing.assert_allclose(people.person_score, [0.9, 0.8])  # the best scored kept
