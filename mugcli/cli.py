@@ -14,9 +14,21 @@ from pathlib import Path
 
 import click
 
-from .constants import DEFAULT_FOV_DEG, EPSILON_PX, FOCAL_RANGE_PX, FOV_RANGE_DEG, MAX_PEOPLE, STAGES
+from . import __version__
+from .constants import (
+    DEFAULT_FOV_DEG,
+    DEFAULT_MAX_PEOPLE,
+    DETECTOR_KINDS,
+    DETECTOR_MIN_SCORE,
+    EPSILON_PX,
+    FOCAL_RANGE_PX,
+    FOV_RANGE_DEG,
+    MAX_PEOPLE,
+    MULTIPOSE_MIN_SCORE,
+    STAGES,
+)
 from .errors import MugError
-from .export import FORMATS
+from .export import AXES, FORMAT_AXES, FORMATS
 from .graph.edges import INTER_MODES
 from .joints import LAYOUTS
 from .runtime import DEFAULT_MODEL, MAX_THREADS
@@ -38,7 +50,7 @@ class MugGroup(click.Group):
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         except click.UsageError as exc:
             cmd = exc.ctx.command_path if exc.ctx else "mug"
-            _fail(f"{exc.format_message()}; see `{cmd} --help`")
+            _fail(f"{exc.format_message().rstrip('.')}; see `{cmd} --help`")  # click's own messages end in a stop
             sys.exit(2)
         except (click.Abort, KeyboardInterrupt):
             _fail("interrupted; finished results are kept, run the same command again to resume")
@@ -59,6 +71,45 @@ def _in_range(lo: float, hi: float, unit: str):
     return check
 
 
+# Options that one kind of run reads and the other ignores: given there, they are a usage error, not a silent no-op.
+IMAGE_ONLY = ("recursive", "save_poses", "detector_model", "detector_kind", "pose_model", "min_score", "max_people",
+              "stage", "no_tiles")
+POSES_ONLY = ("coco_images", "layout")
+RAY_ONLY = ("address", "workers", "batch_size")
+RAY_UNSUPPORTED = ("save_poses",)
+
+
+def _refuse_ignored_options(ctx: click.Context, poses: bool, engine: str) -> None:
+    """A usage error (exit 2, one line) for an option the run would silently ignore."""
+    from click.core import ParameterSource
+
+    given = [p for p in ctx.command.params
+             if ctx.get_parameter_source(p.name) not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP, None)]
+
+    def flag(p):
+        return p.opts[-1] if p.opts[-1].startswith("--") else p.opts[0]
+
+    for p in given:
+        if poses and p.name in IMAGE_ONLY:
+            raise click.UsageError(f"{flag(p)} is for images, and --poses reads no images; leave it out")
+        if not poses and p.name in POSES_ONLY:
+            raise click.UsageError(f"{flag(p)} is for --poses files; leave it out or give --poses FILE")
+        if engine != "ray" and p.name in RAY_ONLY:
+            raise click.UsageError(f"{flag(p)} is for --engine ray; leave it out or add --engine ray")
+        if engine == "ray" and p.name in RAY_UNSUPPORTED:
+            raise click.UsageError(f"{flag(p)} is not supported with --engine ray; run the local engine for it")
+    if "detector_kind" in [p.name for p in given] and ctx.params.get("detector_model") is None:
+        raise click.UsageError("--detector-kind names the kind of --detector-model; give --detector-model too")
+
+
+def _axes_note(fmt: str, axes: str | None, done: int) -> str:
+    """The summary's reminder that OBJ/PLY files are in OpenCV camera axes, which ordinary viewers show upside down."""
+    if not done or axes is not None or FORMAT_AXES.get(fmt) != "opencv" or fmt not in ("obj", "ply"):
+        return ""
+    return (f"; {fmt.upper()} files in OpenCV camera axes (y down): most viewers show people upside down, "
+            "--axes opengl for Blender and the like")
+
+
 def _read_intrinsics(path: Path | None) -> dict | None:
     if path is None:
         return None
@@ -68,6 +119,8 @@ def _read_intrinsics(path: Path | None) -> dict | None:
 
 
 @click.group(cls=MugGroup)
+@click.version_option(__version__, "--version", prog_name="mug", message="%(prog)s %(version)s",
+                      help="Print the version and exit.")
 @click.option("-v", "--verbose", is_flag=True, help="Log what each stage does.")
 def main(verbose: bool) -> None:
     """mugcli: 3D body meshes of everyone in a photo, in camera space, on a CPU, offline."""
@@ -85,8 +138,9 @@ def main(verbose: bool) -> None:
               "coco17, 19 mug19, 16 mpii16, 25 body25, 26 halpe26; h36m17 must be named).")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder (one sub-folder per image).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="obj", show_default=True,
-              help="Mesh files: obj/ply/glb per person + scene; npz one array file; none only result.json.")
-@click.option("--axes", type=click.Choice(["opencv", "opengl"]), default=None,
+              help="Mesh files: obj/ply/glb per person + scene; npz one array file; none only result.json. OBJ and "
+              "PLY are in OpenCV camera axes (y down): most viewers show them upside down, use --axes opengl.")
+@click.option("--axes", type=click.Choice(sorted(AXES)), default=None,
               help="Axes of the files: opencv (y down, z forward), opengl (y up, z backward, as glTF and Blender). "
               "Default: opencv, and glTF's own (opengl) for GLB.")
 @click.option("--focal", type=float, callback=_in_range(*FOCAL_RANGE_PX, "pixels"),
@@ -106,13 +160,16 @@ def main(verbose: bool) -> None:
 @click.option("--recursive", is_flag=True, help="Look for images in sub-folders too.")
 @click.option("--save-poses", type=click.Path(path_type=Path), help="Also write the 2D poses in the poses schema.")
 @click.option("--detector-model", type=click.Path(path_type=Path),
-              help="Your own person detector (.onnx, SSD- or YOLOX-style; see mugcli/detect.py).")
+              help="Your own person detector (.onnx, SSD- or YOLOX-style; see mugcli/detect.py); its kind is "
+              "--detector-kind or recorded in the model's metadata.")
+@click.option("--detector-kind", type=click.Choice(DETECTOR_KINDS), default=None,
+              help="The kind of --detector-model (mugcli/detect.py), unless its metadata records it.")
 @click.option("--pose-model", type=click.Path(path_type=Path),
               help="Your own top-down 2D pose model (.onnx, heatmap or SimCC; see mugcli/pose2d.py).")
 @click.option("--min-score", type=click.FloatRange(0, 1), default=None,
-              help="Person threshold: MoveNet's person score bottom-up (default 0.15), the detector's box score "
-              "top-down (default 0.3).")
-@click.option("--max-people", type=click.IntRange(1, MAX_PEOPLE), default=20, show_default=True,
+              help=f"Person threshold: MoveNet's person score bottom-up (default {MULTIPOSE_MIN_SCORE:g}), the "
+              f"detector's box score top-down (default {DETECTOR_MIN_SCORE:g}).")
+@click.option("--max-people", type=click.IntRange(1, MAX_PEOPLE), default=DEFAULT_MAX_PEOPLE, show_default=True,
               help="At most this many people per image (the best scored).")
 @click.option("--stage", type=click.Choice(STAGES), default=None,
               help="2D stage: bottom-up (MoveNet MultiPose, the default) or top-down (person detector + BlazePose; "
@@ -131,8 +188,8 @@ def main(verbose: bool) -> None:
 @click.option("--batch-size", type=click.IntRange(1, 4096), default=8, show_default=True,
               help="Ray: images per batch handed to an actor.")
 def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrinsics, epsilon, inter, align_steps,
-          model, overwrite, recursive, save_poses, detector_model, pose_model, min_score, max_people, stage, no_tiles,
-          preview, threads, engine, address, workers, batch_size):
+          model, overwrite, recursive, save_poses, detector_model, detector_kind, pose_model, min_score, max_people,
+          stage, no_tiles, preview, threads, engine, address, workers, batch_size):
     """Reconstruct everyone in photos (INPUTS: images, folders, a text file of paths or a glob with --engine ray)
     or in a poses JSON (--poses)."""
     from . import app
@@ -142,8 +199,11 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
         raise click.UsageError("give images/folders or --poses FILE (one of them)")
     if poses and engine == "ray":
         raise click.UsageError("--engine ray reads images; run --poses files with the local engine")
+    _refuse_ignored_options(click.get_current_context(), bool(poses), engine)
     stage_opts = dict(detector_model=detector_model, pose_model=pose_model, min_score=min_score,
                       max_people=max_people, tiles=not no_tiles, stage=stage)
+    if detector_kind is not None:
+        stage_opts["detector_kind"] = detector_kind
     job = app.InferJob(out=out, fmt=fmt, axes=axes, focal=focal, fov=fov, intrinsics=_read_intrinsics(intrinsics),
                        epsilon=epsilon, inter=inter, align=align_steps, model=model, overwrite=overwrite,
                        threads=threads or None,
@@ -192,7 +252,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
         _fail(f"{printed[0] - MAX_ERROR_LINES} more failures not shown; all are listed in {out / 'failures.jsonl'}")
     if report.stopped:
         _fail(report.stopped)
-    click.echo(report.summary(), err=True)
+    click.echo(report.summary() + _axes_note(fmt, axes, report.done), err=True)
     if report.interrupted:
         _fail("interrupted; finished results are kept, run the same command again to resume")
         sys.exit(130)
@@ -222,7 +282,7 @@ def export(checkpoint, out, weights_out, mirror, keep_pose_gcn):
 
 
 def _train_options(f):
-    from .train.config import TRAIN_HELP, TrainConfig
+    from .train.config import CHOICES, RANGES, TRAIN_HELP, TrainConfig
 
     defaults = TrainConfig()
     for name in ("out init pose_bank seed device threads hidden batch_scenes max_steps lr minutes pool_size eval_every "
@@ -231,6 +291,10 @@ def _train_options(f):
                  "person_lr_scale scene_width depth_minutes depth_batch depth_lr depth_buffer scene_style").split():
         value = getattr(defaults, name)
         kind = Path if name in ("out", "init", "pose_bank") else type(value) if value is not None else str
+        if name in CHOICES:  # the same choices and ranges TrainConfig checks
+            kind = click.Choice(CHOICES[name])
+        elif name in RANGES:
+            kind = (click.IntRange if kind is int else click.FloatRange)(*RANGES[name])
         f = click.option(f"--{name.replace('_', '-')}", name, type=kind, default=value, show_default=True,
                          help=TRAIN_HELP.get(name, "See mugcli/train/config.py."))(f)
     f = click.option("--no-amp", "no_amp", is_flag=True, help="Train in float32 instead of bfloat16 autocast.")(f)
@@ -243,13 +307,8 @@ def _train_options(f):
 @_train_options
 def train(no_amp, loss_weights, **kw):
     """Train the MUG network on synthetic scenes (needs the train extra). Resumes from OUT/ckpt.pt."""
-    from .train import require_torch
-
-    require_torch("mug train")
     from .train.config import DEFAULT_WEIGHTS, TrainConfig
-    from .train.loop import main as train_main
 
-    logging.getLogger().setLevel(logging.INFO)
     weights = dict(DEFAULT_WEIGHTS)
     for item in filter(None, loss_weights.split(",")):
         key, _, value = item.partition("=")
@@ -259,7 +318,17 @@ def train(no_amp, loss_weights, **kw):
             weights[key.strip()] = float(value)
         except ValueError as exc:
             raise click.BadParameter(f"{item!r}: give term=number", param_hint="--loss-weights") from exc
-    result = train_main(TrainConfig(**kw, amp=not no_amp, weights=weights))
+    try:
+        cfg = TrainConfig(**kw, amp=not no_amp, weights=weights)  # its checks, before torch loads
+    except MugError as exc:
+        raise click.UsageError(str(exc)) from exc
+    from .train import require_torch
+
+    require_torch("mug train")
+    from .train.loop import main as train_main
+
+    logging.getLogger().setLevel(logging.INFO)
+    result = train_main(cfg)
     click.echo(json.dumps(result), err=True)
 
 

@@ -9,8 +9,8 @@ DEPTH_ALPHA = 200.0
 
 DEFAULT_FOV_DEG = 60.0
 """Field of view across the image's long side assumed when neither intrinsics, --focal, --fov nor EXIF give a camera:
-f = long side / (2 tan 30 deg) = 0.866 x the long side, so resizing a photo changes no depth (DESIGN.md; the paper's
-fixed f = 1500 px made a 298-px photo's people 8-9 m away)."""
+f = long side / (2 tan 30 deg) = 0.866 x the long side, so resizing a photo changes no depth (docs/architecture.md,
+"Default camera": the paper's fixed f = 1500 px made a 298-px photo's people 8-9 m away)."""
 
 FOCAL_RANGE_PX = (1.0, 1e6)
 """Focal lengths outside this range (pixels) are refused: no real camera has them, and they overflow the depths."""
@@ -23,6 +23,16 @@ MAX_IMAGE_SIDE_PX = 100_000
 MAX_PEOPLE = 128
 """People in one image at most: the scene graph's joint operator grows with the square of the people (19 N)^2;
 an image with more is refused with one line (poses) or keeps its best-scored MAX_PEOPLE (images: --max-people)."""
+
+DEFAULT_MAX_PEOPLE = 20
+"""People kept per photo by default (the best scored; `--max-people`, Stage2D, Detector); poses files keep all, up to
+MAX_PEOPLE."""
+
+MULTIPOSE_MIN_SCORE = 0.15
+"""The bottom-up stage's person threshold: MoveNet MultiPose's person score (multipose.py)."""
+
+DETECTOR_MIN_SCORE = 0.3
+"""The top-down stage's person threshold: the detector's box score (detect.py)."""
 
 EPSILON_PX = 200.0
 """Inter-human edge threshold: joints of different people closer than this, in the 1000-px frame,
@@ -40,6 +50,9 @@ ankles among them; `python benchmarks/noise_model.py --border`), and training ma
 
 NUM_TEMPLATES = 11
 """Template bodies in the node features: the Anny default plus 10 fixed bodies."""
+
+DETECTOR_KINDS = ("ssd-raw", "yolox", "yolox-decoded", "yolox-e2e", "tfod")
+"""The kinds of person detector the top-down stage runs (detect.py describes each)."""
 
 STAGES = ("bottom-up", "top-down")
 """The 2D stages of `mug infer` on images (stage2d.Stage2D); the first is the default."""

@@ -4,22 +4,27 @@ Image frame as in poses.py: origin at the top-left pixel corner, x right, y down
 (H, W, 3) uint8 BGR as images.read_image returns them.
 
 The bundled model is SSDlite MobileNetV2 trained for persons (mugcli/models/ssdlite_person.onnx, converted by
-tools/convert_ssdlite.py), run on the whole image and on 2x2 overlapping tiles (DESIGN.md, "2D stage":
-tiles find the small people), merged by NMS. A box that touches an inner tile edge is a cut-off part of a
-person; it is dropped when most of it lies inside another box and kept otherwise.
+tools/convert_ssdlite.py), run on the whole image and on 2x2 overlapping tiles (they find the small people:
+docs/architecture.md, "Tiles in the top-down stage"), merged by NMS. A box that touches an inner tile edge is a
+cut-off part of a person; it is dropped when most of it lies inside another box and kept otherwise.
 
-User models (`Detector(path, kind=...)`, `--detector-model`), all ONNX, batch 1 or dynamic:
-  "ssd-raw"  what tools/convert_ssdlite.py writes: input (N, H, W, 3) float RGB in [-1, 1], outputs
-             box encodings (N, A, 4) (ty, tx, th, tw) and class logits (N, A, 2) over the TF Object
-             Detection API default SSD anchors (6 layers, strides 16..512, scales 0.2..0.95).
-  "yolox"    input (1, 3, S, S) float BGR 0..255, image letterboxed at the top-left, padded with 114
-             (Megvii YOLOX / rtmlib convention); output either (1, A, 5 + C) raw (cx, cy, w, h, objectness,
-             C class scores; decoded on the stride 8/16/32 grids unless already in input pixels) or
-             `dets` (1, K, 5) (x0, y0, x1, y1, score) + `labels` (1, K) of an end-to-end export with NMS.
-             The person class is 0 (COCO).
-  "tfod"     a TF Object Detection API export: input (1, H, W, 3) uint8 RGB, outputs detection_boxes (1, K, 4)
-             (y0, x0, y1, x1 normalised), detection_scores (1, K), detection_classes (1, K) (person = 1).
-"auto" picks the kind from the model's input and output shapes.
+User models (`Detector(path, kind=...)`, `--detector-model` with `--detector-kind`), all ONNX, batch 1 or dynamic.
+Their kind is known, never guessed from shapes: `kind`, or the model's metadata key "mugcli.detector_kind" (both
+given: they must agree); the model's inputs and outputs are then checked against that kind and refused (MugError)
+when they do not match. Record the kind in a model once with
+`m = onnx.load(p); onnx.helper.set_model_props(m, {"mugcli.detector_kind": "yolox"}); onnx.save(m, p)`.
+  "ssd-raw"        what tools/convert_ssdlite.py writes (the bundled model): input (N, H, W, 3) float RGB in
+                   [-1, 1], outputs box encodings (N, A, 4) (ty, tx, th, tw) and class logits (N, A, 2) over the TF
+                   Object Detection API default SSD anchors (6 layers, strides 16..512, scales 0.2..0.95).
+  "yolox"          input (1, 3, S, S) float BGR 0..255, image letterboxed at the top-left, padded with 114 (Megvii
+                   YOLOX / rtmlib convention); output (1, A, 5 + C) raw head output: (dx, dy, log w, log h) in grid
+                   cells of strides 8/16/32 (A = their cell count), objectness, C class scores.
+  "yolox-decoded"  the same, its boxes (cx, cy, w, h) already in input pixels (an export with decode_in_inference).
+  "yolox-e2e"      the same input; outputs `dets` (1, K, 5) (x0, y0, x1, y1, score) + `labels` (1, K) of an
+                   end-to-end export with NMS.
+                   The person class of the YOLOX kinds is 0 (COCO).
+  "tfod"           a TF Object Detection API export: input (1, H, W, 3) uint8 RGB, outputs detection_boxes (1, K, 4)
+                   (y0, x0, y1, x1 normalised), detection_scores (1, K), detection_classes (1, K) (person = 1).
 """
 from __future__ import annotations
 
@@ -29,6 +34,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .constants import DEFAULT_MAX_PEOPLE, DETECTOR_KINDS, DETECTOR_MIN_SCORE
 from .errors import MugError
 from .keypoints import Detections
 from .models import SSDLITE_PERSON
@@ -40,14 +46,17 @@ SSDLITE_PATH = SSDLITE_PERSON
 REBUILD_SSDLITE = "rebuild it with tools/convert_ssdlite.py (see tools/README.md)"
 
 SSD_INPUT_PX = 300  # the bundled SSDlite's training input: each window is stretched to 300 x 300
-DETECTOR_MIN_SCORE = 0.3  # person box score threshold of the top-down stage
 SSD_BOX_SCALES = (10.0, 10.0, 5.0, 5.0)  # faster_rcnn box coder scales (ty, tx, th, tw)
 TILE_OVERLAP = 0.2  # each of the 2x2 tiles spans (1 + 0.2) / 2 = 60 % of the image side
 CUT_EDGE_PX = 2.0  # a tile box within this many pixels of an inner tile edge is cut by it
 CUT_INSIDE = 0.7  # a cut box is dropped when this fraction of it lies inside another box
 DETECT_MAX_SIDE = 1280  # larger images are shrunk (INTER_AREA) before detection; boxes are scaled back
 YOLOX_PAD = 114.0
-KINDS = ("auto", "ssd-raw", "yolox", "tfod")
+KINDS = DETECTOR_KINDS
+KIND_METADATA_KEY = "mugcli.detector_kind"
+"""The ONNX metadata key (model props) that records a detector's kind."""
+YOLOX_STRIDES = (8, 16, 32)
+TFOD_OUTPUTS = {"detection_boxes", "detection_scores", "detection_classes"}
 
 
 def ssd_feature_map_sizes(h: int, w: int) -> list[tuple[int, int]]:
@@ -133,35 +142,81 @@ def tile_windows(w: int, h: int, overlap: float = TILE_OVERLAP) -> list[tuple[fl
     return wins
 
 
-def _guess_kind(sess, path) -> str:
-    inp = sess.get_inputs()[0]
-    outs = {o.name: o.shape for o in sess.get_outputs()}
-    if {"detection_boxes", "detection_scores", "detection_classes"} <= {n.split(":")[0] for n in outs}:
-        return "tfod"
-    if len(inp.shape) == 4 and inp.shape[1] == 3:
-        return "yolox"
-    shapes = list(outs.values())
-    if len(inp.shape) == 4 and inp.shape[3] == 3 and len(shapes) == 2 and shapes[0][-1] == 4 and shapes[1][-1] == 2:
-        return "ssd-raw"
-    raise MugError(f"{path}: unrecognised detector (input {inp.shape}, outputs {list(outs.values())}); "
-                   "see the accepted shapes in the docs of mugcli.detect")
+def detector_kind(session, path, kind: str | None) -> str:
+    """The kind of the detector at `path`: `kind`, or the one its metadata records (KIND_METADATA_KEY), or "ssd-raw"
+    for the bundled SSDlite; then checked against the model's inputs and outputs. Raises MugError."""
+    if kind is not None and kind not in KINDS:
+        raise MugError(f"detector kind {kind!r} is unknown; use one of {', '.join(KINDS)}")
+    recorded = session.get_modelmeta().custom_metadata_map.get(KIND_METADATA_KEY)
+    if recorded is not None and recorded not in KINDS:
+        raise MugError(f"{path}: its metadata records the detector kind {recorded!r}, which is unknown; "
+                       f"record one of {', '.join(KINDS)}")
+    if kind is not None and recorded is not None and kind != recorded:
+        raise MugError(f"{path}: the kind given, {kind}, is not the one its metadata records ({recorded}); "
+                       "give the recorded kind or none")
+    bundled = "ssd-raw" if Path(path).resolve() == SSDLITE_PATH.resolve() else None
+    kind = kind or recorded or bundled
+    if kind is None:
+        raise MugError(f"{path}: which kind of detector this is, is not known; give its kind ({', '.join(KINDS)}; "
+                       f"see mugcli/detect.py) or record it in the model's metadata as {KIND_METADATA_KEY}")
+    _check_kind(session, path, kind)
+    return kind
+
+
+def _check_kind(session, path, kind: str) -> None:
+    """Refuse a model whose inputs and outputs are not those of `kind` (MugError)."""
+    inp = session.get_inputs()[0]
+    outs = session.get_outputs()
+    names = {o.name.split(":")[0] for o in outs}
+    shape = list(inp.shape)
+
+    def refuse(expected: str):
+        raise MugError(f"{path}: not a {kind} detector (input {shape}, outputs "
+                       f"{[(o.name, list(o.shape)) for o in outs]}); a {kind} detector has {expected}")
+
+    if kind == "ssd-raw":
+        if not (len(shape) == 4 and shape[3] == 3 and len(outs) == 2 and len(outs[0].shape) == 3
+                and outs[0].shape[-1] == 4 and outs[1].shape[-1] == 2):
+            refuse("input (N, H, W, 3) and outputs (N, A, 4), (N, A, 2)")
+    elif kind == "tfod":
+        if not (len(shape) == 4 and shape[3] == 3 and TFOD_OUTPUTS <= names):
+            refuse("input (1, H, W, 3) and outputs " + ", ".join(sorted(TFOD_OUTPUTS)))
+    else:  # the YOLOX kinds
+        if not (len(shape) == 4 and shape[1] == 3 and all(isinstance(v, int) for v in shape[2:4])):
+            refuse("input (1, 3, S, S) of a fixed size")
+        if kind == "yolox-e2e":
+            if not {"dets", "labels"} <= names:
+                refuse("outputs dets (1, K, 5) and labels (1, K)")
+            return
+        out = outs[0].shape
+        if len(out) != 3 or (isinstance(out[-1], int) and out[-1] < 6):
+            refuse("output (1, A, 5 + classes)")
+        cells = yolox_cells(shape[2], shape[3])
+        if kind == "yolox" and isinstance(out[1], int) and out[1] != cells:
+            refuse(f"one output row per grid cell of strides {YOLOX_STRIDES} ({cells} for {shape[2]}x{shape[3]}, "
+                   f"got {out[1]}); one whose boxes are already in input pixels is yolox-decoded")
+
+
+def yolox_cells(h: int, w: int) -> int:
+    """The grid cells of YOLOX's strides 8/16/32 for an h x w input."""
+    return sum((h // st) * (w // st) for st in YOLOX_STRIDES)
 
 
 class Detector:
     """Person boxes from one image, by an ONNX detector on the whole image and (tiles=True) on 2x2 tiles."""
 
     def __init__(self, model_path: str | Path = SSDLITE_PATH, min_score: float = DETECTOR_MIN_SCORE,
-                 max_people: int = 20, tiles: bool = True, nms_iou: float = 0.5, min_box_px: float = 8.0,
-                 kind: str = "auto", threads: int = DEFAULT_THREADS):
-        if kind not in KINDS:
+                 max_people: int = DEFAULT_MAX_PEOPLE, tiles: bool = True, nms_iou: float = 0.5,
+                 min_box_px: float = 8.0, kind: str | None = None, threads: int = DEFAULT_THREADS):
+        if kind is not None and kind not in KINDS:
             raise MugError(f"detector kind {kind!r} is unknown; use one of {', '.join(KINDS)}")
         if not 0.0 <= min_score <= 1.0:
             raise MugError(f"min_score {min_score} must be between 0 and 1")
         if max_people < 0:
             raise MugError(f"max_people {max_people} must be 0 or more")
-        hint = REBUILD_SSDLITE if Path(model_path) == SSDLITE_PATH else "check the --detector-model path"
+        hint = REBUILD_SSDLITE if Path(model_path) == SSDLITE_PATH else "check the detector model's path"
         self.session = create_session(model_path, threads, hint)
-        self.kind = _guess_kind(self.session, model_path) if kind == "auto" else kind
+        self.kind = detector_kind(self.session, model_path, kind)
         self.min_score, self.max_people, self.tiles = min_score, max_people, tiles
         self.nms_iou, self.min_box_px = nms_iou, min_box_px
         inp = self.session.get_inputs()[0]
@@ -172,8 +227,6 @@ class Detector:
         if self.kind == "ssd-raw":
             self.input_hw = (SSD_INPUT_PX, SSD_INPUT_PX)
             self.anchors = ssd_anchors(ssd_feature_map_sizes(*self.input_hw))
-        elif self.kind == "yolox" and not all(isinstance(s, int) for s in self.input_hw):
-            raise MugError(f"{model_path}: a YOLOX-style detector needs a fixed input size, got {inp.shape}")
         log.debug("detector %s kind %s input %s", model_path, self.kind, inp.shape)
 
     # -- one batch of windows -------------------------------------------------------------------------
@@ -190,7 +243,7 @@ class Detector:
                                       borderMode=cv2.BORDER_REPLICATE)
                 batch.append(cv2.cvtColor(crop, cv2.COLOR_BGR2RGB).astype(np.float32) * (2.0 / 255.0) - 1.0)
                 back.append(np.array([[x1 - x0, 0, x0], [0, y1 - y0, y0]]))  # from normalised coordinates
-            elif self.kind == "yolox":
+            elif self.kind.startswith("yolox"):
                 oh, ow = self.input_hw
                 r = min(ow / (x1 - x0), oh / (y1 - y0))
                 m = np.array([[r, 0, -r * x0], [0, r, -r * y0]])
@@ -224,8 +277,9 @@ class Detector:
             score = 1.0 / (1.0 + np.exp(-logits[:, 1].astype(np.float64)))
             keep = score >= self.min_score
             return decode_ssd_boxes(enc[keep], self.anchors[keep]), score[keep]
-        if self.kind == "yolox":
-            return _decode_yolox(outputs, self.session, self.input_hw, self.min_score)
+        if self.kind.startswith("yolox"):
+            return _decode_yolox(outputs, self.kind, [o.name for o in self.session.get_outputs()], self.input_hw,
+                                 self.min_score)
         names = [o.name.split(":")[0] for o in self.session.get_outputs()]
         got = dict(zip(names, outputs, strict=True))
         boxes = got["detection_boxes"][0][:, [1, 0, 3, 2]]
@@ -267,27 +321,29 @@ class Detector:
         return Detections(b.astype(np.float32).reshape(-1, 4), s.astype(np.float32))
 
 
-def _decode_yolox(outputs: list[np.ndarray], session, input_hw: tuple[int, int], min_score: float):
+def _decode_yolox(outputs: list[np.ndarray], kind: str, names: list[str], input_hw: tuple[int, int],
+                  min_score: float):
     """YOLOX outputs of one window -> person boxes (x0, y0, x1, y1) in input pixels and scores."""
-    names = [o.name for o in session.get_outputs()]
-    if len(outputs) >= 2 and outputs[0].ndim == 3 and outputs[0].shape[-1] == 5:  # end-to-end: dets, labels
-        dets, labels = outputs[0][0], outputs[1][0]
-        if "labels" in names and "dets" in names:
-            dets, labels = outputs[names.index("dets")][0], outputs[names.index("labels")][0]
+    if kind == "yolox-e2e":
+        dets, labels = outputs[names.index("dets")][0], outputs[names.index("labels")][0]
         keep = (dets[:, 4] >= min_score) & (np.round(labels) == 0)
         return dets[keep, :4].astype(np.float64), dets[keep, 4].astype(np.float64)
     pred = outputs[0][0].astype(np.float64)
     if pred.ndim != 2 or pred.shape[1] < 6:
-        raise MugError(f"YOLOX-style detector output has shape {outputs[0].shape}; expected (1, A, 5 + classes)")
-    oh, ow = input_hw
-    grids, strides = [], []
-    for st in (8, 16, 32):
-        gy, gx = np.meshgrid(np.arange(oh // st), np.arange(ow // st), indexing="ij")
-        grids.append(np.stack([gx, gy], axis=-1).reshape(-1, 2))
-        strides.append(np.full((gx.size, 1), st))
-    grid, stride = np.concatenate(grids), np.concatenate(strides)
+        raise MugError(f"the {kind} detector's output has shape {outputs[0].shape}; expected (1, A, 5 + classes)")
     xy, wh = pred[:, :2], pred[:, 2:4]
-    if len(grid) == len(pred) and np.abs(xy).max() < 8.0:  # raw offsets in grid cells, not yet decoded
+    if kind == "yolox":  # raw offsets in grid cells
+        oh, ow = input_hw
+        if len(pred) != yolox_cells(oh, ow):
+            raise MugError(f"the yolox detector gave {len(pred)} rows, not one per grid cell of strides "
+                           f"{YOLOX_STRIDES} ({yolox_cells(oh, ow)}); one whose boxes are in input pixels is "
+                           "yolox-decoded")
+        grids, strides = [], []
+        for st in YOLOX_STRIDES:
+            gy, gx = np.meshgrid(np.arange(oh // st), np.arange(ow // st), indexing="ij")
+            grids.append(np.stack([gx, gy], axis=-1).reshape(-1, 2))
+            strides.append(np.full((gx.size, 1), st))
+        grid, stride = np.concatenate(grids), np.concatenate(strides)
         xy, wh = (xy + grid) * stride, np.exp(wh) * stride
     score = pred[:, 4] * pred[:, 5]
     keep = score >= min_score

@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .constants import MULTIPOSE_MIN_SCORE
 from .decoders import remove_duplicates
 from .errors import MugError
 from .joints import coco17_to_19
@@ -28,7 +29,6 @@ MULTIPOSE_MAX = 6  # people the model returns at most
 MULTIPOSE_WIDE = 1.5  # images wider than this x their height go through square windows (multipose_windows)
 MULTIPOSE_OVERLAP = 0.25
 MULTIPOSE_MAX_WINDOWS = 16
-MULTIPOSE_MIN_SCORE = 0.15
 
 
 class MultiPoseEstimator:

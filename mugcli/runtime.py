@@ -43,7 +43,7 @@ def create_session(path: str | Path, threads: int = DEFAULT_THREADS, rebuild_hin
     """An onnxruntime CPU session for the model at `path`.
 
     Spinning is off: several sessions share the few cores of a laptop, and idle spinning threads
-    steal CPU from the session that is working (measured ~30 % on 2 cores, see DESIGN.md).
+    steal CPU from the session that is working (measured ~30 % on 2 cores, docs/architecture.md).
     """
     import onnxruntime as ort
 

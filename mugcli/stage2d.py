@@ -37,7 +37,8 @@ class Stage2D:
 
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
                  min_score: float | None = None, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
-                 threads: int = DEFAULT_THREADS, stage: str | None = None, border_guesses: bool = False):
+                 threads: int = DEFAULT_THREADS, stage: str | None = None, border_guesses: bool = False,
+                 detector_kind: str | None = None):
         self.border_guesses = border_guesses  # keep the joints guessed on the border (drop_border_guesses)
         own_models = detector_model is not None or pose_model is not None
         stage = stage or ("top-down" if own_models else "bottom-up")
@@ -59,7 +60,7 @@ class Stage2D:
         self.detector = Detector(detector_model or SSDLITE_PATH,
                                  min_score=DETECTOR_MIN_SCORE if min_score is None else min_score,
                                  max_people=2 * max_people,
-                                 tiles=tiles, threads=threads)
+                                 tiles=tiles, threads=threads, kind=detector_kind)
         self.pose = load_pose_estimator(pose_model, second_pass=second_pass, threads=threads)
 
     def __call__(self, image: np.ndarray) -> Keypoints2D:

@@ -1,11 +1,13 @@
 """Training and scene settings: plain dataclasses, importable without torch (the CLI builds its flags from them)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..body import DEFAULT_ASSETS
 from ..constants import EPSILON_PX
+from ..errors import MugError
 
 # Paper eq. 7: L = L_M + l1 L_J + l2 L_JM + l3 L_N + l4 L_E + l5 L_D + l6 L_rD.
 PAPER_WEIGHTS = {"mesh": 1.0, "joints": 1e-3, "regressed": 1e-3, "normal": 0.1, "edge": 20.0, "depth": 1.0,
@@ -50,6 +52,27 @@ class SceneConfig:
 # (tests/test_train_data.py): see data.photo_scene.
 PHOTO_SCENE = {"noise_model": "fitted", "fov_deg": (20.0, 85.0), "cut_frac": 0.3, "face_miss": 0.16,
                "eyes_ears_miss": 0.12, "legs_miss": 0.05, "side_miss": 0.04, "behind_miss": 0.5}
+
+
+# The settings of TrainConfig that take one of a few words, and the number ranges of the others (lo, hi; None: no
+# bound): checked by TrainConfig.__post_init__, and the choices and ranges of `mug train`'s options (cli.py).
+# DEPTH_HEADS, LIFTER_INPUTS and SCENE_MODES are model.py's (tests/test_train.py checks that they agree; model.py
+# imports torch, this module must not).
+DEPTH_HEADS = ("scaled", "direct")
+DEPTH_SPACES = ("log", "measure")
+LIFTER_INPUTS = ("frame", "ray", "ray_border")
+SCENE_MODES = ("scene", "self")
+SCENE_STYLES = ("photo", "heldout")
+CHOICES = {"depth_head": DEPTH_HEADS, "depth_space": DEPTH_SPACES, "lifter_input": LIFTER_INPUTS,
+           "scene_mode": SCENE_MODES, "scene_style": SCENE_STYLES}
+RANGES = {"threads": (0, None), "hidden": (1, None), "batch_scenes": (1, None), "max_steps": (1, None),
+          "lr": (1e-12, 10.0), "lr_drop_at": (0.0, 1.0), "stage_steps": (0, None), "warmup_steps": (0, None),
+          "minutes": (0.0, None), "pool_size": (1, None), "refresh_every": (1, None), "refresh_count": (0, None),
+          "eval_every": (1, None), "eval_scenes": (1, None), "ckpt_every": (1, None), "noise_frac": (0.0, 1.0),
+          "noise_level_max": (1.0, 10.0), "person_width": (0, None), "person_blocks": (0, None),
+          "person_minutes": (0.0, None), "person_batch": (1, None), "person_lr": (1e-12, 10.0),
+          "person_buffer": (1, None), "person_lr_scale": (0.0, 10.0), "scene_width": (0, None),
+          "depth_minutes": (0.0, None), "depth_batch": (1, None), "depth_lr": (1e-12, 10.0), "depth_buffer": (1, None)}
 
 
 @dataclass
@@ -98,6 +121,25 @@ class TrainConfig:
     scene_style: str = "photo"  # training scenes: "photo" (SceneConfig with PHOTO_SCENE) or "heldout" (as mug eval's)
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     scene: SceneConfig = field(default_factory=SceneConfig)
+
+    def __post_init__(self):
+        """Refuse a bad setting with one line (MugError), before anything trains: the names are the fields'."""
+        for name, allowed in CHOICES.items():
+            if getattr(self, name) not in allowed:
+                raise MugError(f"train setting {name} = {getattr(self, name)!r}: use one of {', '.join(allowed)}")
+        for name, (lo, hi) in RANGES.items():
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not (ok and (lo is None or v >= lo) and (hi is None or v <= hi)):
+                span = f"{lo:g} to {hi:g}" if hi is not None else f"{lo:g} or more"
+                raise MugError(f"train setting {name} = {v!r}: give a number from {span}")
+        if not (self.device in ("auto", "cpu", "mps") or str(self.device).partition(":")[0] == "cuda"):
+            raise MugError(f"train setting device = {self.device!r}: use auto, cpu, cuda, cuda:N or mps")
+        for key, value in dict(self.weights).items():
+            if key not in DEFAULT_WEIGHTS:
+                raise MugError(f"train setting weights: {key!r} is not a loss term ({', '.join(DEFAULT_WEIGHTS)})")
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise MugError(f"train setting weights: {key} = {value!r}; give a number of 0 or more")
 
 
 def _field_comments(cls) -> dict[str, str]:
