@@ -47,7 +47,8 @@ class MugGroup(click.Group):
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         try:
-            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+            # "mug" also under `python -m mugcli.cli`, so that every message names the command the user types
+            return super().main(args, prog_name or "mug", complete_var, standalone_mode=False, **extra)
         except click.UsageError as exc:
             cmd = exc.ctx.command_path if exc.ctx else "mug"
             _fail(f"{exc.format_message().rstrip('.')}; see `{cmd} --help`")  # click's own messages end in a stop
@@ -118,7 +119,7 @@ def _read_intrinsics(path: Path | None) -> dict | None:
     return parse_intrinsics(read_json(path, "intrinsics JSON"), str(path))
 
 
-@click.group(cls=MugGroup)
+@click.group(cls=MugGroup, name="mug")
 @click.version_option(__version__, "--version", prog_name="mug", message="%(prog)s %(version)s",
                       help="Print the version and exit.")
 @click.option("-v", "--verbose", is_flag=True, help="Log what each stage does.")

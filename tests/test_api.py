@@ -7,9 +7,11 @@ import cv2
 import numpy as np
 import pytest
 
+import mugcli
 from mugcli import app
 from mugcli.cli import main
-from tests.conftest import REPO, SHARED_DATA
+from mugcli.errors import MugError
+from tests.conftest import REPO
 
 EXAMPLE = REPO / "examples" / "three_people.json"
 
@@ -22,20 +24,16 @@ def _readme_library_example() -> str:
 
 @pytest.mark.slow
 def test_the_readme_library_example_runs(tmp_path, monkeypatch):
-    photo = SHARED_DATA / "images" / "mhp" / "10084.jpg"
-    if not photo.is_file():
-        photo = tmp_path / "photo.jpg"
-        cv2.imwrite(str(photo), np.full((240, 320, 3), 120, np.uint8))
+    """The README's snippet as it stands: nothing injected, only its example paths made absolute (it runs from a
+    clone's root) and its prints silenced."""
     monkeypatch.chdir(tmp_path)
-    code = _readme_library_example().replace('"photo.jpg"', repr(str(photo)))
-    xy = np.array([[[320, 100], [328, 92], [312, 92], [338, 96], [302, 96], [350, 140], [290, 140], [362, 200],
-                    [278, 200], [368, 255], [272, 255], [340, 260], [300, 260], [342, 350], [298, 350], [344, 440],
-                    [296, 440]]], np.float32)
-    ns = {"xy": xy, "score": np.ones((1, 17), np.float32), "print": lambda *a: None}
+    code = _readme_library_example().replace('"examples/', '"' + str(REPO / "examples") + "/")
+    ns = {"print": lambda *a: None}
     exec(compile(code, "README.md", "exec"), ns)  # noqa: S102 - the README's own example
-    folder = tmp_path / "meshes" / photo.stem
-    assert (folder / "result.json").is_file()
-    assert len(ns["scene"].people) == 1 and ns["scene"].people[0].vertices.shape == (13718, 3)
+    assert (tmp_path / "meshes" / "astronaut" / "result.json").is_file()
+    assert (tmp_path / "meshes" / "astronaut" / "scene.glb").is_file()
+    assert len(ns["scene"].people) == 3 and ns["scene"].people[0].vertices.shape == (13718, 3)
+    assert all(2.0 < p.root[2] < 20.0 for p in ns["scene"].people)
 
 
 def test_every_option_of_every_command_has_help():
@@ -85,3 +83,61 @@ def test_decoder_warnings_do_not_leak_onto_stderr(tmp_path, capfd):
     (tmp_path / "c.jpg").write_bytes(bytes(data))
     read_image(tmp_path / "c.jpg")
     assert "Corrupt JPEG" not in capfd.readouterr().err
+
+
+XY = np.array([[[320, 100], [328, 92], [312, 92], [338, 96], [302, 96], [350, 140], [290, 140], [362, 200],
+                [278, 200], [368, 255], [272, 255], [340, 260], [300, 260], [342, 350], [298, 350], [344, 440],
+                [296, 440]]], np.float32)
+SCORE = np.ones((1, 17), np.float32)
+
+
+@pytest.mark.parametrize("kw, says", [
+    (dict(intrinsics={}), "intrinsics must be an object with fx"),
+    (dict(intrinsics={"fy": 1000}), "intrinsics must be an object with fx"),
+    (dict(intrinsics={"fx": 1000, "fy": 0}), "intrinsics fy = 0 px is outside"),
+    (dict(intrinsics={"fx": "a"}), "intrinsics fx must be a number"),
+    (dict(intrinsics=[1000]), "intrinsics must be an object"),
+    (dict(focal=0.5), "focal lengths must be"), (dict(focal="900"), "focal = '900'"), (dict(fov=500), "500 deg"),
+    (dict(score=1.0), "score ()"), (dict(score=np.ones((1, 16))), "score (1, 16)"),
+    (dict(xy=XY[..., :1]), "xy has shape (1, 17, 1)"), (dict(layout="coco18"), "layout 'coco18' is unknown"),
+    (dict(width=0), "width: 0 px"), (dict(height="tall"), "height: must be a number"),
+    (dict(xy=np.full_like(XY, np.nan)), "NaN or infinity"), (dict(xy=XY * 1e6), "far outside the 640x480 image"),
+    (dict(xy=np.repeat(XY, 129, 0), score=np.ones((129, 17))), "129 people, more than the 128"),
+    (dict(threads=-1), "threads = -1"),
+])
+def test_the_library_refuses_what_the_cli_refuses_with_one_line(kw, says):
+    args = dict(xy=XY, score=SCORE, width=640, height=480)
+    args.update(kw)
+    with pytest.raises(MugError) as err:
+        mugcli.reconstruct_poses(args.pop("xy"), args.pop("score"), **args)
+    msg = str(err.value)
+    assert says in msg and "\n" not in msg and "--" not in msg, msg
+
+
+def test_the_library_takes_one_person_without_the_n_axis():
+    one = mugcli.reconstruct_poses(XY[0], SCORE[0], 640, 480)
+    two = mugcli.reconstruct_poses(XY, SCORE, 640, 480)
+    np.testing.assert_allclose(one.people[0].root, two.people[0].root, atol=1e-6)
+
+
+def test_write_refuses_bad_arguments_naming_them(tmp_path):
+    scene = mugcli.reconstruct_poses(XY, SCORE, 640, 480)
+    for kw, says in ((dict(axes="x"), "axes = 'x'"), (dict(axes="blender"), "axes = 'blender'"),
+                     (dict(fmt="stl"), "fmt = 'stl'"),
+                     (dict(preview=True, image=np.zeros((10, 10, 3), np.uint8)), "(480, 640, 3) uint8"),
+                     (dict(preview=True, image=np.zeros((480, 640), np.uint8)), "(480, 640, 3) uint8")):
+        with pytest.raises(MugError, match=re.escape(says)):
+            mugcli.write(scene, tmp_path / "out", **kw)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(MugError) as err:
+        mugcli.write(scene, tmp_path / "file")
+    assert "is a file" in str(err.value) and "--" not in str(err.value)
+    assert not (tmp_path / "out").exists()
+
+
+def test_no_module_or_doc_cites_files_outside_the_repo():
+    """DESIGN.md is not in the repository: modules and docs cite docs/ or the module that states the fact."""
+    cited = [str(p.relative_to(REPO)) for p in [*REPO.glob("mugcli/**/*.py"), *REPO.glob("mugcli/**/*.md"),
+                                                *REPO.glob("docs/*.md"), *REPO.glob("tools/*.py"), REPO / "README.md"]
+             if "DESIGN.md" in p.read_text()]
+    assert cited == []

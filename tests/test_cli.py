@@ -38,10 +38,31 @@ def test_infer_poses_writes_everything(tmp_path):
         assert len(person["joints_3d_cam"]) == 19
 
 
+def _untrained_copy(path):
+    """The shipped network with its metadata saying untrained (mug.trained "0"): what `mug export` writes for
+    initial weights."""
+    import onnx
+
+    from mugcli.runtime import DEFAULT_MODEL
+
+    model = onnx.load(str(DEFAULT_MODEL))
+    (entry,) = [p for p in model.metadata_props if p.key == "mug.trained"]
+    assert entry.value == "1"  # the shipped one is trained
+    entry.value = "0"
+    onnx.save(model, str(path))
+    return path
+
+
 def test_untrained_model_is_announced(tmp_path):
-    r = run("infer", "--poses", EXAMPLE, "--out", tmp_path)
-    trained = json.loads((tmp_path / "three_people" / "result.json").read_text())["model"]["trained"]
-    assert ("UNTRAINED" in r.output) == (not trained)
+    r = run("infer", "--poses", EXAMPLE, "--out", tmp_path / "shipped")
+    assert r.exit_code == 0 and "UNTRAINED" not in r.output
+    model = _untrained_copy(tmp_path / "untrained.onnx")
+    r = run("infer", "--poses", EXAMPLE, "--out", tmp_path / "untrained", "--model", model)
+    assert r.exit_code == 0, r.output
+    result = json.loads((tmp_path / "untrained" / "three_people" / "result.json").read_text())
+    assert result["model"]["trained"] is False
+    (line,) = [ln for ln in r.output.splitlines() if "UNTRAINED" in ln]
+    assert line.startswith("warning:") and str(model) in line
 
 
 @pytest.mark.parametrize("fmt", ["ply", "glb"])
@@ -246,3 +267,97 @@ def test_poses_preview_uses_the_photo_beside_the_poses_file(tmp_path):
     (preview,) = (tmp_path / "c").rglob("preview.jpg")
     b, g, r = cv2.imread(str(preview))[:20, :20].mean(axis=(0, 1))
     assert abs(r - g) < 20 and abs(r - b) < 20
+
+
+def test_version():
+    import mugcli
+
+    r = run("--version")
+    assert r.exit_code == 0 and r.output == f"mug {mugcli.__version__}\n"
+
+
+def test_usage_errors_are_one_line_with_one_stop(tmp_path):
+    r = run("infer", EXAMPLE)
+    assert r.exit_code == 2
+    assert r.output == "error: Missing option '--out'; see `mug infer --help`\n"
+
+
+@pytest.mark.parametrize("args", [
+    ["--save-poses", "p.json", "--engine", "ray"],  # Ray writes no poses file
+    ["--layout", "coco17"], ["--coco-images", "c.json"],  # poses options without --poses
+    ["--address", "auto"], ["--workers", "2"], ["--batch-size", "4"],  # Ray options with the local engine
+    ["--detector-kind", "yolox"],  # a kind of no --detector-model
+])
+def test_ignored_option_combinations_are_usage_errors(tmp_path, args):
+    photo = REPO / "examples" / "astronaut.jpg"
+    r = run("infer", photo, "--out", tmp_path / "out", *args)
+    assert r.exit_code == 2, r.output
+    (line,) = r.output.splitlines()
+    assert line.startswith(f"error: {args[0]} ") and "Traceback" not in r.output
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("args", [["--recursive"], ["--save-poses", "p.json"], ["--stage", "top-down"],
+                                  ["--min-score", "0.5"], ["--max-people", "5"], ["--no-tiles"],
+                                  ["--detector-model", "d.onnx"], ["--pose-model", "p.onnx"]])
+def test_image_options_with_poses_are_usage_errors(tmp_path, args):
+    r = run("infer", "--poses", EXAMPLE, "--out", tmp_path / "out", *args)
+    assert r.exit_code == 2, r.output
+    (line,) = r.output.splitlines()
+    assert line.startswith(f"error: {args[0]} is for images") and not (tmp_path / "out").exists()
+
+
+def test_the_summary_says_obj_and_ply_are_in_opencv_axes(tmp_path):
+    for fmt, axes, noted in (("obj", [], True), ("ply", [], True), ("obj", ["--axes", "opengl"], False),
+                             ("glb", [], False)):
+        r = run("infer", "--poses", EXAMPLE, "--out", tmp_path / f"{fmt}{len(axes)}", "--format", fmt, *axes)
+        assert r.exit_code == 0, r.output
+        (summary,) = [ln for ln in r.output.splitlines() if ln.startswith("1 images:")]
+        assert ("upside down" in summary and "--axes opengl" in summary) == noted, (fmt, axes, summary)
+    (fmt_option,) = [p for p in main.commands["infer"].params if p.name == "fmt"]
+    assert "upside down" in fmt_option.help  # and where the files are chosen
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--depth-head", "bogus"], "'bogus' is not one of 'scaled', 'direct'"),
+    (["--lifter-input", "x"], "'x' is not one of 'frame', 'ray', 'ray_border'"),
+    (["--depth-space", "metres"], "'metres' is not one of 'log', 'measure'"),
+    (["--scene-style", "nope"], "'nope' is not one of 'photo', 'heldout'"),
+    (["--lr", "-1"], "--lr"), (["--batch-scenes", "0"], "--batch-scenes"), (["--noise-frac", "2"], "--noise-frac"),
+    (["--device", "tpu"], "device = 'tpu'"),
+])
+def test_train_refuses_bad_values_in_one_line(tmp_path, args, says):
+    r = run("train", "--out", tmp_path / "run", *args)
+    assert r.exit_code == 2, r.output
+    (line,) = r.output.splitlines()
+    assert line.startswith("error: ") and says in line and "Traceback" not in r.output
+    assert not (tmp_path / "run").exists()
+
+
+def test_train_config_refuses_bad_values():
+    from mugcli.errors import MugError
+    from mugcli.train.config import TrainConfig
+
+    for kw in ({"depth_head": "bogus"}, {"lifter_input": "x"}, {"depth_space": "metres"}, {"scene_style": "nope"},
+               {"scene_mode": "crowd"}, {"lr": float("nan")}, {"hidden": 0}, {"lr_drop_at": 1.5}, {"threads": -1},
+               {"max_steps": True}, {"weights": {"bogus": 1.0}}, {"weights": {"edge": -1.0}}, {"device": "tpu"}):
+        with pytest.raises(MugError, match="train setting"):
+            TrainConfig(**kw)
+    TrainConfig(depth_head="direct", lifter_input="frame", device="cuda:1", hidden=16)  # good values pass
+
+
+def test_train_choices_are_the_models():
+    pytest.importorskip("torch")
+    from mugcli import model
+    from mugcli.train import config
+
+    assert config.DEPTH_HEADS == model.DEPTH_HEADS and config.LIFTER_INPUTS == model.LIFTER_INPUTS
+    assert config.SCENE_MODES == model.SCENE_MODES
+
+
+def test_detector_kinds_are_one_list():
+    from mugcli import constants, detect
+
+    assert detect.KINDS == constants.DETECTOR_KINDS
+    kind = [p for p in main.commands["infer"].params if p.name == "detector_kind"][0]
+    assert tuple(kind.type.choices) == constants.DETECTOR_KINDS

@@ -6,6 +6,7 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from mugcli.detect import (
+    KIND_METADATA_KEY,
     SSDLITE_PATH,
     Detector,
     decode_ssd_boxes,
@@ -20,8 +21,10 @@ from mugcli.errors import MugError
 DATA = Path(__file__).parent / "data"
 
 
-def constant_model(path: Path, input_shape: list, outputs: dict[str, np.ndarray], batch_from_input: bool = True):
-    """An ONNX model whose outputs are constants, repeated over the input's batch: out = c + 0 * mean(input)."""
+def constant_model(path: Path, input_shape: list, outputs: dict[str, np.ndarray], batch_from_input: bool = True,
+                   kind: str | None = None):
+    """An ONNX model whose outputs are constants, repeated over the input's batch: out = c + 0 * mean(input); kind:
+    the detector kind its metadata records."""
     nodes = [helper.make_node("ReduceMean", ["image"], ["m"], axes=list(range(1, len(input_shape))), keepdims=0),
              helper.make_node("Mul", ["m", "zero"], ["z"])]
     inits = [numpy_helper.from_array(np.zeros(1, np.float32), "zero")]
@@ -37,6 +40,8 @@ def constant_model(path: Path, input_shape: list, outputs: dict[str, np.ndarray]
                               outs, initializer=inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
     model.ir_version = 8
+    if kind is not None:
+        helper.set_model_props(model, {KIND_METADATA_KEY: kind})
     onnx.save(model, str(path))
     return path
 
@@ -97,7 +102,7 @@ CENTRE_ANCHOR = 1083 + 600 + 150 + 4 * 6
 
 
 def test_ssd_raw_detector_whole_image(tmp_path):
-    path = constant_model(tmp_path / "ssd.onnx", ["N", "H", "W", 3], _ssd_outputs(CENTRE_ANCHOR))
+    path = constant_model(tmp_path / "ssd.onnx", ["N", "H", "W", 3], _ssd_outputs(CENTRE_ANCHOR), kind="ssd-raw")
     det = Detector(path, tiles=False, threads=1)
     assert det.kind == "ssd-raw"
     out = det(np.zeros((480, 640, 3), np.uint8))
@@ -106,7 +111,7 @@ def test_ssd_raw_detector_whole_image(tmp_path):
 
 
 def test_ssd_raw_detector_tiles_map_back(tmp_path):
-    path = constant_model(tmp_path / "ssd.onnx", ["N", "H", "W", 3], _ssd_outputs(CENTRE_ANCHOR))
+    path = constant_model(tmp_path / "ssd.onnx", ["N", "H", "W", 3], _ssd_outputs(CENTRE_ANCHOR), kind="ssd-raw")
     out = Detector(path, tiles=True, threads=1)(np.zeros((480, 640, 3), np.uint8))
     expected = []
     for x0, y0, x1, y1 in tile_windows(640, 480):
@@ -123,7 +128,7 @@ def test_tile_box_cut_by_inner_edge_is_dropped_when_inside_another(tmp_path):
     outputs = _ssd_outputs(1917 - 6)
     outputs["box_encodings"][0, 1917 - 6] = [0, 0, 5 * np.log(1.2), 5 * np.log(1.2)]
     path = constant_model(tmp_path / "ssd.onnx", ["N", "H", "W", 3], outputs)
-    out = Detector(path, tiles=True, threads=1)(np.zeros((480, 640, 3), np.uint8))
+    out = Detector(path, tiles=True, threads=1, kind="ssd-raw")(np.zeros((480, 640, 3), np.uint8))
     # Each tile's box ends on the tile's inner edges (cut there) and lies inside the whole-image box: dropped.
     np.testing.assert_allclose(out.box_xyxy, [[0, 0, 640, 480]], atol=1e-3)
 
@@ -133,7 +138,7 @@ def test_yolox_raw_detector(tmp_path):
     pred = np.zeros((1, 84, 6), np.float32)
     pred[0, 2 * 8 + 3] = [0.5, 0.5, np.log(2.0), np.log(4.0), 1.0, 0.9]  # cell (x 3, y 2) of stride 8
     path = constant_model(tmp_path / "yolox.onnx", [1, 3, 64, 64], {"output": pred})
-    det = Detector(path, tiles=False, threads=1)
+    det = Detector(path, tiles=False, threads=1, kind="yolox")
     assert det.kind == "yolox"
     out = det(np.zeros((128, 128, 3), np.uint8))  # letterbox ratio 0.5
     # centre (3.5 * 8, 2.5 * 8) = (28, 20), size 16 x 32 input px -> box (20, 4, 36, 36) -> image x2
@@ -144,7 +149,7 @@ def test_yolox_raw_detector(tmp_path):
 def test_yolox_end_to_end_detector(tmp_path):
     dets = np.array([[[10, 5, 30, 25, 0.8], [0, 0, 5, 5, 0.9]]], np.float32)
     labels = np.array([[0, 3]], np.float32)  # the second is not a person
-    path = constant_model(tmp_path / "e2e.onnx", [1, 3, 64, 64], {"dets": dets, "labels": labels})
+    path = constant_model(tmp_path / "e2e.onnx", [1, 3, 64, 64], {"dets": dets, "labels": labels}, kind="yolox-e2e")
     out = Detector(path, tiles=False, threads=1)(np.zeros((64, 128, 3), np.uint8))  # ratio 0.5
     np.testing.assert_allclose(out.box_xyxy, [[20, 10, 60, 50]], atol=1e-3)
 
@@ -155,8 +160,12 @@ def test_bad_detector_inputs(tmp_path):
     with pytest.raises(MugError, match="min_score"):
         Detector(tmp_path / "missing.onnx", min_score=2.0)
     path = constant_model(tmp_path / "odd.onnx", [1, 5], {"x": np.zeros((1, 3), np.float32)})
-    with pytest.raises(MugError, match="unrecognised detector"):
+    with pytest.raises(MugError, match="which kind of detector"):
         Detector(path)
+    with pytest.raises(MugError, match="not a yolox detector"):
+        Detector(path, kind="yolox")
+    with pytest.raises(MugError, match="kind 'auto' is unknown"):
+        Detector(path, kind="auto")
 
 
 def make_detector_input() -> np.ndarray:
@@ -191,8 +200,46 @@ def test_tf_object_detection_api_export(tmp_path):
                "detection_classes": np.array([[1, 3]], np.float32),  # person, car
                "num_detections": np.array([2], np.float32)}
     path = constant_model(tmp_path / "tfod.onnx", [1, "H", "W", 3], outputs)
-    det = Detector(path, tiles=False, threads=1)
+    det = Detector(path, tiles=False, threads=1, kind="tfod")
     assert det.kind == "tfod"
     out = det(np.zeros((100, 200, 3), np.uint8))
     np.testing.assert_allclose(out.box_xyxy, [[40, 10, 120, 50]], atol=1e-3)
     np.testing.assert_allclose(out.score, [0.9])
+
+
+def test_a_decoded_yolox_is_read_as_decoded_not_guessed(tmp_path):
+    """Boxes already in input pixels, small enough (< 8 px) that a guess by their size took them for grid offsets:
+    the kind says how to read them."""
+    pred = np.zeros((1, 84, 6), np.float32)
+    pred[0, 5] = [6.0, 7.0, 10.0, 12.0, 1.0, 0.9]  # cx, cy, w, h in input pixels
+    path = constant_model(tmp_path / "dec.onnx", [1, 3, 64, 64], {"output": pred}, kind="yolox-decoded")
+    out = Detector(path, tiles=False, threads=1)(np.zeros((64, 64, 3), np.uint8))  # ratio 1
+    np.testing.assert_allclose(out.box_xyxy, [[1, 1, 11, 13]], atol=1e-3)
+    # the same outputs named raw (no metadata, kind given): one row per grid cell, so read as offsets: the user's word
+    path = constant_model(tmp_path / "raw.onnx", [1, 3, 64, 64], {"output": pred})
+    raw = Detector(path, tiles=False, threads=1, kind="yolox", min_box_px=0)(np.zeros((64, 64, 3), np.uint8))
+    assert raw.box_xyxy.shape != (1, 4) or not np.allclose(raw.box_xyxy, [[1, 1, 11, 13]], atol=1)
+
+
+def test_a_detector_whose_shapes_do_not_fit_its_kind_is_refused(tmp_path):
+    yolox = constant_model(tmp_path / "y.onnx", [1, 3, 64, 64], {"output": np.zeros((1, 50, 6), np.float32)})
+    with pytest.raises(MugError, match="one output row per grid cell"):  # 50 rows: not the 84 cells of 64 x 64
+        Detector(yolox, kind="yolox")
+    assert Detector(yolox, kind="yolox-decoded", threads=1).kind == "yolox-decoded"
+    with pytest.raises(MugError, match="not a ssd-raw detector"):
+        Detector(yolox, kind="ssd-raw")
+    with pytest.raises(MugError, match="not a yolox-e2e detector"):
+        Detector(yolox, kind="yolox-e2e")
+    with pytest.raises(MugError, match="not a tfod detector"):
+        Detector(yolox, kind="tfod")
+    ssd = constant_model(tmp_path / "s.onnx", ["N", "H", "W", 3], _ssd_outputs(CENTRE_ANCHOR), kind="ssd-raw")
+    with pytest.raises(MugError, match="not the one its metadata records"):
+        Detector(ssd, kind="yolox")
+    odd = constant_model(tmp_path / "o.onnx", [1, 3, 64, 64], {"output": np.zeros((1, 84, 6), np.float32)},
+                         kind="retinanet")
+    with pytest.raises(MugError, match="records the detector kind 'retinanet'"):
+        Detector(odd)
+
+
+def test_the_bundled_detector_is_known_without_metadata():
+    assert Detector(SSDLITE_PATH, threads=1).kind == "ssd-raw"

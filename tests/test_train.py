@@ -98,6 +98,7 @@ def test_detector_error_level_scales_the_errors():
     assert np.mean(err[2.0] > 0.1) > 1.5 * np.mean(err[1.0] > 0.1)
 
 
+@pytest.mark.slow  # a training run (tens of seconds)
 def test_three_steps_learn_and_resume(tmp_path):
     # the held-out style of scenes (photo-style cuts and occlusions make six steps too few to show the depth fall;
     # tests/test_train_data.py checks those scenes)
@@ -117,6 +118,7 @@ def test_three_steps_learn_and_resume(tmp_path):
     assert out["step"] == 8
 
 
+@pytest.mark.slow  # a training run (tens of seconds)
 def test_export_cli_writes_a_trained_onnx_and_weights(tmp_path):
     from click.testing import CliRunner
 
@@ -140,6 +142,7 @@ def test_export_cli_writes_a_trained_onnx_and_weights(tmp_path):
     torch.testing.assert_close(model.joints_out.weight, full, atol=1e-3, rtol=1e-3)
 
 
+@pytest.mark.slow  # a training run (tens of seconds)
 def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path, assets):
     """`mug export` of a network whose GCN pose heads are zero: no GCN pose branches and no mesh input in the
     ONNX file, mirror averaging on, large weights stored as float16; the file computes the exported .pt's network."""
@@ -177,6 +180,7 @@ def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path,
         np.testing.assert_allclose(a, b.numpy(), atol=2e-3 * float(b.abs().max()), rtol=1e-2)
 
 
+@pytest.mark.slow  # a training run (tens of seconds)
 def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
     """A checkpoint from before the scaled head (no depth_head in its config) loads as "direct"; --init into
     a scaled run keeps every weight but the head's last layer."""
@@ -210,6 +214,7 @@ def test_init_converts_an_old_direct_depth_head(tmp_path, assets):
     assert new.cfg.person_width == 64 and new.person is not None  # --init added a person lifter
 
 
+@pytest.mark.slow  # a training run (tens of seconds)
 def test_init_converts_a_frame_lifter_to_ray_inputs(tmp_path, assets):
     """--init of a network whose lifter reads the frame form into a ray run (surgery.convert_lifter_input): the first
     layers of the lifter and of the scene depth module are mapped so that ray inputs made from frame inputs as the
@@ -281,6 +286,7 @@ def test_ray_to_ray_border_conversion_computes_the_same(assets):
     assert frame.person.inp[0].in_features == 7 * 19 + 4 and tuple(frame.mirror_input_sign.shape) == (10,)
 
 
+@pytest.mark.slow  # a training run (tens of seconds)
 def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     """person.py: the lifter alone gets better on the held-out people, then the run goes on from it."""
     out = main(TrainConfig(out=tmp_path / "run", max_steps=1, batch_scenes=2, pool_size=32, eval_every=100,
@@ -297,6 +303,7 @@ def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     assert out["step"] == 1 and model.cfg.person_width == 128
 
 
+@pytest.mark.slow  # a training run (tens of seconds)
 def test_scene_depth_stage_learns_and_finishes(tmp_path, assets):
     """depth.py: the scene depth module alone gets better on the held-out people's depth, the rest frozen."""
     out = main(TrainConfig(out=tmp_path / "run", max_steps=0, pool_size=32, eval_scenes=8, hidden=16,
