@@ -21,6 +21,8 @@ NUM_JOINTS = len(JOINT_NAMES)  # J = 19
 JOINT_INDEX: dict[str, int] = {name: i for i, name in enumerate(JOINT_NAMES)}
 ROOT = JOINT_INDEX["pelvis"]
 NECK = JOINT_INDEX["neck"]
+FACE_NAMES: tuple[str, ...] = COCO17_NAMES[:5]  # nose, eyes, ears: what H36M and MPII lack
+FACE_JOINTS: tuple[int, ...] = tuple(JOINT_INDEX[n] for n in FACE_NAMES)
 
 _PARENT_NAMES = {
     "pelvis": None, "neck": "pelvis", "nose": "neck",

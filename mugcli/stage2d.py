@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .constants import BORDER_MARGIN, BORDER_MIN_SCORE, STAGES
+from .constants import BORDER_MARGIN, BORDER_MIN_SCORE, DEFAULT_MAX_PEOPLE, STAGES
 from .detect import DETECTOR_MIN_SCORE, SSDLITE_PATH, Detector
 from .errors import MugError
 from .keypoints import Keypoints2D
@@ -36,7 +36,8 @@ class Stage2D:
     second_pass apply to the top-down stage. The README's 2D section compares the two stages."""
 
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
-                 min_score: float | None = None, max_people: int = 20, tiles: bool = True, second_pass: bool = True,
+                 min_score: float | None = None, max_people: int = DEFAULT_MAX_PEOPLE, tiles: bool = True,
+                 second_pass: bool = True,
                  threads: int = DEFAULT_THREADS, stage: str | None = None, border_guesses: bool = False,
                  detector_kind: str | None = None):
         self.border_guesses = border_guesses  # keep the joints guessed on the border (drop_border_guesses)

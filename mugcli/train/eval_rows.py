@@ -13,14 +13,14 @@ import numpy as np
 
 from ..camera import Camera, project_points
 from ..constants import MIN_JOINT_SCORE
-from ..joints import COCO17_NAMES, JOINT_INDEX, layout_to_19
+from ..joints import FACE_JOINTS, JOINT_INDEX, layout_to_19
 
 # Human3.6M 17-joint order of the real3d file -> our joint names (None: not compared / not given). Its
 # "neck/nose" joint stands in for our nose here (the direct route); the h36m17 layout drops it (joints.py).
 H36M_TO_OURS = ["pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle", None,
                 "neck", "nose", None, "left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_elbow",
                 "right_wrist"]
-FACE = tuple(JOINT_INDEX[n] for n in COCO17_NAMES[:5])  # nose, eyes, ears
+FACE = FACE_JOINTS  # nose, eyes, ears
 KNEES = (JOINT_INDEX["left_knee"], JOINT_INDEX["right_knee"])
 ANKLES = (JOINT_INDEX["left_ankle"], JOINT_INDEX["right_ankle"])
 HIPS = (JOINT_INDEX["left_hip"], JOINT_INDEX["right_hip"])

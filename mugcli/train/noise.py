@@ -10,7 +10,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..constants import MIN_JOINT_SCORE
-from ..joints import FLIP_INDEX, JOINT_INDEX
+from ..joints import FACE_JOINTS, FLIP_INDEX, JOINT_INDEX
 from .config import PHOTO_SCENE, SceneConfig
 
 _SWAPPED_LIMBS = tuple((JOINT_INDEX[f"left_{a}"], JOINT_INDEX[f"left_{b}"]) for a, b in (("elbow", "wrist"),
@@ -137,7 +137,7 @@ def _simulate_fitted(rng, xy: np.ndarray, size_px: np.ndarray, errors: frozenset
 # midpoint to the ankles' (chest, waist, thighs, knees); a side border through the person's joint box
 _CUT_LEVELS = {"chest": 0.2, "waist": 0.45, "thighs": 0.6, "knees": 0.75}
 _SIDE_CUT = 0.25  # share of the cuts made by a side border instead
-_FACE = list(range(5))
+_FACE = list(FACE_JOINTS)
 _LEGS = [JOINT_INDEX[f"{s}_{j}"] for s in ("left", "right") for j in ("knee", "ankle")]
 _SIDES = [[JOINT_INDEX[f"{s}_{j}"] for j in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")]
           for s in ("left", "right")]
