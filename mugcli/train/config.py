@@ -65,7 +65,7 @@ SCENE_MODES = ("scene", "self")
 SCENE_STYLES = ("photo", "heldout")
 CHOICES = {"depth_head": DEPTH_HEADS, "depth_space": DEPTH_SPACES, "lifter_input": LIFTER_INPUTS,
            "scene_mode": SCENE_MODES, "scene_style": SCENE_STYLES}
-RANGES = {"threads": (0, None), "hidden": (1, None), "batch_scenes": (1, None), "max_steps": (1, None),
+RANGES = {"threads": (0, None), "hidden": (1, None), "batch_scenes": (1, None), "max_steps": (0, None),
           "lr": (1e-12, 10.0), "lr_drop_at": (0.0, 1.0), "stage_steps": (0, None), "warmup_steps": (0, None),
           "minutes": (0.0, None), "pool_size": (1, None), "refresh_every": (1, None), "refresh_count": (0, None),
           "eval_every": (1, None), "eval_scenes": (1, None), "ckpt_every": (1, None), "noise_frac": (0.0, 1.0),
