@@ -50,6 +50,11 @@ def _library_errors():
         raise MugError(msg) from exc
 
 
+def _py(value):
+    """A numpy scalar as the Python number it holds (the checks of poses.py take Python numbers); else unchanged."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
 def _checked_threads(threads):
     from .runtime import MAX_THREADS
 
@@ -64,6 +69,8 @@ def _camera(width: int, height: int, focal, fov, intrinsics, exif_px=None) -> Ca
     camera.Camera and camera.focal_from_fov): one MugError line for a bad value."""
     from .poses import parse_intrinsics
 
+    if isinstance(intrinsics, dict):  # numpy numbers are numbers here
+        intrinsics = {key: _py(v) for key, v in intrinsics.items()}
     k = parse_intrinsics(intrinsics, "camera", (width, height))
     for name, value in (("focal", focal), ("fov", fov)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float, np.number))):
@@ -125,7 +132,7 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
 
     with _library_errors():
         threads = _checked_threads(threads)
-        size = (_side(width, "width"), _side(height, "height"))
+        size = (_side(_py(width), "width"), _side(_py(height), "height"))
         if layout not in LAYOUTS:
             raise MugError(f"layout {layout!r} is unknown; use one of {', '.join(LAYOUTS)}")
         try:

@@ -28,7 +28,7 @@ from .constants import (
     STAGES,
 )
 from .errors import MugError
-from .export import AXES, FORMAT_AXES, FORMATS
+from .export import AXES, FORMATS
 from .graph.edges import INTER_MODES
 from .joints import LAYOUTS
 from .runtime import DEFAULT_MODEL, MAX_THREADS
@@ -105,7 +105,7 @@ def _refuse_ignored_options(ctx: click.Context, poses: bool, engine: str) -> Non
 
 def _axes_note(fmt: str, axes: str | None, done: int) -> str:
     """The summary's reminder that OBJ/PLY files are in OpenCV camera axes, which ordinary viewers show upside down."""
-    if not done or axes is not None or FORMAT_AXES.get(fmt) != "opencv" or fmt not in ("obj", "ply"):
+    if not done or axes is not None or fmt not in ("obj", "ply"):  # their own axes: export.FORMAT_AXES
         return ""
     return (f"; {fmt.upper()} files in OpenCV camera axes (y down): most viewers show people upside down, "
             "--axes opengl for Blender and the like")

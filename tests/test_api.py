@@ -114,7 +114,10 @@ def test_the_library_refuses_what_the_cli_refuses_with_one_line(kw, says):
     assert says in msg and "\n" not in msg and "--" not in msg, msg
 
 
-def test_the_library_takes_one_person_without_the_n_axis():
+def test_the_library_takes_one_person_without_the_n_axis_and_numpy_numbers():
+    one = mugcli.reconstruct_poses(XY[0], SCORE[0], np.int64(640), np.int32(480),
+                                   intrinsics={"fx": np.float32(500), "cy": np.float64(240)})
+    assert (one.camera.fx, one.camera.fy, one.camera.cx, one.camera.cy) == (500, 500, 320, 240)
     one = mugcli.reconstruct_poses(XY[0], SCORE[0], 640, 480)
     two = mugcli.reconstruct_poses(XY, SCORE, 640, 480)
     np.testing.assert_allclose(one.people[0].root, two.people[0].root, atol=1e-6)
