@@ -361,3 +361,22 @@ def test_detector_kinds_are_one_list():
     assert detect.KINDS == constants.DETECTOR_KINDS
     kind = [p for p in main.commands["infer"].params if p.name == "detector_kind"][0]
     assert tuple(kind.type.choices) == constants.DETECTOR_KINDS
+
+
+def test_a_detector_model_needs_its_kind(tmp_path):
+    """--detector-model: its kind from --detector-kind or its metadata, never guessed; --detector-kind reaches the
+    Detector through Stage2D."""
+    import cv2
+
+    from tests.test_detect import constant_model
+
+    photo = tmp_path / "blank.png"
+    cv2.imwrite(str(photo), np.full((120, 160, 3), 200, np.uint8))
+    det = constant_model(tmp_path / "y.onnx", [1, 3, 64, 64], {"output": np.zeros((1, 84, 6), np.float32)})
+    r = run("infer", photo, "--out", tmp_path / "a", "--detector-model", det)
+    assert r.exit_code == 1 and "which kind of detector" in r.output and "Traceback" not in r.output
+    r = run("infer", photo, "--out", tmp_path / "b", "--detector-model", det, "--detector-kind", "ssd-raw")
+    assert r.exit_code == 1 and "not a ssd-raw detector" in r.output
+    r = run("infer", photo, "--out", tmp_path / "c", "--detector-model", det, "--detector-kind", "yolox")
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "c" / "blank" / "result.json").read_text())["people"] == []
