@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .constants import MULTIPOSE_MIN_SCORE
 from .decoders import remove_duplicates
 from .errors import MugError
 from .joints import coco17_to_19
@@ -28,7 +29,6 @@ MULTIPOSE_MAX = 6  # people the model returns at most
 MULTIPOSE_WIDE = 1.5  # images wider than this x their height go through square windows (multipose_windows)
 MULTIPOSE_OVERLAP = 0.25
 MULTIPOSE_MAX_WINDOWS = 16
-MULTIPOSE_MIN_SCORE = 0.15
 REFINE_GROW = 1.4  # refinement crop: a square this many times the person's box's long side, about its centre
 REFINE_MAX_SIDE = 0.7  # refine only people whose crop would be smaller than this x the image's long side
 REFINE_MAX_PEOPLE = 8  # at most this many crops an image (the smallest people first)

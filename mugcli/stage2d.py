@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .constants import BORDER_MARGIN, BORDER_MIN_SCORE, MAX_PEOPLE, MIN_JOINT_SCORE, STAGES
+from .constants import BORDER_MARGIN, BORDER_MIN_SCORE, DEFAULT_MAX_PEOPLE, MIN_JOINT_SCORE, STAGES
 from .detect import DETECTOR_MIN_SCORE, SSDLITE_PATH, Detector
 from .errors import MugError
 from .keypoints import Keypoints2D
@@ -40,9 +40,10 @@ class Stage2D:
     second_pass apply to the top-down stage. The README's 2D section compares the two stages."""
 
     def __init__(self, detector_model: str | Path | None = None, pose_model: str | Path | None = None,
-                 min_score: float | None = None, max_people: int = MAX_PEOPLE, tiles: bool = True,
+                 min_score: float | None = None, max_people: int = DEFAULT_MAX_PEOPLE, tiles: bool = True,
                  second_pass: bool = True, threads: int = DEFAULT_THREADS, stage: str | None = None,
-                 border_guesses: bool = False, refine: bool = False, multipose_tiles: int = 0):
+                 border_guesses: bool = False, refine: bool = False, multipose_tiles: int = 0,
+                 detector_kind: str | None = None):
         self.border_guesses = border_guesses  # keep the joints guessed on the border (drop_border_guesses)
         own_models = detector_model is not None or pose_model is not None
         stage = stage or ("top-down" if own_models else "bottom-up")
@@ -64,7 +65,7 @@ class Stage2D:
         self.detector = Detector(detector_model or SSDLITE_PATH,
                                  min_score=DETECTOR_MIN_SCORE if min_score is None else min_score,
                                  max_people=2 * max_people,
-                                 tiles=tiles, threads=threads)
+                                 tiles=tiles, threads=threads, kind=detector_kind)
         self.pose = load_pose_estimator(pose_model, second_pass=second_pass, threads=threads)
 
     def __call__(self, image: np.ndarray) -> Keypoints2D:
