@@ -35,10 +35,12 @@ __version__ = "0.2.0"
 
 
 @lru_cache(maxsize=2)
-def _reconstructor(model: str | None, threads: int | None):
+def _reconstructor(model: str | None, threads: int | None, rig: bool = False):
     from .pipeline import Reconstructor
 
-    kw = {} if model is None else {"model": model}
+    kw = {"rig": True} if rig else {}
+    if model is not None:
+        kw["model"] = model
     if threads:
         kw["threads"] = threads
     return Reconstructor(**kw)
@@ -54,8 +56,10 @@ def _stage(stage: str | None, threads: int | None):
 
 def reconstruct(photo: str | Path, *, focal: float | None = None, fov: float | None = None,
                 intrinsics: dict | None = None, stage: str | None = None, model: str | Path | None = None,
-                threads: int | None = None) -> "SceneResult":
+                threads: int | None = None, rig: bool = False) -> "SceneResult":
     """A photo (JPEG, PNG, BMP, WEBP) -> SceneResult: everyone's camera-space mesh, joints and root, and the camera.
+    rig=True: each person also carries Anny's fitted pose and shape (person.body, a rig.BodyParams; docs/rig.md),
+    and `write` adds rig.glb and person_XX.bvh.
 
     The camera: intrinsics {"fx", "fy", "cx", "cy"} px, else focal (px), else fov (degrees across the long side),
     else the photo's EXIF focal length, else a 60 degree field of view. stage: "bottom-up" (default) or
@@ -66,15 +70,15 @@ def reconstruct(photo: str | Path, *, focal: float | None = None, fov: float | N
     h, w = image.shape[:2]
     people = _stage(stage, threads)(image)
     camera = make_camera(w, h, focal, intrinsics, exif_focal_px(photo, w, h), fov)
-    return _reconstructor(None if model is None else str(model), threads).reconstruct(Path(photo).name, people,
-                                                                                      camera)
+    return _reconstructor(None if model is None else str(model), threads, rig).reconstruct(Path(photo).name,
+                                                                                           people, camera)
 
 
 def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int, *, name: str = "image",
                       layout: str = "coco17", focal: float | None = None, fov: float | None = None,
                       intrinsics: dict | None = None, model: str | Path | None = None,
-                      threads: int | None = None) -> "SceneResult":
-    """2D poses you already have -> SceneResult. xy: (N, K, 2) pixels, score: (N, K) 0..1, in `layout`'s joint order
+                      threads: int | None = None, rig: bool = False) -> "SceneResult":
+    """2D poses you already have -> SceneResult (rig: as in reconstruct). xy: (N, K, 2) pixels, score: (N, K) 0..1, in `layout`'s joint order
     (joints.LAYOUTS: coco17, h36m17, mpii16, body25, halpe26, mug19); width, height: the image's size in pixels."""
     from .joints import layout_to_19
     from .keypoints import Keypoints2D
@@ -88,7 +92,7 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
     n = len(xy19)
     people = Keypoints2D(xy19, s19, s19.mean(1) if n else np.zeros(0, np.float32), np.full((n, 4), np.nan, np.float32))
     camera = make_camera(int(width), int(height), focal, intrinsics, None, fov)
-    return _reconstructor(None if model is None else str(model), threads).reconstruct(name, people, camera)
+    return _reconstructor(None if model is None else str(model), threads, rig).reconstruct(name, people, camera)
 
 
 def write(scene: "SceneResult", out: str | Path, fmt: str = "obj", axes: str | None = None,

@@ -66,6 +66,7 @@ class InferJob:
     preview: bool = False  # also write preview.jpg (meshes over the photo + bird's-eye view)
     photos: Path | None = None  # poses mode: the folder of the poses file, where previews look for the photos
     stage: dict = field(default_factory=dict)  # the 2D stage's options (stage2d.Stage2D keyword arguments)
+    rig: bool = False  # also fit Anny's skeleton and write rig.glb + person_XX.bvh (rig.py, docs/rig.md)
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,8 @@ class Worker:
 
         self.job = job
         self.threads = job.threads or DEFAULT_THREADS
-        kw = {"epsilon_px": job.epsilon, "inter": job.inter, "threads": self.threads, "align_steps": job.align}
+        kw = {"epsilon_px": job.epsilon, "inter": job.inter, "threads": self.threads, "align_steps": job.align,
+              "rig": job.rig}
         if job.model is not None:
             kw["model"] = job.model
         if job.assets is not None:

@@ -121,6 +121,9 @@ def main(verbose: bool) -> None:
               "people).")
 @click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view "
               "(--poses: over the photo each entry names, when it is beside the poses file).")
+@click.option("--rig", is_flag=True, help="Also fit Anny's skeleton to each person and write rig.glb (skinned, posed, "
+              "with the camera; opens in Blender) and person_XX.bvh, and the body-model parameters in result.json "
+              "(docs/rig.md).")
 @click.option("--threads", type=click.IntRange(0, MAX_THREADS), default=0, help="CPU threads for the models "
               "(0: the machine's cores, at most 4; --engine ray: per actor).")
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
@@ -132,7 +135,7 @@ def main(verbose: bool) -> None:
               help="Ray: images per batch handed to an actor.")
 def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrinsics, epsilon, inter, align_steps,
           model, overwrite, recursive, save_poses, detector_model, pose_model, min_score, max_people, stage, no_tiles,
-          preview, threads, engine, address, workers, batch_size):
+          preview, rig, threads, engine, address, workers, batch_size):
     """Reconstruct everyone in photos (INPUTS: images, folders, a text file of paths or a glob with --engine ray)
     or in a poses JSON (--poses)."""
     from . import app
@@ -147,7 +150,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
     job = app.InferJob(out=out, fmt=fmt, axes=axes, focal=focal, fov=fov, intrinsics=_read_intrinsics(intrinsics),
                        epsilon=epsilon, inter=inter, align=align_steps, model=model, overwrite=overwrite,
                        threads=threads or None,
-                       preview=preview, photos=Path(poses).parent if poses else None, stage=stage_opts)
+                       preview=preview, photos=Path(poses).parent if poses else None, stage=stage_opts, rig=rig)
     bad: list = []
     entries = load_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load
     printed = [0]

@@ -238,6 +238,10 @@ def result_to_json(res, mesh_names: list[str] | None, axes: str = "opencv", mesh
             "root_cam": _r(t @ p.root), "depth_measure": round(float(p.depth_measure), 6),
             "joints_3d_cam": _r(p.joints @ t.T), "mesh": None if mesh_names is None else mesh_names[i],
         })
+        if getattr(p, "body", None) is not None:  # Reconstructor(rig=True): Anny's parameters (docs/rig.md)
+            from .rig_export import body_model_json
+
+            people[-1].update(body_model_json(p.body, i))
     cam = res.camera
     return {"image": {"name": res.name, "width": cam.width, "height": cam.height},
             "camera": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in cam.to_json().items()},
@@ -257,6 +261,10 @@ def result_files(res, faces: np.ndarray, fmt: str = "obj", axes: str | None = No
     names = [n for n in files if n.startswith("person_")] or None
     if fmt == "npz" and res.people:
         names = [f"people.npz#{i}" for i in range(len(res.people))]
+    if any(getattr(p, "body", None) is not None for p in res.people):  # rig.glb and person_XX.bvh (docs/rig.md)
+        from .rig_export import rig_files
+
+        files.update(rig_files(res, faces))
     files["result.json"] = json_bytes(result_to_json(res, names, axes or "opencv", mesh_axes))
     return files
 

@@ -32,7 +32,8 @@ log = logging.getLogger(__name__)
 class PersonMesh:
     """One reconstructed person. vertices: (V, 3) float32 m, camera frame; joints: (J, 3) float32 m,
     camera frame (the joint regressor applied to the mesh); root: (3,) float64 m; depth_measure: D~;
-    xy: (J, 2) px and score: (J,) the 2D input; person_score: 0..1; box_xyxy: (4,) px or NaN."""
+    xy: (J, 2) px and score: (J,) the 2D input; person_score: 0..1; box_xyxy: (4,) px or NaN;
+    body: rig.BodyParams (Anny's pose and shape fitted to the mesh) with Reconstructor(rig=True), else None."""
 
     vertices: np.ndarray
     joints: np.ndarray
@@ -42,6 +43,7 @@ class PersonMesh:
     score: np.ndarray
     person_score: float
     box_xyxy: np.ndarray
+    body: object = None
 
 
 @dataclass(frozen=True)
@@ -62,8 +64,9 @@ class Reconstructor:
 
     def __init__(self, model: str | Path = DEFAULT_MODEL, assets: str | Path = DEFAULT_ASSETS,
                  epsilon_px: float = EPSILON_PX, inter: str = "full", threads: int = DEFAULT_THREADS,
-                 align_steps: int = 0):
+                 align_steps: int = 0, rig: bool = False):
         self.assets: BodyAssets = load_body_assets(assets)
+        self.rig = rig  # also fit Anny's pose and shape to each mesh (rig.py): PersonMesh.body
         self.net = MugSession(model, assets, threads)
         self.epsilon_px, self.inter, self.align_steps = epsilon_px, inter, align_steps
 
@@ -95,6 +98,10 @@ class Reconstructor:
             people.append(PersonMesh(verts, (rel_joints[n] + roots[n]).astype(np.float32), roots[n],
                                      float(out.depth_measure[n]), kp.xy[n], kp.score[n], float(kp.person_score[n]),
                                      kp.box_xyxy[n]))
+        if self.rig:
+            from .rig import fit_people
+
+            people = fit_people(people, self.assets)
         result = SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step,
                              self.align_steps)
         self.check_finite(result)

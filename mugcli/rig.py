@@ -30,7 +30,7 @@ from .errors import MugError
 from .models import MODELS_DIR, verified
 
 RIG_ASSETS = MODELS_DIR / "rig_assets.npz"
-FIT_ITERATIONS = 12
+FIT_ITERATIONS = 6
 SAMPLE_STEP = 6  # every 6th full-mesh vertex (plus the coarse ones) enters the fit
 TORSO = ("root", "pelvis.L", "pelvis.R", "spine05", "spine04", "spine03")
 NOT_FITTED = ("finger", "metacarpal", "toe", "eye")  # bones the mesh cannot show: kept at their reference pose
@@ -189,12 +189,14 @@ def forward_kinematics(rig: RigAssets, rest: RestBody, rotations: np.ndarray, tr
     par[0] = 0
     U, R, h = rig.reference, rest.orientations, rest.heads
     A = U @ np.swapaxes(R, -1, -2)
-    A[0] = np.eye(3)
-    off = np.einsum("bij,bj->bi", A[par], h - h[par])
+    A[..., 0, :, :] = np.eye(3)
+    off = np.einsum("...bij,...bj->...bi", A[..., par, :, :], h - h[..., par, :])
     Upt = np.swapaxes(U[par], -1, -2)
     K_rot = Upt @ D @ U
-    K_t = np.einsum("bij,bj->bi", Upt, off)
-    lead = D.shape[:-3]
+    K_t = np.einsum("bij,...bj->...bi", Upt, off)
+    lead = np.broadcast_shapes(D.shape[:-3], R.shape[:-3], np.shape(translation)[:-1])
+    K_rot = np.broadcast_to(K_rot, lead + K_rot.shape[-3:])
+    K_t = np.broadcast_to(K_t, lead + K_t.shape[-2:])
     W_rot = np.empty(lead + (rig.num_bones, 3, 3))
     W_t = np.empty(lead + (rig.num_bones, 3))
     W_rot[..., 0, :, :] = U[0].T @ D[..., 0, :, :] @ U[0]
@@ -204,7 +206,7 @@ def forward_kinematics(rig: RigAssets, rest: RestBody, rotations: np.ndarray, tr
         W_rot[..., lev, :, :] = W_rot[..., p, :, :] @ K_rot[..., lev, :, :]
         W_t[..., lev, :] = np.einsum("...bij,...bj->...bi", W_rot[..., p, :, :], K_t[..., lev, :]) + W_t[..., p, :]
     S = W_rot @ np.swapaxes(R, -1, -2)
-    t = W_t - np.einsum("...bij,bj->...bi", S, h)
+    t = W_t - np.einsum("...bij,...bj->...bi", S, h)
     return (W_rot, W_t), (S, t)
 
 
@@ -212,8 +214,14 @@ def skin(rig: RigAssets, vertices: np.ndarray, S: np.ndarray, t: np.ndarray, row
     """Linear blend skinning of rest (V', 3) vertices with the top-4 weights of `rows` (all when None)."""
     idx = rig.skin_indices if rows is None else rig.skin_indices[rows]
     w = rig.skin_weights if rows is None else rig.skin_weights[rows]
-    x = np.einsum("...vkij,vj->...vki", S[..., idx, :, :], vertices) + t[..., idx, :]
-    return np.einsum("...vki,vk->...vi", x, w)
+    A = sum(w[:, k, None, None] * S[..., idx[:, k], :, :] for k in range(idx.shape[1]))   # blended (..., V', 3, 3)
+    b = sum(w[:, k, None] * t[..., idx[:, k], :] for k in range(idx.shape[1]))
+    return (A * vertices[..., None, :]).sum(-1) + b
+
+
+def _slot_positions(S, t, vertices, idx):
+    """(N, 4, 3): each vertex carried rigidly by each of its 4 bones."""
+    return np.stack([(S[idx[:, k]] * vertices[:, None, :]).sum(-1) + t[idx[:, k]] for k in range(idx.shape[1])], 1)
 
 
 def posed_vertices(rig: RigAssets, params: "BodyParams", rows: np.ndarray | None = None) -> np.ndarray:
@@ -332,8 +340,8 @@ def fit_body(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | No
         rest = rest_body(rig, z, fs.rows)
         (W_rot, W_t), (S, t) = forward_kinematics(rig, rest, D, d0)
         idx, w = rig.skin_indices[fs.rows], rig.skin_weights[fs.rows]
-        x = np.einsum("vkij,vj->vki", S[idx], rest.vertices) + t[idx]   # (N, 4, 3)
-        v = np.einsum("vki,vk->vi", x, w)
+        x = _slot_positions(S, t, rest.vertices, idx)                  # (N, 4, 3)
+        v = (x * w[..., None]).sum(1)
         e = (v - y).ravel()
         new_cost = e @ e + shape_prior * (z @ z)
         if new_cost > cost:  # the last step went uphill: take it back, damp more
@@ -354,14 +362,12 @@ def fit_body(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | No
         Jr[:, 2, :, 0], Jr[:, 2, :, 1] = s[..., 1].T, -s[..., 0].T
         J[:, :3 * F] = Jr.reshape(len(e), 3 * F)
         J[:, 3 * F:3 * F + 3] = np.tile(np.eye(3), (len(fs.rows), 1))
-        if not fixed_shape:
+        if not fixed_shape:  # the shape's columns by forward differences, all K shapes in one batch
             eps = 1e-3
-            for k in range(K):
-                zk = z.copy()
-                zk[k] += eps
-                rk = rest_body(rig, zk, fs.rows)
-                _, (Sk, tk) = forward_kinematics(rig, rk, D, d0)
-                J[:, 3 * F + 3 + k] = ((skin(rig, rk.vertices, Sk, tk, fs.rows) - v) / eps).ravel()
+            rk = rest_body(rig, z + eps * np.eye(K), fs.rows)
+            _, (Sk, tk) = forward_kinematics(rig, rk, D, d0)
+            vk = skin(rig, rk.vertices, Sk, tk, fs.rows)                 # (K, N, 3)
+            J[:, 3 * F + 3:] = ((vk - v) / eps).reshape(K, -1).T
         H = J.T @ J
         g = J.T @ e
         if not fixed_shape:
@@ -417,3 +423,11 @@ def _initial_pose(rig: RigAssets, fs: _FitSet, y: np.ndarray, z: np.ndarray):
         Q = W_rot[par] @ rig.reference[par].T
         D[b] = Q.T @ Rw @ Q @ D[b]
     return D, d0
+
+
+def fit_people(people: list, body) -> list:
+    """pipeline.PersonMesh list -> the same with `body` set to each mesh's fitted BodyParams."""
+    from dataclasses import replace
+
+    rig = load_rig_assets()
+    return [replace(p, body=fit_body(rig, body, p.vertices, p.joints)) for p in people]

@@ -67,18 +67,19 @@ def _locals(rig: RigAssets, rot: np.ndarray, pos: np.ndarray):
     return lrot, lpos
 
 
-def exact_rest_vertices(rig: RigAssets, track: Track, vertices: np.ndarray, skinning) -> np.ndarray:
+def exact_rest_vertices(rig: RigAssets, rest_vertices: np.ndarray, vertices: np.ndarray, skinning) -> np.ndarray:
     """Rest vertices (Anny's frame) that the frame-0 pose skins onto `vertices` (camera frame) exactly: each vertex
     through the inverse of its blended transform (where that is near-singular, the model's own rest vertex)."""
-    S, t = skinning
-    S, t = S[0], t[0]
+    S, t = skinning[0][0], skinning[1][0]
     w, idx = rig.skin_weights, rig.skin_indices
-    A = np.einsum("vk,vkij->vij", w, S[idx])
-    b = np.einsum("vk,vki->vi", w, t[idx])
-    det = np.linalg.det(A)
+    A = sum(w[:, k, None, None] * S[idx[:, k]] for k in range(idx.shape[1]))     # (V, 3, 3) blended
+    r = np.asarray(vertices, np.float64) - sum(w[:, k, None] * t[idx[:, k]] for k in range(idx.shape[1]))
+    a0, a1, a2 = A[:, 0], A[:, 1], A[:, 2]
+    c0, c1, c2 = np.cross(a1, a2), np.cross(a2, a0), np.cross(a0, a1)            # inverse = [c0 c1 c2] / det
+    det = np.einsum("vi,vi->v", a0, c0)
     ok = det > 0.2
-    rest = rest_body(rig, track.shape).vertices.copy()
-    rest[ok] = np.linalg.solve(A[ok], (np.asarray(vertices, np.float64)[ok] - b[ok])[..., None])[..., 0]
+    x = (c0 * r[:, :1] + c1 * r[:, 1:2] + c2 * r[:, 2:]) / np.where(ok, det, 1.0)[:, None]
+    rest = np.where(ok[:, None], x, rest_vertices)
     return rest
 
 
@@ -172,7 +173,7 @@ def write_rigged_glb(rig: RigAssets, faces: np.ndarray, tracks: list[Track], cam
         lrot, lpos = _locals(rig, rot, pos)
         q = matrix_to_quat(lrot)                     # (T, B, 4)
         verts = rest.vertices if exact_vertices is None or exact_vertices[p] is None else \
-            exact_rest_vertices(rig, tr, exact_vertices[p], skinning)
+            exact_rest_vertices(rig, rest.vertices, exact_vertices[p], skinning)
         verts = verts @ ANNY_TO_GLTF.T
         if not np.isfinite(verts).all() or not np.isfinite(lpos).all():
             raise MugError(f"{tr.name}: rig has NaN or infinite values; nothing written for it")
@@ -318,3 +319,30 @@ def bvh_text(rig: RigAssets, track: Track, frame_time: float, markers: list | No
             vals.append(np.zeros(3) if b < 0 else ang[t, b])
         lines.append(" ".join(f.format(v) for v in np.concatenate(vals)))
     return "\n".join(lines) + "\n"
+
+
+# --- the files of one image --------------------------------------------------------------------------------------
+
+RIG_GLB = "rig.glb"
+
+
+def body_model_json(params: BodyParams, index: int) -> dict:
+    """The entries of a person in result.json for its rig: body_model (rig.BodyParams.to_json) and its BVH file."""
+    from .rig import load_rig_assets
+
+    return {"body_model": params.to_json(load_rig_assets()), "rig": RIG_GLB, "bvh": f"person_{index:02d}.bvh"}
+
+
+def rig_files(res, faces: np.ndarray) -> dict[str, bytes]:
+    """rig.glb (everyone, skinned, the frame-0 mesh exactly the predicted one, with the camera) and person_XX.bvh
+    (one frame, with the 19 joints as markers) of a pipeline.SceneResult whose people carry `body`."""
+    from .body import load_body_assets
+    from .rig import load_rig_assets
+
+    rig, body = load_rig_assets(), load_body_assets()
+    people = [p for p in res.people if p.body is not None]
+    tracks = [Track.of(f"person_{i:02d}", p.body) for i, p in enumerate(res.people) if p.body is not None]
+    files = {RIG_GLB: write_rigged_glb(rig, faces, tracks, res.camera, [p.vertices for p in people])}
+    for tr, p in zip(tracks, people):
+        files[f"{tr.name}.bvh"] = bvh_text(rig, tr, 1 / 30, marker_offsets(rig, body, tr, p.joints)).encode()
+    return files
