@@ -78,8 +78,9 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
                       layout: str = "coco17", focal: float | None = None, fov: float | None = None,
                       intrinsics: dict | None = None, model: str | Path | None = None,
                       threads: int | None = None, rig: bool = False) -> "SceneResult":
-    """2D poses you already have -> SceneResult (rig: as in reconstruct). xy: (N, K, 2) pixels, score: (N, K) 0..1, in `layout`'s joint order
-    (joints.LAYOUTS: coco17, h36m17, mpii16, body25, halpe26, mug19); width, height: the image's size in pixels."""
+    """2D poses you already have -> SceneResult. xy: (N, K, 2) pixels, score: (N, K) 0..1, in `layout`'s joint order
+    (joints.LAYOUTS: coco17, h36m17, mpii16, body25, halpe26, mug19); width, height: the image's size in pixels;
+    rig: as in reconstruct."""
     from .joints import layout_to_19
     from .keypoints import Keypoints2D
 

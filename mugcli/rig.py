@@ -119,28 +119,20 @@ def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotations -> (..., 4) unit quaternions x y z w with w >= 0 (glTF's order)."""
-    R = np.asarray(R, np.float64)
-    m = R.reshape(-1, 3, 3)
-    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    cand = np.stack([  # 4 * (w, x, y, z)^2 candidates: take the largest for stability
-        1 + tr, 1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], 1 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2],
-        1 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2]], 1)
-    k = np.argmax(cand, 1)
-    q = np.empty((len(m), 4))
-    r = np.arange(len(m))
-    s = 2.0 * np.sqrt(np.maximum(cand[r, k], 1e-30))
-    w = np.where(k == 0, s / 4, 0.0)
-    # each case's formulas (w, x, y, z)
-    q0 = np.stack([s / 4, (m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 1, 0] - m[:, 0, 1]) / s], 1)
-    q1 = np.stack([(m[:, 2, 1] - m[:, 1, 2]) / s, s / 4, (m[:, 0, 1] + m[:, 1, 0]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s], 1)
-    q2 = np.stack([(m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 0, 1] + m[:, 1, 0]) / s, s / 4, (m[:, 1, 2] + m[:, 2, 1]) / s], 1)
-    q3 = np.stack([(m[:, 1, 0] - m[:, 0, 1]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s, (m[:, 1, 2] + m[:, 2, 1]) / s, s / 4], 1)
-    wxyz = np.choose(k[:, None], [q0, q1, q2, q3])
-    del w
-    q[:, 3], q[:, :3] = wxyz[:, 0], wxyz[:, 1:]
-    q *= np.where(q[:, 3:] < 0, -1.0, 1.0)
+    m = np.asarray(R, np.float64).reshape(-1, 3, 3)
+    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    # 4 w^2, 4 x^2, 4 y^2, 4 z^2: each row from the largest of them, for stability
+    k = np.argmax(np.stack([1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2], 1), 1)
+    a = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]   # 4w (x, y, z)
+    b = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]   # 4xy, 4xz, 4yz
+    rows = np.stack([  # (w, x, y, z) times 4 * (the chosen component)
+        np.stack([1 + d0 + d1 + d2, a[0], a[1], a[2]], 1), np.stack([a[0], 1 + d0 - d1 - d2, b[0], b[1]], 1),
+        np.stack([a[1], b[0], 1 - d0 + d1 - d2, b[2]], 1), np.stack([a[2], b[1], b[2], 1 - d0 - d1 + d2], 1)], 1)
+    wxyz = rows[np.arange(len(m)), k]
+    q = np.concatenate([wxyz[:, 1:], wxyz[:, :1]], 1)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return q.reshape(R.shape[:-2] + (4,))
+    q *= np.where(q[:, 3:] < 0, -1.0, 1.0)
+    return q.reshape(np.shape(R)[:-2] + (4,))
 
 
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
@@ -325,7 +317,7 @@ def fit_body(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | No
     this shape fixed (one shape per track) instead of fitting it. Returns BodyParams with the fit's errors."""
     fs = _fit_set(rig, body)
     y = np.asarray(vertices, np.float64)[fs.rows]
-    B, K = rig.num_bones, rig.num_shapes
+    K = rig.num_shapes
     fixed_shape = shape is not None
     z = np.asarray(shape if fixed_shape else (init.shape if init is not None else np.zeros(K)), np.float64).copy()
     if init is not None:
@@ -336,6 +328,7 @@ def fit_body(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | No
     n_par = 3 * F + 3 + (0 if fixed_shape else K)
     lam = damping
     cost = np.inf
+    D_prev, d0_prev, z_prev = D, d0, z
     for _ in range(iterations):
         rest = rest_body(rig, z, fs.rows)
         (W_rot, W_t), (S, t) = forward_kinematics(rig, rest, D, d0)

@@ -292,7 +292,8 @@ def bvh_text(rig: RigAssets, track: Track, frame_time: float, markers: list | No
         for c in children[b]:
             emit(c, depth + 1)
         for name, _, off in by_bone.get(b, []):
-            lines.extend([f"{ind}  JOINT {name}", f"{ind}  {{", f"{ind}    OFFSET " + " ".join(f.format(v) for v in off),
+            lines.extend([f"{ind}  JOINT {name}", f"{ind}  {{",
+                          f"{ind}    OFFSET " + " ".join(f.format(v) for v in off),
                           f"{ind}    CHANNELS 3 Zrotation Xrotation Yrotation", f"{ind}    End Site", f"{ind}    {{",
                           f"{ind}      OFFSET 0.0 0.0 0.0", f"{ind}    }}", f"{ind}  }}"])
         if not children[b] and b not in by_bone:

@@ -124,8 +124,8 @@ def main() -> None:
     pose[0, :, :3, :3] = torch.as_tensor(rot)
     pose[0, 0, :3, 3] = torch.as_tensor(tr)
     t0 = time.time()
-    ref = RiggedModelWithLinearBlendShapes.forward(model, pose, torch.as_tensor(params.anny_blendshape_coeffs(ra))[None])
-    ref = ref["vertices"][0].numpy()
+    beta = torch.as_tensor(params.anny_blendshape_coeffs(ra))[None]
+    ref = RiggedModelWithLinearBlendShapes.forward(model, pose, beta)["vertices"][0].numpy()
     ours = R.posed_vertices(ra, params)
     d = np.linalg.norm(ours - ref, axis=1) * 1000
     print(f"numpy rig vs anny (top-4 weights, float32 assets): mean {d.mean():.3f} mm, max {d.max():.2f} mm "
