@@ -244,6 +244,7 @@ def image_stages(path: Path, worker: Worker, tmp: Path, repeat: int, detail: boo
         shutil.rmtree(root, ignore_errors=True)
     if detail:
         t.update(writer_parts(result, recon, faces, out, repeat))
+    t.update(rig_stages(result, recon, faces, repeat))
     job = worker.job
     for fmt in ("glb", "obj"):
         worker.job = InferJob(out=tmp / "whole" / fmt, fmt=fmt, threads=job.threads)
@@ -253,6 +254,23 @@ def image_stages(path: Path, worker: Worker, tmp: Path, repeat: int, detail: boo
     t["keypoints"] = keypoints
     t["image"] = image
     return t
+
+
+def rig_stages(result, recon, faces, repeat: int) -> dict:
+    """--rig: the fit of Anny's skeleton (rig.fit_people) and the rig writers (rig.glb + person_XX.bvh), with sizes."""
+    from dataclasses import replace
+
+    from mugcli.rig import fit_people
+    from mugcli.rig_export import rig_files
+
+    d = {}
+    d["rig_fit"], d["rig_fit_cpu"] = timed(lambda: fit_people(result.people, recon.assets), max(1, repeat // 3), 1)
+    rigged = replace(result, people=fit_people(result.people, recon.assets))
+    d["rig_write"], d["rig_write_cpu"] = timed(lambda: rig_files(rigged, faces), repeat)
+    files = rig_files(rigged, faces)
+    d["bytes_rig_glb"] = len(files.get("rig.glb", b""))
+    d["bytes_rig_bvh"] = sum(len(b) for n, b in files.items() if n.endswith(".bvh"))
+    return d
 
 
 def writer_parts(result, recon, faces, out, repeat: int) -> dict:
@@ -577,6 +595,12 @@ def report(res: dict, quick: bool) -> None:
         row(f"writer {fmt} (export.result_files)", wc(a, f"writer_{fmt}"), wc(b, f"writer_{fmt}"),
             notes=f"(a) {a[f'files_{fmt}']} files, {a[f'bytes_{fmt}'] / 2 ** 20:.2f} MiB; (b) "
             f"{b[f'bytes_{fmt}'] / 2 ** 20:.1f} MiB" + parts.get(fmt, ""))
+    row("--rig fit (rig.fit_people: Anny's pose + shape)", wc(a, "rig_fit"), wc(b, "rig_fit"),
+        notes=f"(a) {a['rig_fit'] / max(pa, 1):.0f} ms/person; (b) {b['rig_fit'] / max(pb, 1):.0f} ms/person")
+    row("--rig writer (rig_export.rig_files: rig.glb + BVH)", wc(a, "rig_write"), wc(b, "rig_write"),
+        "<= 20 ms a person", a["rig_write"] / max(pa, 1) <= 20,
+        f"(a) {a['rig_write'] / max(pa, 1):.1f} ms/person, rig.glb {a['bytes_rig_glb'] / 2 ** 20:.2f} MiB "
+        f"({a['bytes_rig_glb'] / max(pa, 1) / 2 ** 20:.2f} MiB/person), BVH {a['bytes_rig_bvh'] / 1024:.0f} KiB")
     for fmt in FORMATS:
         mib_s = a[f"bytes_{fmt}"] / 2 ** 20 / max(a[f"disk_{fmt}"] / 1000, 1e-9)
         row(f"disk write {fmt} (write_result_folder)", wc(a, f"disk_{fmt}"), wc(b, f"disk_{fmt}"),

@@ -27,9 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MugError
-from .models import MODELS_DIR, verified
+from .models import RIG_ASSETS, verified
 
-RIG_ASSETS = MODELS_DIR / "rig_assets.npz"
 FIT_ITERATIONS = 6
 SAMPLE_STEP = 6  # every 6th full-mesh vertex (plus the coarse ones) enters the fit
 TORSO = ("root", "pelvis.L", "pelvis.R", "spine05", "spine04", "spine03")
@@ -374,7 +373,9 @@ def fit_body(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | No
         par = np.maximum(rig.parents[fs.fit_bones], 0)
         Q = W_rot[par] @ np.swapaxes(rig.reference[par], -1, -2)
         Q[fs.fit_bones == 0] = np.eye(3)
-        D[fs.fit_bones] = np.swapaxes(Q, -1, -2) @ rotvec_to_matrix(omega) @ Q @ D[fs.fit_bones]
+        # (projected back onto rotations: Anny's reference orientations are rotations only to float32 rounding, and
+        # that error doubles down every level of the chain)
+        D[fs.fit_bones] = nearest_rotation(np.swapaxes(Q, -1, -2) @ rotvec_to_matrix(omega) @ Q @ D[fs.fit_bones])
         d0 = d0 + step[3 * F:3 * F + 3]
         if not fixed_shape:
             z = z + step[3 * F + 3:]
@@ -414,7 +415,7 @@ def _initial_pose(rig: RigAssets, fs: _FitSet, y: np.ndarray, z: np.ndarray):
         Rw = kabsch(src - p, y[sel] - p)
         par = rig.parents[b]
         Q = W_rot[par] @ rig.reference[par].T
-        D[b] = Q.T @ Rw @ Q @ D[b]
+        D[b] = nearest_rotation(Q.T @ Rw @ Q @ D[b])
     return D, d0
 
 

@@ -75,6 +75,8 @@ def test_fit_recovers_a_body_of_the_model(rig, body):
         verts = R.posed_vertices(rig, p)
         joints = body.regressor_coarse @ verts[body.coarse_index]
         fit = R.fit_body(rig, body, verts, joints, iterations=10)
+        np.testing.assert_allclose(fit.rotations @ np.swapaxes(fit.rotations, -1, -2), np.eye(3)[None].repeat(104, 0),
+                                   atol=1e-9)  # rotations, not drifting down the chain
         assert fit.vertex_error_mm < 2.0 and fit.joint_error_mm < 1.5, (seed, fit.vertex_error_mm)
         assert np.abs(fit.shape - p.shape).max() < 0.3
 

@@ -22,6 +22,7 @@ MOVENET_MULTIPOSE = MODELS_DIR / "movenet_multipose.onnx"
 SSDLITE_PERSON = MODELS_DIR / "ssdlite_person.onnx"
 BLAZEPOSE_LANDMARK = MODELS_DIR / "pose_landmark_full.onnx"
 BLAZEPOSE_DETECTOR = MODELS_DIR / "pose_detection.onnx"
+RIG_ASSETS = MODELS_DIR / "rig_assets.npz"
 
 SHA256 = {
     "mug.onnx": "cae7cff4b58bab9da78e71e8218980747e8162d253644f1e6f4119e8742889b4",
@@ -30,6 +31,7 @@ SHA256 = {
     "ssdlite_person.onnx": "61992ed0188c4591207c13ce635d0809b915f2068c85c05b5c7b45613516901e",
     "pose_landmark_full.onnx": "2495b4ef6c2f871f750cd9ae039a83772c619777ba0512bf752b35a0a8d632cc",
     "pose_detection.onnx": "fd13527f03bfeec4b8f72ea28cbd23f4cc7ed3e74e8718bf6ba537d546ea648d",
+    "rig_assets.npz": "5e2e7f2a19ef2b9d894a8ba8b844863d710e5fd2e7f67255ebf1026e21fbdaf8",
 }
 """sha256 of each shipped file; a new network or asset file that ships updates its line here (a test checks)."""
 
