@@ -44,7 +44,7 @@ def main() -> None:
     rows, photos = [], []
     for path in sorted(p for p in args.data.rglob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png")):
         t = time.perf_counter()
-        plain = mugcli.reconstruct(path)
+        mugcli.reconstruct(path)  # the pipeline alone, to take its time out of the fit's
         t_plain = time.perf_counter() - t
         t = time.perf_counter()
         scene = mugcli.reconstruct(path, rig=True)

@@ -419,6 +419,47 @@ def _initial_pose(rig: RigAssets, fs: _FitSet, y: np.ndarray, z: np.ndarray):
     return D, d0
 
 
+@dataclass(frozen=True)
+class Track:
+    """One person over T frames, for the writers (rig_export): rotations (T, B, 3, 3) local-ref, translations (T, 3)
+    m, camera frame (OpenCV), shape (K,) (one per track); errors (T, 2) mm (vertex, joint) or None. A photo's person
+    is T = 1 (Track.of)."""
+
+    name: str
+    rotations: np.ndarray
+    translations: np.ndarray
+    shape: np.ndarray
+    errors: np.ndarray | None = None
+
+    @staticmethod
+    def of(name: str, params: BodyParams) -> "Track":
+        return Track(name, params.rotations[None], params.translation[None], params.shape,
+                     np.array([[params.vertex_error_mm, params.joint_error_mm]]))
+
+    def frame(self, t: int) -> BodyParams:
+        e = (np.nan, np.nan) if self.errors is None else self.errors[t]
+        return BodyParams(self.rotations[t], self.translations[t], self.shape, float(e[0]), float(e[1]))
+
+
+def fit_track(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | None = None, name: str = "person",
+              shape_frames: int = 5, iterations: int = FIT_ITERATIONS) -> Track:
+    """A person's meshes over time (T, V, 3) (camera frame; joints (T, J, 3) or None) -> a Track with one shape: the
+    median of free fits on `shape_frames` frames spread over the track, then every frame fitted with that shape,
+    each started from the frame before."""
+    T = len(vertices)
+    pick = np.unique(np.linspace(0, T - 1, min(shape_frames, T)).round().astype(int))
+    free = {int(t): fit_body(rig, body, vertices[t], None if joints is None else joints[t], iterations=iterations)
+            for t in pick}
+    shape = np.median(np.stack([f.shape for f in free.values()]), 0)
+    out, prev = [], free[int(pick[0])]
+    for t in range(T):
+        prev = fit_body(rig, body, vertices[t], None if joints is None else joints[t], init=prev, shape=shape,
+                        iterations=iterations if t == 0 else max(2, iterations // 2))
+        out.append(prev)
+    return Track(name, np.stack([p.rotations for p in out]), np.stack([p.translation for p in out]), shape,
+                 np.array([[p.vertex_error_mm, p.joint_error_mm] for p in out]))
+
+
 def fit_people(people: list, body) -> list:
     """pipeline.PersonMesh list -> the same with `body` set to each mesh's fitted BodyParams."""
     from dataclasses import replace

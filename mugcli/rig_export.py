@@ -19,12 +19,11 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import MugError
-from .rig import BodyParams, RigAssets, forward_kinematics, matrix_to_quat, rest_body, skin
+from .rig import BodyParams, RigAssets, Track, forward_kinematics, matrix_to_quat, rest_body, skin
 
 # Anny's rest frame (x left of the subject, y behind, z up) -> glTF's (y up, the subject facing +z)
 ANNY_TO_GLTF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -33,25 +32,10 @@ CAM_TO_GLTF = np.diag([1.0, -1.0, -1.0])
 END_SITE_M = 0.05  # a leaf bone's BVH End Site: this far along the bone
 
 
-@dataclass(frozen=True)
-class Track:
-    """One person over T frames: rotations (T, B, 3, 3) local-ref, translations (T, 3) m, camera frame (OpenCV),
-    shape (K,) (one per track). A photo is T = 1 (Track.of(params))."""
-
-    name: str
-    rotations: np.ndarray
-    translations: np.ndarray
-    shape: np.ndarray
-
-    @staticmethod
-    def of(name: str, params: BodyParams) -> "Track":
-        return Track(name, params.rotations[None], params.translation[None], params.shape)
-
-
-def _globals(rig: RigAssets, track: Track):
+def _globals(rig: RigAssets, track: Track, vertices: bool = True):
     """Per frame the bones' global poses in glTF's axes: rotations (T, B, 3, 3), positions (T, B, 3); and the rest
-    skeleton in glTF's axes: orientations (B, 3, 3), heads (B, 3), and the rest body."""
-    rest = rest_body(rig, track.shape)
+    skeleton in glTF's axes: orientations (B, 3, 3), heads (B, 3), and the rest body (no vertices unless asked)."""
+    rest = rest_body(rig, track.shape, None if vertices else np.zeros(0, np.int64))
     (W_rot, W_t), skinning = forward_kinematics(rig, rest, track.rotations, track.translations)
     return CAM_TO_GLTF @ W_rot, W_t @ CAM_TO_GLTF.T, ANNY_TO_GLTF @ rest.orientations, \
         rest.heads @ ANNY_TO_GLTF.T, rest, skinning
@@ -70,15 +54,18 @@ def _locals(rig: RigAssets, rot: np.ndarray, pos: np.ndarray):
 def exact_rest_vertices(rig: RigAssets, rest_vertices: np.ndarray, vertices: np.ndarray, skinning) -> np.ndarray:
     """Rest vertices (Anny's frame) that the frame-0 pose skins onto `vertices` (camera frame) exactly: each vertex
     through the inverse of its blended transform (where that is near-singular, the model's own rest vertex)."""
-    S, t = skinning[0][0], skinning[1][0]
+    S, t = skinning[0][0].reshape(-1, 9), skinning[1][0]
     w, idx = rig.skin_weights, rig.skin_indices
-    A = sum(w[:, k, None, None] * S[idx[:, k]] for k in range(idx.shape[1]))     # (V, 3, 3) blended
-    r = np.asarray(vertices, np.float64) - sum(w[:, k, None] * t[idx[:, k]] for k in range(idx.shape[1]))
-    a0, a1, a2 = A[:, 0], A[:, 1], A[:, 2]
-    c0, c1, c2 = np.cross(a1, a2), np.cross(a2, a0), np.cross(a0, a1)            # inverse = [c0 c1 c2] / det
-    det = np.einsum("vi,vi->v", a0, c0)
+    A = sum(w[:, k, None] * S[idx[:, k]] for k in range(idx.shape[1])).T        # 9 x (V,): the blended matrices
+    r = (np.asarray(vertices, np.float64) - sum(w[:, k, None] * t[idx[:, k]] for k in range(idx.shape[1]))).T
+    a, b, c, d, e, f, g, h, i = A
+    co = (e * i - f * h, c * h - b * i, b * f - c * e,      # the adjugate, row by row
+          f * g - d * i, a * i - c * g, c * d - a * f,
+          d * h - e * g, b * g - a * h, a * e - b * d)
+    det = a * co[0] + b * co[3] + c * co[6]
     ok = det > 0.2
-    x = (c0 * r[:, :1] + c1 * r[:, 1:2] + c2 * r[:, 2:]) / np.where(ok, det, 1.0)[:, None]
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    x = np.stack([(co[3 * k] * r[0] + co[3 * k + 1] * r[1] + co[3 * k + 2] * r[2]) * inv for k in range(3)], 1)
     rest = np.where(ok[:, None], x, rest_vertices)
     return rest
 
@@ -245,7 +232,7 @@ def marker_offsets(rig: RigAssets, body, track: Track, joints: np.ndarray):
     the joint's regressor."""
     from .joints import JOINT_NAMES
 
-    rot, pos, rest_rot, *_ = _globals(rig, track)
+    rot, pos, rest_rot, *_ = _globals(rig, track, vertices=False)
     dense = np.zeros((body.num_coarse, rig.num_bones))
     np.add.at(dense, (np.arange(body.num_coarse)[:, None], rig.skin_indices[body.coarse_index]),
               rig.skin_weights[body.coarse_index])
@@ -265,7 +252,7 @@ def bvh_text(rig: RigAssets, track: Track, frame_time: float, markers: list | No
     (None: none)."""
     if not frame_time > 0:
         raise MugError(f"BVH: frame time must be positive, got {frame_time}")
-    rot, pos, rest_rot, rest_pos, *_ = _globals(rig, track)
+    rot, pos, rest_rot, rest_pos, *_ = _globals(rig, track, vertices=False)
     G = rot @ np.swapaxes(rest_rot, -1, -2)       # (T, B, 3, 3) each bone's global BVH rotation: posed from rest
     par = np.maximum(rig.parents, 0)
     L = np.swapaxes(G[:, par], -1, -2) @ G
@@ -314,11 +301,10 @@ def bvh_text(rig: RigAssets, track: Track, frame_time: float, markers: list | No
         order.extend([-1] * len(by_bone.get(b, [])))  # markers: 3 zero rotations each, after the bone's children
 
     walk(0)
-    for t in range(T):
-        vals = [pos[t, 0]]
-        for b in order:
-            vals.append(np.zeros(3) if b < 0 else ang[t, b])
-        lines.append(" ".join(f.format(v) for v in np.concatenate(vals)))
+    cols = np.concatenate([pos[:, 0], np.concatenate([np.zeros((T, 3)) if b < 0 else ang[:, b] for b in order], 1)],
+                          1)
+    row = " ".join([f"%.{nd}f"] * cols.shape[1])
+    lines.extend(row % tuple(r) for r in cols.tolist())
     return "\n".join(lines) + "\n"
 
 

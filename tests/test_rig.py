@@ -91,6 +91,18 @@ def test_fit_with_fixed_shape_and_warm_start(rig, body):
     assert fit.vertex_error_mm < 5.0
 
 
+def test_fit_track_three_frames(rig, body):
+    """A video's person: one shape for the track, every frame's mesh found again."""
+    p = person_params(rig, 17)
+    frames = [R.BodyParams(R.rotvec_to_matrix(R.matrix_to_rotvec(p.rotations) * s), p.translation + [0.05 * k, 0, 0],
+                           p.shape) for k, s in enumerate((1.0, 0.9, 0.8))]
+    verts = np.stack([R.posed_vertices(rig, f) for f in frames])
+    track = R.fit_track(rig, body, verts, name="walker")
+    assert track.rotations.shape == (3, 104, 3, 3) and track.translations.shape == (3, 3) and track.shape.shape == (12,)
+    assert track.errors[:, 0].max() < 3.0, track.errors
+    np.testing.assert_allclose(R.posed_vertices(rig, track.frame(2)), verts[2], atol=0.02)
+
+
 def test_body_model_json_round_trip(rig):
     p = person_params(rig, 5)
     entry = json.loads(json.dumps(p.to_json(rig)))
@@ -137,7 +149,7 @@ def test_glb_skins_onto_the_given_mesh(rig, body):
     mesh in glTF axes: exactly with exact vertices, the model's mesh without."""
     params = two_people(rig)
     meshes = [R.posed_vertices(rig, p) + 0.004 * np.sin(np.arange(13718))[:, None] for p in params]
-    tracks = [X.Track.of(f"person_{i:02d}", p) for i, p in enumerate(params)]
+    tracks = [R.Track.of(f"person_{i:02d}", p) for i, p in enumerate(params)]
     doc, bins = read_glb(X.write_rigged_glb(rig, body.faces, tracks, CAMERA, meshes))
     assert [n["name"] for n in doc["nodes"] if "skin" in n] == ["person_00_mesh", "person_01_mesh"]
     assert doc["cameras"][0]["perspective"]["yfov"] == pytest.approx(2 * np.arctan(360 / 1000))
@@ -155,7 +167,7 @@ def test_animated_glb_three_frames(rig, body):
     p = person_params(rig, 9)
     rots = np.stack([p.rotations, person_params(rig, 10).rotations, person_params(rig, 11).rotations])
     rots[:, 0] = p.rotations[0]
-    track = X.Track("walker", rots, p.translation + np.array([[0, 0, 0], [0.1, 0, 0], [0.2, 0, 0.1]]), p.shape)
+    track = R.Track("walker", rots, p.translation + np.array([[0, 0, 0], [0.1, 0, 0], [0.2, 0, 0.1]]), p.shape)
     data = X.write_animated_glb(rig, body.faces, [track], fps=30.0, camera=CAMERA)
     doc, bins = read_glb(data)
     (anim,) = doc["animations"]
@@ -172,7 +184,7 @@ def test_animated_glb_three_frames(rig, body):
 
 def test_glb_passes_the_khronos_validator(rig, body):
     params = two_people(rig)
-    data = X.write_rigged_glb(rig, body.faces, [X.Track.of(f"p{i}", p) for i, p in enumerate(params)], CAMERA,
+    data = X.write_rigged_glb(rig, body.faces, [R.Track.of(f"p{i}", p) for i, p in enumerate(params)], CAMERA,
                               [R.posed_vertices(rig, p) for p in params])
     report = validate_glb(data)
     if report is None:
@@ -186,7 +198,7 @@ def test_blender_imports_one_armature_per_person(rig, body, tmp_path):
     params = two_people(rig)
     meshes = [R.posed_vertices(rig, p) for p in params]
     path = tmp_path / "rig.glb"
-    path.write_bytes(X.write_rigged_glb(rig, body.faces, [X.Track.of(f"person_{i:02d}", p)
+    path.write_bytes(X.write_rigged_glb(rig, body.faces, [R.Track.of(f"person_{i:02d}", p)
                                                           for i, p in enumerate(params)], CAMERA, meshes))
     res = blender_vertices(path, tmp_path)
     assert res["armatures"] == ["person_00", "person_01"] and res["cameras"] == ["camera"]
@@ -237,7 +249,7 @@ def test_bvh_skeleton_and_markers_read_back(rig, body, tmp_path):
     """The bones' heads where forward kinematics puts them, and the markers at the joints given (1 cm), by two
     readers."""
     p = person_params(rig, 13)
-    track = X.Track.of("p", p)
+    track = R.Track.of("p", p)
     verts = R.posed_vertices(rig, p)
     joints = body.regressor_coarse @ verts[body.coarse_index] + 0.003  # result.json's joints_3d_cam, off the rig
     text = X.bvh_text(rig, track, 1 / 30, X.marker_offsets(rig, body, track, joints))
@@ -253,7 +265,7 @@ def test_bvh_three_frames(rig, tmp_path):
     p = person_params(rig, 14)
     rots = np.stack([p.rotations, person_params(rig, 15).rotations, person_params(rig, 16).rotations])
     trans = p.translation + np.array([[0, 0, 0], [0.1, 0, 0], [0.2, 0.05, 0]])
-    track = X.Track("w", rots, trans, p.shape)
+    track = R.Track("w", rots, trans, p.shape)
     text = X.bvh_text(rig, track, 1 / 25)
     assert "Frames: 3" in text and "Frame Time: 0.040000" in text
     (_, W_t), _ = R.forward_kinematics(rig, R.rest_body(rig, p.shape), rots, trans)
