@@ -63,7 +63,7 @@ def exact_rest_vertices(rig: RigAssets, rest_vertices: np.ndarray, vertices: np.
           f * g - d * i, a * i - c * g, c * d - a * f,
           d * h - e * g, b * g - a * h, a * e - b * d)
     det = a * co[0] + b * co[3] + c * co[6]
-    ok = det > 0.2
+    ok = det > 0.05  # blended rotations collapse (det -> 0) only where two bones turn far apart
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
     x = np.stack([(co[3 * k] * r[0] + co[3 * k + 1] * r[1] + co[3 * k + 2] * r[2]) * inv for k in range(3)], 1)
     rest = np.where(ok[:, None], x, rest_vertices)
