@@ -257,11 +257,11 @@ def image_stages(path: Path, worker: Worker, tmp: Path, repeat: int, detail: boo
 
 
 def rig_stages(result, recon, faces, repeat: int) -> dict:
-    """--rig: the fit of Anny's skeleton (rig.fit_people) and the rig writers (rig.glb + person_XX.bvh), with sizes."""
+    """--rig: the fit of Anny's skeleton (rig_fit.fit_people) and the rig writers (rig.glb + BVH), with sizes."""
     from dataclasses import replace
 
-    from mugcli.rig import fit_people
     from mugcli.rig_export import rig_files
+    from mugcli.rig_fit import fit_people
 
     d = {}
     d["rig_fit"], d["rig_fit_cpu"] = timed(lambda: fit_people(result.people, recon.assets), max(1, repeat // 3), 1)
@@ -595,7 +595,7 @@ def report(res: dict, quick: bool) -> None:
         row(f"writer {fmt} (export.result_files)", wc(a, f"writer_{fmt}"), wc(b, f"writer_{fmt}"),
             notes=f"(a) {a[f'files_{fmt}']} files, {a[f'bytes_{fmt}'] / 2 ** 20:.2f} MiB; (b) "
             f"{b[f'bytes_{fmt}'] / 2 ** 20:.1f} MiB" + parts.get(fmt, ""))
-    row("--rig fit (rig.fit_people: Anny's pose + shape)", wc(a, "rig_fit"), wc(b, "rig_fit"),
+    row("--rig fit (rig_fit.fit_people: Anny's pose + shape)", wc(a, "rig_fit"), wc(b, "rig_fit"),
         notes=f"(a) {a['rig_fit'] / max(pa, 1):.0f} ms/person; (b) {b['rig_fit'] / max(pb, 1):.0f} ms/person")
     row("--rig writer (rig_export.rig_files: rig.glb + BVH)", wc(a, "rig_write"), wc(b, "rig_write"),
         "<= 20 ms a person", a["rig_write"] / max(pa, 1) <= 20,

@@ -99,7 +99,7 @@ class Reconstructor:
                                      float(out.depth_measure[n]), kp.xy[n], kp.score[n], float(kp.person_score[n]),
                                      kp.box_xyxy[n]))
         if self.rig:
-            from .rig import fit_people
+            from .rig_fit import fit_people
 
             people = fit_people(people, self.assets)
         result = SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step,

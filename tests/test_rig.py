@@ -11,6 +11,7 @@ import pytest
 
 from mugcli import rig as R
 from mugcli import rig_export as X
+from mugcli import rig_fit as F
 from mugcli.body import load_body_assets
 from mugcli.camera import Camera
 from mugcli.joints import JOINT_NAMES
@@ -33,7 +34,7 @@ def person_params(rig, seed: int, depth: float = 4.0) -> R.BodyParams:
     """A body standing ~depth m in front of the camera, facing it, in a random pose of the fitted bones."""
     rng = np.random.default_rng(seed)
     rot = np.broadcast_to(np.eye(3), (rig.num_bones, 3, 3)).copy()
-    fit = [b for b, n in enumerate(rig.bone_names) if b and not any(s in n for s in R.NOT_FITTED)]
+    fit = [b for b, n in enumerate(rig.bone_names) if b and not any(s in n for s in F.NOT_FITTED)]
     rot[fit] = R.rotvec_to_matrix(rng.normal(0, 0.25, (len(fit), 3)))
     to_cam = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # Anny's z up -> camera y down, facing the camera
     rot[0] = R.rotvec_to_matrix(rng.normal(0, 0.3, 3)) @ to_cam
@@ -74,7 +75,7 @@ def test_fit_recovers_a_body_of_the_model(rig, body):
         p = person_params(rig, seed)
         verts = R.posed_vertices(rig, p)
         joints = body.regressor_coarse @ verts[body.coarse_index]
-        fit = R.fit_body(rig, body, verts, joints, iterations=10)
+        fit = F.fit_body(rig, body, verts, joints, iterations=10)
         np.testing.assert_allclose(fit.rotations @ np.swapaxes(fit.rotations, -1, -2), np.eye(3)[None].repeat(104, 0),
                                    atol=1e-9)  # rotations, not drifting down the chain
         assert fit.vertex_error_mm < 2.0 and fit.joint_error_mm < 1.5, (seed, fit.vertex_error_mm)
@@ -84,9 +85,9 @@ def test_fit_recovers_a_body_of_the_model(rig, body):
 def test_fit_with_fixed_shape_and_warm_start(rig, body):
     """Video use: one shape per track, each frame started from the previous one."""
     p = person_params(rig, 4)
-    first = R.fit_body(rig, body, R.posed_vertices(rig, p), iterations=8)
+    first = F.fit_body(rig, body, R.posed_vertices(rig, p), iterations=8)
     nxt = R.BodyParams(R.rotvec_to_matrix(R.matrix_to_rotvec(p.rotations) * 1.05), p.translation + 0.05, p.shape)
-    fit = R.fit_body(rig, body, R.posed_vertices(rig, nxt), init=first, shape=first.shape, iterations=4)
+    fit = F.fit_body(rig, body, R.posed_vertices(rig, nxt), init=first, shape=first.shape, iterations=4)
     np.testing.assert_array_equal(fit.shape, first.shape)
     assert fit.vertex_error_mm < 5.0
 
@@ -97,7 +98,7 @@ def test_fit_track_three_frames(rig, body):
     frames = [R.BodyParams(R.rotvec_to_matrix(R.matrix_to_rotvec(p.rotations) * s), p.translation + [0.05 * k, 0, 0],
                            p.shape) for k, s in enumerate((1.0, 0.9, 0.8))]
     verts = np.stack([R.posed_vertices(rig, f) for f in frames])
-    track = R.fit_track(rig, body, verts, name="walker")
+    track = F.fit_track(rig, body, verts, name="walker")
     assert track.rotations.shape == (3, 104, 3, 3) and track.translations.shape == (3, 3) and track.shape.shape == (12,)
     assert track.errors[:, 0].max() < 3.0, track.errors
     np.testing.assert_allclose(R.posed_vertices(rig, track.frame(2)), verts[2], atol=0.02)
