@@ -7,7 +7,9 @@ Measured on (a) one 640x480 JPEG with 4 people and (b) the 15 photos of ../share
   - each stage alone, in this process: decode (images.read_image), the 2D stage (stage2d.Stage2D), graph + features
     (graph.features.build_scene_graph as pipeline.Reconstructor calls it), MUG (runtime.MugSession.__call__), upsample +
     back-projection (the rest of Reconstructor.reconstruct), each format's writer (export.result_files) and the disk
-    write (outputs.write_result_folder into a temporary folder), and the whole per-image work (app.Worker);
+    write (outputs.write_result_folder into a temporary folder), and the whole per-image work (app.Worker); with
+    --rig's parts: the fit of Anny's skeleton (rig_fit.fit_people) and the rig writers (rig_export.rig_files: rig.glb
+    + BVH; target <= 20 ms a person), with the files' sizes;
   - whole processes (`mug infer`, start-up included): one photo (median of 5), its time to first result split into
     imports, model loads and work; the folder of 15 per format (median of 3: images/s, OBJ / GLB); peak RSS (os.wait4)
     of the folder runs and of a folder of --copies hard-linked copies of the 15 (memory must not grow with the folder);
