@@ -136,7 +136,10 @@ def fit_body(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | No
             H[3 * F + 3:, 3 * F + 3:] += shape_prior * np.eye(K)
             g[3 * F + 3:] += shape_prior * z
         H[np.diag_indices(n_par)] += lam * (np.diag(H) + 1e-6)
-        step = -np.linalg.solve(H, g)
+        try:
+            step = -np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:  # a degenerate mesh: keep the last good parameters
+            break
         D_prev, d0_prev, z_prev = D.copy(), d0.copy(), z.copy()
         omega = step[:3 * F].reshape(F, 3)
         # a world rotation at bone c's head is D_c <- (Q^T exp(omega) Q) D_c, Q = W_rot[parent] U_parent^T
@@ -209,6 +212,8 @@ def fit_track(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | N
 
 
 def fit_people(people: list, body) -> list:
-    """pipeline.PersonMesh list -> the same with `body` set to each mesh's fitted BodyParams."""
+    """pipeline.PersonMesh list -> the same with `body` set to each mesh's fitted BodyParams (None for a mesh that
+    is not finite: the pipeline refuses it next, naming the image)."""
     rig = load_rig_assets()
-    return [replace(p, body=fit_body(rig, body, p.vertices, p.joints)) for p in people]
+    return [replace(p, body=fit_body(rig, body, p.vertices, p.joints) if np.isfinite(p.vertices).all() else None)
+            for p in people]

@@ -104,6 +104,18 @@ def test_fit_track_three_frames(rig, body):
     np.testing.assert_allclose(R.posed_vertices(rig, track.frame(2)), verts[2], atol=0.02)
 
 
+def test_fit_people_leaves_a_broken_mesh_alone(rig, body):
+    from mugcli.pipeline import PersonMesh
+
+    good = R.posed_vertices(rig, person_params(rig, 18)).astype(np.float32)
+    bad = good.copy()
+    bad[5] = np.nan
+    people = [PersonMesh(v, body.regressor @ v, np.zeros(3), 0.0, np.zeros((19, 2)), np.ones(19), 1.0,
+                         np.full(4, np.nan)) for v in (good, bad)]
+    fitted = F.fit_people(people, body)
+    assert fitted[0].body.vertex_error_mm < 5 and fitted[1].body is None
+
+
 def test_body_model_json_round_trip(rig):
     p = person_params(rig, 5)
     entry = json.loads(json.dumps(p.to_json(rig)))
