@@ -172,11 +172,15 @@ def _initial_pose(rig: RigAssets, fs: _FitSet, y: np.ndarray, z: np.ndarray):
     D = np.broadcast_to(np.eye(3), (rig.num_bones, 3, 3)).copy()
     rest = rest_body(rig, z, fs.rows)
     d0 = np.zeros(3)
+    depth = {int(b): d for d, lev in enumerate(rig.levels) for b in lev}
+    fk_depth = -1
     for i, b in enumerate(fs.fit_bones):
         sel = fs.dominant[i]
         if len(sel) < 6:
             continue
-        (W_rot, W_t), (S, t) = forward_kinematics(rig, rest, D, d0)
+        if depth[int(b)] != fk_depth:  # bones of one depth do not move each other: one forward pass a level
+            (W_rot, W_t), (S, t) = forward_kinematics(rig, rest, D, d0)
+            fk_depth = depth[int(b)]
         src = rest.vertices[sel] @ S[b].T + t[b]
         if b == 0:  # the root: rigid motion of the torso, translation included
             cs, cd = src.mean(0), y[sel].mean(0)
