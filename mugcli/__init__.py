@@ -35,12 +35,10 @@ __version__ = "0.2.0"
 
 
 @lru_cache(maxsize=2)
-def _reconstructor(model: str | None, threads: int | None, rig: bool = False):
+def _reconstructor(model: str | None, threads: int | None):
     from .pipeline import Reconstructor
 
-    kw = {"rig": True} if rig else {}
-    if model is not None:
-        kw["model"] = model
+    kw = {} if model is None else {"model": model}
     if threads:
         kw["threads"] = threads
     return Reconstructor(**kw)
@@ -70,8 +68,9 @@ def reconstruct(photo: str | Path, *, focal: float | None = None, fov: float | N
     h, w = image.shape[:2]
     people = _stage(stage, threads)(image)
     camera = make_camera(w, h, focal, intrinsics, exif_focal_px(photo, w, h), fov)
-    return _reconstructor(None if model is None else str(model), threads, rig).reconstruct(Path(photo).name,
-                                                                                           people, camera)
+    scene = _reconstructor(None if model is None else str(model), threads).reconstruct(Path(photo).name, people,
+                                                                                       camera)
+    return _with_rig(scene) if rig else scene
 
 
 def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int, *, name: str = "image",
@@ -93,7 +92,19 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
     n = len(xy19)
     people = Keypoints2D(xy19, s19, s19.mean(1) if n else np.zeros(0, np.float32), np.full((n, 4), np.nan, np.float32))
     camera = make_camera(int(width), int(height), focal, intrinsics, None, fov)
-    return _reconstructor(None if model is None else str(model), threads, rig).reconstruct(name, people, camera)
+    scene = _reconstructor(None if model is None else str(model), threads).reconstruct(name, people, camera)
+    return _with_rig(scene) if rig else scene
+
+
+def _with_rig(scene: "SceneResult") -> "SceneResult":
+    """The scene with each person's Anny pose and shape fitted (rig_fit.fit_people), on the loaded network's
+    results (one Reconstructor for both)."""
+    from dataclasses import replace
+
+    from .body import load_body_assets
+    from .rig_fit import fit_people
+
+    return replace(scene, people=fit_people(scene.people, load_body_assets()))
 
 
 def write(scene: "SceneResult", out: str | Path, fmt: str = "obj", axes: str | None = None,

@@ -312,3 +312,21 @@ def test_mug_infer_rig_writes_everything(tmp_path):
     report = validate_glb((folder / "rig.glb").read_bytes())
     if report is not None:
         assert (report["errors"], report["warnings"]) == (0, 0), report
+
+
+@pytest.mark.slow
+def test_reconstruct_with_rig_carries_the_parameters(tmp_path):
+    import mugcli
+    from tests.conftest import SHARED_DATA
+
+    photo = SHARED_DATA / "images" / "mhp" / "10084.jpg"
+    if not photo.is_file():
+        pytest.skip("shared photos absent")
+    scene = mugcli.reconstruct(photo, rig=True)
+    assert scene.people and all(isinstance(p.body, R.BodyParams) for p in scene.people)
+    for p in scene.people:
+        assert p.body.vertex_error_mm < 20 and p.body.joint_error_mm < 15
+        assert np.linalg.norm(R.posed_vertices(R.load_rig_assets(), p.body) - p.vertices, axis=1).mean() < 0.02
+    folder = mugcli.write(scene, tmp_path)
+    assert (folder / "rig.glb").is_file() and (folder / "person_00.bvh").is_file()
+    assert mugcli.reconstruct(photo).people[0].body is None  # without rig: no fit
