@@ -37,7 +37,6 @@ class _FitSet:
     fit_bones: np.ndarray   # bones it moves, depth order
     desc: np.ndarray        # (F, B) bool: bone b lies in the subtree of fit bone f
     dominant: list          # per fit bone: rows (positions in `rows`) whose largest weight is that bone
-    regressor: np.ndarray   # (J, len(rows)) joint weights spread on the sample
 
 
 _FIT_SETS: dict = {}
@@ -71,19 +70,16 @@ def _make_fit_set(rig: RigAssets, body) -> _FitSet:
     dominant = [np.flatnonzero(owner[top] == f) for f in fit]
     torso = [b for b, n in enumerate(rig.bone_names) if n in TORSO]
     dominant[0] = np.flatnonzero(np.isin(top, torso))  # the root's start: the whole torso, rigidly
-    # the joints as weights on the sample: the coarse regressor (the joints of the upsampled coarse mesh, which the
-    # network's joints are) moved onto the coarse vertices' rows
-    reg = np.zeros((body.regressor_coarse.shape[0], len(rows)))
-    reg[:, np.searchsorted(rows, body.coarse_index)] = body.regressor_coarse
-    return _FitSet(rows, fit, desc, dominant, reg)
+    return _FitSet(rows, fit, desc, dominant)
 
 
 def fit_body(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | None = None, *,
              init: BodyParams | None = None, shape: np.ndarray | None = None, iterations: int = FIT_ITERATIONS,
              shape_prior: float = 1e-4, damping: float = 1e-3) -> BodyParams:
-    """Fit Anny's pose and shape to one camera-space mesh (V, 3) m (body: the body assets, for the joint
-    regressor and the coarse vertices). init: start from these parameters (a video's previous frame); shape: keep
-    this shape fixed (one shape per track) instead of fitting it. Returns BodyParams with the fit's errors."""
+    """Fit Anny's pose and shape to one camera-space mesh (V, 3) m. body: the body assets (their coarse vertices
+    join the fit's sample; their regressor measures the joint error against `joints` (J, 3), None: not measured).
+    init: start from these parameters (a video's previous frame); shape: keep this shape fixed (one shape per
+    track) instead of fitting it. Returns BodyParams with the fit's errors."""
     fs = _fit_set(rig, body)
     y = np.asarray(vertices, np.float64)[fs.rows]
     K = rig.num_shapes
