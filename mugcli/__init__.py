@@ -99,8 +99,10 @@ def _stage(stage: str | None, threads: int | None):
 
 def reconstruct(photo: str | Path, *, focal: float | None = None, fov: float | None = None,
                 intrinsics: dict | None = None, stage: str | None = None, model: str | Path | None = None,
-                threads: int | None = None) -> "SceneResult":
+                threads: int | None = None, rig: bool = False) -> "SceneResult":
     """A photo (JPEG, PNG, BMP, WEBP) -> SceneResult: everyone's camera-space mesh, joints and root, and the camera.
+    rig=True: each person also carries Anny's fitted pose and shape (person.body, a rig.BodyParams; docs/rig.md),
+    and `write` adds rig.glb and person_XX.bvh.
 
     The camera: intrinsics {"fx", "fy", "cx", "cy"} px, else focal (px), else fov (degrees across the long side),
     else the photo's EXIF focal length, else a 60 degree field of view. stage: "bottom-up" (default) or
@@ -113,18 +115,20 @@ def reconstruct(photo: str | Path, *, focal: float | None = None, fov: float | N
         h, w = image.shape[:2]
         camera = _camera(w, h, focal, fov, intrinsics, exif_focal_px(photo, w, h))
         people = _stage(stage, threads)(image)
-        return _reconstructor(None if model is None else str(model), threads).reconstruct(Path(photo).name, people,
-                                                                                          camera)
+        scene = _reconstructor(None if model is None else str(model), threads).reconstruct(Path(photo).name,
+                                                                                           people, camera)
+        return _with_rig(scene) if rig else scene
 
 
 def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int, *, name: str = "image",
                       layout: str = "coco17", focal: float | None = None, fov: float | None = None,
                       intrinsics: dict | None = None, model: str | Path | None = None,
-                      threads: int | None = None) -> "SceneResult":
+                      threads: int | None = None, rig: bool = False) -> "SceneResult":
     """2D poses you already have -> SceneResult. xy: (N, K, 2) pixels, score: (N, K) 0..1, in `layout`'s joint order
     (joints.LAYOUTS: coco17, h36m17, mpii16, body25, halpe26, mug19); one person may be xy (K, 2), score (K,);
     width, height: the image's size in pixels. Checked as a poses file's entry is (poses.keypoints_from_rows): finite
-    keypoints near the image, scores clipped to 0..1, at most MAX_PEOPLE people; a bad one raises MugError."""
+    keypoints near the image, scores clipped to 0..1, at most MAX_PEOPLE people; a bad one raises MugError;
+    rig: as in reconstruct."""
     from .constants import MAX_PEOPLE
     from .joints import LAYOUTS
     from .keypoints import Keypoints2D
@@ -155,7 +159,19 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
         people = Keypoints2D(xy19, s19, s19.mean(1) if n else np.zeros(0, np.float32),
                              np.full((n, 4), np.nan, np.float32))
         camera = _camera(*size, focal, fov, intrinsics)
-        return _reconstructor(None if model is None else str(model), threads).reconstruct(name, people, camera)
+        scene = _reconstructor(None if model is None else str(model), threads).reconstruct(name, people, camera)
+        return _with_rig(scene) if rig else scene
+
+
+def _with_rig(scene: "SceneResult") -> "SceneResult":
+    """The scene with each person's Anny pose and shape fitted (rig_fit.fit_people), on the loaded network's
+    results (one Reconstructor for both)."""
+    from dataclasses import replace
+
+    from .body import load_body_assets
+    from .rig_fit import fit_people
+
+    return replace(scene, people=fit_people(scene.people, load_body_assets()))
 
 
 def write(scene: "SceneResult", out: str | Path, fmt: str = "obj", axes: str | None = None,

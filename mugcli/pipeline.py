@@ -32,7 +32,8 @@ log = logging.getLogger(__name__)
 class PersonMesh:
     """One reconstructed person. vertices: (V, 3) float32 m, camera frame; joints: (J, 3) float32 m,
     camera frame (the joint regressor applied to the mesh); root: (3,) float64 m; depth_measure: D~;
-    xy: (J, 2) px and score: (J,) the 2D input; person_score: 0..1; box_xyxy: (4,) px or NaN."""
+    xy: (J, 2) px and score: (J,) the 2D input; person_score: 0..1; box_xyxy: (4,) px or NaN;
+    body: rig.BodyParams (Anny's pose and shape fitted to the mesh) with Reconstructor(rig=True), else None."""
 
     vertices: np.ndarray
     joints: np.ndarray
@@ -45,6 +46,7 @@ class PersonMesh:
     scale: float = 1.0  # the uniform body scale the placement (align.place) gave the network's body
     seen: np.ndarray | None = None  # (J,) bool: joints seen in the 2D (score >= PLACE_MIN_SCORE); else inferred
     seated: bool = False  # its hidden legs were posed seated (align.sit)
+    body: object = None
 
 
 @dataclass(frozen=True)
@@ -74,8 +76,9 @@ class Reconstructor:
 
     def __init__(self, model: str | Path = DEFAULT_MODEL, assets: str | Path = DEFAULT_ASSETS,
                  epsilon_px: float = EPSILON_PX, inter: str = "full", threads: int = DEFAULT_THREADS,
-                 align_steps: int = 0, place: bool = True):
+                 align_steps: int = 0, place: bool = True, rig: bool = False):
         self.assets: BodyAssets = load_body_assets(assets)
+        self.rig = rig  # also fit Anny's pose and shape to each mesh (rig.py): PersonMesh.body
         self.net = MugSession(model, assets, threads)
         self.epsilon_px, self.inter, self.align_steps = epsilon_px, inter, align_steps
         self.place = place  # solve each root and body scale against the seen 2D joints (align.place)
@@ -123,6 +126,10 @@ class Reconstructor:
                                      float(out.depth_measure[n]), kp.xy[n], kp.score[n], float(kp.person_score[n]),
                                      kp.box_xyxy[n], float(scale[n]), kp.score[n] >= PLACE_MIN_SCORE,
                                      bool(seated[n])))
+        if self.rig:
+            from .rig_fit import fit_people
+
+            people = fit_people(people, self.assets)
         result = SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step,
                              self.align_steps, int(getattr(keypoints, "duplicates", 0)),
                              int(getattr(keypoints, "over_max", 0)), self.place, self.face_joint)
