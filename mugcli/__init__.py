@@ -14,8 +14,9 @@ The library in two calls:
 Data flow and stages: DESIGN.md; each stage module stays usable on its own (stage2d.Stage2D, pipeline.Reconstructor,
 export.mesh_files, ...).
 """
-from __future__ import annotations
+from __future__ import annotations  # noqa: I001  (terminal first: Ctrl-C while `mug` starts exits 130)
 
+from . import terminal  # noqa: F401
 from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING

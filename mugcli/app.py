@@ -15,16 +15,20 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import math
+import os
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable
+
+import numpy as np
 
 from . import export, outputs
 from .camera import make_camera
-from .constants import EPSILON_PX
+from .constants import EPSILON_PX, MAX_PEOPLE
 from .errors import MugError
 from .keypoints import ImagePoses
 from .poses import poses_to_json
@@ -34,12 +38,30 @@ log = logging.getLogger(__name__)
 PREFETCH = 2
 """Images decoded ahead of the models, and result folders waiting for the writer, at most."""
 DISK_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EIO, errno.EACCES, errno.EPERM}
+"""Write errors that stop the job (the disk, not the image): always ENOSPC, EDQUOT and EIO; the others only when
+--out itself can no longer be written (a read-only sub-folder in the way fails its image alone)."""
+EPSILON_RANGE_PX = (0.0, 1e4)
 
 
 def _named(name: str, exc: Exception) -> str:
     """The error's message, with the image's name in front unless it already names it (or its path)."""
     msg = str(exc)
     return msg if name in msg.split(":", 1)[0] or msg.startswith(name) else f"{name}: {msg}"
+
+
+def _reason(name: str, exc: Exception) -> str:
+    """Why one image failed, one line: a MugError's message, else what went wrong where (the traceback is logged at
+    debug level, `mug -v`): whatever fails while one image is made fails that image alone."""
+    if isinstance(exc, MugError):
+        return _named(name, exc)
+    log.debug("%s: failed", name, exc_info=exc)
+    if isinstance(exc, MemoryError):
+        return f"{name}: out of memory while making its results; free memory, or run this image alone"
+    first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
+    first = first.rsplit(" error: ", 1)[-1]  # OpenCV's "OpenCV(5.1) /path/x.cpp:359: error: (-215:...) ..."
+    kind = type(exc).__name__ if type(exc).__module__ == "builtins" else f"{type(exc).__module__}.{type(exc).__name__}"
+    return (f"{name}: cannot make its results ({kind}{': ' + first[:200] if first else ''}); the other images go "
+            "on (run with -v for the details, and please report it)")
 
 
 class OutputError(MugError):
@@ -66,6 +88,16 @@ class InferJob:
     preview: bool = False  # also write preview.jpg (meshes over the photo + bird's-eye view)
     photos: Path | None = None  # poses mode: the folder of the poses file, where previews look for the photos
     stage: dict = field(default_factory=dict)  # the 2D stage's options (stage2d.Stage2D keyword arguments)
+
+    def __post_init__(self):
+        lo, hi = EPSILON_RANGE_PX
+        if isinstance(self.epsilon, bool) or not isinstance(self.epsilon, (int, float)) \
+                or not (math.isfinite(self.epsilon) and lo <= self.epsilon <= hi):
+            raise MugError(f"epsilon = {self.epsilon!r}: give a number of pixels from {lo:g} to {hi:g}")
+        score = self.stage.get("min_score")
+        if score is not None and (isinstance(score, bool) or not isinstance(score, (int, float))
+                                  or not (math.isfinite(score) and 0 <= score <= 1)):
+            raise MugError(f"min_score = {score!r}: give a number from 0 to 1")
 
 
 @dataclass(frozen=True)
@@ -122,7 +154,9 @@ class Worker:
         from .runtime import DEFAULT_THREADS
 
         self.job = job
-        self.threads = job.threads or DEFAULT_THREADS
+        # more threads than cores cannot run at once, and each session's pool of them costs memory: a pool of 256
+        # on a small machine failed to start under a memory cap (and hung the top-down stage)
+        self.threads = min(job.threads or DEFAULT_THREADS, usable_cores())
         kw = {"epsilon_px": job.epsilon, "inter": job.inter, "threads": self.threads, "align_steps": job.align}
         if job.model is not None:
             kw["model"] = job.model
@@ -148,30 +182,49 @@ class Worker:
         return self._stage
 
     def done_already(self, parts: tuple[str, ...]) -> bool:
-        return not self.job.overwrite and (self.job.out.joinpath(*parts) / "result.json").is_file()
+        return done_already(self.job, parts)
 
     def read(self, path: Path, name: str) -> ImagePoses | MugError:
-        """Decode a photo and run the 2D stage: its ImagePoses (the image itself kept for a preview)."""
+        """Decode a photo and run the 2D stage: its ImagePoses (the image itself kept for a preview); any failure
+        is this image's (a MugError with the reason)."""
         from .images import exif_focal_px, read_image
 
         try:
             image = read_image(path)
             h, w = image.shape[:2]
             return ImagePoses(name, w, h, self.stage(image), None, exif_focal_px(path, w, h), image)
-        except MugError as exc:
-            return exc
+        except Exception as exc:  # noqa: BLE001 - one image's failure, whatever it is, is that image's alone
+            return exc if isinstance(exc, MugError) else MugError(_reason(name, exc))
+
+    def make(self, entry: ImagePoses) -> tuple[dict[str, bytes], ImageRecord] | ImageRecord:
+        """reconstruct(entry), or the failed record of this image when anything in it fails (a MugError, or an
+        error of a library below: OpenCV, onnxruntime, memory): one image never stops the job."""
+        try:
+            return self.reconstruct(entry)
+        except Exception as exc:  # noqa: BLE001 - see _reason
+            return ImageRecord(entry.name, "failed", error=_reason(entry.name, exc))
 
     def reconstruct(self, entry: ImagePoses) -> tuple[dict[str, bytes], ImageRecord]:
         """One image's people -> its files ({name: bytes}) and record (not yet written)."""
         from .render import preview_jpeg
 
         job = self.job
+        n = entry.keypoints.num_people
+        if n > MAX_PEOPLE:
+            raise MugError(f"{entry.name}: {n} people, more than the {MAX_PEOPLE} one image may hold; keep the "
+                           f"best-scored {MAX_PEOPLE}")
+        image = entry.image
+        if image is not None and not (isinstance(image, np.ndarray) and image.dtype == np.uint8
+                                      and image.shape == (entry.height, entry.width, 3)):
+            shape = getattr(image, "shape", type(image).__name__)
+            raise MugError(f"{entry.name}: its image is {shape} {getattr(image, 'dtype', '')}, not the "
+                           f"({entry.height}, {entry.width}, 3) uint8 BGR photo of the entry's size; pass that photo")
         camera = make_camera(entry.width, entry.height, job.focal, entry.intrinsics or job.intrinsics,
                              entry.exif_focal_px, job.fov)
         result = self.recon.reconstruct(entry.name, entry.keypoints, camera)
         files = export.result_files(result, self.recon.assets.faces, job.fmt, job.axes)
         if job.preview:
-            image = entry.image if entry.image is not None else self._photo_of(entry)
+            image = image if image is not None else self._photo_of(entry)
             files["preview.jpg"] = preview_jpeg(result, self.recon.assets.faces, image)
         return files, ImageRecord(entry.name, "done", len(result.people), camera_source=camera.source)
 
@@ -193,39 +246,65 @@ class Worker:
         return image if image.shape[:2] == (entry.height, entry.width) else None
 
     def write(self, parts: tuple[str, ...], files: dict[str, bytes], rec: ImageRecord) -> ImageRecord:
+        """Write one image's folder: its record "done", or "failed" when this folder alone cannot be written (a
+        link, a file or an unwritable folder in the way, a name the file system refuses); OutputError when --out
+        itself cannot take more (disk full, read-only)."""
+        out = self.job.out
         try:
-            folder = outputs.write_result_folder(self.job.out, parts, files)
-        except OutputError:
-            raise
+            folder = outputs.write_result_folder(out, parts, files)
         except MugError as exc:  # this image's folder is refused (a link or a file in the way): it fails alone
             return ImageRecord(rec.name, "failed", error=_named(rec.name, exc))
         except OSError as exc:
-            if exc.errno in DISK_ERRNOS:
-                raise OutputError(f"{self.job.out}: cannot write results ({exc.strerror}); free space or fix "
+            if exc.errno in DISK_ERRNOS and (exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS)
+                                             or not _writable(out)):
+                raise OutputError(f"{out}: cannot write results ({exc.strerror}); free space or fix "
                                   "permissions, then run the same command again to resume") from exc
-            raise OutputError(f"{self.job.out.joinpath(*parts)}: cannot write ({exc.strerror or exc}); "
-                              "check --out") from exc
+            return ImageRecord(rec.name, "failed", error=f"{rec.name}: cannot write {out.joinpath(*parts)} "
+                               f"({exc.strerror or exc}); move away what is in the way or rename the image")
+        except Exception as exc:  # noqa: BLE001 - see _reason
+            return ImageRecord(rec.name, "failed", error=_reason(rec.name, exc))
         return ImageRecord(rec.name, "done", rec.people, folder=str(folder), camera_source=rec.camera_source)
 
     def process(self, entry: ImagePoses | MugError, name: str, parts: tuple[str, ...]) -> ImageRecord:
         """The whole of one image, written; a bad input is a failed record, a disk fault raises OutputError."""
         if isinstance(entry, MugError):
             return ImageRecord(name, "failed", error=_named(name, entry))
-        try:
-            files, rec = self.reconstruct(entry)
-        except MugError as exc:
-            return ImageRecord(name, "failed", error=_named(name, exc))
-        return self.write(parts, files, rec)
+        made = self.make(entry)
+        return made if isinstance(made, ImageRecord) else self.write(parts, *made)
 
 
-def collect_images(inputs: list[Path], recursive: bool) -> list[tuple[Path, str]]:
-    """(path, name) of every image to process; a folder's images are named by their path inside it."""
+def usable_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def _writable(out: Path) -> bool:
+    try:
+        outputs.probe_writable(out)
+    except OSError:
+        return False
+    return True
+
+
+def done_already(job: InferJob, parts: tuple[str, ...]) -> bool:
+    """The image's result.json exists (and overwrite is off): the image is skipped."""
+    return not job.overwrite and (job.out.joinpath(*parts) / "result.json").is_file()
+
+
+def collect_images(inputs: list[Path], recursive: bool, exclude: Path | None = None,
+                   unreadable: list | None = None) -> list[tuple[Path, str]]:
+    """(path, name) of every image to process; a folder's images are named by their path inside it. exclude: the
+    run's --out, whose files are never inputs (images.list_images). unreadable: a list that gets (name, MugError)
+    for each folder that cannot be listed (without it the first one raises)."""
     from .images import list_images
 
     out = []
     for p in inputs:
         if p.is_dir():
-            out += [(f, f.relative_to(p).as_posix()) for f in list_images(p, recursive)]
+            def on_error(where, err, p=p):
+                unreadable.append((where.relative_to(p).as_posix() + "/" if where != p else f"{p}/", err))
+
+            out += [(f, f.relative_to(p).as_posix()) for f in
+                    list_images(p, recursive, exclude, on_error if unreadable is not None else None)]
         elif p.exists():
             out.append((p, p.name))
         else:
@@ -238,6 +317,30 @@ def _prepare(job: InferJob) -> None:
     removed = outputs.remove_leftovers(job.out)
     if removed:
         log.info("%s: removed %d folders left by an interrupted run", job.out, removed)
+
+
+def sort_items(job: InferJob, items: list, record: Callable, read_skipped: Callable | None = None) -> list:
+    """Both engines' first step: items [(name, item)] -> the [(name, item, folder parts)] to do. An item whose name
+    comes again, or whose name gives no folder (outputs.assign_folders), is recorded failed; one done already
+    (result.json there, overwrite off) is recorded skipped, after read_skipped(item) when given."""
+    folders = outputs.assign_folders([name for name, _ in items])
+    todo, seen = [], set()
+    for name, item in items:
+        parts = folders[name]
+        if name in seen:
+            record(ImageRecord(name, "failed", error=f"{name}: appears twice in the input; give each image a "
+                                                     "distinct name"))
+            continue
+        seen.add(name)
+        if isinstance(parts, MugError):
+            record(ImageRecord(name, "failed", error=_named(name, parts)))
+        elif done_already(job, parts):
+            if read_skipped is not None:
+                read_skipped(item)
+            record(ImageRecord(name, "skipped"))
+        else:
+            todo.append((name, item, parts))
+    return todo
 
 
 def _finish(job: InferJob, report: Report, t0: float) -> Report:
@@ -262,37 +365,24 @@ def write_failures(out: Path, report: Report) -> None:
 
 
 def run_entries(job: InferJob, worker: Worker, items: list, read: Callable, on_record: Callable | None = None,
-                read_skipped: bool = False) -> Report:
+                read_skipped: bool = False, failed: Iterable[tuple[str, str]] = ()) -> Report:
     """The local engine: items [(name, item)], `read(item)` -> ImagePoses | MugError, in order, reading ahead and
     writing behind in threads. on_record(ImageRecord) after each image (the CLI's progress and error lines);
-    read_skipped: also read the images already done (their 2D poses are wanted). Returns the Report;
-    failures.jsonl written in --out."""
+    read_skipped: also read the images already done (their 2D poses are wanted); failed: (input, reason) of inputs
+    that failed before the run (a poses file's bad entries, an unreadable folder), recorded first. Returns the
+    Report; failures.jsonl written in --out."""
     t0 = time.time()
     report = Report()
     _prepare(job)
-    folders = outputs.assign_folders([name for name, _ in items])
     emit = on_record or (lambda rec: None)
 
     def record(rec: ImageRecord) -> None:
         report.add(rec)
         emit(rec)
 
-    todo, seen = [], set()
-    for name, item in items:
-        parts = folders[name]
-        if name in seen:
-            record(ImageRecord(name, "failed", error=f"{name}: appears twice in the input; give each image a "
-                                                     "distinct name"))
-            continue
-        seen.add(name)
-        if isinstance(parts, MugError):
-            record(ImageRecord(name, "failed", error=_named(name, parts)))
-        elif worker.done_already(parts):
-            if read_skipped:
-                read(item)
-            record(ImageRecord(name, "skipped"))
-        else:
-            todo.append((name, item, parts))
+    for name, reason in failed:
+        record(ImageRecord(name, "failed", error=reason))
+    todo = sort_items(job, items, record, read if read_skipped else None)
     reads: deque[Future] = deque()
     writes: deque[tuple[Future, ImageRecord]] = deque()
     with ThreadPoolExecutor(1, thread_name_prefix="mug-read") as reader, \
@@ -311,11 +401,11 @@ def run_entries(job: InferJob, worker: Worker, items: list, read: Callable, on_r
                 if isinstance(entry, MugError):
                     record(ImageRecord(name, "failed", error=_named(name, entry)))
                     continue
-                try:
-                    files, rec = worker.reconstruct(entry)
-                except MugError as exc:
-                    record(ImageRecord(name, "failed", error=_named(name, exc)))
+                made = worker.make(entry)
+                if isinstance(made, ImageRecord):
+                    record(made)
                     continue
+                files, rec = made
                 writes.append((writer.submit(worker.write, parts, files, rec), rec))
                 while len(writes) > PREFETCH or (writes and writes[0][0].done()):
                     record(writes.popleft()[0].result())
@@ -336,9 +426,11 @@ def run_entries(job: InferJob, worker: Worker, items: list, read: Callable, on_r
     return _finish(job, report, t0)
 
 
-def run_poses(job: InferJob, worker: Worker, entries: list[ImagePoses], on_record: Callable | None = None) -> Report:
-    """Every image of a poses file (read with poses.load_poses) -> its result folder."""
-    return run_entries(job, worker, [(e.name, e) for e in entries], lambda e: e, on_record)
+def run_poses(job: InferJob, worker: Worker, entries: list[ImagePoses], on_record: Callable | None = None,
+              rejected: Iterable[tuple[str, str]] = ()) -> Report:
+    """Every image of a poses file (read with poses.load_poses) -> its result folder. rejected: (input, reason) of
+    the file's entries that load_poses refused (its on_error), listed first among the failures (failures.jsonl)."""
+    return run_entries(job, worker, [(e.name, e) for e in entries], lambda e: e, on_record, failed=rejected)
 
 
 def run_images(job: InferJob, worker: Worker, inputs: list[Path], recursive: bool = False,
@@ -347,7 +439,9 @@ def run_images(job: InferJob, worker: Worker, inputs: list[Path], recursive: boo
     already done) and the 2D poses are written there in the poses schema (checked writable before any work)."""
     if save_poses is not None:
         check_writable_file(save_poses, "--save-poses")
-    items = collect_images(list(inputs), recursive)
+    outputs.check_not_uri(job.out)
+    unreadable: list = []
+    items = collect_images(list(inputs), recursive, job.out, unreadable)
     saved: dict[str, ImagePoses] = {}
 
     def read(path_name):
@@ -357,7 +451,7 @@ def run_images(job: InferJob, worker: Worker, inputs: list[Path], recursive: boo
         return entry
 
     report = run_entries(job, worker, [(name, (path, name)) for path, name in items], read, on_record,
-                         read_skipped=save_poses is not None)
+                         read_skipped=save_poses is not None, failed=[(n, str(e)) for n, e in unreadable])
     if save_poses is not None:
         try:
             outputs.write_atomic(save_poses, export.json_bytes(poses_to_json([saved[n] for _, n in items
@@ -374,8 +468,6 @@ def check_writable_file(path: Path, what: str) -> None:
         raise MugError(f"{what} {path}: is a folder; give a file name")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        probe = path.parent / f"{outputs.TMP_PREFIX}probe"
-        outputs.write_atomic(probe, b"")
-        probe.unlink()
+        outputs.probe_writable(path.parent)
     except OSError as exc:
         raise MugError(f"{what} {path}: cannot write there ({exc.strerror or exc}); choose a writable place") from exc

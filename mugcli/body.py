@@ -73,9 +73,10 @@ class BodyAssets:
         return self.upsample_indices[mirror].astype(np.int64), self.upsample_weights[mirror].astype(np.float32)
 
 
-def save_body_assets(path: Path, *, faces, coarse_index, coarse_faces, upsample, regressor, regressor_coarse,
-                     template_vertices, template_joints, nearest_joints, rest_vertices, upsample_error_mm) -> None:
-    """Write the assets file; `upsample` is a scipy CSR (V, Vc) with at most 3 non-zeros a row."""
+def body_assets_npz(*, faces, coarse_index, coarse_faces, upsample, regressor, regressor_coarse,
+                    template_vertices, template_joints, nearest_joints, rest_vertices, upsample_error_mm) -> bytes:
+    """The assets file's bytes (the build tool writes them); `upsample` is a scipy CSR (V, Vc) with at most 3
+    non-zeros a row."""
     upsample = upsample.tocsr()
     idx = np.zeros((upsample.shape[0], 3), np.int64)
     w = np.zeros((upsample.shape[0], 3), np.float32)
@@ -91,9 +92,7 @@ def save_body_assets(path: Path, *, faces, coarse_index, coarse_faces, upsample,
         template_vertices=template_vertices.astype(np.float32), template_joints=template_joints.astype(np.float32),
         nearest_joints=nearest_joints.astype(np.int32), rest_vertices=rest_vertices.astype(np.float32),
         joint_names=np.array(JOINT_NAMES), upsample_error_mm=np.asarray(upsample_error_mm, np.float32))
-    from .outputs import write_atomic
-
-    write_atomic(path, buf.getvalue())
+    return buf.getvalue()
 
 
 @lru_cache(maxsize=4)

@@ -86,12 +86,19 @@ def make_camera(width: int, height: int, focal_px: float | None = None, intrinsi
     if focal_px is not None:
         return Camera(float(focal_px), float(focal_px), cx0, cy0, int(width), int(height), "focal")
     long_edge = max(width, height)
+    lo, hi = FOCAL_RANGE_PX
     if fov_deg is not None:
         f = focal_from_fov(long_edge, fov_deg)
+        if not lo <= f <= hi:
+            raise MugError(f"camera: a {fov_deg:g} deg field of view on this {width}x{height} px image is a focal "
+                           f"length of {f:.3g} px, outside {lo:g} to {hi:g} px; give a narrower field of view or "
+                           "the focal length")
         return Camera(f, f, cx0, cy0, int(width), int(height), "fov")
-    if exif_focal_px is not None:
+    if exif_focal_px is not None and math.isfinite(exif_focal_px) and lo <= exif_focal_px <= hi:
+        # EXIF is a hint: one that gives no valid camera for this image (a tiny one) is passed over
         return Camera(float(exif_focal_px), float(exif_focal_px), cx0, cy0, int(width), int(height), "exif")
-    f = focal_from_fov(long_edge, DEFAULT_FOV_DEG)
+    # the default camera of an image under 2 px (f = 0.87 x its side) is raised to the 1-px minimum: nobody fits in it
+    f = max(focal_from_fov(long_edge, DEFAULT_FOV_DEG), lo)
     return Camera(f, f, cx0, cy0, int(width), int(height), "default")
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import click
 
+from . import terminal
 from .constants import DEFAULT_FOV_DEG, EPSILON_PX, FOCAL_RANGE_PX, FOV_RANGE_DEG, MAX_PEOPLE, STAGES
 from .errors import MugError
 from .export import FORMATS
@@ -34,6 +35,8 @@ class MugGroup(click.Group):
     Ctrl-C (exit 130), instead of click's multi-line usage text or a traceback."""
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        terminal.guard_streams()  # a closed or broken stderr never stops a run (terminal.py)
+        terminal.interrupts_raise()  # Ctrl-C from here on: the handlers below
         try:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         except click.UsageError as exc:
@@ -57,6 +60,12 @@ def _in_range(lo: float, hi: float, unit: str):
             raise click.BadParameter(f"{value!r} is not a number of {unit} from {lo:g} to {hi:g}", ctx, param)
         return value
     return check
+
+
+def _nonempty_path(ctx, param, value):
+    if value is not None and str(value) == "":
+        raise click.BadParameter("an empty path; give a folder (it is created if missing)", ctx, param)
+    return None if value is None else Path(value)
 
 
 def _read_intrinsics(path: Path | None) -> dict | None:
@@ -83,7 +92,8 @@ def main(verbose: bool) -> None:
 @click.option("--layout", type=click.Choice(sorted(LAYOUTS)), default=None,
               help="Keypoint layout of --poses (default: the file's \"layout\" key, else each person's row count: 17 "
               "coco17, 19 mug19, 16 mpii16, 25 body25, 26 halpe26; h36m17 must be named).")
-@click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder (one sub-folder per image).")
+@click.option("--out", required=True, type=click.Path(), callback=_nonempty_path,
+              help="Output folder (one sub-folder per image).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="obj", show_default=True,
               help="Mesh files: obj/ply/glb per person + scene; npz one array file; none only result.json.")
 @click.option("--axes", type=click.Choice(["opencv", "opengl"]), default=None,
@@ -95,7 +105,7 @@ def main(verbose: bool) -> None:
               help=f"Field of view across the long side, degrees (default: the photo's EXIF, else "
               f"{DEFAULT_FOV_DEG:g}).")
 @click.option("--intrinsics", type=click.Path(path_type=Path), help='JSON {"fx", "fy", "cx", "cy"} in pixels.')
-@click.option("--epsilon", type=click.FloatRange(0, 1e4), default=EPSILON_PX, show_default=True,
+@click.option("--epsilon", type=float, callback=_in_range(0, 1e4, "pixels"), default=EPSILON_PX, show_default=True,
               help="Inter-human edge threshold, px in the 1000-px frame; 0 = root edges only.")
 @click.option("--inter", type=click.Choice(INTER_MODES), default="full", show_default=True, help="Inter-human edges.")
 @click.option("--align", "align_steps", type=click.IntRange(0, 50), default=0, show_default=True,
@@ -109,7 +119,7 @@ def main(verbose: bool) -> None:
               help="Your own person detector (.onnx, SSD- or YOLOX-style; see mugcli/detect.py).")
 @click.option("--pose-model", type=click.Path(path_type=Path),
               help="Your own top-down 2D pose model (.onnx, heatmap or SimCC; see mugcli/pose2d.py).")
-@click.option("--min-score", type=click.FloatRange(0, 1), default=None,
+@click.option("--min-score", type=float, callback=_in_range(0, 1, "confidence"), default=None,
               help="Person threshold: MoveNet's person score bottom-up (default 0.15), the detector's box score "
               "top-down (default 0.3).")
 @click.option("--max-people", type=click.IntRange(1, MAX_PEOPLE), default=20, show_default=True,
@@ -135,6 +145,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
           preview, threads, engine, address, workers, batch_size):
     """Reconstruct everyone in photos (INPUTS: images, folders, a text file of paths or a glob with --engine ray)
     or in a poses JSON (--poses)."""
+    terminal.quick_exit_on_interrupt()  # until the models are loaded Ctrl-C exits 130 at once (nothing written yet)
     from . import app
     from .poses import load_poses
 
@@ -150,6 +161,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
                        preview=preview, photos=Path(poses).parent if poses else None, stage=stage_opts)
     bad: list = []
     entries = load_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load
+    rejected = [(str(poses), str(exc)) for exc in bad]  # the poses file's entries that could not be read
     printed = [0]
 
     def on_record(rec, bar=None):
@@ -164,12 +176,14 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
                     (bar.write if bar is not None else click.echo)(f"error: {rec.error}", file=sys.stderr)
 
     if engine == "ray":
+        terminal.interrupts_raise()  # the Ray engine keeps what is finished and shuts its Ray down itself
         from . import distributed
 
         report = distributed.run(job, list(inputs), address=address, workers=workers, batch_size=batch_size,
                                  recursive=recursive, on_record=on_record)
     else:
         worker = app.Worker(job, images=not poses)
+        terminal.interrupts_raise()
         if not worker.recon.net.trained:
             click.echo(f"warning: {model} is an UNTRAINED network (initial weights): its meshes are not results; "
                        "train one with `mug train` and export it with `mug export`", err=True)
@@ -178,16 +192,9 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
         total = len(entries) if poses else None
         with tqdm(total=total, unit="image", leave=False, disable=None, file=sys.stderr) as bar:
             if poses:
-                report = app.run_poses(job, worker, entries, lambda r: on_record(r, bar))
+                report = app.run_poses(job, worker, entries, lambda r: on_record(r, bar), rejected)
             else:
                 report = app.run_images(job, worker, list(inputs), recursive, save_poses, lambda r: on_record(r, bar))
-    report.failures[:0] = [(str(poses), str(exc)) for exc in bad]  # entries of the poses file that could not be read
-    for exc in bad:
-        printed[0] += 1
-        if printed[0] <= MAX_ERROR_LINES:
-            _fail(str(exc))
-    if bad:
-        app.write_failures(job.out, report)
     if printed[0] > MAX_ERROR_LINES:
         _fail(f"{printed[0] - MAX_ERROR_LINES} more failures not shown; all are listed in {out / 'failures.jsonl'}")
     if report.stopped:

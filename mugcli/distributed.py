@@ -29,7 +29,7 @@ from typing import Callable
 
 from . import app, outputs
 from .errors import MugError
-from .images import IMAGE_SUFFIXES, list_images
+from .images import IMAGE_SUFFIXES
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +44,6 @@ MAX_BLOCKS = 10_000
 """Blocks of the input dataset at most: one a batch up to there (beyond, a task takes several batches)."""
 RECORD_COLUMNS = ("index", "name", "status", "people", "error", "camera_source", "folder")
 _GLOB_CHARS = re.compile(r"[*?\[]")
-_URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+:/")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,19 +79,23 @@ def plan_actors(cluster_cpus: float, node_cpus: float | None = None, workers: in
 
 # --- the images of a run --------------------------------------------------------------------------------------
 
-def collect_sources(inputs: list[Path | str], recursive: bool = False) -> list[tuple[Path, str]]:
+def collect_sources(inputs: list[Path | str], recursive: bool = False, exclude: Path | None = None,
+                    unreadable: list | None = None) -> list[tuple[Path, str]]:
     """(path, name) of every image of the SOURCEs: a folder (its images, named by their path inside it; sub-folders
-    with recursive, as app.collect_images), an image file, a text file of paths (any file whose suffix is not an
-    image's), or a glob ("photos/**/*.jpg", named by their path below the pattern's fixed part)."""
+    with recursive; exclude and unreadable as app.collect_images), an image file, a text file of paths (any file whose
+    suffix is not an image's), or a glob ("photos/**/*.jpg", named by their path below the pattern's fixed part;
+    files inside `exclude`, the run's --out, left out)."""
     out = []
     for src in inputs:
         p = Path(src)
         if p.is_dir():
-            out += [(f, f.relative_to(p).as_posix()) for f in list_images(p, recursive)]
+            out += app.collect_images([p], recursive, exclude, unreadable)
         elif p.is_file():
             out += [(p, p.name)] if p.suffix.lower() in IMAGE_SUFFIXES else read_path_list(p)
         elif _GLOB_CHARS.search(str(src)):
-            out += expand_glob(str(src))
+            skip = None if exclude is None else os.path.realpath(exclude) + os.sep
+            out += [(f, n) for f, n in expand_glob(str(src))
+                    if skip is None or not os.path.realpath(f).startswith(skip)]
         else:
             raise MugError(f"{src}: no such file or folder; check the path (or quote a glob pattern)")
     return out
@@ -104,7 +107,7 @@ def read_path_list(path: Path) -> list[tuple[Path, str]]:
     Paths are not checked here (a list may hold millions on a shared file system): a missing one is a failed
     image."""
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = path.read_bytes().decode("utf-8-sig")  # a BOM (Windows editors write one) is no part of a path
     except OSError as exc:
         raise MugError(f"{path}: cannot read ({exc.strerror or exc}); check the path and its permissions") from exc
     except UnicodeDecodeError as exc:
@@ -211,7 +214,7 @@ def _connect(ray, address: str | None) -> bool:
     try:
         ray.init(address=address or None, include_dashboard=False, log_to_driver=False,
                  logging_level=logging.WARNING)
-    except (ConnectionError, ValueError, RuntimeError) as exc:
+    except Exception as exc:  # noqa: BLE001 - Ray raises bare Exception too ("node timed out during startup")
         where = f"--address {address}" if address else "a local Ray instance"
         raise MugError(f"{where}: cannot start or join Ray ({str(exc).splitlines()[0]}); check the head's address "
                        "(`ray status` on the head), or leave --address out for a Ray on this machine") from exc
@@ -245,33 +248,27 @@ def run(job: app.InferJob, inputs: list[Path | str], address: str | None = None,
     failures.jsonl in job.out), `stopped` set when a disk fault, an unusable model or Ray itself (workers dead
     past MAX_RESTARTS) stopped the job, `interrupted` on Ctrl-C. What was finished is kept either way."""
     t0 = time.time()
-    if _URI.match(str(job.out)):
-        raise MugError(f"--out {job.out}: URIs are not supported; mount the bucket or share (s3fs, gcsfuse, NFS) on "
-                       "every node and give its path")
+    outputs.check_not_uri(job.out)
     ray = _import_ray()
     job = _absolute(job)
-    items = collect_sources(list(inputs), recursive)
+    unreadable: list = []
+    items = collect_sources(list(inputs), recursive, job.out, unreadable)
     report = app.Report()
     app._prepare(job)
-    folders = outputs.assign_folders([name for _, name in items])
     emit = on_record or (lambda rec: None)
-    order: dict[str, int] = {}
+    order: dict[str, int] = {name: -1 for name, _ in unreadable}
 
     def record(rec: app.ImageRecord) -> None:
         report.add(rec)
         emit(rec)
 
-    rows = []
-    for i, (path, name) in enumerate(items):
-        parts = folders[name]
+    for name, err in unreadable:
+        record(app.ImageRecord(name, "failed", error=str(err)))
+    for i, (_, name) in enumerate(items):
         order.setdefault(name, i)
-        if isinstance(parts, MugError):
-            record(app.ImageRecord(name, "failed", error=str(parts)))
-        elif not job.overwrite and (job.out.joinpath(*parts) / "result.json").is_file():  # Worker.done_already
-            record(app.ImageRecord(name, "skipped"))
-        else:
-            rows.append({"index": i, "path": str(Path(path).absolute()), "name": name,
-                         "folder": "/".join(parts)})
+    todo = app.sort_items(job, [(name, (i, path)) for i, (path, name) in enumerate(items)], record)  # the local rule
+    rows = [{"index": i, "path": str(Path(path).absolute()), "name": name, "folder": "/".join(parts)}
+            for name, (i, path), parts in todo]
     if rows:
         _run_rows(ray, job, rows, address, workers, batch_size, report, record)
     report.failures.sort(key=lambda f: order.get(f[0], len(order)))

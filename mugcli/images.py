@@ -31,11 +31,26 @@ to file descriptor 2); whoever prints to stderr while images are decoded in anot
 
 @contextmanager
 def _decoder_messages(path: Path):
-    """Capture what C decoders print on fd 2 during the block and log it (debug) instead of letting it leak."""
+    """Capture what C decoders print on fd 2 during the block and log it (debug) instead of letting it leak.
+    When fd 2 cannot be redirected (closed, a full disk behind it) the block runs as it is: what the decoders say
+    is lost, never the image."""
     with STDERR_LOCK, tempfile.TemporaryFile() as tmp:
-        sys.stderr.flush()
-        saved = os.dup(2)
-        os.dup2(tmp.fileno(), 2)
+        try:
+            if sys.stderr is not None:
+                sys.stderr.flush()
+        except (OSError, ValueError):
+            pass
+        try:
+            saved = os.dup(2)
+        except OSError:
+            yield
+            return
+        try:
+            os.dup2(tmp.fileno(), 2)
+        except OSError:
+            os.close(saved)
+            yield
+            return
         try:
             yield
         finally:
@@ -194,9 +209,12 @@ def exif_focal_px(path: str | Path, width: int, height: int) -> float | None:
     try:
         from PIL import Image
 
-        with warnings.catch_warnings(), Image.open(path) as im:  # reads the header only, never decodes the pixels
-            warnings.simplefilter("ignore")  # "Possibly corrupt EXIF data" and the like: EXIF is only a hint
-            f35 = im.getexif().get_ifd(_EXIF_IFD).get(_FOCAL_35MM)
+        with warnings.catch_warnings():
+            # before Image.open, which warns itself (DecompressionBombWarning); "Corrupt EXIF data" and the like
+            # come later: EXIF is only a hint
+            warnings.simplefilter("ignore")
+            with Image.open(path) as im:  # reads the header only, never decodes the pixels
+                f35 = im.getexif().get_ifd(_EXIF_IFD).get(_FOCAL_35MM)
     except Exception:  # noqa: BLE001 - Pillow raises many kinds for odd files; EXIF is a hint, not required
         return None
     if not isinstance(f35, (int, float)) or not 8 <= f35 <= 2000:
@@ -204,14 +222,34 @@ def exif_focal_px(path: str | Path, width: int, height: int) -> float | None:
     return float(f35) * float(np.hypot(width, height)) / _FRAME_35MM_DIAGONAL
 
 
-def list_images(folder: str | Path, recursive: bool = False) -> list[Path]:
-    """Image files (by suffix: jpg, jpeg, png, bmp, webp, any case) in a folder, sorted; hidden files skipped."""
+def list_images(folder: str | Path, recursive: bool = False, exclude: str | Path | None = None,
+                on_error=None) -> list[Path]:
+    """Image files (by suffix: jpg, jpeg, png, bmp, webp, any case) in a folder, sorted; hidden files skipped.
+
+    exclude: a folder (the run's --out) whose files are never inputs, nor those of any result folder (one holding a
+    result.json), so a run never reads its own outputs back. on_error(path, MugError) is told of every sub-folder
+    that cannot be listed (no permission); without it the first such folder raises."""
     folder = Path(folder)
     if not folder.is_dir():
         raise MugError(f"{folder}: not a folder; pass a folder of photos or one photo")
+    skip = None if exclude is None else os.path.realpath(exclude)
+
+    def unreadable(exc: OSError) -> None:
+        where = Path(exc.filename) if exc.filename else folder
+        err = MugError(f"{where}: cannot list this folder ({exc.strerror or exc}); check its permissions")
+        if on_error is None:
+            raise err from exc
+        on_error(where, err)
+
     found = []
-    for root, dirs, files in os.walk(folder):
-        dirs[:] = sorted(d for d in dirs if not d.startswith(".")) if recursive else []
+    for root, dirs, files in os.walk(folder, onerror=unreadable):
+        if recursive:
+            dirs[:] = sorted(d for d in dirs if not d.startswith(".")
+                             and (skip is None or os.path.realpath(os.path.join(root, d)) != skip))
+        else:
+            dirs[:] = []
+        if "result.json" in files and Path(root) != folder:
+            continue  # a result folder of ours (its preview.jpg is no photo)
         for name in files:
             if not name.startswith(".") and Path(name).suffix.lower() in IMAGE_SUFFIXES:
                 found.append(Path(root) / name)

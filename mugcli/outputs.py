@@ -23,6 +23,11 @@ TMP_PREFIX = ".mug-tmp-"
 MAX_NAME_BYTES = 120
 """Longest output path component, bytes of UTF-8 (file systems allow 255; the temporary name adds to it)."""
 MAX_NAME_DEPTH = 16
+RESERVED_NAMES = ("failures.jsonl",)
+"""Names the run itself writes at the top of --out: never an image's folder (an image failures.jsonl.jpg keeps its
+suffix, failures.jsonl/x.jpg is refused), so the failure list can always be written."""
+URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+:/")
+"""An --out that is a URI (s3://, gs://, file:/...): refused, the engines write to paths."""
 
 
 _UNSAFE = re.compile(r'[\x00-\x1f\x7f<>:"|?*]')
@@ -79,13 +84,17 @@ def assign_folders(names: list[str]) -> dict[str, tuple[str, ...] | MugError]:
         count[k] = count.get(k, 0) + 1
         prefixes.update(k[:i] for i in range(1, len(k)))
     taken: dict[tuple, str] = {}
+
+    def reserved(k):
+        return k[0] in RESERVED_NAMES
+
     for n, parts in plain.items():
         k = key(parts)
-        if count[k] > 1 or k in prefixes:
+        if count[k] > 1 or k in prefixes or reserved(k):
             parts = folder_parts(n, keep_suffix=True)
             k = key(parts)
-        if k in taken or k in prefixes:
-            other = taken.get(k, "another image's folder")
+        if k in taken or k in prefixes or reserved(k):
+            other = taken.get(k, "the run's failure list" if reserved(k) else "another image's folder")
             out[n] = MugError(f"{n}: its output folder {'/'.join(parts)}/ is taken by {other}; rename one of them")
             continue
         taken[k] = n
@@ -109,7 +118,7 @@ def _check_no_symlink(root: Path, parts: tuple[str, ...]) -> None:
             return
         if stat.S_ISLNK(st.st_mode):
             raise MugError(f"{p}: is a symbolic link inside --out; nothing is written through links, remove it")
-        if p != root / Path(*parts) and not stat.S_ISDIR(st.st_mode):
+        if not stat.S_ISDIR(st.st_mode):
             raise MugError(f"{p}: a file stands where an output folder goes; move it away")
 
 
@@ -178,18 +187,37 @@ def remove_leftovers(out_root: Path) -> int:
     return n
 
 
+def check_not_uri(out_root) -> None:
+    if URI.match(str(out_root)):
+        raise MugError(f"--out {out_root}: URIs are not supported; mount the bucket or share (s3fs, gcsfuse, NFS) "
+                       "and give its path")
+
+
+def probe_writable(folder: Path) -> None:
+    """Create and remove a file of our own (a unique temporary name, so simultaneous runs never remove each other's
+    probe) in folder; OSError when that fails."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix=".probe")
+    os.close(fd)
+    Path(tmp).unlink(missing_ok=True)
+
+
 def check_output_root(out_root: Path) -> Path:
-    """--out must be (or become) a folder we can write into: checked before any work, one line if not."""
+    """--out must be (or become) a folder we can write into, and its failure list a file: checked before any work,
+    one line if not."""
+    check_not_uri(out_root)
     out_root = Path(out_root)
-    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+:/", str(out_root)):
-        raise MugError(f"--out {out_root}: URIs are not supported; mount the bucket or share and give its path")
+    if str(out_root) == "":
+        raise MugError("--out is empty; give a folder (it is created if missing)")
     if out_root.exists() and not out_root.is_dir():
         raise MugError(f"--out {out_root}: is a file, not a folder; give a folder (it is created if missing)")
     try:
         out_root.mkdir(parents=True, exist_ok=True)
-        write_atomic(out_root / f"{TMP_PREFIX}probe", b"")
-        (out_root / f"{TMP_PREFIX}probe").unlink()
+        probe_writable(out_root)
     except OSError as exc:
         raise MugError(f"--out {out_root}: cannot write there ({exc.strerror or exc}); choose a writable folder") \
             from exc
+    for name in RESERVED_NAMES:
+        if os.path.lexists(out_root / name) and not (out_root / name).is_file():
+            raise MugError(f"--out {out_root}: {name} there is not a file (a folder of an older run?); move it away, "
+                           "the run writes its failure list there")
     return out_root

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,11 @@ from .joints import JOINT_NAMES, LAYOUTS, layout_for_count, layout_to_19
 from .keypoints import ImagePoses, stack_people
 
 MAX_POSES_BYTES = 512 * 2**20
-"""A poses (or COCO image list) file larger than this, bytes, is refused before it is read (512 MiB)."""
+"""A poses (or COCO image list) file larger than this, bytes, is refused before it is read (512 MiB). Such files are
+read entry by entry (their text in memory, each entry parsed and kept as arrays), so memory stays near twice the
+file's size: `python benchmarks/bench_poses_memory.py` measures it at this limit."""
+MAX_JSON_BYTES = 16 * 2**20
+"""Other JSON files (an intrinsics file) are parsed whole; larger than this (16 MiB) they are refused."""
 MAX_BAD_ENTRIES = 1000
 """Bad entries of one file after which load_poses stops with one MugError: a file this broken is no poses file."""
 FAR_SIDES = 10
@@ -229,12 +234,8 @@ def _parse_int(text: str):
     return int(text) if len(text) <= _MAX_INT_DIGITS else float(text)
 
 
-def read_json(path: Path, what: str = "poses file", max_bytes: int | None = None):
-    """A JSON file -> its value; MugError (one line) if it is missing, larger than max_bytes (None: MAX_POSES_BYTES),
-    not UTF-8 or not JSON. NaN, Infinity and numbers too big for a float come back as float NaN / inf, for the caller
-    to refuse."""
-    path = Path(path)
-    max_bytes = MAX_POSES_BYTES if max_bytes is None else max_bytes
+def read_text(path: Path, what: str, max_bytes: int) -> str:
+    """A UTF-8 file's text (a BOM dropped); MugError if missing, larger than max_bytes or not UTF-8."""
     try:
         if path.stat().st_size > max_bytes:
             raise MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
@@ -249,7 +250,15 @@ def read_json(path: Path, what: str = "poses file", max_bytes: int | None = None
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise MugError(f"{path}: {what} is not UTF-8 text (byte {exc.start}); save it as UTF-8 JSON") from exc
-    del data
+    return text
+
+
+def read_json(path: Path, what: str = "intrinsics JSON", max_bytes: int | None = None):
+    """A small JSON file, parsed whole -> its value; MugError (one line) if it is missing, larger than max_bytes
+    (None: MAX_JSON_BYTES), not UTF-8 or not JSON. NaN, Infinity and numbers too big for a float come back as float
+    NaN / inf, for the caller to refuse. (Poses files are read entry by entry: _JsonStream.)"""
+    path = Path(path)
+    text = read_text(path, what, MAX_JSON_BYTES if max_bytes is None else max_bytes)
     for parse_int in (None, _parse_int):  # _parse_int (slow: a call per integer) only after an over-long integer
         try:
             return json.loads(text, parse_int=parse_int)
@@ -260,6 +269,101 @@ def read_json(path: Path, what: str = "poses file", max_bytes: int | None = None
         except ValueError as exc:  # Python's limit on the digits of an int
             error = exc
     raise MugError(f"{path}: cannot read the JSON of this {what} ({str(error)[:80]}); fix the file") from error
+
+
+_WS = re.compile(r"[ \t\n\r]*")
+_DECODERS = (json.JSONDecoder(), json.JSONDecoder(parse_int=_parse_int))
+_ANNOTATIONS_KEY = re.compile(r'"annotations"\s*:')
+_LAYOUT_KEY = re.compile(r'"layout"\s*:')
+
+
+class _JsonStream:
+    """A JSON text read value by value, so that a big file's top-level list (or a top-level object's lists) is
+    parsed one element at a time and never held whole as Python objects: ~10 times the text's size (a 480 MB file
+    took 5.5 GB in json.loads). The text itself stays in memory (one copy); raises MugError as read_json does."""
+
+    def __init__(self, text: str, path: Path, what: str):
+        self.text, self.pos, self.path, self.what = text, 0, path, what
+
+    def _error(self, msg: str, pos: int | None = None) -> MugError:
+        line = self.text.count("\n", 0, self.pos if pos is None else pos) + 1
+        return MugError(f"{self.path}: not valid JSON (line {line}: {msg}); fix the file")
+
+    def peek(self) -> str:
+        self.pos = _WS.match(self.text, self.pos).end()
+        return self.text[self.pos:self.pos + 1]
+
+    def value(self):
+        """The next whole value."""
+        self.peek()
+        for decoder in _DECODERS:  # the second (a call per integer) only after an over-long integer
+            try:
+                value, self.pos = decoder.raw_decode(self.text, self.pos)
+                return value
+            except json.JSONDecodeError as exc:
+                raise self._error(exc.msg, exc.pos) from exc
+            except RecursionError as exc:
+                raise MugError(f"{self.path}: JSON nested too deeply for a {self.what}; fix the file") from exc
+            except ValueError as exc:  # Python's limit on the digits of an int
+                error = exc
+        raise MugError(f"{self.path}: cannot read the JSON of this {self.what} ({str(error)[:80]}); fix the file") \
+            from error
+
+    def _open(self, bracket: str) -> bool:
+        """Past the opening bracket; True when the container is empty (its closing bracket passed too)."""
+        if self.peek() != bracket:
+            raise self._error(f"Expecting '{bracket}'")
+        self.pos += 1
+        if self.peek() == {"[": "]", "{": "}"}[bracket]:
+            self.pos += 1
+            return True
+        return False
+
+    def _next(self, close: str) -> bool:
+        """After an element: True if another follows (the comma passed), False at the end (the bracket passed)."""
+        c = self.peek()
+        self.pos += 1
+        if c == ",":
+            return True
+        if c == close:
+            return False
+        raise self._error("Expecting ',' delimiter", self.pos - 1)
+
+    def elements(self):
+        """The elements of the list that comes next, one at a time."""
+        if self._open("["):
+            return
+        more = True
+        while more:
+            yield self.value()
+            more = self._next("]")
+
+    def members(self):
+        """The keys of the object that comes next; after each, the caller reads its value (value, elements, skip)."""
+        if self._open("{"):
+            return
+        more = True
+        while more:
+            if self.peek() != '"':
+                raise self._error("Expecting property name enclosed in double quotes")
+            key = self.value()
+            if self.peek() != ":":
+                raise self._error("Expecting ':' delimiter")
+            self.pos += 1
+            yield key
+            more = self._next("}")
+
+    def skip(self) -> None:
+        """Pass over the next value (a list element by element: never whole in memory)."""
+        if self.peek() == "[":
+            for _ in self.elements():
+                pass
+        else:
+            self.value()
+
+    def end(self) -> None:
+        if self.peek():
+            raise self._error("Extra data")
 
 
 def _rejecter(path: Path, on_error):
@@ -316,14 +420,8 @@ def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
     return ImagePoses(name, size[0], size[1], stack_people(people), intrinsics)
 
 
-def _parse_ours(data: dict, path: Path, layout: str | None, reject) -> list[ImagePoses]:
-    if isinstance(data.get("annotations"), list):  # a COCO dataset file: its own images and annotations
-        return _parse_coco_results(data["annotations"], None, path, layout, reject, meta=data)
-    images = data.get("images")
-    if not isinstance(images, list):
-        raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
-    if layout is None:
-        layout = _check_layout(data.get("layout"), f"{path}: \"layout\"")
+def _parse_images(images, path: Path, layout: str | None, reject) -> list[ImagePoses]:
+    """Our schema's image entries (any iterable: a list, or a stream's elements) -> their ImagePoses."""
     out = []
     for i, img in enumerate(images):
         try:
@@ -333,27 +431,72 @@ def _parse_ours(data: dict, path: Path, layout: str | None, reject) -> list[Imag
     return out
 
 
+def _parse_object(stream: _JsonStream, path: Path, layout: str | None, reject) -> list[ImagePoses]:
+    """A top-level object: our schema ({"layout", "images"}), or a COCO dataset file ("images" + "annotations"),
+    read key by key. Our "images" are parsed as they stream by, unless a "layout" key comes after them (they are
+    passed over and read again once it is known); a file with an "annotations" key keeps its "images" as they are
+    (COCO image records are small) and streams the annotations when they come after them, as COCO writes them."""
+    text = stream.text
+    coco = _ANNOTATIONS_KEY.search(text) is not None  # maybe a COCO dataset file; settled when its keys are read
+    given = layout
+    file_layout, seen_layout = None, False
+    parsed = raw = images_at = annotations = None
+    coco_images = None
+    for key in stream.members():
+        if key == "layout":
+            file_layout, seen_layout = stream.value(), True
+        elif key == "images":
+            if stream.peek() != "[":
+                raw = stream.value()  # not a list: refused below, as json would show it
+            elif coco:
+                raw = list(stream.elements())
+            elif given is None and not seen_layout and _LAYOUT_KEY.search(text, stream.pos):
+                images_at = stream.pos  # a "layout" may follow: read them again once it is known
+                stream.skip()
+            else:
+                lay = given if given is not None else _check_layout(file_layout, f"{path}: \"layout\"")
+                parsed = _parse_images(stream.elements(), path, lay, reject)
+        elif key == "annotations" and coco:
+            if stream.peek() == "[" and isinstance(raw, list):  # after the image records: streamed
+                coco_images = _coco_images(raw, path, reject)
+                annotations = _add_detections(stream.elements(), coco_images, path, path, layout, reject)
+            else:
+                annotations = stream.value()
+        else:
+            stream.skip()
+    stream.end()
+    if annotations is not None and isinstance(annotations, list) or coco_images is not None:
+        if coco_images is None:
+            if not isinstance(raw, list):
+                raise MugError(f'{path}: expected a COCO-style file with '
+                               '"images": [{"id", "file_name", "width", "height"}]')
+            coco_images = _coco_images(raw, path, reject)
+            _add_detections(annotations, coco_images, path, path, layout, reject)
+        return _coco_out(coco_images, reject)
+    if parsed is not None:
+        return parsed
+    if raw is None and images_at is None:
+        raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
+    if raw is not None and not isinstance(raw, list):
+        raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
+    lay = given if given is not None else _check_layout(file_layout, f"{path}: \"layout\"")
+    if raw is not None:
+        return _parse_images(raw, path, lay, reject)
+    stream.pos = images_at
+    return _parse_images(stream.elements(), path, lay, reject)
+
+
 def _coco_id(value, where: str, what: str = "image_id"):
     if isinstance(value, bool) or not isinstance(value, (int, str)):
         raise MugError(f"{where}: {what} must be an integer or a string, got {_show(value)}")
     return value
 
 
-def _parse_coco_results(results: list, images_path: Path | None, path: Path, layout: str | None,
-                        reject, meta: dict | None = None) -> list[ImagePoses]:
-    """COCO keypoint results (or a COCO dataset's "annotations"), with the image records of images_path (or of
-    meta, the dataset file itself)."""
-    if meta is None:
-        if images_path is None:
-            raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
-        meta = read_json(images_path, "COCO image list")
-    images_path = images_path or path
-    if not isinstance(meta, dict) or not isinstance(meta.get("images"), list):
-        raise MugError(f'{images_path}: expected a COCO-style file with '
-                       '"images": [{"id", "file_name", "width", "height"}]')
-    images: dict = {}  # id -> [where, name, (w, h), people]
+def _coco_images(records: list, images_path: Path, reject) -> tuple[dict, set]:
+    """A COCO file's "images" records -> ({id: [where, name, (w, h), people]}, ids refused)."""
+    images: dict = {}
     refused: set = set()  # ids of image records refused (their detections go with them, unreported)
-    for i, rec in enumerate(meta["images"]):
+    for i, rec in enumerate(records):
         where = f"{images_path}: images[{i}]"
         try:
             if not isinstance(rec, dict):
@@ -366,10 +509,18 @@ def _parse_coco_results(results: list, images_path: Path | None, path: Path, lay
             name = _name(rec.get("file_name"), f"{where} (id {_show(key)})")
             where = f"{where} (id {_show(key)}, {_show_name(name)})"
             size = (_side(rec.get("width"), f"{where}.width"), _side(rec.get("height"), f"{where}.height"))
-            images[key] = [where, name, size, []]
+            images[key] = [where, name, size, [], 0]  # ..., people, how many detections name it
             refused.discard(key)
         except MugError as exc:
             reject(exc)
+    return images, refused
+
+
+def _add_detections(results, coco_images: tuple[dict, set], images_path: Path, path: Path, layout: str | None,
+                    reject) -> None:
+    """COCO keypoint results (any iterable) -> each person added to its image of coco_images (at most MAX_PEOPLE
+    kept: an image with more is refused by _coco_out)."""
+    images, refused = coco_images
     for k, det in enumerate(results):
         where = f"{path}: [{k}]"
         try:
@@ -380,17 +531,43 @@ def _parse_coco_results(results: list, images_path: Path | None, path: Path, lay
                 continue
             if key not in images:
                 raise MugError(f"{where}: image_id {_show(key)} is not in {images_path}")
-            _, name, size, people = images[key]
-            people.append(_parse_person(det, f"{where} (image_id {_show(key)})", layout, size, xywh=True))
+            image = images[key]
+            image[4] += 1
+            if image[4] > MAX_PEOPLE:  # the image is refused at the end; no need to keep more of its people
+                continue
+            image[3].append(_parse_person(det, f"{where} (image_id {_show(key)})", layout, image[2], xywh=True))
         except MugError as exc:
             reject(exc)
+
+
+def _coco_out(coco_images: tuple[dict, set], reject) -> list[ImagePoses]:
     out = []
-    for where, name, size, people in images.values():
-        if len(people) > MAX_PEOPLE:
-            reject(_too_many(where, len(people)))
+    for where, name, size, people, count in coco_images[0].values():
+        if count > MAX_PEOPLE:
+            reject(_too_many(where, count))
             continue
         out.append(ImagePoses(name, size[0], size[1], stack_people(people)))
     return out
+
+
+def _read_coco_images(images_path: Path) -> list:
+    """The "images" records of a COCO-style file (its other keys, "annotations" among them, streamed past)."""
+    stream = _JsonStream(read_text(images_path, "COCO image list", MAX_POSES_BYTES), images_path, "COCO image list")
+    records = None
+    if stream.peek() != "{":
+        stream.value()
+        stream.end()
+    else:
+        for key in stream.members():
+            if key == "images" and stream.peek() == "[":
+                records = list(stream.elements())
+            else:
+                stream.skip()
+        stream.end()
+    if records is None:
+        raise MugError(f'{images_path}: expected a COCO-style file with '
+                       '"images": [{"id", "file_name", "width", "height"}]')
+    return records
 
 
 def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error=None,
@@ -401,15 +578,24 @@ def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error
     Raises only MugError. A bad entry (an image of our schema; a COCO detection or image record) raises, or, when
     on_error is given, is passed to on_error(MugError) and left out while every good entry comes out; more than
     MAX_BAD_ENTRIES of them stop the file with one MugError. A whole-file problem (unreadable, not JSON, no
-    "images", an unknown layout) always raises."""
+    "images", an unknown layout) always raises. The file is read entry by entry (see MAX_POSES_BYTES)."""
     path = Path(path)
     layout = _check_layout(layout, "layout")
     reject = _rejecter(path, on_error)
-    data = read_json(path)
-    if isinstance(data, list):
-        return _parse_coco_results(data, None if coco_images is None else Path(coco_images), path, layout, reject)
-    if isinstance(data, dict):
-        return _parse_ours(data, path, layout, reject)
+    stream = _JsonStream(read_text(path, "poses file", MAX_POSES_BYTES), path, "poses file")
+    first = stream.peek()
+    if first == "[":
+        if coco_images is None:
+            raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
+        images_path = Path(coco_images)
+        images = _coco_images(_read_coco_images(images_path), images_path, reject)
+        _add_detections(stream.elements(), images, images_path, path, layout, reject)
+        stream.end()
+        return _coco_out(images, reject)
+    if first == "{":
+        return _parse_object(stream, path, layout, reject)
+    stream.value()
+    stream.end()
     raise MugError(f'{path}: expected {{"images": [...]}} or a list of COCO keypoint results')
 
 

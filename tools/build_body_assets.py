@@ -22,9 +22,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mugcli.body import ANNY_TO_CAM, save_body_assets  # noqa: E402
+from mugcli.body import ANNY_TO_CAM, body_assets_npz  # noqa: E402
 from mugcli.constants import NUM_TEMPLATES  # noqa: E402
 from mugcli.joints import COCO17_NAMES, JOINT_INDEX, NUM_JOINTS, ROOT  # noqa: E402
+from mugcli.outputs import write_atomic  # noqa: E402
 
 TEMPLATE_SEED = 20240611  # the 10 sampled template bodies are fixed by this seed
 
@@ -126,10 +127,10 @@ def main() -> None:
     print(f"upsampling error on {args.eval_bodies} posed bodies: mean {errors.mean():.1f} mm, "
           f"95th percentile {np.percentile(errors, 95):.1f} mm, max {errors.max():.1f} mm")
 
-    save_body_assets(args.out, faces=faces, coarse_index=coarse_index, coarse_faces=coarse_faces, upsample=u,
-                     regressor=w19, regressor_coarse=w19_coarse, template_vertices=tmpl_coarse,
-                     template_joints=joints, nearest_joints=nearest, rest_vertices=verts[0],
-                     upsample_error_mm=np.array([errors.mean(), np.percentile(errors, 95)]))
+    write_atomic(args.out, body_assets_npz(
+        faces=faces, coarse_index=coarse_index, coarse_faces=coarse_faces, upsample=u, regressor=w19,
+        regressor_coarse=w19_coarse, template_vertices=tmpl_coarse, template_joints=joints, nearest_joints=nearest,
+        rest_vertices=verts[0], upsample_error_mm=np.array([errors.mean(), np.percentile(errors, 95)])))
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
 
 
