@@ -137,6 +137,15 @@ def _rows(rows, where: str) -> np.ndarray:
         rows = [rows[i:i + 3] for i in range(0, len(rows), 3)]
     if len(rows) > _MAX_ROWS:
         raise MugError(f"{where}: {len(rows)} rows; no layout has more than {_MAX_ROWS} joints")
+    if all(type(row) is list and len(row) == 3 for row in rows) \
+            and all(type(v) is float or type(v) is int for row in rows for v in row):  # the usual file: at once
+        try:
+            out = np.array(rows, np.float64)
+        except OverflowError:  # an int beyond float range
+            out = np.full((len(rows), 3), np.inf)
+        if not np.isfinite(out).all():
+            raise MugError(f"{where}: keypoints contain NaN or infinity; mark a missing joint [0, 0, 0]")
+        return out
     for r, row in enumerate(rows):
         if not isinstance(row, (list, tuple)) or len(row) not in (2, 3):
             raise MugError(f"{where}[{r}]: must be [x, y, confidence], got {_show(row)}")
@@ -158,6 +167,13 @@ def keypoints_from_rows(rows, where: str, layout: str | None = None,
     17 -> coco17, 19 -> mug19, 16/25/26 -> mpii16/body25/halpe26) -> (19, 2) float32 xy pixels and (19,) float32
     score in JOINT_NAMES order (joints.layout_to_19). size: the image's (width, height) in pixels; a point far outside
     it (FAR_SIDES) is refused. Raises MugError naming `where`."""
+    arr, name = _checked_rows(rows, where, layout, size)
+    xy19, s19 = layout_to_19(arr[None, :, :2], np.clip(arr[None, :, 2], 0.0, 1.0), name)
+    return xy19[0], s19[0]
+
+
+def _checked_rows(rows, where: str, layout: str | None, size: tuple[int, int] | None) -> tuple[np.ndarray, str]:
+    """keypoints_from_rows' checks: (K, 3) float64 rows and their layout's name."""
     arr = _rows(rows, where)
     k = len(arr)
     name = layout if layout is not None else layout_for_count(k)
@@ -174,8 +190,7 @@ def keypoints_from_rows(rows, where: str, layout: str | None = None,
         x, y = arr[far[0], :2]
         raise MugError(f"{where}[{far[0]}]: ({x:.6g}, {y:.6g}) px lies far outside {_where_size(size)}; "
                        "give keypoints in pixels of this image")
-    xy19, s19 = layout_to_19(arr[None, :, :2], np.clip(arr[None, :, 2], 0.0, 1.0), name)
-    return xy19[0], s19[0]
+    return arr, name
 
 
 def _parse_box(bbox, where: str, size: tuple[int, int] | None, xywh: bool = False) -> np.ndarray:
@@ -388,15 +403,31 @@ def _check_layout(layout, where: str) -> str | None:
 
 
 def _parse_person(person, where: str, layout: str | None, size: tuple[int, int], xywh: bool = False) -> tuple:
+    """One person, checked: (rows (K, 3), layout name, score or None, box); _map_people maps them to our joints."""
     if not isinstance(person, dict) or "keypoints" not in person:
         raise MugError(f'{where}: must be an object {{"keypoints": [[x, y, confidence], ...]}}, got {_show(person)}')
-    xy, score = keypoints_from_rows(person["keypoints"], f"{where}.keypoints", layout, size)
+    arr, name = _checked_rows(person["keypoints"], f"{where}.keypoints", layout, size)
     box = _parse_box(person.get("bbox"), f"{where}.bbox", size, xywh)
     pscore = person.get("score")
-    pscore = float(score.mean()) if pscore is None else _number(pscore, f"{where}.score")
-    if not 0.0 <= pscore <= 1.0:
-        raise MugError(f"{where}.score: {pscore:g} is outside 0..1; give a confidence from 0 to 1")
-    return xy, score, pscore, box
+    if pscore is not None:
+        pscore = _number(pscore, f"{where}.score")
+        if not 0.0 <= pscore <= 1.0:
+            raise MugError(f"{where}.score: {pscore:g} is outside 0..1; give a confidence from 0 to 1")
+    return arr, name, pscore, box
+
+
+def _map_people(people: list[tuple]) -> list[tuple]:
+    """_parse_person's people of one image -> (xy (19, 2), score (19,), person score, box), each layout's people
+    mapped at once (joints.layout_to_19); a person without a score gets the mean of its joints' scores."""
+    out: list = [None] * len(people)
+    for name in dict.fromkeys(p[1] for p in people):
+        idx = [i for i, p in enumerate(people) if p[1] == name]
+        rows = np.stack([people[i][0] for i in idx])
+        xy19, s19 = layout_to_19(rows[:, :, :2], np.clip(rows[:, :, 2], 0.0, 1.0), name)
+        for j, i in enumerate(idx):
+            _, _, pscore, box = people[i]
+            out[i] = (xy19[j], s19[j], float(s19[j].mean()) if pscore is None else pscore, box)
+    return out
 
 
 def _too_many(where: str, n: int) -> MugError:
@@ -417,7 +448,7 @@ def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
     if len(people_in) > MAX_PEOPLE:
         raise _too_many(where, len(people_in))
     people = [_parse_person(p, f"{where}.people[{k}]", layout, size) for k, p in enumerate(people_in)]
-    return ImagePoses(name, size[0], size[1], stack_people(people), intrinsics)
+    return ImagePoses(name, size[0], size[1], stack_people(_map_people(people)), intrinsics)
 
 
 def _parse_images(images, path: Path, layout: str | None, reject) -> list[ImagePoses]:
@@ -546,7 +577,7 @@ def _coco_out(coco_images: tuple[dict, set], reject) -> list[ImagePoses]:
         if count > MAX_PEOPLE:
             reject(_too_many(where, count))
             continue
-        out.append(ImagePoses(name, size[0], size[1], stack_people(people)))
+        out.append(ImagePoses(name, size[0], size[1], stack_people(_map_people(people))))
     return out
 
 
@@ -586,6 +617,8 @@ def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error
     first = stream.peek()
     if first == "[":
         if coco_images is None:
+            stream.skip()  # a JSON error first, as a whole-file parse would report it (element by element)
+            stream.end()
             raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
         images_path = Path(coco_images)
         images = _coco_images(_read_coco_images(images_path), images_path, reject)

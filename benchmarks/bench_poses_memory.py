@@ -1,0 +1,95 @@
+"""Peak memory of reading a poses file (poses.load_poses) at a given size: the bound behind the README's
+"poses files of 512 MiB".
+
+    python benchmarks/bench_poses_memory.py --mib 512 --people 100     # the issue-25 shape: 100 people an image
+    python benchmarks/bench_poses_memory.py --mib 512 --people 1       # many small entries
+    python benchmarks/bench_poses_memory.py --mib 512 --coco           # COCO keypoint results + an image list
+
+Writes the file into a temporary folder, reads it in a fresh process (its own peak: VmHWM, not ru_maxrss, which a
+child inherits from its parent) and prints the file's size, the entries, the seconds and the peak RSS. The process
+needs ~60 MB before it reads anything (Python, numpy).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+READ = """
+import sys, time
+from mugcli.poses import load_poses
+t = time.time()
+entries = load_poses(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None)
+seconds = time.time() - t
+hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0]
+print(len(entries), sum(e.keypoints.num_people for e in entries), round(seconds, 1), int(hwm) // 1024)
+"""
+
+
+def person(i: int, j: int) -> str:
+    rows = ",".join(f"[{300.25 + (i + j) % 50 + 10 * (k % 2):.2f},{100.5 + 20 * k:.2f},0.9{k % 10}]" for k in range(17))
+    return f'{{"keypoints":[{rows}],"score":0.9}}'
+
+
+def write_ours(path: Path, target: int, people: int) -> int:
+    n = 0
+    with open(path, "w") as fh:
+        fh.write('{"layout": "coco17", "images": [')
+        size = 30
+        while size < target:
+            entry = (f'{{"name":"im{n:07d}.jpg","width":640,"height":480,"people":['
+                     + ",".join(person(n, j) for j in range(people)) + "]}")
+            fh.write(("," if n else "") + entry)
+            size += len(entry) + 1
+            n += 1
+        fh.write("]}")
+    return n
+
+
+def write_coco(path: Path, meta: Path, target: int) -> int:
+    n = 0
+    with open(path, "w") as fh:
+        fh.write("[")
+        size = 1
+        while size < target:
+            rows = ",".join(f"{300.25 + n % 50 + 10 * (k % 2):.2f},{100.5 + 20 * k:.2f},2" for k in range(17))
+            det = f'{{"image_id":{n // 4},"category_id":1,"keypoints":[{rows}],"score":0.9}}'
+            fh.write(("," if n else "") + det)
+            size += len(det) + 1
+            n += 1
+        fh.write("]")
+    images = [{"id": i, "file_name": f"im{i:07d}.jpg", "width": 640, "height": 480} for i in range(n // 4 + 1)]
+    meta.write_text(json.dumps({"images": images}))
+    return n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mib", type=float, default=512, help="file size, MiB")
+    ap.add_argument("--people", type=int, default=100, help="people an image (our schema)")
+    ap.add_argument("--coco", action="store_true", help="COCO keypoint results (4 people an image) + an image list")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "poses.json"
+        extra = []
+        if args.coco:
+            n = write_coco(path, Path(tmp) / "meta.json", int(args.mib * 2**20))
+            extra = [str(Path(tmp) / "meta.json")]
+        else:
+            n = write_ours(path, int(args.mib * 2**20), args.people)
+        size = path.stat().st_size
+        r = subprocess.run([sys.executable, "-c", READ, str(path), *extra], capture_output=True, text=True)
+        if r.returncode:
+            sys.exit(r.stderr)
+        entries, people, seconds, peak_mb = r.stdout.split()
+        kind = "COCO results" if args.coco else f"our schema, {args.people} people an image"
+        print(f"{kind}: {size / 2**20:.0f} MiB file ({n} {'detections' if args.coco else 'entries'}), "
+              f"{entries} images, {people} people read in {seconds} s; peak RSS {peak_mb} MB "
+              f"({int(peak_mb) / (size / 2**20):.2f} MB per MiB of file)")
+
+
+if __name__ == "__main__":
+    main()
