@@ -180,3 +180,67 @@ def test_an_address_where_nothing_answers_fails_fast_with_what_to_do():
         with pytest.raises(MugError, match=f"--address {address}: nothing answers there"):
             distributed._check_reachable(address)
     distributed._check_reachable("auto")  # left to Ray
+
+
+# ---- issue 25 on the Ray engine: one image's failure is its own, the local engine's rules ----------------------
+
+def test_ray_a_failing_preview_and_a_file_in_the_way_fail_their_images_alone(ray, tmp_path):
+    """A 40000x10 PNG's preview once raised in the actor (a UserCodeException traceback, the job gone); a file where
+    a folder goes stopped the run. Each fails its image alone now (the PNG works once render.py bounds its canvas)."""
+    d = tmp_path / "d"
+    d.mkdir()
+    for name, shape in {"a.png": (60, 80), "wide.png": (10, 40000), "b.png": (60, 80), "c.png": (60, 80)}.items():
+        cv2.imwrite(str(d / name), np.full((*shape, 3), 120, np.uint8))
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "b").write_text("mine")
+    r = run("infer", d, "--out", out, "--engine", "ray", "--preview", "--format", "none")
+    assert r.exit_code == 1 and isinstance(r.exception, SystemExit), r.output
+    failed = {json.loads(x)["input"]: json.loads(x)["error"] for x in (out / "failures.jsonl").read_text().splitlines()}
+    assert "b.png" in failed and "a file stands where an output folder goes" in failed["b.png"]
+    assert (out / "b").read_text() == "mine"
+    assert (out / "a" / "preview.jpg").is_file() and (out / "c" / "preview.jpg").is_file()
+    assert ("wide.png" in failed) != (out / "wide" / "result.json").is_file()
+    assert "Traceback" not in r.output and f"4 images: {4 - len(failed)} done" in r.output
+
+
+def test_ray_refuses_duplicates_as_the_local_engine_does(ray, photos, tmp_path):
+    listing = tmp_path / "twice.txt"
+    lines = [str(photos / "blank.png"), str(photos / "sub" / "drawn.jpg")]
+    listing.write_text("\ufeff" + "\n".join(lines + lines) + "\n")  # a BOM too, as Windows editors write
+    r = run("infer", listing, "--out", tmp_path / "o", "--engine", "ray", "--format", "none")
+    assert r.exit_code == 1 and "4 images: 2 done" in r.output and "2 failed" in r.output, r.output
+    errors = [json.loads(x)["error"] for x in (tmp_path / "o" / "failures.jsonl").read_text().splitlines()]
+    assert len(errors) == 2 and all("appears twice in the input" in e for e in errors)
+
+
+def test_ray_never_reads_its_own_outputs_back(ray, tmp_path):
+    inside = tmp_path / "inside"
+    inside.mkdir()
+    cv2.imwrite(str(inside / "a.png"), np.full((60, 80, 3), 90, np.uint8))
+    for _ in range(2):
+        r = run("infer", inside, "--recursive", "--out", inside / "out", "--engine", "ray", "--preview")
+        assert r.exit_code == 0, r.output
+    assert "1 images: 0 done (0 people), 1 skipped" in r.output
+
+
+def test_a_path_list_with_a_bom_names_its_first_path_right(tmp_path):
+    listing = tmp_path / "list.txt"
+    listing.write_bytes("\ufeffa.jpg\nb.jpg\n".encode())
+    assert [n for _, n in distributed.read_path_list(listing)] == ["a.jpg", "b.jpg"]
+
+
+def test_a_ray_that_cannot_start_is_one_line(monkeypatch):
+    """ray.init raises a bare Exception when its node cannot start (an object store that cannot be mapped)."""
+    class FakeRay:
+        @staticmethod
+        def is_initialized():
+            return False
+
+        @staticmethod
+        def init(**kw):
+            raise Exception("The current node timed out during startup. This could happen because some of the raylet "
+                            "failed to startup or the GCS has become overloaded.")
+
+    with pytest.raises(MugError, match=r"^a local Ray instance: cannot start or join Ray \(The current node timed out"):
+        distributed._connect(FakeRay, None)

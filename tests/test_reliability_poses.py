@@ -1,9 +1,9 @@
 """Big poses files: slow (the network runs ~50 ms an image; the 10,000-image run takes minutes)."""
 import json
 import os
-import resource
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -68,13 +68,38 @@ def test_a_50_mb_file_of_ones_stops_fast_in_bounded_memory(tmp_path):
     assert int(n) == 1000 and float(seconds) < 20 and int(rss_kib) < 1024 * 1024
 
 
+def _vm(field: str) -> str:
+    return f"[int(ln.split()[1]) for ln in open('/proc/self/status') if ln.startswith('{field}')][0]"
+
+
 def test_the_50_mb_file_through_the_command(tmp_path):
-    """The command prints one line for it, exit 1, and writes nothing but the (empty) --out."""
+    """The command prints one line for it, exit 1, and writes nothing but the (empty) --out; its peak memory is
+    measured in its own process (this test process's ru_maxrss is its lifetime peak: it could never fail)."""
     p = tmp_path / "ones.json"
     p.write_text("[" + ",".join(["1"] * 25_000_000) + "]")
     meta = tmp_path / "meta.json"
     meta.write_text(json.dumps({"images": [{"id": 1, "file_name": "a.jpg", "width": 10, "height": 10}]}))
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    r = CliRunner().invoke(main, ["infer", "--poses", str(p), "--coco-images", str(meta), "--out", str(tmp_path / "o")])
-    assert r.exit_code == 1 and r.output == f"error: {p}: more than 1000 bad entries; is this a poses file?\n"
-    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 1024 * 1024
+    code = (f"import atexit; atexit.register(lambda: print({_vm('VmHWM')}))\n"
+            "from mugcli.cli import main; main()")
+    r = subprocess.run([sys.executable, "-c", code, "infer", "--poses", str(p), "--coco-images", str(meta), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and r.stderr == f"error: {p}: more than 1000 bad entries; is this a poses file?\n"
+    peak_mb = int(r.stdout) / 1024
+    assert peak_mb < 100 + 3 * 48, peak_mb  # the text (twice, while it is decoded) and the entries read: no tree
+
+
+def test_reading_a_poses_file_takes_about_twice_its_size(tmp_path):
+    """Issue 25: a 480 MB file took 5.5 GB (the whole JSON tree); read entry by entry, what stays is the text and
+    the arrays. 16 MiB of 100-people images, read in a fresh process: its peak above what it held before < 2.5 x."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_poses_memory import write_ours
+
+    p = tmp_path / "p.json"
+    n = write_ours(p, 16 * 2**20, 100)
+    code = ("import sys; from mugcli.poses import load_poses\n"
+            f"before = {_vm('VmRSS')}; entries = load_poses(sys.argv[1])\n"
+            f"print(len(entries), before, {_vm('VmHWM')})")
+    r = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, timeout=600)
+    count, before, peak = map(int, r.stdout.split())
+    size_mb = p.stat().st_size / 2**20
+    assert count == n and (peak - before) / 1024 < 2.5 * size_mb, ((peak - before) / 1024, size_mb)
