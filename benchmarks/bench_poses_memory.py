@@ -39,9 +39,11 @@ def write_ours(path: Path, target: int, people: int) -> int:
     with open(path, "w") as fh:
         fh.write('{"layout": "coco17", "images": [')
         size = 30
-        while size < target:
+        while True:
             entry = (f'{{"name":"im{n:07d}.jpg","width":640,"height":480,"people":['
                      + ",".join(person(n, j) for j in range(people)) + "]}")
+            if size + len(entry) + 1 > target:
+                break
             fh.write(("," if n else "") + entry)
             size += len(entry) + 1
             n += 1
@@ -53,10 +55,12 @@ def write_coco(path: Path, meta: Path, target: int) -> int:
     n = 0
     with open(path, "w") as fh:
         fh.write("[")
-        size = 1
-        while size < target:
+        size = 2
+        while True:
             rows = ",".join(f"{300.25 + n % 50 + 10 * (k % 2):.2f},{100.5 + 20 * k:.2f},2" for k in range(17))
             det = f'{{"image_id":{n // 4},"category_id":1,"keypoints":[{rows}],"score":0.9}}'
+            if size + len(det) + 1 > target:
+                break
             fh.write(("," if n else "") + det)
             size += len(det) + 1
             n += 1
