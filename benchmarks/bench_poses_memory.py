@@ -37,8 +37,9 @@ def person(i: int, j: int) -> str:
 def write_ours(path: Path, target: int, people: int) -> int:
     n = 0
     with open(path, "w") as fh:
-        fh.write('{"layout": "coco17", "images": [')
-        size = 30
+        head = '{"layout": "coco17", "images": ['
+        fh.write(head)
+        size = len(head) + 2  # and the closing "]}"
         while True:
             entry = (f'{{"name":"im{n:07d}.jpg","width":640,"height":480,"people":['
                      + ",".join(person(n, j) for j in range(people)) + "]}")

@@ -2,9 +2,12 @@
 
 Worker does one image end to end (2D stage, reconstruction, files) and holds the sessions; the local engine below
 (run_images, run_poses) and the Ray engine (distributed.py) both call it, so both write the same folders.
-A job goes on past a bad input and lists it (failures.jsonl in --out); an image whose result.json exists is skipped
-unless overwrite is set, so an interrupted run resumes where it stopped. A disk fault (full, read-only) stops the
-job: it is not the input's fault and would fail every image after it.
+A job goes on past a bad input and lists it (failures.jsonl in --out): whatever fails while one image is read, made
+or written (a MugError, or an error of OpenCV, onnxruntime or memory below us: Worker.make) fails that image alone,
+with its reason. An image whose result.json exists is skipped unless overwrite is set, so an interrupted run resumes
+where it stopped; both engines sort their inputs with sort_items (duplicates refused, folders assigned, done ones
+skipped). A disk fault (full, read-only --out) stops the job: it is not the input's fault and would fail every image
+after it; a file or an unwritable folder in one image's way fails that image.
 
 Folder runs overlap the stages: a reader thread decodes the next images and a writer thread formats and writes the
 last one's files while the models run (onnxruntime and numpy release the GIL); at most PREFETCH images are in

@@ -132,7 +132,7 @@ def main(verbose: bool) -> None:
 @click.option("--preview", is_flag=True, help="Also write preview.jpg: meshes over the photo + bird's-eye view "
               "(--poses: over the photo each entry names, when it is beside the poses file).")
 @click.option("--threads", type=click.IntRange(0, MAX_THREADS), default=0, help="CPU threads for the models "
-              "(0: the machine's cores, at most 4; --engine ray: per actor).")
+              "(0: the machine's cores, at most 4; never more than the cores; --engine ray: per actor).")
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local: this process; ray: a Ray cluster (pip install 'mugcli[ray]', docs/cluster.md).")
 @click.option("--address", default=None, help="Ray: the cluster to join (auto, ray://host:10001); default a local one.")

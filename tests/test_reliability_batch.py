@@ -279,12 +279,16 @@ def test_list_images_reports_unreadable_folders(tmp_path, monkeypatch):
 
 # ---- 5. the terminal ---------------------------------------------------------------------------------------------
 
-def _stderr_states(tmp_path):
-    """name -> (Popen stderr argument, cleanup): a closed fd 2, a full disk, a pipe whose reader has quit."""
-    r, w = os.pipe()
-    os.close(r)  # the reader quit (`| head -1` after its line)
-    full = open("/dev/full", "w") if os.path.exists("/dev/full") else None
-    return {"pipe": w, "full": full, "closed": "closed"}
+def _stderr_target(state):
+    """The Popen stderr of a state: a pipe whose reader has quit (`| head -1` after its line), /dev/full, or
+    "closed" (fd 2 closed in the child itself)."""
+    if state == "pipe":
+        r, w = os.pipe()
+        os.close(r)
+        return w
+    if state == "full":
+        return open("/dev/full", "w") if os.path.exists("/dev/full") else None
+    return "closed"
 
 
 @pytest.mark.parametrize("state", ["pipe", "full", "closed"])
@@ -292,7 +296,7 @@ def test_results_do_not_depend_on_stderr(tmp_path, state):
     """26 results and 26 error lines: each way of losing stderr once stopped the run after 0 or 9 results."""
     entries = [dict(ONE, name=f"im{i:02d}.jpg") if i % 2 else {"name": f"bad{i:02d}.jpg"} for i in range(52)]
     p = poses_file(tmp_path / "p.json", entries)
-    target = _stderr_states(tmp_path)[state]
+    target = _stderr_target(state)
     if target is None:
         pytest.skip("no /dev/full here")
     kw = {"stdout": subprocess.DEVNULL}

@@ -1,0 +1,75 @@
+"""Peak memory of one `mug infer` run at the README's other bounds (the poses file's: bench_poses_memory.py).
+
+    python benchmarks/bench_bounds.py image --mpx 150 [--preview]   # one photo of the pixel limit (150 Mpx)
+    python benchmarks/bench_bounds.py people --people 128 [--preview]  # one poses entry of the people limit
+    python benchmarks/bench_bounds.py threads --threads 256           # the thread limit, a 3-photo folder
+
+Each runs the command in a fresh process and prints its peak RSS (VmHWM, read at exit) and its summary line.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+RUN = ("import atexit\n"
+       "atexit.register(lambda: print([int(l.split()[1]) for l in open('/proc/self/status') "
+       "if l.startswith('VmHWM')][0] // 1024))\n"
+       "from mugcli.cli import main; main()")
+
+
+def mug(*args) -> tuple[int, str]:
+    r = subprocess.run([sys.executable, "-c", RUN, "infer", *map(str, args)], capture_output=True, text=True)
+    summary = [ln for ln in r.stderr.splitlines() if " images: " in ln or ln.startswith("error:")]
+    return int(r.stdout.strip().splitlines()[-1]), "; ".join(summary)[:300]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=["image", "people", "threads"])
+    ap.add_argument("--mpx", type=float, default=150)
+    ap.add_argument("--people", type=int, default=128)
+    ap.add_argument("--threads", type=int, default=256)
+    ap.add_argument("--preview", action="store_true")
+    args = ap.parse_args()
+    extra = ["--preview"] if args.preview else []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if args.what == "image":
+            w = int(math.sqrt(args.mpx * 1e6 * 1.5))
+            h = int(args.mpx * 1e6 // w)
+            img = np.full((h, w, 3), 110, np.uint8)
+            cv2.rectangle(img, (w // 3, h // 4), (w // 2, h - h // 8), (40, 60, 200), -1)
+            cv2.imwrite(str(tmp / "big.jpg"), img)
+            del img
+            peak, line = mug(tmp / "big.jpg", "--out", tmp / "o", *extra)
+            what = f"one {w}x{h} JPEG ({w * h / 1e6:.0f} Mpx)"
+        elif args.what == "people":
+            rng = np.random.default_rng(0)
+            people = []
+            for k in range(args.people):
+                cx, cy = 100 + 140 * (k % 16), 300 + 500 * (k // 16)
+                rows = [[cx + 30 * math.sin(j) + rng.normal(), cy + 20 * j, 0.9] for j in range(17)]
+                people.append({"keypoints": rows, "score": 0.9})
+            (tmp / "p.json").write_text(json.dumps({"images": [{"name": "crowd.jpg", "width": 2400, "height": 4400,
+                                                                 "people": people}]}))
+            peak, line = mug("--poses", tmp / "p.json", "--out", tmp / "o", *extra)
+            what = f"one poses entry of {args.people} people"
+        else:
+            (tmp / "d").mkdir()
+            for i in range(3):
+                cv2.imwrite(str(tmp / "d" / f"{i}.jpg"), np.full((480, 640, 3), 60 + 40 * i, np.uint8))
+            peak, line = mug(tmp / "d", "--out", tmp / "o", "--threads", args.threads, "--format", "none")
+            what = f"3 photos with --threads {args.threads}"
+        print(f"{what}{' with --preview' if args.preview else ''}: peak RSS {peak} MB ({line})")
+
+
+if __name__ == "__main__":
+    main()
