@@ -52,6 +52,8 @@ class MugGroup(click.Group):
         except MugError as exc:
             _fail(str(exc))
             sys.exit(1)
+        finally:
+            terminal.interrupts_raise()  # infer's start-up handler never outlives the command (library callers)
 
 
 def _in_range(lo: float, hi: float, unit: str):
