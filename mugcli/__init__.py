@@ -15,8 +15,9 @@ The arguments are checked as `mug infer` checks its options and poses files (the
 every problem is a MugError naming the argument. Data flow and stages: docs/architecture.md; each stage module
 stays usable on its own (stage2d.Stage2D, pipeline.Reconstructor, export.result_files, ...).
 """
-from __future__ import annotations
+from __future__ import annotations  # noqa: I001  (terminal first: Ctrl-C while `mug` starts exits 130)
 
+from . import terminal  # noqa: F401
 import re
 from contextlib import contextmanager
 from functools import lru_cache

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -40,17 +41,19 @@ import numpy as np
 from .constants import FOCAL_RANGE_PX, MAX_IMAGE_SIDE_PX, MAX_PEOPLE
 from .errors import MugError
 from .joints import JOINT_NAMES, LAYOUTS, layout_for_count, layout_to_19
+from .jsonfile import MAX_JSON_BYTES, JsonStream, read_json, read_text  # noqa: F401  (read_json, MAX_JSON_BYTES: API)
 from .keypoints import ImagePoses, stack_people
 
 MAX_POSES_BYTES = 512 * 2**20
-"""A poses (or COCO image list) file larger than this, bytes, is refused before it is read (512 MiB)."""
+"""A poses (or COCO image list) file larger than this, bytes, is refused before it is read (512 MiB). Such files are
+read entry by entry (their text in memory, each entry parsed and kept as arrays), so memory stays near twice the
+file's size: `python benchmarks/bench_poses_memory.py` measures it at this limit."""
 MAX_BAD_ENTRIES = 1000
 """Bad entries of one file after which load_poses stops with one MugError: a file this broken is no poses file."""
 FAR_SIDES = 10
 """Keypoints, box corners and principal points may lie at most this many image sizes outside the image (as
 camera.Camera's principal point): x in [-10 W, 11 W], y in [-10 H, 11 H]."""
 _MAX_ROWS = max(len(names) for names in LAYOUTS.values())
-_MAX_INT_DIGITS = 4000  # longer JSON integers are read as floats (inf), so Python's int limit never raises
 
 
 def _show(value) -> str:
@@ -132,6 +135,15 @@ def _rows(rows, where: str) -> np.ndarray:
         rows = [rows[i:i + 3] for i in range(0, len(rows), 3)]
     if len(rows) > _MAX_ROWS:
         raise MugError(f"{where}: {len(rows)} rows; no layout has more than {_MAX_ROWS} joints")
+    if all(type(row) is list and len(row) == 3 for row in rows) \
+            and all(type(v) is float or type(v) is int for row in rows for v in row):  # the usual file: at once
+        try:
+            out = np.array(rows, np.float64)
+        except OverflowError:  # an int beyond float range
+            out = np.full((len(rows), 3), np.inf)
+        if not np.isfinite(out).all():
+            raise MugError(f"{where}: keypoints contain NaN or infinity; mark a missing joint [0, 0, 0]")
+        return out
     for r, row in enumerate(rows):
         if not isinstance(row, (list, tuple)) or len(row) not in (2, 3):
             raise MugError(f"{where}[{r}]: must be [x, y, confidence], got {_show(row)}")
@@ -153,6 +165,13 @@ def keypoints_from_rows(rows, where: str, layout: str | None = None,
     17 -> coco17, 19 -> mug19, 16/25/26 -> mpii16/body25/halpe26) -> (19, 2) float32 xy pixels and (19,) float32
     score in JOINT_NAMES order (joints.layout_to_19). size: the image's (width, height) in pixels; a point far outside
     it (FAR_SIDES) is refused. Raises MugError naming `where`."""
+    arr, name = _checked_rows(rows, where, layout, size)
+    xy19, s19 = layout_to_19(arr[None, :, :2], np.clip(arr[None, :, 2], 0.0, 1.0), name)
+    return xy19[0], s19[0]
+
+
+def _checked_rows(rows, where: str, layout: str | None, size: tuple[int, int] | None) -> tuple[np.ndarray, str]:
+    """keypoints_from_rows' checks: (K, 3) float64 rows and their layout's name."""
     arr = _rows(rows, where)
     k = len(arr)
     name = layout if layout is not None else layout_for_count(k)
@@ -169,8 +188,7 @@ def keypoints_from_rows(rows, where: str, layout: str | None = None,
         x, y = arr[far[0], :2]
         raise MugError(f"{where}[{far[0]}]: ({x:.6g}, {y:.6g}) px lies far outside {_where_size(size)}; "
                        "give keypoints in pixels of this image")
-    xy19, s19 = layout_to_19(arr[None, :, :2], np.clip(arr[None, :, 2], 0.0, 1.0), name)
-    return xy19[0], s19[0]
+    return arr, name
 
 
 def _parse_box(bbox, where: str, size: tuple[int, int] | None, xywh: bool = False) -> np.ndarray:
@@ -223,43 +241,9 @@ def parse_intrinsics(obj, where: str, size: tuple[int, int] | None = None) -> di
     return out
 
 
-# ---- files -------------------------------------------------------------------------------------------------------
 
-def _parse_int(text: str):
-    return int(text) if len(text) <= _MAX_INT_DIGITS else float(text)
-
-
-def read_json(path: Path, what: str = "poses file", max_bytes: int | None = None):
-    """A JSON file -> its value; MugError (one line) if it is missing, larger than max_bytes (None: MAX_POSES_BYTES),
-    not UTF-8 or not JSON. NaN, Infinity and numbers too big for a float come back as float NaN / inf, for the caller
-    to refuse."""
-    path = Path(path)
-    max_bytes = MAX_POSES_BYTES if max_bytes is None else max_bytes
-    try:
-        if path.stat().st_size > max_bytes:
-            raise MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
-        with open(path, "rb") as fh:
-            data = fh.read(max_bytes + 1)
-    except (OSError, ValueError) as exc:
-        raise MugError(f"{path}: cannot read {what} ({getattr(exc, 'strerror', None) or exc}); check the path") \
-            from exc
-    if len(data) > max_bytes:
-        raise MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise MugError(f"{path}: {what} is not UTF-8 text (byte {exc.start}); save it as UTF-8 JSON") from exc
-    del data
-    for parse_int in (None, _parse_int):  # _parse_int (slow: a call per integer) only after an over-long integer
-        try:
-            return json.loads(text, parse_int=parse_int)
-        except json.JSONDecodeError as exc:
-            raise MugError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg}); fix the file") from exc
-        except RecursionError as exc:
-            raise MugError(f"{path}: JSON nested too deeply for a {what}; fix the file") from exc
-        except ValueError as exc:  # Python's limit on the digits of an int
-            error = exc
-    raise MugError(f"{path}: cannot read the JSON of this {what} ({str(error)[:80]}); fix the file") from error
+_ANNOTATIONS_KEY = re.compile(r'"annotations"\s*:')
+_LAYOUT_KEY = re.compile(r'"layout"\s*:')
 
 
 def _rejecter(path: Path, on_error):
@@ -284,15 +268,31 @@ def _check_layout(layout, where: str) -> str | None:
 
 
 def _parse_person(person, where: str, layout: str | None, size: tuple[int, int], xywh: bool = False) -> tuple:
+    """One person, checked: (rows (K, 3), layout name, score or None, box); _map_people maps them to our joints."""
     if not isinstance(person, dict) or "keypoints" not in person:
         raise MugError(f'{where}: must be an object {{"keypoints": [[x, y, confidence], ...]}}, got {_show(person)}')
-    xy, score = keypoints_from_rows(person["keypoints"], f"{where}.keypoints", layout, size)
+    arr, name = _checked_rows(person["keypoints"], f"{where}.keypoints", layout, size)
     box = _parse_box(person.get("bbox"), f"{where}.bbox", size, xywh)
     pscore = person.get("score")
-    pscore = float(score.mean()) if pscore is None else _number(pscore, f"{where}.score")
-    if not 0.0 <= pscore <= 1.0:
-        raise MugError(f"{where}.score: {pscore:g} is outside 0..1; give a confidence from 0 to 1")
-    return xy, score, pscore, box
+    if pscore is not None:
+        pscore = _number(pscore, f"{where}.score")
+        if not 0.0 <= pscore <= 1.0:
+            raise MugError(f"{where}.score: {pscore:g} is outside 0..1; give a confidence from 0 to 1")
+    return arr, name, pscore, box
+
+
+def _map_people(people: list[tuple]) -> list[tuple]:
+    """_parse_person's people of one image -> (xy (19, 2), score (19,), person score, box), each layout's people
+    mapped at once (joints.layout_to_19); a person without a score gets the mean of its joints' scores."""
+    out: list = [None] * len(people)
+    for name in dict.fromkeys(p[1] for p in people):
+        idx = [i for i, p in enumerate(people) if p[1] == name]
+        rows = np.stack([people[i][0] for i in idx])
+        xy19, s19 = layout_to_19(rows[:, :, :2], np.clip(rows[:, :, 2], 0.0, 1.0), name)
+        for j, i in enumerate(idx):
+            _, _, pscore, box = people[i]
+            out[i] = (xy19[j], s19[j], float(s19[j].mean()) if pscore is None else pscore, box)
+    return out
 
 
 def _too_many(where: str, n: int) -> MugError:
@@ -313,17 +313,11 @@ def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
     if len(people_in) > MAX_PEOPLE:
         raise _too_many(where, len(people_in))
     people = [_parse_person(p, f"{where}.people[{k}]", layout, size) for k, p in enumerate(people_in)]
-    return ImagePoses(name, size[0], size[1], stack_people(people), intrinsics)
+    return ImagePoses(name, size[0], size[1], stack_people(_map_people(people)), intrinsics)
 
 
-def _parse_ours(data: dict, path: Path, layout: str | None, reject) -> list[ImagePoses]:
-    if isinstance(data.get("annotations"), list):  # a COCO dataset file: its own images and annotations
-        return _parse_coco_results(data["annotations"], None, path, layout, reject, meta=data)
-    images = data.get("images")
-    if not isinstance(images, list):
-        raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
-    if layout is None:
-        layout = _check_layout(data.get("layout"), f"{path}: \"layout\"")
+def _parse_images(images, path: Path, layout: str | None, reject) -> list[ImagePoses]:
+    """Our schema's image entries (any iterable: a list, or a stream's elements) -> their ImagePoses."""
     out = []
     for i, img in enumerate(images):
         try:
@@ -333,27 +327,72 @@ def _parse_ours(data: dict, path: Path, layout: str | None, reject) -> list[Imag
     return out
 
 
+def _parse_object(stream: JsonStream, path: Path, layout: str | None, reject) -> list[ImagePoses]:
+    """A top-level object: our schema ({"layout", "images"}), or a COCO dataset file ("images" + "annotations"),
+    read key by key. Our "images" are parsed as they stream by, unless a "layout" key comes after them (they are
+    passed over and read again once it is known); a file with an "annotations" key keeps its "images" as they are
+    (COCO image records are small) and streams the annotations when they come after them, as COCO writes them."""
+    text = stream.text
+    coco = _ANNOTATIONS_KEY.search(text) is not None  # maybe a COCO dataset file; settled when its keys are read
+    given = layout
+    file_layout, seen_layout = None, False
+    parsed = raw = images_at = annotations = None
+    coco_images = None
+    for key in stream.members():
+        if key == "layout":
+            file_layout, seen_layout = stream.value(), True
+        elif key == "images":
+            if stream.peek() != "[":
+                raw = stream.value()  # not a list: refused below, as json would show it
+            elif coco:
+                raw = list(stream.elements())
+            elif given is None and not seen_layout and _LAYOUT_KEY.search(text, stream.pos):
+                images_at = stream.pos  # a "layout" may follow: read them again once it is known
+                stream.skip()
+            else:
+                lay = given if given is not None else _check_layout(file_layout, f"{path}: \"layout\"")
+                parsed = _parse_images(stream.elements(), path, lay, reject)
+        elif key == "annotations" and coco:
+            if stream.peek() == "[" and isinstance(raw, list):  # after the image records: streamed
+                coco_images = _coco_images(raw, path, reject)
+                annotations = _add_detections(stream.elements(), coco_images, path, path, layout, reject)
+            else:
+                annotations = stream.value()
+        else:
+            stream.skip()
+    stream.end()
+    if annotations is not None and isinstance(annotations, list) or coco_images is not None:
+        if coco_images is None:
+            if not isinstance(raw, list):
+                raise MugError(f'{path}: expected a COCO-style file with '
+                               '"images": [{"id", "file_name", "width", "height"}]')
+            coco_images = _coco_images(raw, path, reject)
+            _add_detections(annotations, coco_images, path, path, layout, reject)
+        return _coco_out(coco_images, reject)
+    if parsed is not None:
+        return parsed
+    if raw is None and images_at is None:
+        raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
+    if raw is not None and not isinstance(raw, list):
+        raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
+    lay = given if given is not None else _check_layout(file_layout, f"{path}: \"layout\"")
+    if raw is not None:
+        return _parse_images(raw, path, lay, reject)
+    stream.pos = images_at
+    return _parse_images(stream.elements(), path, lay, reject)
+
+
 def _coco_id(value, where: str, what: str = "image_id"):
     if isinstance(value, bool) or not isinstance(value, (int, str)):
         raise MugError(f"{where}: {what} must be an integer or a string, got {_show(value)}")
     return value
 
 
-def _parse_coco_results(results: list, images_path: Path | None, path: Path, layout: str | None,
-                        reject, meta: dict | None = None) -> list[ImagePoses]:
-    """COCO keypoint results (or a COCO dataset's "annotations"), with the image records of images_path (or of
-    meta, the dataset file itself)."""
-    if meta is None:
-        if images_path is None:
-            raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
-        meta = read_json(images_path, "COCO image list")
-    images_path = images_path or path
-    if not isinstance(meta, dict) or not isinstance(meta.get("images"), list):
-        raise MugError(f'{images_path}: expected a COCO-style file with '
-                       '"images": [{"id", "file_name", "width", "height"}]')
-    images: dict = {}  # id -> [where, name, (w, h), people]
+def _coco_images(records: list, images_path: Path, reject) -> tuple[dict, set]:
+    """A COCO file's "images" records -> ({id: [where, name, (w, h), people]}, ids refused)."""
+    images: dict = {}
     refused: set = set()  # ids of image records refused (their detections go with them, unreported)
-    for i, rec in enumerate(meta["images"]):
+    for i, rec in enumerate(records):
         where = f"{images_path}: images[{i}]"
         try:
             if not isinstance(rec, dict):
@@ -366,10 +405,18 @@ def _parse_coco_results(results: list, images_path: Path | None, path: Path, lay
             name = _name(rec.get("file_name"), f"{where} (id {_show(key)})")
             where = f"{where} (id {_show(key)}, {_show_name(name)})"
             size = (_side(rec.get("width"), f"{where}.width"), _side(rec.get("height"), f"{where}.height"))
-            images[key] = [where, name, size, []]
+            images[key] = [where, name, size, [], 0]  # ..., people, how many detections name it
             refused.discard(key)
         except MugError as exc:
             reject(exc)
+    return images, refused
+
+
+def _add_detections(results, coco_images: tuple[dict, set], images_path: Path, path: Path, layout: str | None,
+                    reject) -> None:
+    """COCO keypoint results (any iterable) -> each person added to its image of coco_images (at most MAX_PEOPLE
+    kept: an image with more is refused by _coco_out)."""
+    images, refused = coco_images
     for k, det in enumerate(results):
         where = f"{path}: [{k}]"
         try:
@@ -380,17 +427,43 @@ def _parse_coco_results(results: list, images_path: Path | None, path: Path, lay
                 continue
             if key not in images:
                 raise MugError(f"{where}: image_id {_show(key)} is not in {images_path}")
-            _, name, size, people = images[key]
-            people.append(_parse_person(det, f"{where} (image_id {_show(key)})", layout, size, xywh=True))
+            image = images[key]
+            image[4] += 1
+            if image[4] > MAX_PEOPLE:  # the image is refused at the end; no need to keep more of its people
+                continue
+            image[3].append(_parse_person(det, f"{where} (image_id {_show(key)})", layout, image[2], xywh=True))
         except MugError as exc:
             reject(exc)
+
+
+def _coco_out(coco_images: tuple[dict, set], reject) -> list[ImagePoses]:
     out = []
-    for where, name, size, people in images.values():
-        if len(people) > MAX_PEOPLE:
-            reject(_too_many(where, len(people)))
+    for where, name, size, people, count in coco_images[0].values():
+        if count > MAX_PEOPLE:
+            reject(_too_many(where, count))
             continue
-        out.append(ImagePoses(name, size[0], size[1], stack_people(people)))
+        out.append(ImagePoses(name, size[0], size[1], stack_people(_map_people(people))))
     return out
+
+
+def _read_coco_images(images_path: Path) -> list:
+    """The "images" records of a COCO-style file (its other keys, "annotations" among them, streamed past)."""
+    stream = JsonStream(read_text(images_path, "COCO image list", MAX_POSES_BYTES), images_path, "COCO image list")
+    records = None
+    if stream.peek() != "{":
+        stream.value()
+        stream.end()
+    else:
+        for key in stream.members():
+            if key == "images" and stream.peek() == "[":
+                records = list(stream.elements())
+            else:
+                stream.skip()
+        stream.end()
+    if records is None:
+        raise MugError(f'{images_path}: expected a COCO-style file with '
+                       '"images": [{"id", "file_name", "width", "height"}]')
+    return records
 
 
 def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error=None,
@@ -401,15 +474,26 @@ def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error
     Raises only MugError. A bad entry (an image of our schema; a COCO detection or image record) raises, or, when
     on_error is given, is passed to on_error(MugError) and left out while every good entry comes out; more than
     MAX_BAD_ENTRIES of them stop the file with one MugError. A whole-file problem (unreadable, not JSON, no
-    "images", an unknown layout) always raises."""
+    "images", an unknown layout) always raises. The file is read entry by entry (see MAX_POSES_BYTES)."""
     path = Path(path)
     layout = _check_layout(layout, "layout")
     reject = _rejecter(path, on_error)
-    data = read_json(path)
-    if isinstance(data, list):
-        return _parse_coco_results(data, None if coco_images is None else Path(coco_images), path, layout, reject)
-    if isinstance(data, dict):
-        return _parse_ours(data, path, layout, reject)
+    stream = JsonStream(read_text(path, "poses file", MAX_POSES_BYTES), path, "poses file")
+    first = stream.peek()
+    if first == "[":
+        if coco_images is None:
+            stream.skip()  # a JSON error first, as a whole-file parse would report it (element by element)
+            stream.end()
+            raise MugError(f"{path}: COCO keypoint results need image sizes; pass --coco-images annotations.json")
+        images_path = Path(coco_images)
+        images = _coco_images(_read_coco_images(images_path), images_path, reject)
+        _add_detections(stream.elements(), images, images_path, path, layout, reject)
+        stream.end()
+        return _coco_out(images, reject)
+    if first == "{":
+        return _parse_object(stream, path, layout, reject)
+    stream.value()
+    stream.end()
     raise MugError(f'{path}: expected {{"images": [...]}} or a list of COCO keypoint results')
 
 
