@@ -130,9 +130,15 @@ def main(verbose: bool) -> None:
               help="Ray: actors running the models (default: sized from the cluster's CPUs).")
 @click.option("--batch-size", type=click.IntRange(1, 4096), default=8, show_default=True,
               help="Ray: images per batch handed to an actor.")
+@click.option("--video", "as_video", is_flag=True, help="The folder of frames (sorted by name) or the poses file is "
+              "one video: people tracked through it (a clip file is one without it; docs/video.md).")
+@click.option("--fps", type=click.FloatRange(0.1, 1000), default=None,
+              help="Video: frames per second (default: the clip's own, a poses file's \"fps\", else 30).")
+@click.option("--no-smooth", is_flag=True, help="Video: keep each frame's reconstruction as it is (no filtering over "
+              "time, no single body size per track).")
 def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrinsics, epsilon, inter, align_steps,
           model, overwrite, recursive, save_poses, detector_model, pose_model, min_score, max_people, stage, no_tiles,
-          preview, threads, engine, address, workers, batch_size):
+          preview, threads, engine, address, workers, batch_size, as_video, fps, no_smooth):
     """Reconstruct everyone in photos (INPUTS: images, folders, a text file of paths or a glob with --engine ray)
     or in a poses JSON (--poses)."""
     from . import app
@@ -150,6 +156,11 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
                        preview=preview, photos=Path(poses).parent if poses else None, stage=stage_opts)
     bad: list = []
     entries = load_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load
+    from . import video
+
+    meta = video.poses_meta(poses) if poses else {}
+    if as_video or meta.get("video") or (len(inputs) == 1 and video.is_video_file(inputs[0])):
+        _infer_video(job, inputs, poses, meta, entries, bad, fps, not no_smooth, engine)
     printed = [0]
 
     def on_record(rec, bar=None):
@@ -190,6 +201,40 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
         app.write_failures(job.out, report)
     if printed[0] > MAX_ERROR_LINES:
         _fail(f"{printed[0] - MAX_ERROR_LINES} more failures not shown; all are listed in {out / 'failures.jsonl'}")
+    if report.stopped:
+        _fail(report.stopped)
+    click.echo(report.summary(), err=True)
+    if report.interrupted:
+        _fail("interrupted; finished results are kept, run the same command again to resume")
+        sys.exit(130)
+    sys.exit(1 if report.failures or report.stopped else 0)
+
+
+def _infer_video(job, inputs, poses, meta, entries, bad, fps, smooth, engine) -> None:
+    """`mug infer` on a video (mugcli/video.py): one clip, folder of frames or poses file; exits."""
+    from dataclasses import replace
+
+    from click.core import ParameterSource
+
+    from . import app, video
+
+    if engine == "ray" or len(inputs) > 1:
+        raise click.UsageError("a video is one clip, folder of frames or poses file, run with the local engine")
+    if click.get_current_context().get_parameter_source("fmt") == ParameterSource.DEFAULT:
+        job = replace(job, fmt="none")  # per frame only result.json unless a format is named: the animations hold it
+    if poses:
+        source = video.poses_source(poses, entries, fps, meta)
+    elif Path(inputs[0]).is_dir():
+        source = video.folder_source(inputs[0], fps)
+    else:
+        source = video.clip_source(inputs[0], fps)
+    for exc in bad:
+        _fail(str(exc))
+    report = video.run_video(job, app.Worker(job, images=source.needs_2d), source, smooth,
+                             lambda msg: _fail(msg))
+    report.failures[:0] = [(str(poses), str(exc)) for exc in bad]
+    if bad:
+        app.write_failures(job.out, report)
     if report.stopped:
         _fail(report.stopped)
     click.echo(report.summary(), err=True)

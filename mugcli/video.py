@@ -1,0 +1,451 @@
+"""Video in, people tracked through it out: `mug infer clip.mp4 --out DIR`, or a folder of frames or a poses file of
+frames with --video (or a poses file with a "video" key).
+
+Inputs: a clip in any container OpenCV's decoder reads (frames in their order, the frame rate from the clip), a
+folder of frames (sorted by name), or a poses file whose entries are the frames in their order (its "fps" key, if
+any, gives the frame rate); --fps overrides; without one a folder or poses file is taken at DEFAULT_FPS.
+
+What DIR holds (docs/video.md):
+  frames/<frame>/result.json  per frame the rows of a photo's result.json, each person with its "track" ID, and the
+                              mesh files of --format when one is named (per frame none by default: the animations
+                              hold the motion); <frame> is the frame number (clips) or the frame's name
+  tracks.json                 the clip (frame rate, frames, size) and each track: frames seen, body height, animation
+  track_XX.glb                each track's animation (anim.py), one keyframe per frame it was seen
+  preview.mp4                 with --preview: the tracks' meshes over the frames, coloured and labelled by track
+  poses_2d.jsonl              (clips and folders) each frame's 2D people from the 2D stage, one line a frame: what
+                              a rerun resumes from (those frames are decoded again for nothing else than the preview)
+  failures.jsonl              the frames that failed (one that cannot be decoded fails alone), as for folders
+A clip whose tracks.json exists is done: a rerun skips it (--overwrite redoes it). Tracking and smoothing take the
+whole clip, so the result files are written at the end (motion.Clip keeps ~5 KB a person-frame until then).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from . import export, outputs
+from .anim import ANIMATION_WRITERS, TrackAnimation
+from .camera import make_camera
+from .errors import MugError
+from .keypoints import ImagePoses, Keypoints2D
+from .motion import FILTERS, Clip
+
+log = logging.getLogger(__name__)
+
+VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg", ".wmv", ".flv", ".ts", ".3gp")
+"""Files taken as clips without --video (any other file OpenCV decodes is a clip with --video)."""
+DEFAULT_FPS = 30.0
+CACHE = "poses_2d.jsonl"
+MAX_GAP_S = 1.0
+"""A track unseen this long (seconds) ends; shorter occlusions keep the ID."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One frame of a source: its number, name (folder name) and its people (ImagePoses, the image kept for the 2D
+    stage) or the MugError that failed it. entry None: the 2D stage is still to run on `image`."""
+
+    index: int
+    name: str
+    entry: ImagePoses | MugError | None = None
+    image: np.ndarray | None = None
+
+
+@dataclass
+class VideoSource:
+    """Where the frames come from: frames() yields Frame in order; fps and where it came from; key: what identifies
+    the input in the resume cache."""
+
+    key: str
+    fps: float
+    fps_source: str
+    frames: Callable[[], Iterator[Frame]]
+    pixels: Callable[[], Iterator[tuple[int, np.ndarray | None]]]  # (index, BGR image) for the preview
+    needs_2d: bool = True
+
+
+def is_video_file(path: Path) -> bool:
+    return Path(path).is_file() and Path(path).suffix.lower() in VIDEO_SUFFIXES
+
+
+def _fps(given: float | None, own: float | None, own_source: str) -> tuple[float, str]:
+    if given is not None:
+        return float(given), "--fps"
+    if own is not None and np.isfinite(own) and 0.1 <= own <= 1000:
+        return float(own), own_source
+    return DEFAULT_FPS, "default"
+
+
+def clip_source(path: Path, fps: float | None = None) -> VideoSource:
+    """A clip OpenCV decodes. A frame the decoder fails on fails alone (its Frame holds the MugError) as long as
+    later frames decode; the clip's end is where decoding stops for good."""
+    import cv2
+
+    path = Path(path)
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise MugError(f"{path}: cannot open as a video (OpenCV decodes no frame of it); give an mp4, avi, mov, mkv "
+                       "or webm clip, or a folder of frames with --video")
+    own = cap.get(cv2.CAP_PROP_FPS)
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    cap.release()
+    rate, src = _fps(fps, own, "clip")
+
+    def images() -> Iterator[tuple[int, np.ndarray | None]]:
+        cap = cv2.VideoCapture(str(path))
+        i, misses = 0, 0
+        try:
+            while True:
+                ok, img = cap.read()
+                if ok and img is not None and img.size:
+                    for k in range(i - misses, i):  # frames that failed before this good one
+                        yield k, None
+                    yield i, img
+                    misses = 0
+                elif i >= count or misses >= 4:  # the end (or the header's count was wrong)
+                    return
+                else:
+                    misses += 1
+                i += 1
+        finally:
+            cap.release()
+
+    def frames() -> Iterator[Frame]:
+        for i, img in images():
+            name = f"{i:06d}"
+            yield Frame(i, name, MugError(f"{path.name} frame {i}: cannot decode this frame") if img is None else None,
+                        img)
+
+    return VideoSource(f"clip {path.resolve()}", rate, src, frames, images)
+
+
+def folder_source(folder: Path, fps: float | None = None) -> VideoSource:
+    """A folder of frames, in the order of their sorted names; a file that cannot be decoded fails alone."""
+    from .images import list_images, read_image
+
+    files = list_images(folder)
+    if not files:
+        raise MugError(f"{folder}: no frames (jpg, png, bmp, webp) in this folder; give a folder of frames")
+    rate, src = _fps(fps, None, "")
+
+    def images():
+        for i, f in enumerate(files):
+            try:
+                yield i, read_image(f)
+            except MugError:
+                yield i, None
+
+    def frames():
+        for i, f in enumerate(files):
+            try:
+                yield Frame(i, f.name, None, read_image(f))
+            except MugError as exc:
+                yield Frame(i, f.name, exc)
+
+    return VideoSource(f"folder {Path(folder).resolve()} {len(files)}", rate, src, frames, images)
+
+
+def poses_meta(path: Path) -> dict:
+    """The video keys of a poses file: {"video": true or the clip's file name, "fps": frames per second} (those it
+    has; a "video" key makes it a video without --video)."""
+    from .poses import read_json
+
+    data = read_json(path)
+    return {k: data[k] for k in ("video", "fps") if k in data} if isinstance(data, dict) else {}
+
+
+def poses_source(path: Path, entries: list[ImagePoses], fps: float | None = None,
+                 meta: dict | None = None) -> VideoSource:
+    """A poses file's entries as the frames, in the file's order; its "fps" key gives the rate, its "video" key may
+    name the clip (beside the poses file) whose pixels the preview draws on. meta: poses_meta(path), if read."""
+    meta = poses_meta(path) if meta is None else meta
+    own = meta.get("fps")
+    rate, src = _fps(fps, float(own) if isinstance(own, (int, float)) and not isinstance(own, bool) else None,
+                     "poses file")
+    clip = meta.get("video")
+    clip = Path(path).parent / clip if isinstance(clip, str) else None
+
+    def frames():
+        for i, e in enumerate(entries):
+            yield Frame(i, e.name, e)
+
+    def images():
+        if clip is not None and clip.is_file():
+            yield from clip_source(clip).pixels()
+        else:
+            for i, _ in enumerate(entries):
+                yield i, None
+
+    return VideoSource(f"poses {Path(path).resolve()}", rate, src, frames, images, needs_2d=False)
+
+
+# ---- the resume cache: each frame's 2D people ---------------------------------------------------------------------
+
+def _entry_line(index: int, e: ImagePoses) -> str:
+    kp = e.keypoints
+    box = [None if not np.all(np.isfinite(b)) else b.astype(np.float64).tolist() for b in kp.box_xyxy]
+    return json.dumps({"frame": index, "name": e.name, "width": e.width, "height": e.height,
+                       "xy": kp.xy.astype(np.float64).tolist(), "score": kp.score.astype(np.float64).tolist(),
+                       "person_score": kp.person_score.astype(np.float64).tolist(), "box": box})
+
+
+def _read_cache(path: Path, key: str) -> dict[int, ImagePoses]:
+    """The frames a previous run over the same input finished (a torn last line is dropped); the file rewritten to
+    its good lines so that appending goes on cleanly."""
+    if not path.is_file():
+        return {}
+    lines = path.read_text(errors="replace").splitlines()
+    try:
+        head = json.loads(lines[0]) if lines else {}
+    except json.JSONDecodeError:
+        head = {}
+    if head.get("source") != key:
+        return {}
+    out, good = {}, [lines[0]]
+    for line in lines[1:]:
+        try:
+            d = json.loads(line)
+            n = len(d["xy"])
+            box = np.array([b if b is not None else [np.nan] * 4 for b in d["box"]], np.float32).reshape(n, 4)
+            kp = Keypoints2D(np.array(d["xy"], np.float32).reshape(n, -1, 2), np.array(d["score"], np.float32),
+                             np.array(d["person_score"], np.float32).reshape(n), box)
+            out[int(d["frame"])] = ImagePoses(d["name"], int(d["width"]), int(d["height"]), kp)
+            good.append(line)
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            break
+    outputs.write_atomic(path, ("\n".join(good) + "\n").encode())
+    return out
+
+
+# ---- the run ------------------------------------------------------------------------------------------------------
+
+@dataclass
+class VideoReport:
+    frames: int = 0
+    done: int = 0
+    resumed: int = 0  # frames whose 2D came from the resume cache
+    skipped: int = 0  # the whole clip was done already
+    tracks: int = 0
+    failures: list = field(default_factory=list)  # (input, reason)
+    seconds: float = 0.0
+    stopped: str | None = None
+    interrupted: bool = False
+
+    def summary(self) -> str:
+        if self.skipped:
+            return f"{self.skipped} frames skipped (already done: tracks.json exists; --overwrite redoes the clip)"
+        s = f"{self.frames} frames: {self.done} done"
+        s += f" ({self.resumed} of them resumed from {CACHE})" if self.resumed else ""
+        s += f", {len(self.failures)} failed" if self.failures else ""
+        rate = self.frames / self.seconds if self.seconds > 0 else 0.0
+        return s + f"; {self.tracks} tracks; {self.seconds:.1f} s ({rate:.1f} frames/s)"
+
+
+def run_video(job, worker, source: VideoSource, smooth: bool = True,
+              on_failure: Callable[[str], None] | None = None) -> VideoReport:
+    """The whole clip: 2D stage per frame (clips, folders; resumable), reconstruction, tracks, smoothing, then every
+    file (see the top). job: app.InferJob (its fmt is the per-frame mesh format); worker: app.Worker."""
+    from .app import OutputError, _named, _prepare
+
+    t0 = time.time()
+    rep = VideoReport()
+    _prepare(job)
+    out = Path(job.out)
+    if not job.overwrite and (out / "tracks.json").is_file():
+        try:
+            rep.skipped = int(json.loads((out / "tracks.json").read_text())["frames"])
+        except (OSError, ValueError, KeyError, TypeError):
+            rep.skipped = 1
+        return rep
+    fail = on_failure or (lambda msg: None)
+    cache_path = out / CACHE
+    cache = {} if job.overwrite or not source.needs_2d else _read_cache(cache_path, source.key)
+    clip = Clip(worker.recon.assets, source.fps, max_gap=max(1, round(MAX_GAP_S * source.fps)))
+    names: dict[int, str] = {}
+    sizes: set = set()
+    cache_fh = None
+    if source.needs_2d:
+        if not cache:
+            outputs.write_atomic(cache_path, (json.dumps({"source": source.key}) + "\n").encode())
+        cache_fh = open(cache_path, "a", encoding="utf-8")
+
+    def read(fr: Frame) -> Frame:  # in the reader thread: the 2D stage of a frame not in the cache
+        if fr.entry is not None or fr.image is None:
+            return fr
+        if fr.index in cache:
+            return replace(fr, entry=cache[fr.index], image=None)
+        h, w = fr.image.shape[:2]
+        try:
+            return replace(fr, entry=ImagePoses(fr.name, w, h, worker.stage(fr.image)), image=None)
+        except MugError as exc:
+            return replace(fr, entry=exc, image=None)
+
+    try:
+        with ThreadPoolExecutor(1, thread_name_prefix="mug-video") as pool:
+            it = source.frames()
+            pending = [pool.submit(read, f) for _, f in zip(range(2), it)]  # range first: zip pulls no extra frame
+            while pending:
+                fr = pending.pop(0).result()
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.append(pool.submit(read, nxt))
+                rep.frames += 1
+                if isinstance(fr.entry, MugError):
+                    rep.failures.append((fr.name, _named(fr.name, fr.entry)))
+                    fail(rep.failures[-1][1])
+                    continue
+                e = fr.entry
+                if cache_fh is not None:
+                    if fr.index in cache:
+                        rep.resumed += 1
+                    else:
+                        cache_fh.write(_entry_line(fr.index, e) + "\n")
+                        cache_fh.flush()
+                camera = make_camera(e.width, e.height, job.focal, e.intrinsics or job.intrinsics, e.exif_focal_px,
+                                     job.fov)
+                try:
+                    clip.add(fr.index, worker.recon.reconstruct(fr.name, e.keypoints, camera))
+                except MugError as exc:
+                    rep.failures.append((fr.name, _named(fr.name, exc)))
+                    fail(rep.failures[-1][1])
+                    continue
+                names[fr.index] = fr.name
+                sizes.add((e.width, e.height))
+        if cache_fh is not None:
+            cache_fh.close()
+        frames, motions = clip.finish(smooth)
+        rep.tracks = len(motions)
+        _write_all(job, worker, source, frames, motions, names, smooth, rep)
+        rep.done = len(frames)
+    except OutputError as exc:
+        rep.stopped = str(exc)
+    except OSError as exc:
+        rep.stopped = f"{out}: cannot write results ({exc.strerror or exc}); free space or fix permissions, then run " \
+                      "the same command again to resume"
+    except KeyboardInterrupt:
+        rep.interrupted = True
+    finally:
+        if cache_fh is not None and not cache_fh.closed:
+            cache_fh.close()
+    rep.seconds = time.time() - t0
+    from .app import write_failures
+
+    write_failures(out, rep)
+    return rep
+
+
+def _frame_files(job, worker, res, ids: list[int], index: int, fps: float, smooth: bool) -> dict[str, bytes]:
+    """One frame's result.json (each person with its "track") and its mesh files in job.fmt."""
+    mesh_axes = job.axes or export.FORMAT_AXES.get(job.fmt, "opencv")
+    t = export.AXES[mesh_axes]
+    files = export.mesh_files(job.fmt, [p.vertices @ t.T for p in res.people], worker.recon.assets.faces,
+                              [p.joints @ t.T for p in res.people], [t @ p.root for p in res.people])
+    mesh_names = [n for n in files if n.startswith("person_")] or None
+    if job.fmt == "npz" and res.people:
+        mesh_names = [f"people.npz#{i}" for i in range(len(res.people))]
+    doc = export.result_to_json(res, mesh_names, job.axes or "opencv", mesh_axes)
+    for person, tid in zip(doc["people"], ids):
+        person["track"] = int(tid)
+    doc["video"] = {"frame": index, "time_s": round(index / fps, 6), "smoothed": smooth}
+    files["result.json"] = export.json_bytes(doc)
+    return files
+
+
+def _write_all(job, worker, source, frames, motions, names, smooth, rep) -> None:
+    from .app import OutputError
+
+    out = Path(job.out)
+    folders = outputs.assign_folders([names[f] for f, _, _ in frames])
+    for f, res, ids in frames:
+        parts = folders[names[f]]
+        if isinstance(parts, MugError):
+            rep.failures.append((names[f], str(parts)))
+            continue
+        try:
+            outputs.write_result_folder(out, ("frames", *parts), _frame_files(job, worker, res, ids, f, source.fps,
+                                                                            smooth))
+        except MugError as exc:
+            if isinstance(exc, OutputError):
+                raise
+            rep.failures.append((names[f], str(exc)))
+    axes = job.axes or "opengl"
+    entries = []
+    assets = worker.recon.assets
+    heights = _heights(motions, assets)
+    for m in motions:
+        name = f"track_{m.id:02d}"
+        anim = TrackAnimation(name, m.frames / source.fps, m.root, m.coarse, assets.coarse_faces)
+        outputs.write_atomic(out / f"{name}.glb", ANIMATION_WRITERS["mesh"](anim, axes))
+        entries.append({"id": m.id, "first_frame": int(m.frames[0]), "last_frame": int(m.frames[-1]),
+                        "seen": len(m.frames), "frames": m.frames.tolist(), "height_m": round(heights[m.id], 3),
+                        "animation": f"{name}.glb"})
+    w, h = (frames[0][1].camera.width, frames[0][1].camera.height) if frames else (0, 0)
+    doc = {"fps": source.fps, "fps_source": source.fps_source, "frames": rep.frames, "width": w, "height": h,
+           "smoothed": smooth, "filters": {k: vars(v) for k, v in FILTERS.items()} if smooth else None,
+           "animation_axes": axes, "units": "m", "frame_names": [names[f] for f, _, _ in frames], "tracks": entries}
+    if job.preview:
+        _write_preview(out, source, frames, assets)
+    outputs.write_atomic(out / "tracks.json", export.json_bytes(doc))  # last: its presence means the clip is done
+
+
+def _heights(motions, assets) -> dict[int, float]:
+    """Each track's body height, m: the median over its frames of the coarse mesh's extent along its own up axis
+    (head to feet, whatever the pose's orientation: the largest principal extent)."""
+    out = {}
+    for m in motions:
+        step = max(1, len(m.coarse) // 50)
+        ext = [float(np.ptp(c @ np.linalg.svd(c - c.mean(0), full_matrices=False)[2][0])) for c in m.coarse[::step]]
+        out[m.id] = float(np.median(ext))
+    return out
+
+
+def _write_preview(out: Path, source: VideoSource, frames, assets) -> None:
+    """preview.mp4: each frame's tracked coarse meshes over the frame (grey without pixels), colour and label by
+    track (render.draw_meshes colours by list position: holes are filled with a mesh behind the camera)."""
+    import cv2
+
+    from .camera import project_points
+    from .render import COLOURS, draw_meshes
+
+    if not frames:
+        return
+    by_index = {f: (res, ids) for f, res, ids in frames}
+    cam0 = frames[0][1].camera
+    tmp = out / f"{outputs.TMP_PREFIX}preview.mp4"
+    vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), source.fps, (cam0.width, cam0.height))
+    hidden = np.zeros((assets.num_coarse, 3), np.float32)
+    ci = assets.coarse_index
+    try:
+        for i, img in source.pixels():
+            if i not in by_index:
+                continue
+            res, ids = by_index[i]
+            if img is None or img.shape[:2] != (cam0.height, cam0.width):
+                img = np.full((cam0.height, cam0.width, 3), 90, np.uint8)
+            slots: list = []
+            for p, tid in zip(res.people, ids):
+                k = tid % len(COLOURS)
+                while k < len(slots) and slots[k] is not None:
+                    k += len(COLOURS)
+                slots += [None] * (k + 1 - len(slots))
+                slots[k] = p.vertices[ci]
+            pic = draw_meshes(img, [hidden if s is None else s for s in slots], assets.coarse_faces, res.camera)
+            for p, tid in zip(res.people, ids):
+                top = p.vertices[ci][np.argmin(p.vertices[ci][:, 1])]
+                if top[2] > 0.05:
+                    x, y = project_points(top, res.camera)
+                    cv2.putText(pic, str(tid), (int(x) - 6, int(y) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.8,
+                                COLOURS[tid % len(COLOURS)], 2, cv2.LINE_AA)
+            vw.write(pic)
+    finally:
+        vw.release()
+    if tmp.is_file():
+        os.replace(tmp, out / "preview.mp4")
