@@ -35,6 +35,7 @@ from . import export, outputs
 from .anim import ANIMATION_WRITERS, TrackAnimation
 from .camera import make_camera
 from .errors import MugError
+from .joints import NUM_JOINTS
 from .keypoints import ImagePoses, Keypoints2D
 from .motion import FILTERS, Clip
 
@@ -215,7 +216,8 @@ def _read_cache(path: Path, key: str) -> dict[int, ImagePoses]:
             d = json.loads(line)
             n = len(d["xy"])
             box = np.array([b if b is not None else [np.nan] * 4 for b in d["box"]], np.float32).reshape(n, 4)
-            kp = Keypoints2D(np.array(d["xy"], np.float32).reshape(n, -1, 2), np.array(d["score"], np.float32),
+            kp = Keypoints2D(np.array(d["xy"], np.float32).reshape(n, NUM_JOINTS, 2),
+                             np.array(d["score"], np.float32).reshape(n, NUM_JOINTS),
                              np.array(d["person_score"], np.float32).reshape(n), box)
             out[int(d["frame"])] = ImagePoses(d["name"], int(d["width"]), int(d["height"]), kp)
             good.append(line)

@@ -1,0 +1,223 @@
+import json
+import struct
+
+import numpy as np
+import pytest
+import trimesh
+from click.testing import CliRunner
+
+from mugcli.anim import TrackAnimation, export_mesh_animation
+from mugcli.cli import main
+from mugcli.joints import ROOT
+from tests.conftest import SHARED_DATA
+from tests.test_track import POSE19
+
+CLIP = SHARED_DATA / "video" / "posetrack18_000001_mpiinew_test" / "000001_mpiinew_test.mp4"
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def glb_json(data: bytes) -> tuple[dict, bytes]:
+    """A GLB's JSON chunk and its binary chunk."""
+    n = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n])
+    return doc, data[20 + n + 8:]
+
+
+def read_accessor(doc, binary, i) -> np.ndarray:
+    a = doc["accessors"][i]
+    v = doc["bufferViews"][a["bufferView"]]
+    width = {"SCALAR": 1, "VEC3": 3}[a["type"]]
+    dtype = {5126: "<f4", 5125: "<u4"}[a["componentType"]]
+    start = v["byteOffset"] + a.get("byteOffset", 0)
+    return np.frombuffer(binary, dtype, a["count"] * width, start).reshape(a["count"], width)
+
+
+def walking_pair(frames=12, seed=0):
+    """A poses file of a video: person a walks right 15 px a frame, person b stands, each frame's list shuffled."""
+    rng = np.random.default_rng(seed)
+    images = []
+    for f in range(frames):
+        people = [("a", POSE19 - POSE19[ROOT] + [300 + 15 * f, 300]), ("b", (POSE19 - POSE19[ROOT]) * 0.8 + [900, 320])]
+        people = [people[k] for k in rng.permutation(2)]
+        images.append({"name": f"f{f:03d}.jpg", "width": 1280, "height": 720,
+                       "people": [{"keypoints": [[float(x), float(y), 1.0] for x, y in xy]} for _, xy in people]})
+        images[-1]["truth"] = [who for who, _ in people]
+    return images
+
+
+def write_poses(path, images, **keys):
+    doc = {"layout": "mug19", **keys, "images": [{k: v for k, v in im.items() if k != "truth"} for im in images]}
+    path.write_text(json.dumps(doc))
+
+
+def test_mesh_animation_reads_back(assets):
+    rng = np.random.default_rng(0)
+    t = 5
+    coarse = np.stack([assets.template_vertices[0] + rng.normal(0, 0.01, (assets.num_coarse, 3)) for _ in range(t)])
+    roots = np.stack([[0.1 * i, 0.2, 4.0] for i in range(t)])
+    times = np.array([0.0, 1, 2, 4, 5]) / 30  # a gap: frame 3 unseen
+    data = export_mesh_animation(TrackAnimation("track_07", times, roots, coarse.astype(np.float32),
+                                                assets.coarse_faces))
+    scene = trimesh.load(trimesh.util.wrap_as_stream(data), file_type="glb", process=False)
+    assert len(scene.geometry) == t
+    doc, binary = glb_json(data)
+    assert doc["nodes"][0]["name"] == "track_07" and doc["nodes"][0]["children"] == [1, 2, 3, 4, 5]
+    flip = np.array([1.0, -1.0, -1.0])  # glTF's axes
+    for i in range(t):  # each keyframe's mesh is that frame's coarse mesh, root-relative
+        mesh = doc["meshes"][doc["nodes"][i + 1]["mesh"]]["primitives"][0]
+        np.testing.assert_allclose(read_accessor(doc, binary, mesh["attributes"]["POSITION"]), coarse[i] * flip,
+                                   atol=1e-6)
+        np.testing.assert_array_equal(read_accessor(doc, binary, mesh["indices"]).reshape(-1, 3), assets.coarse_faces)
+    anim = doc["animations"][0]
+    root = anim["samplers"][anim["channels"][0]["sampler"]]
+    assert anim["channels"][0]["target"] == {"node": 0, "path": "translation"}
+    np.testing.assert_allclose(read_accessor(doc, binary, root["input"])[:, 0], times, atol=1e-7)
+    np.testing.assert_allclose(read_accessor(doc, binary, root["output"]), roots * flip, atol=1e-6)
+    # node i+1 is shown (scale 1) from times[i] until times[i+1], hidden before and after
+    for ch in anim["channels"][1:]:
+        i = ch["target"]["node"] - 1
+        s = anim["samplers"][ch["sampler"]]
+        assert s["interpolation"] == "STEP" and ch["target"]["path"] == "scale"
+        ts = read_accessor(doc, binary, s["input"])[:, 0]
+        vs = read_accessor(doc, binary, s["output"])[:, 0]
+        shown = ts[vs == 1.0]
+        assert shown[0] == pytest.approx(times[i]) and list(vs) == ([1, 0] if i == 0 else [0, 1] if i == t - 1 else
+                                                                     [0, 1, 0])
+        a = doc["accessors"][s["input"]]
+        assert a["min"][0] == pytest.approx(ts.min()) and a["max"][0] == pytest.approx(ts.max())
+
+
+def test_poses_file_of_frames_tracks_and_writes_everything(tmp_path):
+    images = walking_pair()
+    poses = tmp_path / "walk.json"
+    write_poses(poses, images, video=True, fps=25)
+    out = tmp_path / "out"
+    r = run("infer", "--poses", poses, "--out", out)
+    assert r.exit_code == 0, r.output
+    assert "12 frames: 12 done" in r.output and "2 tracks" in r.output
+    tracks = json.loads((out / "tracks.json").read_text())
+    assert tracks["fps"] == 25 and tracks["fps_source"] == "poses file" and tracks["smoothed"] is True
+    assert [t["seen"] for t in tracks["tracks"]] == [12, 12]
+    ids: dict = {}
+    for f, im in enumerate(images):
+        res = json.loads((out / "frames" / f"f{f:03d}" / "result.json").read_text())
+        assert res["video"]["frame"] == f and res["video"]["time_s"] == pytest.approx(f / 25)
+        assert sorted(p for p in (out / "frames" / f"f{f:03d}").iterdir()) == [out / "frames" / f"f{f:03d}" /
+                                                                               "result.json"]  # no meshes by default
+        for who, person in zip(im["truth"], res["people"]):
+            ids.setdefault(who, set()).add(person["track"])
+    assert len(ids["a"]) == 1 and len(ids["b"]) == 1 and ids["a"] != ids["b"]
+    for t in tracks["tracks"]:
+        scene = trimesh.load(out / t["animation"], process=False)
+        assert len(scene.geometry) == 12
+        assert 1.0 < t["height_m"] < 2.3
+    # the walker's root moves right, the one standing still does not (smoothed, not frozen)
+    roots = {}
+    for f in range(12):
+        for p in json.loads((out / "frames" / f"f{f:03d}" / "result.json").read_text())["people"]:
+            roots.setdefault(p["track"], []).append(p["root_cam"])
+    walker = next(iter(ids["a"]))
+    dx = np.diff(np.array(roots[walker])[:, 0])
+    assert (dx > 0).all()
+    # a second run finds the clip done; --no-smooth keeps the per-frame reconstructions
+    assert "12 frames skipped" in run("infer", "--poses", poses, "--out", out).output
+    r = run("infer", "--poses", poses, "--out", tmp_path / "raw", "--no-smooth", "--format", "obj", "--video")
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "raw" / "tracks.json").read_text())["smoothed"] is False
+    assert (tmp_path / "raw" / "frames" / "f000" / "person_00.obj").is_file()
+
+
+def test_poses_file_needs_video_flag_or_key(tmp_path):
+    poses = tmp_path / "walk.json"
+    write_poses(poses, walking_pair(3))
+    r = run("infer", "--poses", poses, "--out", tmp_path / "photos")
+    assert r.exit_code == 0 and not (tmp_path / "photos" / "tracks.json").exists()  # photos, as before
+    r = run("infer", "--poses", poses, "--out", tmp_path / "video", "--video", "--fps", "10")
+    assert r.exit_code == 0 and json.loads((tmp_path / "video" / "tracks.json").read_text())["fps"] == 10
+
+
+def _tiny_clip(path, frames=6, size=(96, 64)):
+    import cv2
+
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 24.0, size)
+    for f in range(frames):
+        img = np.full((size[1], size[0], 3), 200, np.uint8)
+        cv2.circle(img, (10 + 12 * f, 32), 8, (0, 0, 255), -1)
+        vw.write(img)
+    vw.release()
+
+
+def test_tiny_mp4_end_to_end(tmp_path):
+    clip = tmp_path / "tiny.mp4"
+    _tiny_clip(clip)
+    out = tmp_path / "out"
+    r = run("infer", clip, "--out", out, "--preview")
+    assert r.exit_code == 0, r.output
+    assert "6 frames: 6 done" in r.output
+    tracks = json.loads((out / "tracks.json").read_text())
+    assert tracks["fps"] == pytest.approx(24.0) and tracks["fps_source"] == "clip"
+    assert (tracks["width"], tracks["height"], tracks["frames"]) == (96, 64, 6)
+    assert sorted(p.name for p in (out / "frames").iterdir()) == [f"{i:06d}" for i in range(6)]
+    res = json.loads((out / "frames" / "000005" / "result.json").read_text())
+    assert res["image"]["width"] == 96 and res["video"]["frame"] == 5
+    import cv2
+
+    cap = cv2.VideoCapture(str(out / "preview.mp4"))
+    assert cap.get(cv2.CAP_PROP_FRAME_COUNT) == 6 and cap.get(cv2.CAP_PROP_FRAME_WIDTH) == 96
+    cap.release()
+    assert not [p for p in out.rglob(".mug-tmp*")]
+
+
+def test_frames_folder_bad_frame_fails_alone_and_resume(tmp_path, monkeypatch):
+    import cv2
+
+    from mugcli import stage2d
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for f in range(6):
+        img = np.full((64, 96, 3), 180, np.uint8)
+        cv2.circle(img, (10 + 12 * f, 32), 8, (0, 0, 255), -1)
+        cv2.imwrite(str(frames / f"img_{f:02d}.png"), img)
+    good = (frames / "img_03.png").read_bytes()
+    (frames / "img_03.png").write_bytes(good[: len(good) // 2])  # cut short: cannot be decoded
+    calls = []
+    real = stage2d.Stage2D.__call__
+    monkeypatch.setattr(stage2d.Stage2D, "__call__", lambda self, image: calls.append(1) or real(self, image))
+    out = tmp_path / "out"
+    r = run("infer", frames, "--video", "--out", out, "--fps", "12")
+    assert r.exit_code == 1 and "img_03.png" in r.output and "Traceback" not in r.output
+    assert "6 frames: 5 done, 1 failed" in r.output and len(calls) == 5
+    failures = [json.loads(line) for line in (out / "failures.jsonl").read_text().splitlines()]
+    assert [f["input"] for f in failures] == ["img_03.png"]
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["img_00", "img_01", "img_02", "img_04", "img_05"]
+    first = (out / "frames" / "img_05" / "result.json").read_bytes()
+    # an interrupted run: the last frames' 2D lost (a torn line), nothing else written yet
+    lines = (out / "poses_2d.jsonl").read_text().splitlines()
+    assert len(lines) == 6  # the header and 5 frames
+    (out / "poses_2d.jsonl").write_text("\n".join(lines[:4]) + "\n" + lines[4][:30])
+    (out / "tracks.json").unlink()
+    calls.clear()
+    r = run("infer", frames, "--video", "--out", out, "--fps", "12")
+    assert "3 of them resumed" in r.output and len(calls) == 2  # the 2D stage ran on the 2 lost frames only
+    assert (out / "frames" / "img_05" / "result.json").read_bytes() == first  # the same results
+    assert len((out / "poses_2d.jsonl").read_text().splitlines()) == 6
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not CLIP.is_file(), reason="../shared/data/video is absent")
+def test_real_clip_people_tracked(tmp_path):
+    out = tmp_path / "out"
+    r = run("infer", CLIP, "--out", out, "--preview")
+    assert r.exit_code == 0, r.output
+    tracks = json.loads((out / "tracks.json").read_text())
+    assert tracks["frames"] == 5 and (tracks["width"], tracks["height"]) == (1280, 720)
+    steady = [t for t in tracks["tracks"] if t["seen"] >= 4]
+    assert len(steady) >= 2  # the two players in every frame keep their IDs
+    for t in steady:
+        assert 1.2 < t["height_m"] < 2.2
+        assert len(trimesh.load(out / t["animation"], process=False).geometry) == t["seen"]
+    assert (out / "preview.mp4").stat().st_size > 10_000
