@@ -19,9 +19,12 @@ from .joints import PARENTS
 from .pipeline import PersonMesh, SceneResult
 from .track import Detection, OneEuro, Tracker, segments, smooth_track, spread
 
-FILTERS = {"xy": OneEuro(1.0, 0.3), "root": OneEuro(0.6, 0.3), "pose": OneEuro(1.2, 0.3)}
-"""One-Euro settings of the 2D joints (scale: the person's 2D size), the root (scale: 1 m) and the root-relative
-coarse mesh (scale: 1 m); measured on MuPoTS-3D by benchmarks/bench_video.py (docs/video.md)."""
+FILTERS = {"xy": OneEuro(1.0, 0.3), "root": OneEuro(0.5, 0.3), "pose": OneEuro(2.0, 2.0)}
+"""One-Euro settings (track.smooth_track, two passes) of the 2D joints (scale: the person's 2D size), the root (scale:
+1 m) and the root-relative coarse mesh (scale: 1 m). Chosen among five on the MuPoTS-3D odd sequences
+(benchmarks/bench_video.py, docs/video.md): the pose's (2 Hz, 2) keeps clean accuracy (PA-MPJPE 72.60 -> 72.64 mm)
+and brings the jitter of noisy 2D to the ground truth's (32x -> 1.0x); (3 Hz, 2) jitters more (1.3x) for nothing,
+(2 Hz, 0.3) smooths more and costs 0.25 mm clean."""
 BONES = [(j, p) for j, p in enumerate(PARENTS) if p >= 0]
 
 

@@ -272,15 +272,17 @@ def run_video(job, worker, source: VideoSource, smooth: bool = True,
     cache = {} if job.overwrite or not source.needs_2d else _read_cache(cache_path, source.key)
     clip = Clip(worker.recon.assets, source.fps, max_gap=max(1, round(MAX_GAP_S * source.fps)))
     names: dict[int, str] = {}
-    sizes: set = set()
     cache_fh = None
     if source.needs_2d:
         if not cache:
             outputs.write_atomic(cache_path, (json.dumps({"source": source.key}) + "\n").encode())
         cache_fh = open(cache_path, "a", encoding="utf-8")
 
-    def read(fr: Frame) -> Frame:  # in the reader thread: the 2D stage of a frame not in the cache
-        if fr.entry is not None or fr.image is None:
+    it = source.frames()
+
+    def pull() -> Frame | None:  # in the reader thread: decode the next frame, run the 2D stage unless cached
+        fr = next(it, None)
+        if fr is None or fr.entry is not None or fr.image is None:
             return fr
         if fr.index in cache:
             return replace(fr, entry=cache[fr.index], image=None)
@@ -291,14 +293,13 @@ def run_video(job, worker, source: VideoSource, smooth: bool = True,
             return replace(fr, entry=exc, image=None)
 
     try:
-        with ThreadPoolExecutor(1, thread_name_prefix="mug-video") as pool:
-            it = source.frames()
-            pending = [pool.submit(read, f) for _, f in zip(range(2), it)]  # range first: zip pulls no extra frame
-            while pending:
+        with ThreadPoolExecutor(1, thread_name_prefix="mug-video") as pool:  # one thread: frames stay in order
+            pending = [pool.submit(pull) for _ in range(2)]
+            while True:
                 fr = pending.pop(0).result()
-                nxt = next(it, None)
-                if nxt is not None:
-                    pending.append(pool.submit(read, nxt))
+                if fr is None:
+                    break
+                pending.append(pool.submit(pull))
                 rep.frames += 1
                 if isinstance(fr.entry, MugError):
                     rep.failures.append((fr.name, _named(fr.name, fr.entry)))
@@ -320,7 +321,6 @@ def run_video(job, worker, source: VideoSource, smooth: bool = True,
                     fail(rep.failures[-1][1])
                     continue
                 names[fr.index] = fr.name
-                sizes.add((e.width, e.height))
         if cache_fh is not None:
             cache_fh.close()
         frames, motions = clip.finish(smooth)
