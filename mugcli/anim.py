@@ -52,10 +52,12 @@ class _Glb:
                     "nodes": [], "meshes": [], "accessors": [], "bufferViews": [], "animations": []}
         self.blobs, self.offset = [], 0
 
-    def view(self, data: bytes, target: int | None = None) -> int:
+    def view(self, data: bytes, target: int | None = None, stride: int | None = None) -> int:
         v = {"buffer": 0, "byteOffset": self.offset, "byteLength": len(data)}
         if target:
             v["target"] = target
+        if stride:  # required where several vertex accessors share the view
+            v["byteStride"] = stride
         self.doc["bufferViews"].append(v)
         self.blobs.append(_pad4(data, b"\0"))
         self.offset += len(self.blobs[-1])
@@ -94,7 +96,7 @@ def export_mesh_animation(anim: TrackAnimation, axes: str = "opengl") -> bytes:
     g.doc["nodes"].append({"name": anim.name, "translation": roots[0].tolist(), "children": list(range(1, n + 1))})
     faces = g.accessor(g.view(np.ascontiguousarray(anim.faces, "<u4").tobytes(), 34963), _UINT, anim.faces.size,
                        "SCALAR")
-    pos_view = g.view(poses.tobytes(), 34962)
+    pos_view = g.view(poses.tobytes(), 34962, 12)
     stride = poses.shape[1] * 12
     for i in range(n):
         pos = g.accessor(pos_view, _FLOAT, poses.shape[1], "VEC3", i * stride, poses[i].min(0).tolist(),
@@ -111,7 +113,7 @@ def export_mesh_animation(anim: TrackAnimation, axes: str = "opengl") -> bytes:
         steps = np.array([[1, 1, 1], [0, 0, 0], [1, 1, 1], [0, 0, 0]], "<f4")  # shared: [1,0] at 0, [0,1,0] at 12
         step_view = g.view(steps.tobytes())
         first = g.accessor(step_view, _FLOAT, 2, "VEC3")
-        middle = g.accessor(step_view, _FLOAT, 3, "VEC3", 12)
+        middle = g.accessor(step_view, _FLOAT, 3, "VEC3", 12) if n > 2 else None
         last = g.accessor(step_view, _FLOAT, 2, "VEC3", 12)
         samplers = [{"input": t_all, "output": root_out, "interpolation": "LINEAR"}]
         channels = [{"sampler": 0, "target": {"node": 0, "path": "translation"}}]
