@@ -15,8 +15,8 @@
     of the ground truth, mm and %).
 --speed: `mug infer` as a user runs it (whole process, start-up included, and frames/s of the run itself from its
   summary line), on the real clip (../shared/data/video/posetrack18_000001_mpiinew_test, 5 frames, 1280x720) and on a
-  640x480 clip with 4 people made of it (two half-size copies of its frames side by side; 4 copies of the clip in time
-  so that start-up is amortised), with and without --preview.
+  640x480 clip with 4 people made of it (two half-size copies of its frames side by side, one mirrored; the clip 8
+  times over, back and forth, 40 frames, so that the first frames' loads are amortised), with and without --preview.
 The machine may be shared: the load average is recorded.
 """
 from __future__ import annotations
@@ -43,6 +43,7 @@ TO_MPII16 = [10, 9, 8, 11, 12, 13, 14, 1, 16, 0, 4, 3, 2, 5, 6, 7]
 # our 12 limb joints (joints.LIMB_NAMES: l/r shoulder, elbow, wrist, hip, knee, ankle) in MPI-INF-3DHP order
 GT_LIMBS = [5, 2, 6, 3, 7, 4, 11, 8, 12, 9, 13, 10]
 GT_HIPS = (8, 11)
+LOOPS = 8  # the 640x480 clip: the real clip's 5 frames 8 times over, back and forth (40 frames)
 
 
 def _load_mupots(seqs):
@@ -167,7 +168,7 @@ def bench_mupots(seqs, noise):
 
 
 def _make_clips(folder: Path) -> tuple[Path, Path]:
-    """The real clip, and a 640x480 4-person clip made of it (two half-size copies side by side, 4 times over)."""
+    """The real clip, and a 640x480 4-person clip made of it (two half-size copies side by side, LOOPS times over)."""
     import cv2
 
     cap = cv2.VideoCapture(str(CLIP))
@@ -180,8 +181,8 @@ def _make_clips(folder: Path) -> tuple[Path, Path]:
     cap.release()
     out = folder / "four_640x480.mp4"
     vw = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (640, 480))
-    for _ in range(4):
-        for img in frames:
+    for k in range(LOOPS):  # back and forth, so that the motion stays continuous
+        for img in frames if k % 2 == 0 else frames[::-1]:
             half = cv2.resize(img[:, 160:1120], (320, 240), interpolation=cv2.INTER_AREA)  # 960x720 -> 320x240
             canvas = np.full((480, 640, 3), 127, np.uint8)
             canvas[120:360, :320] = half
