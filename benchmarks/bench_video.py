@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -195,14 +196,17 @@ def _make_clips(folder: Path) -> tuple[Path, Path]:
 def _run_infer(video: Path, out: Path, *extra) -> dict:
     cmd = [sys.executable, "-m", "mugcli.cli", "infer", str(video), "--out", str(out), "--threads", "2", *extra]
     t0 = time.time()
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
     wall = time.time() - t0
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
     m = re.search(r"(\d+) frames.*?\(([\d.]+) frames/s\)", p.stderr)
     if p.returncode != 0 or not m:
         raise SystemExit(f"mug infer failed ({p.returncode}): {p.stderr[-2000:]}")
     tracks = json.loads((out / "tracks.json").read_text())
     return {"frames": int(m.group(1)), "frames_per_s": float(m.group(2)), "process_s": round(wall, 2),
-            "tracks": len(tracks["tracks"])}
+            "process_cpu_s": round(cpu, 2), "tracks": len(tracks["tracks"])}
 
 
 def bench_speed():
@@ -241,9 +245,11 @@ def main():
                   f"{r['root_depth_mm']:5.0f} ({r['root_depth_pct']:.1f} %)")
     if a.speed:
         report["speed"] = bench_speed()
-        print("speed (mug infer CLIP --out DIR --threads 2) | frames | frames/s of the run | whole process s | tracks")
+        print("speed (mug infer CLIP --out DIR --threads 2) | frames | frames/s of the run | whole process s | "
+              "its CPU s (user + sys) | tracks")
         for k, r in report["speed"].items():
-            print(f"{k:32s} | {r['frames']} | {r['frames_per_s']:.1f} | {r['process_s']:.1f} | {r['tracks']}")
+            print(f"{k:32s} | {r['frames']} | {r['frames_per_s']:.1f} | {r['process_s']:.1f} | "
+                  f"{r['process_cpu_s']:.1f} | {r['tracks']}")
     report["load_average_end"] = os.getloadavg()
     print(f"load average: start {report['load_average_start'][0]:.1f}, end {report['load_average_end'][0]:.1f} "
           f"(2 cores, shared)")

@@ -220,6 +220,7 @@ def _infer_video(job, inputs, poses, meta, entries, bad, fps, smooth, engine) ->
 
     if engine == "ray" or len(inputs) > 1:
         raise click.UsageError("a video is one clip, folder of frames or poses file, run with the local engine")
+    video.start_imports()
     if click.get_current_context().get_parameter_source("fmt") == ParameterSource.DEFAULT:
         job = replace(job, fmt="none")  # per frame only result.json unless a format is named: the animations hold it
     if poses:

@@ -73,6 +73,16 @@ class VideoSource:
     needs_2d: bool = True
 
 
+def start_imports() -> None:
+    """Import the tracker's scipy.optimize (≈ 1 s, more on a busy machine) in a thread, beside the models' loading."""
+    import threading
+
+    def load():
+        import scipy.optimize  # noqa: F401
+
+    threading.Thread(target=load, name="mug-imports", daemon=True).start()
+
+
 def is_video_file(path: Path) -> bool:
     return Path(path).is_file() and Path(path).suffix.lower() in VIDEO_SUFFIXES
 
@@ -90,8 +100,11 @@ def clip_source(path: Path, fps: float | None = None) -> VideoSource:
     later frames decode; the clip's end is where decoding stops for good."""
     import cv2
 
+    from .images import _decoder_messages  # ffmpeg prints its complaints on fd 2: logged instead
+
     path = Path(path)
-    cap = cv2.VideoCapture(str(path))
+    with _decoder_messages(path):
+        cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise MugError(f"{path}: cannot open as a video (OpenCV decodes no frame of it); give an mp4, avi, mov, mkv "
                        "or webm clip, or a folder of frames with --video")

@@ -221,3 +221,13 @@ def test_real_clip_people_tracked(tmp_path):
         assert 1.2 < t["height_m"] < 2.2
         assert len(trimesh.load(out / t["animation"], process=False).geometry) == t["seen"]
     assert (out / "preview.mp4").stat().st_size > 10_000
+
+
+def test_a_file_that_is_no_video_is_one_error_line(tmp_path):
+    (tmp_path / "clip.mp4").write_bytes(b"not a video at all")
+    r = run("infer", tmp_path / "clip.mp4", "--out", tmp_path / "out")
+    lines = r.output.strip().splitlines()
+    assert r.exit_code == 1 and len(lines) == 1 and lines[0].startswith("error:")
+    assert "cannot open as a video" in lines[0]
+    r = run("infer", tmp_path / "clip.mp4", tmp_path / "clip.mp4", "--video", "--out", tmp_path / "out")
+    assert r.exit_code == 2
