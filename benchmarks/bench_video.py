@@ -16,7 +16,10 @@
 --speed: `mug infer` as a user runs it (whole process, start-up included, and frames/s of the run itself from its
   summary line), on the real clip (../shared/data/video/posetrack18_000001_mpiinew_test, 5 frames, 1280x720) and on a
   640x480 clip with 4 people made of it (two half-size copies of its frames side by side, one mirrored; the clip 8
-  times over, back and forth, 40 frames, so that the first frames' loads are amortised), with and without --preview.
+  times over, back and forth, 40 frames, so that the first frames' loads are amortised), with and without --preview;
+  the same clip with 10 frames too, so that the cost of one more frame (40-frame run less 10-frame run: wall time and
+  CPU time, user + sys, of the process) comes out without the start-up. On a shared machine the CPU time per frame is
+  the steadier number: 1000 / (CPU ms a frame) is the rate one idle core would give.
 The machine may be shared: the load average is recorded.
 """
 from __future__ import annotations
@@ -168,8 +171,8 @@ def bench_mupots(seqs, noise):
     return rows
 
 
-def _make_clips(folder: Path) -> tuple[Path, Path]:
-    """The real clip, and a 640x480 4-person clip made of it (two half-size copies side by side, LOOPS times over)."""
+def _make_clips(folder: Path, loops: int = LOOPS) -> tuple[Path, Path]:
+    """The real clip, and a 640x480 4-person clip made of it (two half-size copies side by side, `loops` times over)."""
     import cv2
 
     cap = cv2.VideoCapture(str(CLIP))
@@ -180,9 +183,9 @@ def _make_clips(folder: Path) -> tuple[Path, Path]:
             break
         frames.append(img)
     cap.release()
-    out = folder / "four_640x480.mp4"
+    out = folder / f"four_640x480_{loops}.mp4"
     vw = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (640, 480))
-    for k in range(LOOPS):  # back and forth, so that the motion stays continuous
+    for k in range(loops):  # back and forth, so that the motion stays continuous
         for img in frames if k % 2 == 0 else frames[::-1]:
             half = cv2.resize(img[:, 160:1120], (320, 240), interpolation=cv2.INTER_AREA)  # 960x720 -> 320x240
             canvas = np.full((480, 640, 3), 127, np.uint8)
@@ -214,10 +217,20 @@ def bench_speed():
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         real, four = _make_clips(tmp)
-        for name, clip in (("real clip 1280x720", real), ("640x480, 4 people", four)):
+        short = _make_clips(tmp, 2)[1]
+        clips = (("real clip 1280x720", real), ("640x480, 4 people", four), ("640x480, 4 people, short", short))
+        for name, clip in clips:
             for extra in ((), ("--preview",)):
                 label = f"{name}{' --preview' if extra else ''}"
-                rows[label] = _run_infer(clip, tmp / label.replace(" ", "_"), *extra)
+                rows[label] = _run_infer(clip, tmp / label.replace(" ", "_").replace(",", ""), *extra)
+    for extra in ("", " --preview"):  # the cost of one more frame: the 40-frame run less the 10-frame one
+        long, brief = rows[f"640x480, 4 people{extra}"], rows[f"640x480, 4 people, short{extra}"]
+        n = long["frames"] - brief["frames"]
+        rows[f"640x480, 4 people{extra}: one more frame"] = {
+            "frames": n, "frames_per_s": n / (long["process_s"] - brief["process_s"]),
+            "process_s": long["process_s"] - brief["process_s"],
+            "process_cpu_s": long["process_cpu_s"] - brief["process_cpu_s"], "tracks": long["tracks"],
+            "cpu_ms_per_frame": 1000 * (long["process_cpu_s"] - brief["process_cpu_s"]) / n}
     return rows
 
 
@@ -249,7 +262,8 @@ def main():
               "its CPU s (user + sys) | tracks")
         for k, r in report["speed"].items():
             print(f"{k:32s} | {r['frames']} | {r['frames_per_s']:.1f} | {r['process_s']:.1f} | "
-                  f"{r['process_cpu_s']:.1f} | {r['tracks']}")
+                  f"{r['process_cpu_s']:.1f} | {r['tracks']}"
+                  + (f" | CPU {r['cpu_ms_per_frame']:.0f} ms a frame" if "cpu_ms_per_frame" in r else ""))
     report["load_average_end"] = os.getloadavg()
     print(f"load average: start {report['load_average_start'][0]:.1f}, end {report['load_average_end'][0]:.1f} "
           f"(2 cores, shared)")

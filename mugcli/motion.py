@@ -104,9 +104,12 @@ class Clip:
                                    np.stack([r[5] for r in rows]), np.stack([r[6] for r in rows]), np.ones(len(fr))))
         return out
 
-    def finish(self, smooth: bool = True) -> tuple[list[tuple[int, SceneResult, list[int]]], list[TrackMotion]]:
+    def finish(self, smooth: bool = True, full: bool = True
+               ) -> tuple[list[tuple[int, SceneResult, list[int]]], list[TrackMotion]]:
         """(frame, SceneResult, track IDs) for every frame, in order, and the motions. smooth: one body size per
-        track and the motion filtered (else the per-frame reconstructions as they were)."""
+        track and the motion filtered (else the per-frame reconstructions as they were). full: each PersonMesh's
+        vertices are the full mesh (V, 3); False: the coarse mesh (Vc, 3), camera frame (no upsampling: ≈ 1.2 ms a
+        person, for runs that write no per-frame meshes)."""
         motions = self.motions()
         if smooth:
             done = []
@@ -122,12 +125,13 @@ class Clip:
             if rows:
                 ms = [where[(r[0], f)] for r in rows]
                 coarse = np.stack([m.coarse[i] for m, i in ms])
-                full = self.assets.upsample(coarse)
+                verts = self.assets.upsample(coarse) if full else coarse
                 joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
                 for k, (r, (m, i)) in enumerate(zip(rows, ms)):
                     root = m.root[i]
-                    people.append(PersonMesh((full[k] + root).astype(np.float32), (joints[k] + root).astype(np.float32),
-                                             root, r[7], m.xy[i], r[2], r[3], r[4]))
+                    people.append(PersonMesh((verts[k] + root).astype(np.float32),
+                                             (joints[k] + root).astype(np.float32), root, r[7], m.xy[i], r[2], r[3],
+                                             r[4]))
                     ids.append(r[0])
             out.append((f, replace(self.frames[f], people=people), ids))
         return out, motions

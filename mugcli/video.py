@@ -13,7 +13,7 @@ What DIR holds (docs/video.md):
   track_XX.glb                each track's animation (anim.py), one keyframe per frame it was seen
   preview.mp4                 with --preview: the tracks' meshes over the frames, coloured and labelled by track
   poses_2d.jsonl              (clips and folders) each frame's 2D people from the 2D stage, one line a frame: what
-                              a rerun resumes from (those frames are decoded again for nothing else than the preview)
+                              a rerun resumes from (it decodes those frames again, but runs no 2D stage on them)
   failures.jsonl              the frames that failed (one that cannot be decoded fails alone), as for folders
 A clip whose tracks.json exists is done: a rerun skips it (--overwrite redoes it). Tracking and smoothing take the
 whole clip, so the result files are written at the end (motion.Clip keeps ~5 KB a person-frame until then).
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -31,13 +30,12 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from . import export, outputs
-from .anim import ANIMATION_WRITERS, TrackAnimation
+from . import outputs
 from .camera import make_camera
 from .errors import MugError
 from .joints import NUM_JOINTS
 from .keypoints import ImagePoses, Keypoints2D
-from .motion import FILTERS, Clip
+from .motion import Clip
 
 log = logging.getLogger(__name__)
 
@@ -336,9 +334,11 @@ def run_video(job, worker, source: VideoSource, smooth: bool = True,
                 names[fr.index] = fr.name
         if cache_fh is not None:
             cache_fh.close()
-        frames, motions = clip.finish(smooth)
+        frames, motions = clip.finish(smooth, full=job.fmt != "none")
         rep.tracks = len(motions)
-        _write_all(job, worker, source, frames, motions, names, smooth, rep)
+        from .video_files import write_all
+
+        write_all(job, worker, source, frames, motions, names, smooth, rep)
         rep.done = len(frames)
     except OutputError as exc:
         rep.stopped = str(exc)
@@ -355,112 +355,3 @@ def run_video(job, worker, source: VideoSource, smooth: bool = True,
 
     write_failures(out, rep)
     return rep
-
-
-def _frame_files(job, worker, res, ids: list[int], index: int, fps: float, smooth: bool) -> dict[str, bytes]:
-    """One frame's result.json (each person with its "track") and its mesh files in job.fmt."""
-    mesh_axes = job.axes or export.FORMAT_AXES.get(job.fmt, "opencv")
-    t = export.AXES[mesh_axes]
-    files = export.mesh_files(job.fmt, [p.vertices @ t.T for p in res.people], worker.recon.assets.faces,
-                              [p.joints @ t.T for p in res.people], [t @ p.root for p in res.people])
-    mesh_names = [n for n in files if n.startswith("person_")] or None
-    if job.fmt == "npz" and res.people:
-        mesh_names = [f"people.npz#{i}" for i in range(len(res.people))]
-    doc = export.result_to_json(res, mesh_names, job.axes or "opencv", mesh_axes)
-    for person, tid in zip(doc["people"], ids):
-        person["track"] = int(tid)
-    doc["video"] = {"frame": index, "time_s": round(index / fps, 6), "smoothed": smooth}
-    files["result.json"] = export.json_bytes(doc)
-    return files
-
-
-def _write_all(job, worker, source, frames, motions, names, smooth, rep) -> None:
-    from .app import OutputError
-
-    out = Path(job.out)
-    folders = outputs.assign_folders([names[f] for f, _, _ in frames])
-    for f, res, ids in frames:
-        parts = folders[names[f]]
-        if isinstance(parts, MugError):
-            rep.failures.append((names[f], str(parts)))
-            continue
-        try:
-            outputs.write_result_folder(out, ("frames", *parts), _frame_files(job, worker, res, ids, f, source.fps,
-                                                                            smooth))
-        except MugError as exc:
-            if isinstance(exc, OutputError):
-                raise
-            rep.failures.append((names[f], str(exc)))
-    axes = job.axes or "opengl"
-    entries = []
-    assets = worker.recon.assets
-    heights = _heights(motions, assets)
-    for m in motions:
-        name = f"track_{m.id:02d}"
-        anim = TrackAnimation(name, m.frames / source.fps, m.root, m.coarse, assets.coarse_faces)
-        outputs.write_atomic(out / f"{name}.glb", ANIMATION_WRITERS["mesh"](anim, axes))
-        entries.append({"id": m.id, "first_frame": int(m.frames[0]), "last_frame": int(m.frames[-1]),
-                        "seen": len(m.frames), "frames": m.frames.tolist(), "height_m": round(heights[m.id], 3),
-                        "animation": f"{name}.glb"})
-    w, h = (frames[0][1].camera.width, frames[0][1].camera.height) if frames else (0, 0)
-    doc = {"fps": source.fps, "fps_source": source.fps_source, "frames": rep.frames, "width": w, "height": h,
-           "smoothed": smooth, "filters": {k: vars(v) for k, v in FILTERS.items()} if smooth else None,
-           "animation_axes": axes, "units": "m", "frame_names": [names[f] for f, _, _ in frames], "tracks": entries}
-    if job.preview:
-        _write_preview(out, source, frames, assets)
-    outputs.write_atomic(out / "tracks.json", export.json_bytes(doc))  # last: its presence means the clip is done
-
-
-def _heights(motions, assets) -> dict[int, float]:
-    """Each track's body height, m: the median over its frames of the coarse mesh's extent along its own up axis
-    (head to feet, whatever the pose's orientation: the largest principal extent)."""
-    out = {}
-    for m in motions:
-        step = max(1, len(m.coarse) // 50)
-        ext = [float(np.ptp(c @ np.linalg.svd(c - c.mean(0), full_matrices=False)[2][0])) for c in m.coarse[::step]]
-        out[m.id] = float(np.median(ext))
-    return out
-
-
-def _write_preview(out: Path, source: VideoSource, frames, assets) -> None:
-    """preview.mp4: each frame's tracked coarse meshes over the frame (grey without pixels), colour and label by
-    track (render.draw_meshes colours by list position: holes are filled with a mesh behind the camera)."""
-    import cv2
-
-    from .camera import project_points
-    from .render import COLOURS, draw_meshes
-
-    if not frames:
-        return
-    by_index = {f: (res, ids) for f, res, ids in frames}
-    cam0 = frames[0][1].camera
-    tmp = out / f"{outputs.TMP_PREFIX}preview.mp4"
-    vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), source.fps, (cam0.width, cam0.height))
-    hidden = np.zeros((assets.num_coarse, 3), np.float32)
-    ci = assets.coarse_index
-    try:
-        for i, img in source.pixels():
-            if i not in by_index:
-                continue
-            res, ids = by_index[i]
-            if img is None or img.shape[:2] != (cam0.height, cam0.width):
-                img = np.full((cam0.height, cam0.width, 3), 90, np.uint8)
-            slots: list = []
-            for p, tid in zip(res.people, ids):
-                k = tid % len(COLOURS)
-                while k < len(slots) and slots[k] is not None:
-                    k += len(COLOURS)
-                slots += [None] * (k + 1 - len(slots))
-                slots[k] = p.vertices[ci]
-            pic = draw_meshes(img, [hidden if s is None else s for s in slots], assets.coarse_faces, res.camera)
-            for p, tid in zip(res.people, ids):
-                top = p.vertices[ci][np.argmin(p.vertices[ci][:, 1])]
-                if top[2] > 0.05:
-                    x, y = project_points(top, res.camera)
-                    cv2.putText(pic, str(tid), (int(x) - 6, int(y) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.8,
-                                COLOURS[tid % len(COLOURS)], 2, cv2.LINE_AA)
-            vw.write(pic)
-    finally:
-        vw.release()
-    if tmp.is_file():
-        os.replace(tmp, out / "preview.mp4")

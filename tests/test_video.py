@@ -127,7 +127,8 @@ def test_poses_file_of_frames_tracks_and_writes_everything(tmp_path):
     r = run("infer", "--poses", poses, "--out", tmp_path / "raw", "--no-smooth", "--format", "obj", "--video")
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "raw" / "tracks.json").read_text())["smoothed"] is False
-    assert (tmp_path / "raw" / "frames" / "f000" / "person_00.obj").is_file()
+    mesh = trimesh.load(tmp_path / "raw" / "frames" / "f000" / "person_00.obj", process=False)
+    assert mesh.vertices.shape == (13718, 3)  # per-frame mesh files hold the full mesh
 
 
 def test_poses_file_needs_video_flag_or_key(tmp_path):
