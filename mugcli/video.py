@@ -116,13 +116,17 @@ def clip_source(path: Path, fps: float | None = None) -> VideoSource:
         i, misses = 0, 0
         try:
             while True:
-                ok, img = cap.read()
+                with _decoder_messages(path):
+                    ok, img = cap.read()
                 if ok and img is not None and img.size:
                     for k in range(i - misses, i):  # frames that failed before this good one
                         yield k, None
                     yield i, img
                     misses = 0
                 elif i >= count or misses >= 4:  # the end (or the header's count was wrong)
+                    if i - misses < count - 1:
+                        log.warning("%s: no frame decodes after frame %d of the %d its header gives; the clip ends "
+                                    "there", path, i - misses - 1, count)
                     return
                 else:
                     misses += 1

@@ -35,12 +35,14 @@ def read_accessor(doc, binary, i) -> np.ndarray:
     return np.frombuffer(binary, dtype, a["count"] * width, start).reshape(a["count"], width)
 
 
-def walking_pair(frames=12, seed=0):
-    """A poses file of a video: person a walks right 15 px a frame, person b stands, each frame's list shuffled."""
+def walking_pair(frames=12, seed=0, noise_px=0.0):
+    """A poses file of a video: person a walks right 15 px a frame, person b stands, each frame's list shuffled;
+    noise_px: a Gaussian jitter on every coordinate."""
     rng = np.random.default_rng(seed)
     images = []
     for f in range(frames):
         people = [("a", POSE19 - POSE19[ROOT] + [300 + 15 * f, 300]), ("b", (POSE19 - POSE19[ROOT]) * 0.8 + [900, 320])]
+        people = [(who, xy + rng.normal(0, noise_px, xy.shape)) for who, xy in people]
         people = [people[k] for k in rng.permutation(2)]
         images.append({"name": f"f{f:03d}.jpg", "width": 1280, "height": 720,
                        "people": [{"keypoints": [[float(x), float(y), 1.0] for x, y in xy]} for _, xy in people]})
@@ -90,8 +92,16 @@ def test_mesh_animation_reads_back(assets):
         assert a["min"][0] == pytest.approx(ts.min()) and a["max"][0] == pytest.approx(ts.max())
 
 
+def _roots(out, frames):
+    roots: dict = {}
+    for f in range(frames):
+        for p in json.loads((out / "frames" / f"f{f:03d}" / "result.json").read_text())["people"]:
+            roots.setdefault(p["track"], []).append(p["root_cam"])
+    return {k: np.array(v) for k, v in roots.items()}
+
+
 def test_poses_file_of_frames_tracks_and_writes_everything(tmp_path):
-    images = walking_pair()
+    images = walking_pair(noise_px=4.0)
     poses = tmp_path / "walk.json"
     write_poses(poses, images, video=True, fps=25)
     out = tmp_path / "out"
@@ -114,14 +124,10 @@ def test_poses_file_of_frames_tracks_and_writes_everything(tmp_path):
         scene = trimesh.load(out / t["animation"], process=False)
         assert len(scene.geometry) == 12
         assert 1.0 < t["height_m"] < 2.3
-    # the walker's root moves right, the one standing still does not (smoothed, not frozen)
-    roots = {}
-    for f in range(12):
-        for p in json.loads((out / "frames" / f"f{f:03d}" / "result.json").read_text())["people"]:
-            roots.setdefault(p["track"], []).append(p["root_cam"])
+    # the walker's root moves right all along (smoothed, not frozen)
+    roots = _roots(out, 12)
     walker = next(iter(ids["a"]))
-    dx = np.diff(np.array(roots[walker])[:, 0])
-    assert (dx > 0).all()
+    assert (np.diff(roots[walker][:, 0]) > 0).all()
     # a second run finds the clip done; --no-smooth keeps the per-frame reconstructions
     assert "12 frames skipped" in run("infer", "--poses", poses, "--out", out).output
     r = run("infer", "--poses", poses, "--out", tmp_path / "raw", "--no-smooth", "--format", "obj", "--video")
@@ -129,6 +135,14 @@ def test_poses_file_of_frames_tracks_and_writes_everything(tmp_path):
     assert json.loads((tmp_path / "raw" / "tracks.json").read_text())["smoothed"] is False
     mesh = trimesh.load(tmp_path / "raw" / "frames" / "f000" / "person_00.obj", process=False)
     assert mesh.vertices.shape == (13718, 3)  # per-frame mesh files hold the full mesh
+    # the 2D jitter (4 px) shakes the per-frame roots; smoothing takes most of it out
+    raw = _roots(tmp_path / "raw", 12)
+
+    def jitter(r):
+        return np.linalg.norm(r[2:] - 2 * r[1:-1] + r[:-2], axis=1).mean()
+
+    for tid in roots:
+        assert jitter(roots[tid]) < 0.5 * jitter(raw[tid]), tid
 
 
 def test_poses_file_needs_video_flag_or_key(tmp_path):
@@ -232,3 +246,27 @@ def test_a_file_that_is_no_video_is_one_error_line(tmp_path):
     assert "cannot open as a video" in lines[0]
     r = run("infer", tmp_path / "clip.mp4", tmp_path / "clip.mp4", "--video", "--out", tmp_path / "out")
     assert r.exit_code == 2
+
+
+def test_a_clip_frame_that_cannot_be_decoded_fails_alone(tmp_path):
+    import cv2
+
+    clip = tmp_path / "clip.avi"
+    vw = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 24.0, (96, 64))  # a JPEG a frame
+    for f in range(6):
+        img = np.full((64, 96, 3), 200, np.uint8)
+        cv2.circle(img, (10 + 12 * f, 32), 8, (0, 0, 255), -1)
+        vw.write(img)
+    vw.release()
+    data = bytearray(clip.read_bytes())
+    soi = [i for i in range(len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xD8]
+    assert len(soi) == 6
+    data[soi[3]:soi[4] - 8] = bytes(soi[4] - 8 - soi[3])  # frame 3's JPEG zeroed: the decoder gives nothing for it
+    clip.write_bytes(bytes(data))
+    out = tmp_path / "out"
+    r = run("infer", clip, "--out", out)
+    assert r.exit_code == 1 and "clip.avi frame 3: cannot decode" in r.output and "Traceback" not in r.output
+    assert "6 frames: 5 done, 1 failed" in r.output
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["000000", "000001", "000002", "000004", "000005"]
+    assert json.loads((out / "frames" / "000004" / "result.json").read_text())["video"]["frame"] == 4
+    assert [json.loads(x)["input"] for x in (out / "failures.jsonl").read_text().splitlines()] == ["000003"]
