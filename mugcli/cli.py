@@ -158,7 +158,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
     entries = load_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load
     from . import video
 
-    meta = video.poses_meta(poses) if poses else {}
+    meta = video.poses_meta(poses, as_video) if poses else {}
     if as_video or meta.get("video") or (len(inputs) == 1 and video.is_video_file(inputs[0])):
         _infer_video(job, inputs, poses, meta, entries, bad, fps, not no_smooth, engine)
     printed = [0]

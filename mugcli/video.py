@@ -169,11 +169,19 @@ def folder_source(folder: Path, fps: float | None = None) -> VideoSource:
     return VideoSource(f"folder {Path(folder).resolve()} {len(files)}", rate, src, frames, images)
 
 
-def poses_meta(path: Path) -> dict:
+def poses_meta(path: Path, video: bool = False) -> dict:
     """The video keys of a poses file: {"video": true or the clip's file name, "fps": frames per second} (those it
-    has; a "video" key makes it a video without --video)."""
+    has; a "video" key makes it a video without --video). video False (no --video): a file whose bytes hold no
+    "video" key is not parsed a second time (poses files may be hundreds of MB)."""
     from .poses import read_json
 
+    if not video:
+        try:
+            with open(path, "rb") as fh:
+                if b'"video"' not in fh.read():
+                    return {}
+        except OSError:
+            return {}  # load_poses has said why already
     data = read_json(path)
     return {k: data[k] for k in ("video", "fps") if k in data} if isinstance(data, dict) else {}
 
@@ -182,7 +190,7 @@ def poses_source(path: Path, entries: list[ImagePoses], fps: float | None = None
                  meta: dict | None = None) -> VideoSource:
     """A poses file's entries as the frames, in the file's order; its "fps" key gives the rate, its "video" key may
     name the clip (beside the poses file) whose pixels the preview draws on. meta: poses_meta(path), if read."""
-    meta = poses_meta(path) if meta is None else meta
+    meta = poses_meta(path, True) if meta is None else meta
     own = meta.get("fps")
     rate, src = _fps(fps, float(own) if isinstance(own, (int, float)) and not isinstance(own, bool) else None,
                      "poses file")
