@@ -9,9 +9,11 @@ the Hungarian algorithm (scipy.optimize.linear_sum_assignment) on a cost mixing 
   * 2D joints: the mean distance of the joints both see, in units of the track's 2D size (the RMS spread of its
     joints around their mean, ~ a third of a standing person's height);
   * boxes: 1 - IoU of the boxes around the confident joints;
-  * 3D roots: the distance between roots, in units of ROOT_SCALE x the track's depth (monocular depth errs by
-    ~10 %, so two people side by side at one depth differ clearly, one behind the other too).
-A pair whose 2D distance exceeds MAX_JOINT_DIST or whose 3D distance exceeds MAX_ROOT_DIST is never matched. A person
+  * 3D roots: the distance between roots, depth counted DEPTH_WEIGHT, in units of ROOT_SCALE x the track's depth
+    (monocular depth errs by ~10 % and more, so two people side by side at one depth differ clearly, one far behind
+    the other too).
+A pair whose 2D distance exceeds MAX_JOINT_DIST or whose 3D distance exceeds MAX_ROOT_DIST, from the prediction and
+from the last sighting both (a person who turns back is still that person), is never matched. A person
 nobody matches starts a new track; a track unmatched for more than max_gap frames ends (short occlusions keep the ID).
 
 Smoothing is offline, over each whole track: a One-Euro filter (Casiez et al., CHI 2012) run forwards and backwards
@@ -35,6 +37,10 @@ MAX_ROOT_DIST = 3.0
 """3D gate: the root distance, in units of ROOT_SCALE x depth, above which no match."""
 ROOT_SCALE = 0.15
 """Root distances are measured in units of this fraction of the track's depth (relative: depth errs in proportion)."""
+DEPTH_WEIGHT = 1.0 / 3.0
+"""Root depth differences count this much against sideways ones: a monocular depth may jump by a third between two
+frames of a half-hidden person (measured on the shared football clip), its sideways position follows the 2D."""
+_AXIS_WEIGHT = np.array([1.0, 1.0, DEPTH_WEIGHT])
 MIN_SCORE = 0.1
 """2D joints scored below this are not compared (absent or guessed)."""
 WEIGHTS = (1.0, 0.5, 0.5)
@@ -109,15 +115,16 @@ class Tracker:
         if both.sum() < 2:
             return math.inf
         d2 = float(np.linalg.norm(d.xy[both] - xy[both], axis=1).mean()) / t.size
-        if d2 > MAX_JOINT_DIST:
-            return math.inf
+        if min(d2, float(np.linalg.norm(d.xy[both] - t.xy[both], axis=1).mean()) / t.size) > MAX_JOINT_DIST:
+            return math.inf  # gated on the nearer of the prediction and the last sighting: a turn is no new person
         # like with like: the boxes of the joints (a 2D stage's box may be wider than its joints' and a track
         # has only joints)
         d_box = 1.0 - _iou(joint_box(xy, t.seen.astype(np.float32)), joint_box(d.xy, d.score))
         d3 = 0.0
         if root is not None and d.root is not None:
-            d3 = float(np.linalg.norm(d.root - root)) / (ROOT_SCALE * max(float(root[2]), 0.5))
-            if d3 > MAX_ROOT_DIST:
+            unit = ROOT_SCALE * max(float(root[2]), 0.5)
+            d3 = float(np.linalg.norm((d.root - root) * _AXIS_WEIGHT)) / unit
+            if min(d3, float(np.linalg.norm((d.root - t.root) * _AXIS_WEIGHT)) / unit) > MAX_ROOT_DIST:
                 return math.inf
         w2, wb, w3 = self.weights
         return w2 * d2 + wb * d_box + w3 * d3
