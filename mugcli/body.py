@@ -17,8 +17,18 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MugError
-from .joints import JOINT_NAMES, NUM_JOINTS
-from .models import BODY_ASSETS, verified
+from .joints import (
+    CENTRE_NAMES,
+    COCO17_NAMES,
+    JOINT_INDEX,
+    JOINT_NAMES,
+    LAYOUTS,
+    NUM_JOINTS,
+    SURFACE_ALIASES,
+    SURFACE_EXTRA_NAMES,
+    is_centre_layout,
+)
+from .models import BODY_ASSETS, JOINT_CENTRES, verified
 
 DEFAULT_ASSETS = BODY_ASSETS
 
@@ -115,3 +125,60 @@ def load_body_assets(path: str | Path = DEFAULT_ASSETS) -> BodyAssets:
     if assets.regressor.shape != (NUM_JOINTS, assets.num_vertices):
         raise MugError(f"{path}: regressor shape {assets.regressor.shape} is wrong; rebuild the body assets")
     return assets
+
+
+@dataclass(frozen=True)
+class JointCentres:
+    """Each layout's own joints as vertex regressors (joints.py "Each layout's own joints"; built by
+    tools/build_body_assets.py --joint-centres): centre: (K, V) float32 over the full mesh, rows joints.CENTRE_NAMES
+    (rig joint centres); surface: (S, V) float32, rows joints.SURFACE_EXTRA_NAMES. Rows sum to 1."""
+
+    centre: np.ndarray
+    surface: np.ndarray
+
+    def layout_regressor(self, layout: str, assets: BodyAssets) -> np.ndarray:
+        """(K, Vc) float32: the joints of `layout` (joints.LAYOUTS, its order) from the coarse mesh, as
+        BodyAssets.regressor_coarse is ours: centre layouts from the rig's joint centres, the others from our 19
+        joints and the surface extras."""
+        up = _upsampling_matrix(assets)
+        rows = []
+        for name in LAYOUTS[layout]:
+            if is_centre_layout(layout):
+                rows.append(self.centre[CENTRE_NAMES.index(name)] @ up)
+            elif name in JOINT_INDEX or name in SURFACE_ALIASES:
+                rows.append(assets.regressor_coarse[JOINT_INDEX[SURFACE_ALIASES.get(name, name)]])
+            else:
+                rows.append(self.surface[SURFACE_EXTRA_NAMES.index(name)] @ up)
+        return np.stack(rows).astype(np.float32)
+
+    def centre_limbs_coarse(self, assets: BodyAssets) -> np.ndarray:
+        """(12, Vc) float32: the rig joint centres of the 12 COCO limb joints (shoulders .. ankles, COCO order),
+        from the coarse mesh: what a mocap-style layout gives in those slots (training's centre inputs)."""
+        up = _upsampling_matrix(assets)
+        return np.stack([self.centre[CENTRE_NAMES.index(n)] @ up for n in COCO17_NAMES[5:]]).astype(np.float32)
+
+
+def _upsampling_matrix(assets: BodyAssets) -> np.ndarray:
+    """(V, Vc) dense float32 upsampling matrix U of the assets (full = U @ coarse)."""
+    up = np.zeros((assets.num_vertices, assets.num_coarse), np.float32)
+    rows = np.repeat(np.arange(assets.num_vertices), assets.upsample_indices.shape[1])
+    np.add.at(up, (rows, assets.upsample_indices.reshape(-1)), assets.upsample_weights.reshape(-1))
+    return up
+
+
+@lru_cache(maxsize=4)
+def load_joint_centres(path: str | Path = JOINT_CENTRES) -> JointCentres:
+    """Load (and cache) the file written by tools/build_body_assets.py --joint-centres."""
+    path = verified(Path(path))
+    try:
+        with np.load(path) as data:
+            centre_names = tuple(str(n) for n in data["centre_names"])
+            surface_names = tuple(str(n) for n in data["surface_names"])
+            out = JointCentres(data["centre_regressor"].astype(np.float32), data["surface_regressor"].astype(np.float32))
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise MugError(f"{path}: cannot load the joint centres ({type(exc).__name__}); reinstall mugcli, or rebuild "
+                       "them with python tools/build_body_assets.py --joint-centres") from exc
+    if centre_names != CENTRE_NAMES or surface_names != SURFACE_EXTRA_NAMES:
+        raise MugError(f"{path}: its joints differ from this mugcli version's; rebuild it with "
+                       "python tools/build_body_assets.py --joint-centres")
+    return out

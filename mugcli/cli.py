@@ -275,8 +275,14 @@ def train(no_amp, loss_weights, **kw):
                    "the real 2D stage errs about like 2, benchmarks/noise_model.py).")
 @click.option("--stage", type=click.Choice(STAGES), default=STAGES[0], show_default=True,
               help="2D stage for the real photos (as mug infer --stage).")
+@click.option("--mupots", type=click.Path(path_type=Path), default=Path("../shared/data/real3d/mupots"),
+              show_default=True, help="Folder of MuPoTS-3D's odd sequences (the real multi-person rows; skipped when "
+                                      "absent).")
+@click.option("--mupots-every", type=click.IntRange(1, 1000), default=5, show_default=True,
+              help="MuPoTS: every Nth frame of each sequence (1: all 4,470 frames).")
+@click.option("--real-only", is_flag=True, help="Only the real rows (MuPoTS, Human3.6M), no synthetic scenes.")
 @click.option("--json-out", type=click.Path(path_type=Path), help="Also write the metrics here.")
-def evaluate(model, scenes, real, noise_level, stage, json_out):
+def evaluate(model, scenes, real, noise_level, stage, mupots, mupots_every, real_only, json_out):
     """Accuracy of a network on the held-out synthetic set and on real frames (needs the train extra)."""
     from .train import require_torch
 
@@ -285,7 +291,8 @@ def evaluate(model, scenes, real, noise_level, stage, json_out):
     from .outputs import write_atomic
     from .train import evaluate as ev
 
-    report = ev.run(model, scenes, real, noise_level=noise_level, stage=stage)
+    report = ev.run(model, scenes, real, noise_level=noise_level, stage=stage, mupots=mupots,
+                    mupots_every=mupots_every, synthetic=not real_only)
     click.echo(ev.format_report(report))
     if json_out:
         write_atomic(json_out, json_bytes(report))

@@ -84,15 +84,15 @@ def coco17_to_19(xy: np.ndarray, score: np.ndarray) -> tuple[np.ndarray, np.ndar
 # ---- Other keypoint layouts accepted as poses input -------------------------------------------------------------
 # Each layout lists its joints in its own order. A joint that is the same as one of ours keeps our name
 # ("left_shoulder"); any other joint gets its own name. How layout_to_19 maps them:
-#   * COCO-17 joints are copied by name. The ones a layout lacks (the face of h36m17 and mpii16: nose, eyes,
+#   * COCO-17 joints are copied by name. The ones a layout lacks (the face of h36m17, mpii16 and mpi17: nose, eyes,
 #     ears) are absent: xy 0, score 0.
 #   * Pelvis and neck are ours in every layout: mid-hips and mid-shoulders with the smaller of the two scores,
 #     exactly as coco17_to_19 (the network is trained on those). Only where a hip (shoulder) is missing, i.e. the
-#     midpoint's score is 0, the layout's own joint stands in with its own score: pelvis <- h36m17/mpii16
-#     "pelvis", body25 "mid_hip", halpe26 "halpe_hip"; neck <- h36m17/mpii16 "thorax", body25 "body25_neck",
+#     midpoint's score is 0, the layout's own joint stands in with its own score: pelvis <- h36m17/mpii16/mpi17
+#     "pelvis", body25 "mid_hip", halpe26 "halpe_hip"; neck <- h36m17/mpii16/mpi17 "thorax", body25 "body25_neck",
 #     halpe26 "halpe_neck". Thorax, not MPII's "upper_neck", since ours sits between the shoulders.
 #   * H36M's "h36m_neck_nose" (near nose height) is not the nose: dropped, the face stays absent. Also dropped:
-#     head_top, spine, upper_neck, halpe_head and the toes/heels; nothing in our 19 joints is like them.
+#     head_top, head, spine, upper_neck, halpe_head and the toes/heels; nothing in our 19 joints is like them.
 #   * "mug19" is our own order and is passed through unchanged (its pelvis/neck are ours by definition).
 #   * Joints with the same name are copied as given: the hips of H36M (~0.27 m apart) and BODY_25 sit
 #     differently from COCO's, and this mapping does not correct that.
@@ -113,6 +113,10 @@ BODY25_NAMES: tuple[str, ...] = (  # OpenPose BODY_25
     "right_eye", "left_eye", "right_ear", "left_ear",
     "left_big_toe", "left_small_toe", "left_heel", "right_big_toe", "right_small_toe", "right_heel",
 )
+MPI17_NAMES: tuple[str, ...] = (  # MPI-INF-3DHP / MuPoTS-3D 17 joints (its "neck" is our name "thorax")
+    "head_top", "thorax", "right_shoulder", "right_elbow", "right_wrist", "left_shoulder", "left_elbow", "left_wrist",
+    "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle", "pelvis", "spine", "head",
+)
 HALPE26_NAMES: tuple[str, ...] = COCO17_NAMES + (
     "halpe_head", "halpe_neck", "halpe_hip",
     "left_big_toe", "right_big_toe", "left_small_toe", "right_small_toe", "left_heel", "right_heel",
@@ -123,15 +127,49 @@ LAYOUTS: dict[str, tuple[str, ...]] = {
     "mug19": JOINT_NAMES,
     "h36m17": H36M17_NAMES,
     "mpii16": MPII16_NAMES,
+    "mpi17": MPI17_NAMES,
     "body25": BODY25_NAMES,
     "halpe26": HALPE26_NAMES,
 }
 DEFAULT_LAYOUT = "coco17"
 # The layout's own joint used for our pelvis / neck where a hip / shoulder is missing.
-_OWN_PELVIS: dict[str, str] = {"h36m17": "pelvis", "mpii16": "pelvis", "body25": "mid_hip", "halpe26": "halpe_hip"}
-_OWN_NECK: dict[str, str] = {"h36m17": "thorax", "mpii16": "thorax", "body25": "body25_neck", "halpe26": "halpe_neck"}
-# Joint count -> layout, only where the count is unambiguous; 17 is also h36m17, which must be named.
+_OWN_PELVIS: dict[str, str] = {"h36m17": "pelvis", "mpii16": "pelvis", "mpi17": "pelvis", "body25": "mid_hip",
+                               "halpe26": "halpe_hip"}
+_OWN_NECK: dict[str, str] = {"h36m17": "thorax", "mpii16": "thorax", "mpi17": "thorax", "body25": "body25_neck",
+                             "halpe26": "halpe_neck"}
+# Joint count -> layout, only where the count is unambiguous; 17 is also h36m17 and mpi17, which must be named.
 _LAYOUT_BY_COUNT: dict[int, str] = {17: "coco17", 19: "mug19", 16: "mpii16", 25: "body25", 26: "halpe26"}
+
+
+# ---- Each layout's own joints (issue 28) ------------------------------------------------------------------------
+# Mocap-style layouts mark skeleton JOINT CENTRES (hips and shoulders inside the body, the markerless or marker
+# capture's skeleton); COCO, Halpe and BODY_25 mark SURFACE keypoints (what an annotator clicks on a photo). The
+# same name ("left_hip") is a different point in the two kinds: COCO's hips on the skin, H36M's / MPI's inside the
+# pelvis. The network is told which kind it is given (graph/features.py feature (i)), and writes 3D joints in the
+# input's own layout (result.json "joints_3d_layout"): centre layouts from the body's rig joint centres
+# (CENTRE_NAMES, regressed from the mesh: body.load_joint_centres), surface layouts from our 19 joints and
+# SURFACE_EXTRA_NAMES.
+CENTRE_LAYOUTS: tuple[str, ...] = ("h36m17", "mpii16", "mpi17")
+# Rows of the joint-centre regressor (models/joint_centres.npz, tools/build_body_assets.py --joint-centres): every
+# joint name of the centre layouts, each a point of Anny's rig (the tool says which bone heads).
+CENTRE_NAMES: tuple[str, ...] = (
+    "pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+    "spine", "thorax", "upper_neck", "h36m_neck_nose", "head", "head_top",
+)
+# Surface joints of body25 / halpe26 that are not among our 19 (rows of the same file's surface regressor); a layout
+# joint that is one of ours under another name is ours: SURFACE_ALIASES.
+SURFACE_EXTRA_NAMES: tuple[str, ...] = ("left_big_toe", "left_small_toe", "left_heel", "right_big_toe",
+                                        "right_small_toe", "right_heel", "halpe_head")
+SURFACE_ALIASES: dict[str, str] = {"mid_hip": "pelvis", "halpe_hip": "pelvis", "body25_neck": "neck",
+                                   "halpe_neck": "neck"}
+# The limb joints of a centre person given to the network in our 19 slots (the face is absent in these layouts)
+CENTRE_LIMB_NAMES: tuple[str, ...] = tuple(n for n in COCO17_NAMES[5:])
+
+
+def is_centre_layout(layout: str | None) -> bool:
+    """Whether a layout's joints are joint centres (CENTRE_LAYOUTS) rather than surface keypoints."""
+    return layout in CENTRE_LAYOUTS
 
 
 def _coco_sources(names: tuple[str, ...]) -> tuple[int, ...]:

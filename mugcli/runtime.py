@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MugError
-from .graph.features import FEATURE_DIM, SceneGraph
+from .graph.features import CENTRE_CHANNEL, FEATURE_DIM, SceneGraph
 from .joints import JOINT_NAMES, NUM_JOINTS
 from .models import MUG_ONNX, file_sha256, verified
 
@@ -91,7 +91,8 @@ class MugSession:
         meta = self.session.get_modelmeta().custom_metadata_map
         names = tuple(meta.get("mug.joint_names", "").split(","))
         self.feature_dim = int(meta.get("mug.feature_dim", -1))
-        if names != JOINT_NAMES or self.feature_dim != FEATURE_DIM:
+        # networks from before feature (i) read the first CENTRE_CHANNEL features (graph/features.py): (i) is the last
+        if names != JOINT_NAMES or self.feature_dim not in (FEATURE_DIM, CENTRE_CHANNEL):
             raise MugError(f"{self.path}: not a MUG network for this mugcli (joint order or feature size differ); "
                            f"{MODEL_HINT}")
         self.inputs = [i.name for i in self.session.get_inputs()]
@@ -100,6 +101,8 @@ class MugSession:
         self.num_coarse = int(meta["mug.num_coarse"])
         self.assets_sha256 = meta.get("mug.body_assets_sha256", "")
         self.whole_pose = meta.get("mug.whole_pose", "frame")  # networks without the key used the paper's form
+        # whether the network reads feature (i), the joint kind (joints.CENTRE_LAYOUTS); older ones read surface only
+        self.reads_joint_kind = "ray_border_centre" in meta.get("mug.config", "")
         if assets_path is not None and self.assets_sha256 and file_sha256(assets_path) != self.assets_sha256:
             raise MugError(f"{self.path}: trained with other body assets than {assets_path}; "
                            "use the matching mugcli/models/body_assets.npz")
@@ -109,7 +112,12 @@ class MugSession:
         if n == 0:
             return NetOutput(np.zeros(0, np.float32), np.zeros((0, NUM_JOINTS, 3), np.float32),
                              np.zeros((0, self.num_coarse, 3), np.float32))
-        feed = {"joint_features": graph.joint_features, "mesh_features": graph.mesh_features,
+        d = self.feature_dim
+
+        def cut(f):  # a network from before feature (i) reads the channels before it
+            return f if d == f.shape[-1] else np.ascontiguousarray(f[..., :d])
+
+        feed = {"joint_features": cut(graph.joint_features), "mesh_features": cut(graph.mesh_features),
                 "joint_laplacian": graph.joint_laplacian}
         # a network without the GCN pose branches (model.py pose_gcn) has no mesh_features input
         depth, joints, verts = self.session.run(None, {k: feed[k] for k in self.inputs})

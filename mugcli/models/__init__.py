@@ -18,6 +18,7 @@ MODELS_DIR = Path(__file__).resolve().parent
 
 MUG_ONNX = MODELS_DIR / "mug.onnx"
 BODY_ASSETS = MODELS_DIR / "body_assets.npz"
+JOINT_CENTRES = MODELS_DIR / "joint_centres.npz"  # each layout's own joints (body.load_joint_centres)
 MOVENET_MULTIPOSE = MODELS_DIR / "movenet_multipose.onnx"
 SSDLITE_PERSON = MODELS_DIR / "ssdlite_person.onnx"
 BLAZEPOSE_LANDMARK = MODELS_DIR / "pose_landmark_full.onnx"
@@ -26,6 +27,7 @@ BLAZEPOSE_DETECTOR = MODELS_DIR / "pose_detection.onnx"
 SHA256 = {
     "mug.onnx": "cae7cff4b58bab9da78e71e8218980747e8162d253644f1e6f4119e8742889b4",
     "body_assets.npz": "6166635bcf0617ca7c74542d30366ea7eccbf7c5e6dfbccb01021b2fee8a5766",
+    "joint_centres.npz": "533634f88f552316522334c1f1afe82190b1e1b3797dc9d5818187f090208c64",
     "movenet_multipose.onnx": "255a998b0efdadc9008cd15d0a10b77d23e5e3c401495dd4abdf9ff1461206a9",
     "ssdlite_person.onnx": "61992ed0188c4591207c13ce635d0809b915f2068c85c05b5c7b45613516901e",
     "pose_landmark_full.onnx": "2495b4ef6c2f871f750cd9ae039a83772c619777ba0512bf752b35a0a8d632cc",

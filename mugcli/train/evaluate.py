@@ -225,9 +225,10 @@ def evaluate_h36m(net: MugSession, folder: Path, assets, front=None, align_steps
 
 
 def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS, noise_level: float = 1.0,
-        stage: str | None = None) -> dict:
+        stage: str | None = None, mupots: Path | None = None, mupots_every: int = 5, synthetic: bool = True) -> dict:
     """noise_level: data.simulate_detector's level for the noisy held-out set (the same 3D scenes at any level);
-    stage: the 2D stage for the real photos (stage2d.Stage2D's, None for its default)."""
+    stage: the 2D stage for the real photos (stage2d.Stage2D's, None for its default); mupots: MuPoTS-3D's folder
+    (eval_mupots.py; skipped when None or absent), every mupots_every-th frame; synthetic False: the real rows only."""
     require_torch("mug eval")  # its synthetic scenes are Anny bodies
     from . import data as D
     from .config import TrainConfig
@@ -238,9 +239,13 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
     cfg = TrainConfig()
     cfg.scene.whole_pose = net.whole_pose
     maker = D.BodyMaker(assets, pose_sampler(cfg))
-    report = {"model": str(model), "trained": net.trained, "step": net.step, "scenes": scenes,
+    report = {"model": str(model), "trained": net.trained, "step": net.step, "scenes": scenes if synthetic else 0,
               "noise_level": noise_level}
-    for noise in (False, True):
+    if mupots is not None:
+        from .eval_mupots import evaluate_mupots
+
+        report["mupots"] = evaluate_mupots(net, Path(mupots), assets, mupots_every)
+    for noise in (False, True) if synthetic else ():
         held = heldout_scenes(maker, assets, cfg.scene, scenes, noise=noise, keep_full=True, noise_level=noise_level)
         key = "synthetic_noisy" if noise else "synthetic_clean"
         report[key] = evaluate_synthetic(net, held, assets)
@@ -262,6 +267,8 @@ def format_report(r: dict) -> str:
     level = r.get("noise_level", 1.0)
     noisy = "detector noise" if level == 1.0 else f"detector noise x{level:g}"
     for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", noisy)):
+        if key not in r:
+            continue
         s = r[key]
         names = {"small_bodies": f"bones < {SMALL_SKELETON_M} m", "other_bodies": f"bones >= {SMALL_SKELETON_M} m",
                  "none_missing": "no joint missing", "many_missing": f">= {MANY_MISSING} joints missing",
@@ -295,6 +302,10 @@ def format_report(r: dict) -> str:
         lines.append(f"| mean | {m['limb_mpjpe_mm']:.1f} | {m['limb_pa_mpjpe_mm']:.1f} | | "
                      f"{m.get('photo_limb_mpjpe_mm', float('nan')):.1f} | "
                      f"{m.get('photo_limb_pa_mpjpe_mm', float('nan')):.1f} | |")
+    if r.get("mupots"):
+        from .eval_mupots import format_mupots
+
+        lines += format_mupots(r["mupots"])
     return "\n".join(lines + _format_extra(r, noisy))
 
 
@@ -311,6 +322,8 @@ def _format_extra(r: dict, noisy: str) -> list[str]:
              "(median) | depth order | reprojection vs given 2D | vs true 2D |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for key, label in (("synthetic_clean", "clean"), ("synthetic_noisy", noisy)):
+        if key not in r:
+            continue
         groups = [(r[key], "all", "all"), *((r[key], b, name) for b, name in GROUP_BINS)]
         if key + "_no_face" in r:
             groups.append((r[key + "_no_face"], "all", "face joints removed (all)"))

@@ -83,7 +83,8 @@ def convert_lifter_input(model: MugNet, form: str) -> MugNet:
     """The same network with its person lifter (and scene depth module) reading the `form` inputs (model.py
     PersonLifter). frame -> ray: their first layers are mapped (_ray_input_layer), so for people near the optical
     axis (where the two forms nearly agree) they compute about what they did; they must then train on the new form.
-    ray -> ray_border: zero columns for the border channels (features.py (h)): the same outputs."""
+    ray -> ray_border: zero columns for the border channels (features.py (h)): the same outputs; ray_border ->
+    ray_border_centre: a zero column for the joint kind (features.py (i)): the same outputs."""
     if model.person is None or model.cfg.lifter_input == form:
         return model
     if form not in LIFTER_INPUTS or LIFTER_INPUTS.index(form) < LIFTER_INPUTS.index(
@@ -98,9 +99,9 @@ def convert_lifter_input(model: MugNet, form: str) -> MugNet:
             if model.scene is not None:
                 model.scene.inp = _ray_input_layer(model.scene.inp, j)  # + the depth head's value
         else:
-            log.info("person lifter: ray -> ray_border inputs (zero weights for the border channels)")
-            n = PersonLifter.input_dim(j, "ray")
-            extra = PersonLifter.input_dim(j, "ray_border") - n
+            log.info("person lifter: %s -> %s inputs (zero weights for the new channels)", model.cfg.lifter_input, to)
+            n = PersonLifter.input_dim(j, model.cfg.lifter_input)
+            extra = PersonLifter.input_dim(j, to) - n
             model.person.inp[0] = _border_input_layer(model.person.inp[0], n, extra)
             if model.scene is not None:  # its inputs: the lifter's, then the depth head's value
                 model.scene.inp = _border_input_layer(model.scene.inp, n, extra)
