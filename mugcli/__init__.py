@@ -75,7 +75,8 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
                       intrinsics: dict | None = None, model: str | Path | None = None,
                       threads: int | None = None) -> "SceneResult":
     """2D poses you already have -> SceneResult. xy: (N, K, 2) pixels, score: (N, K) 0..1, in `layout`'s joint order
-    (joints.LAYOUTS: coco17, h36m17, mpii16, body25, halpe26, mug19); width, height: the image's size in pixels."""
+    (joints.LAYOUTS: coco17, h36m17, mpii16, mpi17, body25, halpe26, mug19); width, height: the image's size in
+    pixels. The result's people also hold their joints in that layout (PersonMesh.layout_joints)."""
     from .joints import layout_to_19
     from .keypoints import Keypoints2D
 
@@ -88,7 +89,8 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
     n = len(xy19)
     people = Keypoints2D(xy19, s19, s19.mean(1) if n else np.zeros(0, np.float32), np.full((n, 4), np.nan, np.float32))
     camera = make_camera(int(width), int(height), focal, intrinsics, None, fov)
-    return _reconstructor(None if model is None else str(model), threads).reconstruct(name, people, camera)
+    return _reconstructor(None if model is None else str(model), threads).reconstruct(name, people, camera,
+                                                                                      layout=layout)
 
 
 def write(scene: "SceneResult", out: str | Path, fmt: str = "obj", axes: str | None = None,

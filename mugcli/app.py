@@ -168,7 +168,7 @@ class Worker:
         job = self.job
         camera = make_camera(entry.width, entry.height, job.focal, entry.intrinsics or job.intrinsics,
                              entry.exif_focal_px, job.fov)
-        result = self.recon.reconstruct(entry.name, entry.keypoints, camera)
+        result = self.recon.reconstruct(entry.name, entry.keypoints, camera, layout=entry.layout)
         files = export.result_files(result, self.recon.assets.faces, job.fmt, job.axes)
         if job.preview:
             image = entry.image if entry.image is not None else self._photo_of(entry)

@@ -174,7 +174,8 @@ def load_joint_centres(path: str | Path = JOINT_CENTRES) -> JointCentres:
         with np.load(path) as data:
             centre_names = tuple(str(n) for n in data["centre_names"])
             surface_names = tuple(str(n) for n in data["surface_names"])
-            out = JointCentres(data["centre_regressor"].astype(np.float32), data["surface_regressor"].astype(np.float32))
+            out = JointCentres(data["centre_regressor"].astype(np.float32),
+                               data["surface_regressor"].astype(np.float32))
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
         raise MugError(f"{path}: cannot load the joint centres ({type(exc).__name__}); reinstall mugcli, or rebuild "
                        "them with python tools/build_body_assets.py --joint-centres") from exc

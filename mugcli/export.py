@@ -238,12 +238,23 @@ def result_to_json(res, mesh_names: list[str] | None, axes: str = "opencv", mesh
             "root_cam": _r(t @ p.root), "depth_measure": round(float(p.depth_measure), 6),
             "joints_3d_cam": _r(p.joints @ t.T), "mesh": None if mesh_names is None else mesh_names[i],
         })
+        if getattr(p, "layout_joints", None) is not None:  # the input layout's own joints (pipeline.py, issue 28)
+            people[-1]["joints_3d_layout"] = _r(p.layout_joints @ t.T)
     cam = res.camera
     return {"image": {"name": res.name, "width": cam.width, "height": cam.height},
             "camera": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in cam.to_json().items()},
             "axes": axes, "mesh_axes": mesh_axes or axes, "units": "m", "joints": list(JOINT_NAMES),
             "model": {"trained": res.trained, "step": res.step, "align_steps": res.align_steps},
-            "dropped_people": res.dropped, "people": people}
+            "dropped_people": res.dropped,
+            **layout_json(getattr(res, "layout", None)), "people": people}
+
+
+def layout_json(layout: str | None) -> dict:
+    """result.json's "layout" and "layout_joints" (the names of each person's "joints_3d_layout"): the input's keypoint
+    layout, {} when there is none (photos)."""
+    from .joints import LAYOUTS
+
+    return {} if layout is None else {"layout": layout, "layout_joints": list(LAYOUTS[layout])}
 
 
 def result_files(res, faces: np.ndarray, fmt: str = "obj", axes: str | None = None) -> dict[str, bytes]:

@@ -64,6 +64,7 @@ class ImagePoses:
     intrinsics: dict | None = None  # {"fx", "fy", "cx", "cy"} in pixels, or None
     exif_focal_px: float | None = None  # a photo's EXIF focal length, pixels (images.exif_focal_px)
     image: np.ndarray | None = None  # the decoded photo (H, W, 3) uint8 BGR, for previews; None in poses mode
+    layout: str | None = None  # the keypoints' layout as given (joints.LAYOUTS; None: photos, our own joints)
 
     def without_image(self) -> "ImagePoses":
         return replace(self, image=None)

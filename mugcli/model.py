@@ -69,7 +69,7 @@ class MugConfig:
     scene_mode: str = "scene"  # "scene": people attend to their scene; "self": each only to itself (an ablation)
     pose_gcn: bool = True  # the GCN joint and mesh branches (module docstring); False: the lifter's pose alone
     mirror_average: bool = False  # average the lifter's pose with that of the mirrored 2D pose (module docstring)
-    lifter_input: str = "ray_border_centre"  # the person lifter's input form, LIFTER_INPUTS (PersonLifter); before: frame
+    lifter_input: str = "ray_border_centre"  # the person lifter's input form, LIFTER_INPUTS (PersonLifter)
 
 
 DEPTH_HEADS = ("scaled", "direct")

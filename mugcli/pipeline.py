@@ -21,7 +21,7 @@ from .camera import Camera, measure_to_depth, place_roots
 from .constants import EPSILON_PX, MIN_JOINT_SCORE
 from .errors import MugError
 from .graph.features import MIN_PRESENT_JOINTS, build_scene_graph
-from .joints import ROOT
+from .joints import ROOT, is_centre_layout
 from .keypoints import Keypoints2D
 from .runtime import DEFAULT_MODEL, DEFAULT_THREADS, MugSession
 
@@ -42,6 +42,7 @@ class PersonMesh:
     score: np.ndarray
     person_score: float
     box_xyxy: np.ndarray
+    layout_joints: np.ndarray | None = None  # (K, 3) float32 m, camera frame: the joints of the input's layout
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,7 @@ class SceneResult:
     trained: bool
     step: int
     align_steps: int = 0  # alignment steps toward the 2D (align.py) the meshes had; 0: the network's meshes
+    layout: str | None = None  # the input's keypoint layout (joints.LAYOUTS) of PersonMesh.layout_joints; None: none
 
 
 class Reconstructor:
@@ -66,8 +68,19 @@ class Reconstructor:
         self.assets: BodyAssets = load_body_assets(assets)
         self.net = MugSession(model, assets, threads)
         self.epsilon_px, self.inter, self.align_steps = epsilon_px, inter, align_steps
+        self._layout_regs: dict = {}
 
-    def reconstruct(self, name: str, keypoints: Keypoints2D, camera: Camera) -> SceneResult:
+    def layout_regressor(self, layout: str) -> np.ndarray:
+        """(K, Vc) the joints of `layout` from the coarse mesh (body.JointCentres.layout_regressor), cached."""
+        if layout not in self._layout_regs:
+            from .body import load_joint_centres
+
+            self._layout_regs[layout] = load_joint_centres().layout_regressor(layout, self.assets)
+        return self._layout_regs[layout]
+
+    def reconstruct(self, name: str, keypoints: Keypoints2D, camera: Camera, layout: str | None = None) -> SceneResult:
+        """layout: the keypoints' layout as given (joints.LAYOUTS; None: our own): mocap-style layouts are read as
+        joint centres (graph/features.py (i)), and each person's joints in that layout are in the result."""
         keep = (keypoints.score >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
         if (~keep).any():
             log.warning("%s: %d people with fewer than %d confident joints left out", name, int((~keep).sum()),
@@ -75,7 +88,8 @@ class Reconstructor:
         kp = Keypoints2D(keypoints.xy[keep], keypoints.score[keep], keypoints.person_score[keep],
                          keypoints.box_xyxy[keep])
         graph = build_scene_graph(kp.xy, kp.score, camera.width, camera.height, self.assets, self.epsilon_px,
-                                  self.inter, self.net.whole_pose, camera=camera)
+                                  self.inter, self.net.whole_pose, camera=camera,
+                                  centre=is_centre_layout(layout) and self.net.reads_joint_kind)
         out = self.net(graph)
         depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
         # (N, J, 3) the joint regressor on the full mesh, computed on the coarse one (regressor_coarse = regressor @ U,
@@ -89,14 +103,15 @@ class Reconstructor:
                                   self.assets.nearest_joints, self.align_steps)
             rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
         full = self.assets.upsample(coarse)  # (N, V, 3) root-relative
+        own = None if layout is None else np.einsum("kc,ncd->nkd", self.layout_regressor(layout), coarse)
         people = []
         for n in range(kp.num_people):
             verts = (full[n] + roots[n]).astype(np.float32)
             people.append(PersonMesh(verts, (rel_joints[n] + roots[n]).astype(np.float32), roots[n],
                                      float(out.depth_measure[n]), kp.xy[n], kp.score[n], float(kp.person_score[n]),
-                                     kp.box_xyxy[n]))
+                                     kp.box_xyxy[n], None if own is None else (own[n] + roots[n]).astype(np.float32)))
         result = SceneResult(name, camera, people, int((~keep).sum()), self.net.trained, self.net.step,
-                             self.align_steps)
+                             self.align_steps, layout)
         self.check_finite(result)
         return result
 

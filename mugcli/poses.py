@@ -313,7 +313,10 @@ def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
     if len(people_in) > MAX_PEOPLE:
         raise _too_many(where, len(people_in))
     people = [_parse_person(p, f"{where}.people[{k}]", layout, size) for k, p in enumerate(people_in)]
-    return ImagePoses(name, size[0], size[1], stack_people(people), intrinsics)
+    if layout is None:  # each person's by its row count: the image's when they agree (joints.is_centre_layout)
+        counts = {len(p["keypoints"]) for p in people_in}
+        layout = layout_for_count(counts.pop()) if len(counts) == 1 else None
+    return ImagePoses(name, size[0], size[1], stack_people(people), intrinsics, layout=layout)
 
 
 def _parse_ours(data: dict, path: Path, layout: str | None, reject) -> list[ImagePoses]:
@@ -389,7 +392,7 @@ def _parse_coco_results(results: list, images_path: Path | None, path: Path, lay
         if len(people) > MAX_PEOPLE:
             reject(_too_many(where, len(people)))
             continue
-        out.append(ImagePoses(name, size[0], size[1], stack_people(people)))
+        out.append(ImagePoses(name, size[0], size[1], stack_people(people), layout=layout or "coco17"))
     return out
 
 

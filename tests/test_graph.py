@@ -15,7 +15,7 @@ def test_letterbox_frame():
 def test_features_shape_and_values(two_people, assets):
     xy, score = two_people
     g = build_scene_graph(xy, score, 1280, 720, assets)
-    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 85
+    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 86
     assert g.mesh_features.shape == (2, assets.num_coarse, FEATURE_DIM)
     # (a) frame coordinates in [-1, 1]: pelvis of person 0 at (320, 260) px -> frame (250, 343.75)
     s = 1000 / 1280

@@ -51,7 +51,7 @@ def coco19() -> tuple[np.ndarray, np.ndarray]:
 
 def test_layout_names():
     assert DEFAULT_LAYOUT == "coco17" and LAYOUTS["coco17"] == COCO17_NAMES and LAYOUTS["mug19"] == JOINT_NAMES
-    counts = {"coco17": 17, "mug19": 19, "h36m17": 17, "mpii16": 16, "body25": 25, "halpe26": 26}
+    counts = {"coco17": 17, "mug19": 19, "h36m17": 17, "mpii16": 16, "mpi17": 17, "body25": 25, "halpe26": 26}
     assert {name: len(names) for name, names in LAYOUTS.items()} == counts
     for names in LAYOUTS.values():
         assert len(set(names)) == len(names)
@@ -184,7 +184,7 @@ def test_wrong_joint_count_raises(layout):
 def test_unknown_layout_raises_with_the_known_ones():
     with pytest.raises(ValueError, match="unknown keypoint layout 'openpose18'") as info:
         layout_to_19(np.zeros((1, 18, 2)), np.zeros((1, 18)), "openpose18")
-    assert "coco17, mug19, h36m17, mpii16, body25, halpe26" in str(info.value)
+    assert "coco17, mug19, h36m17, mpii16, mpi17, body25, halpe26" in str(info.value)
 
 
 def test_layout_for_count():

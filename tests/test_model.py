@@ -61,8 +61,8 @@ def test_with_zeroed_pose_heads_the_output_is_the_person_lifters(net, assets):
     assert float(v0.abs().max()) > 0
     assert_same_output(j, j0)
     assert_same_output(v, v0)
-    # the lifter reads the present flags (the last of its channels): marking a joint absent changes its output
-    jf[0, 7, -1] = 0.0
+    # the lifter reads the present flags (channel 5 of the ray forms'): marking a joint absent changes its output
+    jf[0, 7, 5] = 0.0
     with torch.no_grad():
         assert not torch.allclose(fresh.person(jf)[1][0], v0[0])
 
@@ -171,11 +171,11 @@ def random_graph(rng, n, assets):
 def test_parameter_count(net, assets):
     gcn = count_parameters(MugNet.from_assets(assets, MugConfig(person_width=0)))
     assert 1.8e6 < gcn < 2.6e6  # the paper: about 2.3 M
-    w, j, vc = 1024, 19, assets.num_coarse  # the ray_border lifter's inputs: 7J + 4 (model.py PersonLifter.inputs)
-    lifter = (7 * j + 4) * w + 3 * w + 4 * (w * w + 3 * w) + (w + 1) * 3 * (j + vc)
+    w, j, vc = 1024, 19, assets.num_coarse  # the ray_border_centre lifter's inputs: 7J + 5 (PersonLifter.inputs)
+    lifter = (7 * j + 5) * w + 3 * w + 4 * (w * w + 3 * w) + (w + 1) * 3 * (j + vc)
     d = 32  # the fixture's scene depth module, 2 layers
     layer = 4 * d + (3 * d * d + 3 * d) + (d * d + d) + (2 * d * d + 2 * d) + (2 * d * d + d)
-    scene = (7 * j + 5) * d + d + w * d + d + 2 * layer + 2 * d + d + 1
+    scene = (7 * j + 6) * d + d + w * d + d + 2 * layer + 2 * d + d + 1
     assert count_parameters(net) == gcn + lifter + scene
 
 
@@ -232,8 +232,10 @@ def test_people_do_not_leak_without_inter_edges(assets):
 def test_a_network_from_before_new_features_is_refused_as_onnx_and_reexported_from_its_checkpoint(assets, tmp_path,
                                                                                                  old_dim):
     """An ONNX network with fewer node features (made before features.py's (e), or (f) and (g), or (h)) is refused at
-    load with a one-line MugError; `mug export` of its checkpoint widens it (zero weights for the new channels) and
-    the new file computes what the old network did from the old channels."""
+    load with a one-line MugError, but one from just before (i) (85 features) runs on the first 85 (runtime.py);
+    `mug export` of its checkpoint widens it (zero weights for the new channels) and the new file computes what the
+    old network did from the old channels."""
+    from mugcli.graph.features import CENTRE_CHANNEL
     from dataclasses import asdict
 
     from mugcli.joints import JOINT_NAMES
@@ -242,9 +244,10 @@ def test_a_network_from_before_new_features_is_refused_as_onnx_and_reexported_fr
     torch.manual_seed(3)
     old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=old_dim, person_width=0))).eval()
     export_onnx(old, tmp_path / "old.onnx", trained=True, step=1, assets_sha256="")
-    with pytest.raises(MugError, match="not a MUG network for this mugcli") as err:
-        MugSession(tmp_path / "old.onnx")
-    assert "\n" not in str(err.value)
+    if old_dim != CENTRE_CHANNEL:
+        with pytest.raises(MugError, match="not a MUG network for this mugcli") as err:
+            MugSession(tmp_path / "old.onnx")
+        assert "\n" not in str(err.value)
     torch.save({"model": old.state_dict(), "model_config": asdict(old.cfg), "joint_names": list(JOINT_NAMES),
                 "step": 1}, tmp_path / "old.pt")
     assert export_checkpoint(tmp_path / "old.pt", tmp_path / "new.onnx", weights_out=tmp_path / "w" / "new.pt") \
@@ -255,9 +258,11 @@ def test_a_network_from_before_new_features_is_refused_as_onnx_and_reexported_fr
     with torch.no_grad():
         ref = old(torch.as_tensor(g.joint_features[..., :old_dim]), torch.as_tensor(g.mesh_features[..., :old_dim]),
                   torch.as_tensor(g.joint_laplacian))
-    for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):  # float16 weights in the file
-        assert np.abs(b.numpy()).max() > 1e-3
-        np.testing.assert_allclose(a, b.numpy(), atol=2e-3 * float(b.abs().max()), rtol=1e-2)
+    outs = [out] + ([MugSession(tmp_path / "old.onnx")(g)] if old_dim == CENTRE_CHANNEL else [])
+    for o in outs:
+        for a, b in zip((o.depth_measure, o.joints, o.vertices), ref):  # float16 weights in the new file
+            assert np.abs(b.numpy()).max() > 1e-3
+            np.testing.assert_allclose(a, b.numpy(), atol=2e-3 * float(b.abs().max()), rtol=1e-2)
 
 
 def _stack(graphs):

@@ -281,6 +281,36 @@ def test_ray_to_ray_border_conversion_computes_the_same(assets):
     assert frame.person.inp[0].in_features == 7 * 19 + 4 and tuple(frame.mirror_input_sign.shape) == (10,)
 
 
+def test_ray_border_to_centre_conversion_computes_the_same(assets):
+    """surgery.convert_lifter_input ray_border -> ray_border_centre: a zero column for the joint kind (features.py (i))
+    in the lifter's and the scene depth module's first layers: the same outputs with either kind given, mirror
+    averaging included; once that column is trained, the kind changes the pose."""
+    from mugcli.graph.features import build_scene_graph
+    from mugcli.model import MugConfig, MugNet
+    from mugcli.train.surgery import convert_lifter_input
+
+    torch.manual_seed(3)
+    net = MugNet.from_assets(assets, MugConfig(pose_gcn=False, lifter_input="ray_border", scene_width=16,
+                                               scene_layers=1, mirror_average=True)).eval()
+    for p in list(net.person.parameters()) + list(net.scene.parameters()):
+        p.data += 0.02 * torch.randn_like(p)
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(0, 600, (3, 19, 2)).astype(np.float32)
+    score = rng.uniform(0.2, 1, (3, 19)).astype(np.float32)
+    graphs = [build_scene_graph(xy, score, 640, 480, assets, centre=c) for c in (False, True)]
+    args = [[torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)] for g in graphs]
+    with torch.no_grad():
+        ref = net(*args[0])
+        convert_lifter_input(net, "ray_border_centre")
+        assert net.person.inp[0].in_features == 7 * 19 + 5 and net.scene.inp.in_features == 7 * 19 + 6
+        assert tuple(net.mirror_input_sign.shape) == (11,)
+        for a in args:
+            for x, y in zip(net(*a), ref):
+                assert_same_output(x, y)
+        net.person.inp[0].weight[:, -1] += 0.5 * torch.randn(1024)  # the kind's column is read
+        assert float((net(*args[1])[1] - net(*args[0])[1]).abs().max()) > 1e-4
+
+
 def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     """person.py: the lifter alone gets better on the held-out people, then the run goes on from it."""
     out = main(TrainConfig(out=tmp_path / "run", max_steps=1, batch_scenes=2, pool_size=32, eval_every=100,

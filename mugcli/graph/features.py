@@ -226,6 +226,7 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     return SceneGraph(jf, mf, lap, inter_e, xy, present)
 
 
-__all__ = ["BORDER_CHANNELS", "CENTRE_CHANNEL", "FEATURE_DIM", "LIFTER_CHANNELS", "MIN_PRESENT_JOINTS", "OLD_FEATURE_DIMS",
+__all__ = ["BORDER_CHANNELS", "CENTRE_CHANNEL", "FEATURE_DIM", "LIFTER_CHANNELS", "MIN_PRESENT_JOINTS",
+           "OLD_FEATURE_DIMS",
            "PERSON_CHANNELS", "RAY_CHANNELS", "SceneGraph", "border_features", "build_scene_graph", "fill_missing",
            "node_features", "ray_features", "ray_rotations", "to_frame"]

@@ -40,6 +40,8 @@ class SceneConfig:
     legs_miss: float = 0.0  # share of people whose knees and ankles are hidden
     side_miss: float = 0.0  # share of people with one side's arm and leg hidden
     behind_miss: float = 0.0  # chance that a joint inside a nearer person's joint box is hidden
+    centre_frac: float = 0.0  # share of scenes whose 2D marks joint centres (mocap-style layouts: limbs from the rig's
+    # joint centres, the face absent, feature (i) set; joints.CENTRE_LAYOUTS)
     epsilon_px: float = EPSILON_PX
     inter: str = "full"
     whole_pose: str = "standardised"  # form of node feature (b) (graph/features.py)
@@ -49,7 +51,7 @@ class SceneConfig:
 # comparable across runs): people as photos show them (issue 19). Measured on 400 seeded scenes
 # (tests/test_train_data.py): see data.photo_scene.
 PHOTO_SCENE = {"noise_model": "fitted", "fov_deg": (20.0, 85.0), "cut_frac": 0.3, "face_miss": 0.16,
-               "eyes_ears_miss": 0.12, "legs_miss": 0.05, "side_miss": 0.04, "behind_miss": 0.5}
+               "eyes_ears_miss": 0.12, "legs_miss": 0.05, "side_miss": 0.04, "behind_miss": 0.5, "centre_frac": 0.3}
 
 
 @dataclass
@@ -82,7 +84,7 @@ class TrainConfig:
     noise_frac: float = 0.8  # share of training scenes with simulated detector errors
     noise_level_max: float = 1.0  # their strength (data.simulate_detector level) is uniform in [1, this]
     person_width: int = 1024  # person lifter width (model.py); 0 = the paper's network; --init adds one
-    lifter_input: str = "ray_border_centre"  # its input form (model.py PersonLifter); --init of an older form converts it
+    lifter_input: str = "ray_border_centre"  # its input form (model.py PersonLifter); --init of older ones converts it
     person_blocks: int = 2  # its residual blocks; --init with more grows an existing lifter (surgery.py)
     person_minutes: float = 0.0  # first train the person lifter alone this long (person.py), then the whole net
     person_batch: int = 1024  # people per person-lifter step

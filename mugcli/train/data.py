@@ -41,11 +41,13 @@ log = logging.getLogger(__name__)
 class BodyPool:
     """Posed, shaped bodies in the world frame at yaw 0, root-relative.
     coarse: (M, Vc, 3) float32 m; joints: (M, J, 3) float32 m; floor: (M,) float32, the largest y
-    (lowest point) of each body relative to its root."""
+    (lowest point) of each body relative to its root; centres: (M, 12, 3) float32 m, the rig's joint centres of the
+    12 COCO limb joints (shoulders .. ankles, body.JointCentres), what mocap-style 2D marks there."""
 
     coarse: np.ndarray
     joints: np.ndarray
     full: np.ndarray | None = None  # (M, V, 3) full meshes, root-relative; kept only for evaluation
+    centres: np.ndarray | None = None
     floor: np.ndarray = field(init=False)
 
     def __post_init__(self):
@@ -57,6 +59,8 @@ class BodyPool:
         new = maker.make(rng, count)
         at = rng.choice(len(self.coarse), count, replace=False)
         self.coarse[at], self.joints[at], self.floor[at] = new.coarse, new.joints, new.floor
+        if self.centres is not None and new.centres is not None:
+            self.centres[at] = new.centres
 
 
 class BodyMaker:
@@ -73,6 +77,11 @@ class BodyMaker:
         self.assets = assets
         self.pose_sampler = pose_sampler
         self.regressor = torch.as_tensor(assets.regressor, device=device)
+        from ..body import load_joint_centres
+        from ..joints import CENTRE_NAMES, COCO17_NAMES
+
+        rows = [CENTRE_NAMES.index(n) for n in COCO17_NAMES[5:]]
+        self.centre_regressor = torch.as_tensor(load_joint_centres().centre[rows], device=device)
         self.coarse_index = torch.as_tensor(assets.coarse_index, device=device)
         self.to_cam = torch.as_tensor(ANNY_TO_CAM, dtype=torch.float32, device=device)
 
@@ -80,7 +89,7 @@ class BodyMaker:
     def make(self, rng: np.random.Generator, n: int, chunk: int = 128, keep_full: bool = False) -> BodyPool:
         from anny.shape_distribution import SimpleShapeDistribution
 
-        coarse, joints, full = [], [], []
+        coarse, joints, full, centres = [], [], [], []
         for s in range(0, n, chunk):
             b = min(chunk, n - s)
             torch.manual_seed(int(rng.integers(2**31)))
@@ -95,10 +104,11 @@ class BodyMaker:
             root = j[:, ROOT:ROOT + 1]
             coarse.append((v[:, self.coarse_index] - root).cpu().numpy())
             joints.append((j - root).cpu().numpy())
+            centres.append((torch.einsum("jv,bvd->bjd", self.centre_regressor, v) - root).cpu().numpy())
             if keep_full:
                 full.append((v - root).cpu().numpy().astype(np.float32))
         return BodyPool(np.concatenate(coarse).astype(np.float32), np.concatenate(joints).astype(np.float32),
-                        np.concatenate(full) if keep_full else None)
+                        np.concatenate(full) if keep_full else None, np.concatenate(centres).astype(np.float32))
 
 
 def rest_pose_sampler(rng: np.random.Generator, n: int, num_bones: int = 104, sigma: float = 0.12) -> np.ndarray:
@@ -204,7 +214,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
     cam, r, centre = sample_camera(rng, cfg)
     n = int(num_people or rng.integers(1, cfg.max_people + 1))
     people = place_people(rng, cfg, pool, cam, r, centre, n)
-    verts_c, joints_c, roots_c, xy_true, full_c = [], [], [], [], []
+    verts_c, joints_c, roots_c, xy_true, full_c, centre_xy = [], [], [], [], [], []
     for i, yaw, root_w in people:
         root_c = r @ (root_w - centre)
         jc = (pool.joints[i] @ yaw.T) @ r.T
@@ -215,6 +225,8 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
         if pool.full is not None:
             full_c.append(((pool.full[i] @ yaw.T) @ r.T).astype(np.float32))
         xy_true.append(project_points(jc + root_c, cam))
+        if cfg.centre_frac > 0 and pool.centres is not None:
+            centre_xy.append(project_points((pool.centres[i] @ yaw.T) @ r.T + root_c, cam))
     if not people:
         return None
     xy_true = np.stack(xy_true)  # (N, J, 2)
@@ -222,9 +234,15 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
     photo_rng = np.random.default_rng(rng.integers(2**63)) if photo else None  # v1 scenes: no extra draws
     if photo and photo_rng.random() < cfg.cut_frac:
         new = cut_frame(photo_rng, cam, xy_true)
-        xy_true = xy_true - np.array([cam.cx - new.cx, cam.cy - new.cy])
+        shift = np.array([cam.cx - new.cx, cam.cy - new.cy])
+        xy_true = xy_true - shift
+        centre_xy = [c - shift for c in centre_xy]
         cam = new
-    xy17 = xy_true[:, :17]
+    # mocap-style 2D (joints.CENTRE_LAYOUTS): the limbs at the rig's joint centres, no face (feature (i) set)
+    centre = bool(centre_xy) and np.random.default_rng(rng.integers(2**63)).random() < cfg.centre_frac
+    xy17 = xy_true[:, :17].copy()
+    if centre:
+        xy17[:, 5:17] = np.stack(centre_xy)
     inside = (xy17[..., 0] >= 0) & (xy17[..., 0] < cam.width) & (xy17[..., 1] >= 0) & (xy17[..., 1] < cam.height)
     size = np.linalg.norm(xy17.max(1) - xy17.min(1), axis=-1)
     if cfg.noise if noise is None else noise:
@@ -235,13 +253,15 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
     if photo:
         hidden = occlusion_misses(photo_rng, cfg, xy17, np.array([rc[2] for rc in roots_c]))
         score = np.where(hidden, photo_rng.uniform(0.0, 0.09, score.shape), score)
+    if centre:
+        score[:, :5] = 0.0  # the mocap-style layouts have no face (joints.py)
     xy19, s19 = coco17_to_19(xy_in.astype(np.float32), score.astype(np.float32))
     keep = (s19 >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
     if not keep.any():
         return None
     order = rng.permutation(np.flatnonzero(keep))
     graph = build_scene_graph(xy19[order], s19[order], cam.width, cam.height, assets, cfg.epsilon_px, cfg.inter,
-                              cfg.whole_pose, full, camera=cam)
+                              cfg.whole_pose, full, camera=cam, centre=centre)
     roots = np.stack(roots_c)[order]
     return Scene(graph, cam, np.stack(verts_c)[order].astype(np.float32), np.stack(joints_c)[order].astype(np.float32),
                  roots.astype(np.float32),

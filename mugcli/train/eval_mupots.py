@@ -153,7 +153,8 @@ def _summary(rows: list, joints: str) -> dict:
     return {
         "persons": len(rows), "pa_mpjpe_mm": float(pa.mean()), "pa_mpjpe_median_mm": float(np.median(pa)),
         "mpjpe_mm": float(err.mean()), "pck150_pct": float(100 * (err < PCK_MM).mean()),
-        "root_depth_err_pct": float(100 * depth_rel.mean()), "root_depth_err_median_pct": float(100 * np.median(depth_rel)),
+        "root_depth_err_pct": float(100 * depth_rel.mean()),
+        "root_depth_err_median_pct": float(100 * np.median(depth_rel)),
         "depth_order_pct": float(100 * ok / max(tot, 1)), "pairs": tot,
         "per_joint_pa_mm": {n: float(pa_joint[:, i].mean()) for i, n in enumerate(LIMBS)},
         "pa_joint_seen_mm": float(pa_joint[~occ].mean()) if (~occ).any() else float("nan"),
@@ -167,8 +168,8 @@ def _summary(rows: list, joints: str) -> dict:
 
 def format_mupots(m: dict) -> list[str]:
     """The report's MuPoTS tables (markdown lines)."""
-    lines = ["", f"MuPoTS-3D odd sequences from GT 2D: every {m['every']}th frame, {m['frames']} frames, {m['persons']} "
-             "people; 12 limb joints, mm (MPJPE and PCK@150 after aligning the mid-hips)",
+    lines = ["", f"MuPoTS-3D odd sequences from GT 2D: every {m['every']}th frame, {m['frames']} frames, "
+             f"{m['persons']} people; 12 limb joints, mm (MPJPE and PCK@150 after aligning the mid-hips)",
              "| route | joints compared | persons | PA-MPJPE (median) | MPJPE | PCK@150 | root depth err (median) | "
              "depth order | seen / occluded joints (PA) |", "|---|---|---|---|---|---|---|---|---|"]
     for route in ROUTES:
@@ -178,8 +179,9 @@ def format_mupots(m: dict) -> list[str]:
                 continue
             label = ("rig joint centres" if name == "centre" else "our 19 (COCO-style)") + (
                 " (own)" if name == m[route]["own"] else "")
-            lines.append(f"| {route} | {label} | {s['persons']} | {s['pa_mpjpe_mm']:.1f} ({s['pa_mpjpe_median_mm']:.1f}) "
-                         f"| {s['mpjpe_mm']:.1f} | {s['pck150_pct']:.1f} % | {s['root_depth_err_pct']:.1f} % "
+            lines.append(f"| {route} | {label} | {s['persons']} | {s['pa_mpjpe_mm']:.1f} "
+                         f"({s['pa_mpjpe_median_mm']:.1f}) | {s['mpjpe_mm']:.1f} | {s['pck150_pct']:.1f} % | "
+                         f"{s['root_depth_err_pct']:.1f} % "
                          f"({s['root_depth_err_median_pct']:.1f} %) | {s['depth_order_pct']:.1f} % of {s['pairs']} | "
                          f"{s['pa_joint_seen_mm']:.1f} / {s['pa_joint_occluded_mm']:.1f} |")
     s = m["h36m17"][m["h36m17"]["own"]]

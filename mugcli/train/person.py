@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 REFRESH_EVERY = 50  # steps between buffer refreshes
 REFRESH_FRACTION = 1 / 40  # share of the buffer replaced at each refresh
 SURFACE_PEOPLE = 128  # edge and normal terms on this many people of a batch: on all 1024 they cost 3x the rest
+SAVE_EVERY = 200  # steps between held-out passes and checkpoints (OUT/person.pt): ~10 minutes on a shared CPU
 
 
 def person_arrays(scenes, form: str = "frame") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,7 +96,7 @@ def pretrain_person(model, maker: D.BodyMaker, assets, cfg, held: list, device: 
         now = time.time()
         spent += now - t_last
         t_last = now
-        if step % 500 == 0 or step == 1 or not stage_running(step, spent, budget, cfg):
+        if step % SAVE_EVERY == 0 or step == 1 or not stage_running(step, spent, budget, cfg):
             lifter.eval()
             with torch.no_grad():
                 _, terms = losses(*lifter(hx), hj, hv)

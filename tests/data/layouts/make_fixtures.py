@@ -7,7 +7,7 @@ Source: the two people of OCHuman image 000817.jpg (annotation ids 2 and 3) in
   * Joints COCO lacks are made from the real ones; each gets the smallest confidence of the joints it is made
     from and is absent where any of them is. mid-hips M_h, mid-shoulders M_s:
     pelvis, mid_hip, halpe_hip = M_h; thorax, body25_neck, halpe_neck = M_s; spine = (M_h + M_s) / 2;
-    h36m_neck_nose, upper_neck = (M_s + nose) / 2; head_top, halpe_head = nose + 0.5 (nose - M_s);
+    h36m_neck_nose, upper_neck, head (mpi17) = (M_s + nose) / 2; head_top, halpe_head = nose + 0.5 (nose - M_s);
     with the shin s = ankle - knee: heel = ankle + 0.1 s, small toe = ankle + 0.2 s, big toe = ankle + 0.25 s.
 """
 from __future__ import annotations
@@ -45,7 +45,7 @@ def synthesise(joints: dict) -> dict:
         out[name] = j["ms"]
     out["neck"] = j["ms"]
     out["spine"] = _mix(j, [(0.5, "mh"), (0.5, "ms")])
-    for name in ("h36m_neck_nose", "upper_neck"):
+    for name in ("h36m_neck_nose", "upper_neck", "head"):
         out[name] = _mix(j, [(0.5, "ms"), (0.5, "nose")])
     for name in ("head_top", "halpe_head"):
         out[name] = _mix(j, [(1.5, "nose"), (-0.5, "ms")])
