@@ -126,10 +126,10 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
                       intrinsics: dict | None = None, model: str | Path | None = None,
                       threads: int | None = None, rig: bool = False) -> "SceneResult":
     """2D poses you already have -> SceneResult. xy: (N, K, 2) pixels, score: (N, K) 0..1, in `layout`'s joint order
-    (joints.LAYOUTS: coco17, h36m17, mpii16, body25, halpe26, mug19); one person may be xy (K, 2), score (K,);
+    (joints.LAYOUTS: coco17, h36m17, mpii16, mpi17, body25, halpe26, mug19); one person may be xy (K, 2), score (K,);
     width, height: the image's size in pixels. Checked as a poses file's entry is (poses.keypoints_from_rows): finite
     keypoints near the image, scores clipped to 0..1, at most MAX_PEOPLE people; a bad one raises MugError;
-    rig: as in reconstruct."""
+    rig: as in reconstruct. The result's people also hold their joints in that layout (PersonMesh.layout_joints)."""
     from .constants import MAX_PEOPLE
     from .joints import LAYOUTS
     from .keypoints import Keypoints2D
@@ -160,7 +160,8 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
         people = Keypoints2D(xy19, s19, s19.mean(1) if n else np.zeros(0, np.float32),
                              np.full((n, 4), np.nan, np.float32))
         camera = _camera(*size, focal, fov, intrinsics)
-        scene = _reconstructor(None if model is None else str(model), threads).reconstruct(name, people, camera)
+        scene = _reconstructor(None if model is None else str(model), threads).reconstruct(name, people, camera,
+                                                                                        layout=layout)
         return _with_rig(scene) if rig else scene
 
 

@@ -248,6 +248,8 @@ def result_to_json(res, mesh_names: list[str] | None, axes: str = "opencv", mesh
             from .rig_export import body_model_json
 
             people[-1].update(body_model_json(p.body, i))
+        if getattr(p, "layout_joints", None) is not None:  # the input layout's own joints (pipeline.py, issue 28)
+            people[-1]["joints_3d_layout"] = _r(p.layout_joints @ t.T)
     cam = res.camera
     return {"image": {"name": res.name, "width": cam.width, "height": cam.height},
             "camera": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in cam.to_json().items()},
@@ -256,7 +258,15 @@ def result_to_json(res, mesh_names: list[str] | None, axes: str = "opencv", mesh
                       "placed": bool(getattr(res, "placed", False))},
             "dropped_people": res.dropped, "people_found": res.found,
             "left_out": {"too_few_joints": res.dropped, "duplicates": res.duplicates, "over_max_people": res.over_max},
-            "people": people}
+            **layout_json(getattr(res, "layout", None)), "people": people}
+
+
+def layout_json(layout: str | None) -> dict:
+    """result.json's "layout" and "layout_joints" (the names of each person's "joints_3d_layout"): the input's keypoint
+    layout, {} when there is none (photos)."""
+    from .joints import LAYOUTS
+
+    return {} if layout is None else {"layout": layout, "layout_joints": list(LAYOUTS[layout])}
 
 
 def result_files(res, faces: np.ndarray, fmt: str = "obj", axes: str | None = None) -> dict[str, bytes]:

@@ -313,7 +313,9 @@ def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
     if len(people_in) > MAX_PEOPLE:
         raise _too_many(where, len(people_in))
     people = [_parse_person(p, f"{where}.people[{k}]", layout, size) for k, p in enumerate(people_in)]
-    return ImagePoses(name, size[0], size[1], stack_people(_map_people(people)), intrinsics)
+    names = {p[1] for p in people}  # the image's layout when its people agree (joints.is_centre_layout)
+    return ImagePoses(name, size[0], size[1], stack_people(_map_people(people)), intrinsics,
+                      layout=names.pop() if len(names) == 1 else layout)
 
 
 def _parse_images(images, path: Path, layout: str | None, reject) -> list[ImagePoses]:
@@ -442,7 +444,9 @@ def _coco_out(coco_images: tuple[dict, set], reject) -> list[ImagePoses]:
         if count > MAX_PEOPLE:
             reject(_too_many(where, count))
             continue
-        out.append(ImagePoses(name, size[0], size[1], stack_people(_map_people(people))))
+        names = {p[1] for p in people}
+        out.append(ImagePoses(name, size[0], size[1], stack_people(_map_people(people)),
+                              layout=names.pop() if len(names) == 1 else "coco17"))
     return out
 
 

@@ -342,7 +342,7 @@ def layout_file(tmp_path, layout, file_layout="same", name="poses.json"):
 
 
 LAYOUT_CASES = [(layout, how) for layout in sorted(LAYOUTS) for how in ("argument", "file", "count")
-                if (layout, how) != ("h36m17", "count")]  # 17 rows are coco17 by count: test_h36m17_must_be_named
+                if (layout, how) not in (("h36m17", "count"), ("mpi17", "count"))]  # 17 rows are coco17 by count
 
 
 @pytest.mark.parametrize("layout, how", LAYOUT_CASES)
@@ -360,7 +360,7 @@ def test_layouts_end_to_end(tmp_path, layout, how):
     np.testing.assert_allclose(kp.xy[0, NECK], [261, 321.5], atol=1e-3)
     np.testing.assert_allclose(kp.xy[0, JOINT_INDEX["left_shoulder"]], [317, 320], atol=1e-3)
     nose = JOINT_INDEX["nose"]
-    if layout in ("h36m17", "mpii16"):
+    if layout in ("h36m17", "mpii16", "mpi17"):
         assert kp.score[0, nose] == 0
     else:
         np.testing.assert_allclose(kp.xy[0, nose], [274.65, 246.4], atol=1e-3)
