@@ -306,7 +306,7 @@ def _infer_video(job, inputs, poses, meta, entries, bad, fps, smooth, engine) ->
         source = video.clip_source(inputs[0], fps)
     for exc in bad:
         _fail(str(exc))
-    worker = app.Worker(job, images=source.needs_2d)
+    worker = app.Worker(replace(job, rig=False), images=source.needs_2d)  # rigs: per track (video_files)
     terminal.interrupts_raise()
     report = video.run_video(job, worker, source, smooth, lambda msg: _fail(msg))
     report.failures[:0] = [(str(poses), str(exc)) for exc in bad]

@@ -55,6 +55,7 @@ def write_all(job, worker, source, frames, motions, names, smooth, rep) -> None:
     entries = []
     assets = worker.recon.assets
     heights = _heights(motions, assets)
+    camera = frames[0][1].camera if frames else None
     for m in motions:
         name = f"track_{m.id:02d}"
         anim = TrackAnimation(name, m.frames / source.fps, m.root, m.coarse, assets.coarse_faces)
@@ -62,6 +63,8 @@ def write_all(job, worker, source, frames, motions, names, smooth, rep) -> None:
         entries.append({"id": m.id, "first_frame": int(m.frames[0]), "last_frame": int(m.frames[-1]),
                         "seen": len(m.frames), "frames": m.frames.tolist(), "height_m": round(heights[m.id], 3),
                         "animation": f"{name}.glb"})
+        if job.rig:
+            entries[-1].update(_write_rig(out, name, m, assets, source.fps, camera))
     w, h = (frames[0][1].camera.width, frames[0][1].camera.height) if frames else (0, 0)
     doc = {"fps": source.fps, "fps_source": source.fps_source, "frames": rep.frames, "width": w, "height": h,
            "smoothed": smooth, "filters": {k: vars(v) for k, v in FILTERS.items()} if smooth else None,
@@ -69,6 +72,44 @@ def write_all(job, worker, source, frames, motions, names, smooth, rep) -> None:
     if job.preview:
         _write_preview(out, source, frames, assets)
     outputs.write_atomic(out / "tracks.json", export.json_bytes(doc))  # last: its presence means the clip is done
+
+
+class _TrackMeshes:
+    """A track's camera-space full meshes (T, V, 3), made one frame at a time (rig_fit.fit_track reads them so)."""
+
+    def __init__(self, m, assets):
+        self.m, self.assets = m, assets
+
+    def __len__(self) -> int:
+        return len(self.m.frames)
+
+    def __getitem__(self, t: int) -> np.ndarray:
+        return self.assets.upsample(self.m.coarse[t]) + self.m.root[t].astype(np.float32)
+
+
+def _write_rig(out: Path, name: str, m, assets, fps: float, camera) -> dict:
+    """--rig: the track's skinned, animated GLB (NAME_rig.glb, the camera of the first frame beside it) and its BVH
+    (NAME.bvh), one keyframe per frame from its first to its last: Anny fitted to each seen frame with one shape
+    (rig_fit.fit_track); a frame the tracker did not see holds the pose of the last one seen. Returns tracks.json's
+    entries for them."""
+    from .rig import Track, load_rig_assets
+    from .rig_export import bvh_text, marker_offsets, write_rigged_glb
+    from .rig_fit import fit_track
+
+    rig = load_rig_assets()
+    joints = np.einsum("jc,tcd->tjd", assets.regressor_coarse, m.coarse) + m.root[:, None]
+    fitted = fit_track(rig, assets, _TrackMeshes(m, assets), joints, name)
+    span = np.arange(int(m.frames[0]), int(m.frames[-1]) + 1)
+    held = np.searchsorted(m.frames, span, side="right") - 1  # each frame of the span -> the last seen frame
+    track = Track(name, fitted.rotations[held], fitted.translations[held], fitted.shape, fitted.errors[held])
+    glb = write_rigged_glb(rig, assets.faces, [track], camera, fps=fps if len(span) > 1 else None)
+    outputs.write_atomic(out / f"{name}_rig.glb", glb)
+    bvh = bvh_text(rig, track, 1.0 / fps, marker_offsets(rig, assets, track, joints[0]))
+    outputs.write_atomic(out / f"{name}.bvh", bvh.encode())
+    err = fitted.errors
+    return {"rig": f"{name}_rig.glb", "bvh": f"{name}.bvh", "rig_frames": len(span),
+            "rig_fit_mm": {"vertex_median": round(float(np.median(err[:, 0])), 2),
+                           "joint_median": round(float(np.median(err[:, 1])), 2)}}
 
 
 def _heights(motions, assets) -> dict[int, float]:

@@ -270,3 +270,41 @@ def test_a_clip_frame_that_cannot_be_decoded_fails_alone(tmp_path):
     assert sorted(p.name for p in (out / "frames").iterdir()) == ["000000", "000001", "000002", "000004", "000005"]
     assert json.loads((out / "frames" / "000004" / "result.json").read_text())["video"]["frame"] == 4
     assert [json.loads(x)["input"] for x in (out / "failures.jsonl").read_text().splitlines()] == ["000003"]
+
+
+def test_rig_writes_a_skinned_animation_and_a_bvh_per_track(tmp_path, assets):
+    """--rig on a video: per track NAME_rig.glb (skinned, one keyframe per frame from its first to its last, the
+    posed joints on each frame's smoothed joints of result.json within 3 cm) and NAME.bvh (as many frames, read back
+    by train/bvh.py); a frame a person is missing from holds their last seen pose. The Khronos validator, where
+    installed, finds no errors."""
+    from mugcli.train.bvh import parse_bvh
+    from tests.rig_helpers import glb_skinned_vertices, read_glb, validate_glb
+
+    images = walking_pair(frames=6)
+    del images[3]["people"][images[3]["truth"].index("b")]  # b is missed in frame 3
+    images[3]["truth"].remove("b")
+    poses = tmp_path / "walk.json"
+    write_poses(poses, images, video=True, fps=25)
+    out = tmp_path / "out"
+    r = run("infer", "--poses", poses, "--out", out, "--rig")
+    assert r.exit_code == 0, r.output
+    tracks = json.loads((out / "tracks.json").read_text())["tracks"]
+    assert sorted(t["seen"] for t in tracks) == [5, 6] and all(t["rig_frames"] == 6 for t in tracks)
+    gl = np.diag([1.0, -1.0, -1.0])
+    for t in tracks:
+        assert t["rig_fit_mm"]["vertex_median"] < 15
+        doc, bins = read_glb((out / t["rig"]).read_bytes())
+        assert len(doc["animations"]) == 1 and len(doc["cameras"]) == 1
+        seen = {f: i for i, f in enumerate(t["frames"])}
+        last = None
+        for f in range(6):
+            last = f if f in seen else last
+            res = json.loads((out / "frames" / f"f{last:03d}" / "result.json").read_text())
+            want = np.array(next(p for p in res["people"] if p["track"] == t["id"])["joints_3d_cam"]) @ gl.T
+            got = assets.regressor @ glb_skinned_vertices(doc, bins, 0, frame=f)
+            assert np.median(np.linalg.norm(got - want, axis=1)) < 0.03, (t["id"], f)
+        bvh = parse_bvh((out / t["bvh"]).read_text())
+        assert len(bvh.motion) == 6
+        report = validate_glb((out / t["rig"]).read_bytes())
+        if report is not None:
+            assert (report["errors"], report["warnings"]) == (0, 0), report

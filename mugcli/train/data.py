@@ -63,10 +63,16 @@ class BodyPool:
             self.centres[at] = new.centres
 
 
-class BodyMaker:
-    """Runs Anny on sampled shapes and poses; pose_sampler(rng, n) -> (n, 104, 3, 3) local-ref rotations."""
+# Anny's SimpleShapeDistribution draws a morphological age uniformly in 0..90 years; bodies younger than this are
+# drawn again from min_age..90 (BodyMaker). 0 keeps Anny's own distribution.
+SHAPE_MIN_AGE = 0.0
 
-    def __init__(self, assets: BodyAssets, pose_sampler, device: str = "cpu"):
+
+class BodyMaker:
+    """Runs Anny on sampled shapes and poses; pose_sampler(rng, n) -> (n, 104, 3, 3) local-ref rotations.
+    min_age: the youngest morphological age of a sampled body (SHAPE_MIN_AGE)."""
+
+    def __init__(self, assets: BodyAssets, pose_sampler, device: str = "cpu", min_age: float = SHAPE_MIN_AGE):
         try:
             import anny
         except ImportError as exc:
@@ -74,6 +80,7 @@ class BodyMaker:
 
         self.model = anny.Anny().to(torch.float32).to(device)
         self.device = device
+        self.min_age = float(min_age)
         self.assets = assets
         self.pose_sampler = pose_sampler
         self.regressor = torch.as_tensor(assets.regressor, device=device)
@@ -86,14 +93,22 @@ class BodyMaker:
         self.to_cam = torch.as_tensor(ANNY_TO_CAM, dtype=torch.float32, device=device)
 
     @torch.no_grad()
-    def make(self, rng: np.random.Generator, n: int, chunk: int = 128, keep_full: bool = False) -> BodyPool:
+    def make(self, rng: np.random.Generator, n: int, chunk: int = 128, keep_full: bool = False,
+             with_ages: bool = False):
+        """n bodies -> BodyPool (and with_ages: their (n,) morphological ages in years)."""
         from anny.shape_distribution import SimpleShapeDistribution
 
-        coarse, joints, full, centres = [], [], [], []
+        coarse, joints, full, centres, ages = [], [], [], [], []
+        shapes = SimpleShapeDistribution(self.model)
+        if self.min_age > 0:
+            shapes.morphological_age_distribution = torch.distributions.Uniform(
+                torch.tensor(self.min_age, dtype=self.model.dtype, device=self.model.device),
+                torch.tensor(90.0, dtype=self.model.dtype, device=self.model.device))
         for s in range(0, n, chunk):
             b = min(chunk, n - s)
             torch.manual_seed(int(rng.integers(2**31)))
-            _, pheno = SimpleShapeDistribution(self.model).sample(b)
+            age, pheno = shapes.sample(b)
+            ages.append(age.cpu().numpy())
             rot = torch.as_tensor(self.pose_sampler(rng, b), dtype=torch.float32)
             pose = torch.eye(4).repeat(b, rot.shape[1], 1, 1)
             pose[:, :, :3, :3] = rot
@@ -107,8 +122,9 @@ class BodyMaker:
             centres.append((torch.einsum("jv,bvd->bjd", self.centre_regressor, v) - root).cpu().numpy())
             if keep_full:
                 full.append((v - root).cpu().numpy().astype(np.float32))
-        return BodyPool(np.concatenate(coarse).astype(np.float32), np.concatenate(joints).astype(np.float32),
+        pool = BodyPool(np.concatenate(coarse).astype(np.float32), np.concatenate(joints).astype(np.float32),
                         np.concatenate(full) if keep_full else None, np.concatenate(centres).astype(np.float32))
+        return (pool, np.concatenate(ages)) if with_ages else pool
 
 
 def rest_pose_sampler(rng: np.random.Generator, n: int, num_bones: int = 104, sigma: float = 0.12) -> np.ndarray:
