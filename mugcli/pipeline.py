@@ -73,6 +73,38 @@ class SceneResult:
         return len(self.people) + self.dropped + self.duplicates + self.over_max
 
 
+def solve_people(out, graph, xy: np.ndarray, score: np.ndarray, camera: Camera, assets: BodyAssets,
+                 place_people: bool = True, sit_people: bool = True, align_steps: int = 0):
+    """The network's output for one image (runtime.MugOutput; graph: its SceneGraph) -> each person's root-relative
+    coarse mesh (N, Vc, 3) and joints (N, J, 3), roots (N, 3) m camera frame, body scales (N,) and seated flags (N,):
+    the roots from the network's depths (camera.place_roots); hidden legs of a body seen to sit posed seated
+    (align.sit); the roots and body scales solved against the seen 2D joints xy (N, J, 2), score (N, J)
+    (align.place); align_steps alignment steps toward the 2D (align.align). What `mug infer` and `mug eval` do."""
+    depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
+    # (N, J, 3) the joint regressor on the full mesh, computed on the coarse one (regressor_coarse = regressor @ U,
+    # the same joints to float rounding, 30x less work and no BLAS threads fighting the sessions for the cores)
+    coarse = out.vertices
+    rel_joints = np.einsum("jc,ncd->njd", assets.regressor_coarse, coarse)
+    roots = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, rel_joints, depth,
+                        graph.present[:, ROOT], camera)
+    n = len(coarse)
+    seated = legs_hidden_in_frame(xy, score, camera.height) if sit_people else np.zeros(n, bool)
+    if seated.any():  # legs hidden inside the frame (a table, a desk): they sit
+        coarse, rel_joints = sit(coarse, rel_joints, seated, assets.nearest_joints)
+        rel_joints = np.einsum("jc,ncd->njd", assets.regressor_coarse, coarse)
+    if place_people:  # the root (and so the size on screen) against the seen joints, the network's depth a prior
+        roots, scale = place(rel_joints, roots, xy, score, camera)
+        coarse = coarse * scale[:, None, None].astype(coarse.dtype)
+        rel_joints = rel_joints * scale[:, None, None]
+    else:
+        scale = np.ones(n)
+    if align_steps > 0:  # the weights mug eval measures (train/evaluate.py): the joints given, not scores
+        coarse, roots = align(coarse, rel_joints, roots, graph.xy_px, graph.present.astype(np.float32), camera,
+                              assets.nearest_joints, align_steps)
+        rel_joints = np.einsum("jc,ncd->njd", assets.regressor_coarse, coarse)
+    return coarse, rel_joints, roots, scale, seated
+
+
 class Reconstructor:
     """2D people of one image + its camera -> SceneResult."""
 
@@ -111,27 +143,8 @@ class Reconstructor:
                                   self.inter, self.net.whole_pose, camera=camera,
                                   centre=is_centre_layout(layout) and self.net.reads_joint_kind)
         out = self.net(graph)
-        depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
-        # (N, J, 3) the joint regressor on the full mesh, computed on the coarse one (regressor_coarse = regressor @ U,
-        # the same joints to float rounding, 30x less work and no BLAS threads fighting the sessions for the cores)
-        coarse = out.vertices
-        rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
-        roots = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, rel_joints, depth,
-                            graph.present[:, ROOT], camera)
-        seated = legs_hidden_in_frame(kp.xy, kp.score, camera.height) if self.sit else np.zeros(kp.num_people, bool)
-        if seated.any():  # legs hidden inside the frame (a table, a desk): they sit
-            coarse, rel_joints = sit(coarse, rel_joints, seated, self.assets.nearest_joints)
-            rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
-        if self.place:  # the root (and so the size on screen) against the seen joints, the network's depth a prior
-            roots, scale = place(rel_joints, roots, kp.xy, kp.score, camera)
-            coarse = coarse * scale[:, None, None].astype(coarse.dtype)
-            rel_joints = rel_joints * scale[:, None, None]
-        else:
-            scale = np.ones(kp.num_people)
-        if self.align_steps > 0:  # the weights mug eval measures (train/evaluate.py): the joints given, not scores
-            coarse, roots = align(coarse, rel_joints, roots, graph.xy_px, graph.present.astype(np.float32), camera,
-                                  self.assets.nearest_joints, self.align_steps)
-            rel_joints = np.einsum("jc,ncd->njd", self.assets.regressor_coarse, coarse)
+        coarse, rel_joints, roots, scale, seated = solve_people(out, graph, kp.xy, kp.score, camera, self.assets,
+                                                                self.place, self.sit, self.align_steps)
         full = self.assets.upsample(coarse)  # (N, V, 3) root-relative
         own = None if layout is None else np.einsum("kc,ncd->nkd", self.layout_regressor(layout), coarse)
         people = []

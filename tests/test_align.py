@@ -157,7 +157,7 @@ def test_reconstructor_places_by_default(two_people):
 
 
 def _angle(a, b):
-    return np.degrees(np.arccos(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b)))
+    return np.degrees(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0)))
 
 
 def test_sit_turns_the_thighs_forward_and_the_shins_down(assets):

@@ -18,9 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..align import align
 from ..body import DEFAULT_ASSETS, load_body_assets
-from ..camera import Camera, make_camera, measure_to_depth, place_roots
+from ..camera import Camera, make_camera
 from ..constants import MIN_JOINT_SCORE
 from ..graph.features import build_scene_graph
 from ..joints import JOINT_INDEX, LIMB_NAMES, ROOT, SKELETON_EDGES
@@ -54,19 +53,17 @@ H36M_VARIANTS = (("gt", "GT 2D, coco17-mapped, own intrinsics"), ("gt_h36m17", "
                  ("photo_default_camera", "photo, default camera (60° across)"))
 
 
-def _predict(net: MugSession, graph, camera: Camera, assets, align_steps: int = 0):
-    """The path of mug infer (pipeline.Reconstructor): network, depth, roots, and align_steps alignment steps."""
-    reg_coarse = assets.regressor_coarse
+def _predict(net: MugSession, graph, camera: Camera, assets, align_steps: int = 0, place: bool = True):
+    """The path of mug infer (pipeline.solve_people): network, depth, roots, seated legs, placement against the 2D
+    joints given (their scores: present 1, absent 0) and align_steps alignment steps -> (the network's output with
+    the vertices mug infer writes, root-relative; roots (N, 3); joints (N, J, 3) root-relative)."""
+    from ..pipeline import solve_people
+
     out = net(graph)
-    depth = measure_to_depth(out.depth_measure, camera.long_edge, camera.focal)
-    joints = np.einsum("jv,nvd->njd", reg_coarse, out.vertices)
-    root = place_roots(graph.xy_px[:, ROOT], graph.xy_px, graph.present, joints, depth, graph.present[:, ROOT], camera)
-    if align_steps > 0:
-        verts, root = align(out.vertices, joints, root, graph.xy_px, graph.present.astype(np.float32), camera,
-                            assets.nearest_joints, align_steps)
-        out = dataclasses.replace(out, vertices=verts)
-        joints = np.einsum("jv,nvd->njd", reg_coarse, verts)
-    return out, root, joints
+    score = graph.present.astype(np.float32)
+    coarse, joints, root, _, _ = solve_people(out, graph, graph.xy_px, score, camera, assets, place, True,
+                                              align_steps)
+    return dataclasses.replace(out, vertices=coarse), root, joints
 
 
 def evaluate_synthetic(net: MugSession, scenes: list, assets, align_steps: int = 0) -> dict:
