@@ -220,8 +220,8 @@ def bench_speed():
         short = _make_clips(tmp, 2)[1]
         clips = (("real clip 1280x720", real), ("640x480, 4 people", four), ("640x480, 4 people, short", short))
         for name, clip in clips:
-            for extra in ((), ("--preview",)):
-                label = f"{name}{' --preview' if extra else ''}"
+            for extra in ((), ("--preview",)) + ((("--rig",),) if clip == four else ()):
+                label = f"{name}{' ' + extra[0] if extra else ''}"
                 rows[label] = _run_infer(clip, tmp / label.replace(" ", "_").replace(",", ""), *extra)
     for extra in ("", " --preview"):  # the cost of one more frame: the 40-frame run less the 10-frame one
         long, brief = rows[f"640x480, 4 people{extra}"], rows[f"640x480, 4 people, short{extra}"]
