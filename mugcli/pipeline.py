@@ -141,7 +141,8 @@ class Reconstructor:
                          keypoints.box_xyxy[keep])
         graph = build_scene_graph(kp.xy, kp.score, camera.width, camera.height, self.assets, self.epsilon_px,
                                   self.inter, self.net.whole_pose, camera=camera,
-                                  centre=is_centre_layout(layout) and self.net.reads_joint_kind)
+                                  centre=is_centre_layout(layout) and self.net.reads_joint_kind,
+                                  mesh=self.net.reads_mesh)
         out = self.net(graph)
         coarse, rel_joints, roots, scale, seated = solve_people(out, graph, kp.xy, kp.score, camera, self.assets,
                                                                 self.place, self.sit, self.align_steps)

@@ -168,3 +168,16 @@ def test_whole_pose_forms(two_people, assets):
     # the paper's (b): the whole pose in the 1000-px frame, i.e. every joint's (a)
     np.testing.assert_allclose(paper.joint_features[0, 5, 2:40], paper.joint_features[0, :, :2].reshape(-1), atol=1e-6)
     np.testing.assert_array_equal(ours.joint_features[..., 40:], paper.joint_features[..., 40:])
+
+
+def test_mesh_features_left_out_change_nothing_else(assets):
+    """mesh=False (a network without the GCN pose branches): no mesh features, the same joint features and graph."""
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(0, 600, (3, 19, 2)).astype(np.float32)
+    score = rng.uniform(0.0, 1.0, (3, 19)).astype(np.float32)
+    full, lean = (build_scene_graph(xy, score, 640, 480, assets, mesh=m) for m in (True, False))
+    assert full.mesh_features.shape == (3, assets.num_coarse, FEATURE_DIM)
+    assert lean.mesh_features.shape == (3, 0, FEATURE_DIM)
+    np.testing.assert_array_equal(lean.joint_features, full.joint_features)
+    np.testing.assert_array_equal(lean.joint_laplacian, full.joint_laplacian)
+    np.testing.assert_array_equal(lean.inter_edges, full.inter_edges)

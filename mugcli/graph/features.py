@@ -198,7 +198,7 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
 def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: int, assets: BodyAssets,
                       epsilon_px: float = EPSILON_PX, inter: str = "full",
                       whole_pose: str = "standardised", full: bool = True, camera: Camera | None = None,
-                      centre=None) -> SceneGraph:
+                      centre=None, mesh: bool = True) -> SceneGraph:
     """(N, J, 2) pixels and (N, J) confidences of one image -> its SceneGraph.
 
     epsilon_px is in the 1000-px frame (0 disables epsilon edges); inter is one of edges.INTER_MODES;
@@ -207,6 +207,8 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     what the person lifter trains on (train/person.py), at half the cost.
     camera: the image's intrinsics (features (f), (g)); None: the default camera (camera.make_camera).
     centre: feature (i), a bool or (N,) bools: the 2D marks joint centres (joints.is_centre_layout); None: surface.
+    mesh False: no mesh features ((N, 0, 86)), the rest as full says: for a network that does not read them (one
+    without the GCN pose branches, runtime.MugSession.reads_mesh): half the time (1.5 -> 0.7 ms for 4 people).
     """
     if len(xy_px) == 0:
         return SceneGraph(np.zeros((0, NUM_JOINTS, FEATURE_DIM), np.float32),
@@ -217,7 +219,8 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     xy = fill_missing(np.asarray(xy_px, np.float32), present)
     if camera is not None and (camera.width, camera.height) != (width, height):
         raise ValueError(f"camera of a {camera.width}x{camera.height} image for a {width}x{height} one")
-    jf, mf = node_features(xy, width, height, assets, whole_pose, present, mesh=full, camera=camera, centre=centre)
+    jf, mf = node_features(xy, width, height, assets, whole_pose, present, mesh=full and mesh, camera=camera,
+                           centre=centre)
     if not full:
         n = len(xy) * NUM_JOINTS
         return SceneGraph(jf, mf, np.zeros((n, n), np.float32), np.zeros((0, 2), np.int64), xy, present)
