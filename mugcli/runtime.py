@@ -39,28 +39,112 @@ def check_threads(threads: int) -> int:
     return threads
 
 
+CACHE_ENV = "MUG_CACHE_DIR"
+"""Where the optimised copies of the shipped models are kept (optimised_cache_dir); "off" (or empty) keeps none."""
+
+
+def optimised_cache_dir() -> Path | None:
+    """The folder of onnxruntime's optimised copies of the shipped models for this onnxruntime and CPU: MUG_CACHE_DIR,
+    else $XDG_CACHE_HOME/mugcli, else ~/.cache/mugcli; None when switched off. An optimised model may hold layouts
+    for the CPU it was made on (onnxruntime's docs), so the folder is named after the onnxruntime version, the
+    machine and a digest of the CPU's feature flags."""
+    import hashlib
+    import platform
+
+    import onnxruntime as ort
+
+    env = os.environ.get(CACHE_ENV)
+    if env is not None and env.strip().lower() in ("", "off", "0", "none"):
+        return None
+    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mugcli"
+    flags = ""
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            flags = next((line for line in f if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        flags = platform.processor()
+    cpu = hashlib.sha256(flags.encode()).hexdigest()[:12]
+    return base / f"ort-{ort.__version__}-{platform.machine()}-{cpu}"
+
+
+def _session(ort, path: Path, opts):
+    return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+
+
+def _cached_session(ort, path: Path, opts):
+    """A shipped model's session from its optimised copy (made on the first load, then loaded with the graph
+    optimisations off: ≈ 100 ms less for mug.onnx, 120 ms for MoveNet, benchmarks/bench_startup.py); None when
+    there is no cache (off, unwritable); a copy that fails to load is made again."""
+    from .models import SHA256
+
+    try:
+        folder = optimised_cache_dir()
+    except Exception:  # noqa: BLE001 - no home, no cpuinfo: no cache
+        return None
+    if folder is None:
+        return None
+    copy = folder / f"{SHA256[path.name][:16]}-{path.name}"
+    if copy.is_file():
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+        try:
+            return _session(ort, copy, opts)
+        except Exception:  # noqa: BLE001 - a damaged or foreign copy: drop it, load the shipped model
+            log.info("%s: optimised copy cannot be loaded; made again", copy)
+            opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+            try:
+                copy.unlink()
+            except OSError:
+                return None
+    tmp = folder / f".{copy.name}.{os.getpid()}.tmp"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        opts.optimized_model_filepath = str(tmp)
+        sess = _session(ort, path, opts)
+        os.replace(tmp, copy)  # whole or not at all: a concurrent start reads either none or the whole copy
+        return sess
+    except Exception:  # noqa: BLE001 - a read-only home, a full disk: run without the cache
+        log.info("%s: no optimised copy written in %s", path.name, folder)
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        return None
+
+
 def create_session(path: str | Path, threads: int = DEFAULT_THREADS, rebuild_hint: str = ""):
-    """An onnxruntime CPU session for the model at `path`.
+    """An onnxruntime CPU session for the model at `path`; a shipped model's from its optimised copy
+    (_cached_session) when the cache allows.
 
     Spinning is off: several sessions share the few cores of a laptop, and idle spinning threads
     steal CPU from the session that is working (measured ~30 % on 2 cores, docs/architecture.md).
     """
     import onnxruntime as ort
 
+    from .models import is_shipped
+
     path = Path(path)
     if not path.is_file():
         raise MugError(f"{path}: model file not found; {rebuild_hint or 'reinstall mugcli or pass the right path'}")
     verified(path)
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = check_threads(threads)
-    opts.inter_op_num_threads = 1
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    opts.log_severity_level = 3
+
+    def options():
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = check_threads(threads)
+        opts.inter_op_num_threads = 1
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        opts.log_severity_level = 3
+        return opts
+
     try:
-        return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+        if is_shipped(path):
+            sess = _cached_session(ort, path.resolve(), options())
+            if sess is not None:
+                return sess
+        return _session(ort, path, options())
     except Exception as exc:  # onnxruntime raises its own untyped errors on a corrupt file
         raise MugError(f"{path}: cannot load ONNX model ({str(exc).splitlines()[0][:120]}); "
                        f"{rebuild_hint or 'reinstall mugcli'}") from exc
+
 
 DEFAULT_MODEL = MUG_ONNX
 MODEL_HINT = "export one with `mug export CHECKPOINT` or pass --model"

@@ -1,4 +1,5 @@
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,9 @@ SHARED_DATA = REPO.parent / "shared" / "data"
 # Ray registers its node on the machine's other interface unless told otherwise; with this set it binds 127.0.0.1.
 # Tests send nothing beyond loopback (tests/test_distributed.py asserts the node address).
 os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+# onnxruntime's optimised copies of the shipped models (runtime.optimised_cache_dir) go to a folder of this test
+# session, not to the user's ~/.cache
+os.environ.setdefault("MUG_CACHE_DIR", tempfile.mkdtemp(prefix="mug-test-cache-"))
 
 
 @pytest.fixture(scope="session")
