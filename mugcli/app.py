@@ -23,6 +23,7 @@ import os
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
@@ -256,25 +257,7 @@ class Worker:
         return image if image.shape[:2] == (entry.height, entry.width) else None
 
     def write(self, parts: tuple[str, ...], files: dict[str, bytes], rec: ImageRecord) -> ImageRecord:
-        """Write one image's folder: its record "done", or "failed" when this folder alone cannot be written (a
-        link, a file or an unwritable folder in the way, a name the file system refuses); OutputError when --out
-        itself cannot take more (disk full, read-only)."""
-        out = self.job.out
-        try:
-            folder = outputs.write_result_folder(out, parts, files)
-        except MugError as exc:  # this image's folder is refused (a link or a file in the way): it fails alone
-            return ImageRecord(rec.name, "failed", error=_named(rec.name, exc))
-        except OSError as exc:
-            if exc.errno in DISK_ERRNOS and (exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS)
-                                             or not _writable(out)):
-                raise OutputError(f"{out}: cannot write results ({exc.strerror}); free space or fix "
-                                  "permissions, then run the same command again to resume") from exc
-            return ImageRecord(rec.name, "failed", error=f"{rec.name}: cannot write {out.joinpath(*parts)} "
-                               f"({exc.strerror or exc}); move away what is in the way or rename the image")
-        except Exception as exc:  # noqa: BLE001 - see _reason
-            return ImageRecord(rec.name, "failed", error=_reason(rec.name, exc))
-        return ImageRecord(rec.name, "done", rec.people, folder=str(folder), camera_source=rec.camera_source,
-                           left_out=rec.left_out)
+        return write_folder(self.job, parts, files, rec)
 
     def process(self, entry: ImagePoses | MugError, name: str, parts: tuple[str, ...]) -> ImageRecord:
         """The whole of one image, written; a bad input is a failed record, a disk fault raises OutputError."""
@@ -282,6 +265,28 @@ class Worker:
             return ImageRecord(name, "failed", error=_named(name, entry))
         made = self.make(entry)
         return made if isinstance(made, ImageRecord) else self.write(parts, *made)
+
+
+def write_folder(job: InferJob, parts: tuple[str, ...], files: dict[str, bytes], rec: ImageRecord) -> ImageRecord:
+    """Write one image's folder: its record "done", or "failed" when this folder alone cannot be written (a
+    link, a file or an unwritable folder in the way, a name the file system refuses); OutputError when --out
+    itself cannot take more (disk full, read-only)."""
+    out = job.out
+    try:
+        folder = outputs.write_result_folder(out, parts, files)
+    except MugError as exc:  # this image's folder is refused (a link or a file in the way): it fails alone
+        return ImageRecord(rec.name, "failed", error=_named(rec.name, exc))
+    except OSError as exc:
+        if exc.errno in DISK_ERRNOS and (exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS)
+                                         or not _writable(out)):
+            raise OutputError(f"{out}: cannot write results ({exc.strerror}); free space or fix "
+                              "permissions, then run the same command again to resume") from exc
+        return ImageRecord(rec.name, "failed", error=f"{rec.name}: cannot write {out.joinpath(*parts)} "
+                           f"({exc.strerror or exc}); move away what is in the way or rename the image")
+    except Exception as exc:  # noqa: BLE001 - see _reason
+        return ImageRecord(rec.name, "failed", error=_reason(rec.name, exc))
+    return ImageRecord(rec.name, "done", rec.people, folder=str(folder), camera_source=rec.camera_source,
+                       left_out=rec.left_out)
 
 
 def usable_cores() -> int:
@@ -375,13 +380,16 @@ def write_failures(out: Path, report: Report) -> None:
         log.warning("%s: cannot write the failure list (%s)", path, exc.strerror)
 
 
-def run_entries(job: InferJob, worker: Worker, items: list, read: Callable, on_record: Callable | None = None,
-                read_skipped: bool = False, failed: Iterable[tuple[str, str]] = ()) -> Report:
+def run_entries(job: InferJob, worker: "Worker | Callable[[], Worker]", items: list, read: Callable,
+                on_record: Callable | None = None, read_skipped: bool = False, failed: Iterable[tuple[str, str]] = (),
+                pool: Callable | None = None) -> Report:
     """The local engine: items [(name, item)], `read(item)` -> ImagePoses | MugError, in order, reading ahead and
     writing behind in threads. on_record(ImageRecord) after each image (the CLI's progress and error lines);
     read_skipped: also read the images already done (their 2D poses are wanted); failed: (input, reason) of inputs
-    that failed before the run (a poses file's bad entries, an unreadable folder), recorded first. Returns the
-    Report; failures.jsonl written in --out."""
+    that failed before the run (a poses file's bad entries, an unreadable folder), recorded first; pool: given the
+    number of items to do, a workers.WorkerPool that reads and makes them in worker processes, or None for this
+    process; worker: a Worker or a function that makes one (called only when this process makes the images).
+    Returns the Report; failures.jsonl written in --out."""
     t0 = time.time()
     report = Report()
     _prepare(job)
@@ -394,30 +402,37 @@ def run_entries(job: InferJob, worker: Worker, items: list, read: Callable, on_r
     for name, reason in failed:
         record(ImageRecord(name, "failed", error=reason))
     todo = sort_items(job, items, record, read if read_skipped else None)
+    workers = pool(len(todo)) if pool is not None else None
     reads: deque[Future] = deque()
     writes: deque[tuple[Future, ImageRecord]] = deque()
     with ThreadPoolExecutor(1, thread_name_prefix="mug-read") as reader, \
             ThreadPoolExecutor(1, thread_name_prefix="mug-write") as writer:
+        if workers is None:  # this process: a reader thread decodes and runs the 2D stage, the models run here
+            make = (worker if isinstance(worker, Worker) else worker()).make
+            submit, ahead = (lambda item: reader.submit(read, item)), PREFETCH
+        else:  # worker processes do whole images: what comes back is made already
+            submit, ahead, make = workers.submit, workers.ahead, (lambda made: made)
+        name = None
         try:
             it = iter(todo)
             for nxt in it:
-                reads.append(reader.submit(read, nxt[1]))
-                if len(reads) >= PREFETCH:
+                reads.append(submit(nxt[1]))
+                if len(reads) >= ahead:
                     break
             for name, _, parts in todo:
                 entry = reads.popleft().result()
                 nxt = next(it, None)
                 if nxt is not None:
-                    reads.append(reader.submit(read, nxt[1]))
+                    reads.append(submit(nxt[1]))
                 if isinstance(entry, MugError):
                     record(ImageRecord(name, "failed", error=_named(name, entry)))
                     continue
-                made = worker.make(entry)
+                made = make(entry)
                 if isinstance(made, ImageRecord):
                     record(made)
                     continue
                 files, rec = made
-                writes.append((writer.submit(worker.write, parts, files, rec), rec))
+                writes.append((writer.submit(write_folder, job, parts, files, rec), rec))
                 while len(writes) > PREFETCH or (writes and writes[0][0].done()):
                     record(writes.popleft()[0].result())
             while writes:
@@ -426,7 +441,12 @@ def run_entries(job: InferJob, worker: Worker, items: list, read: Callable, on_r
             report.stopped = str(exc)
         except KeyboardInterrupt:
             report.interrupted = True
+        except BrokenProcessPool as exc:  # a worker process died (killed, out of memory) with images in hand
+            report.stopped = (f"a worker process died ({exc}) while {name} was in hand; the finished results are kept: "
+                              "run the same command again to resume (--processes 1 runs in one process)")
         finally:
+            if workers is not None:
+                workers.close(wait=False)
             for f in reads:
                 f.cancel()
             for f, _ in writes:  # KeyboardInterrupt: let the writes in flight finish, count them
@@ -444,25 +464,41 @@ def run_poses(job: InferJob, worker: Worker, entries: list[ImagePoses], on_recor
     return run_entries(job, worker, [(e.name, e) for e in entries], lambda e: e, on_record, failed=rejected)
 
 
-def run_images(job: InferJob, worker: Worker, inputs: list[Path], recursive: bool = False,
-               save_poses: Path | None = None, on_record: Callable | None = None) -> Report:
+def run_images(job: InferJob, worker: "Worker | Callable[[], Worker]", inputs: list[Path], recursive: bool = False,
+               save_poses: Path | None = None, on_record: Callable | None = None, processes: int = 1) -> Report:
     """Photos -> 2D people (stage2d.Stage2D) -> result folders. With save_poses, every image is read (also those
-    already done) and the 2D poses are written there in the poses schema (checked writable before any work)."""
+    already done) and the 2D poses are written there in the poses schema (checked writable before any work).
+    worker: a Worker, or a function that makes one (called only when this process runs the images); processes:
+    worker processes (workers.py), 0 to pick by the cores and the images to do (workers.auto_processes), 1 for
+    none (with save_poses always none: the skipped images are read here)."""
     if save_poses is not None:
         check_writable_file(save_poses, "--save-poses")
     outputs.check_not_uri(job.out)
     unreadable: list = []
     items = collect_images(list(inputs), recursive, job.out, unreadable)
     saved: dict[str, ImagePoses] = {}
+    box: list = [worker] if isinstance(worker, Worker) else []
+
+    def local() -> Worker:
+        if not box:
+            box.append(worker())
+        return box[0]
 
     def read(path_name):
-        entry = worker.read(*path_name)
+        entry = local().read(*path_name)
         if save_poses is not None and not isinstance(entry, MugError):
             saved[entry.name] = entry.without_image()
         return entry
 
-    report = run_entries(job, worker, [(name, (path, name)) for path, name in items], read, on_record,
-                         read_skipped=save_poses is not None, failed=[(n, str(e)) for n, e in unreadable])
+    def pool(todo: int):
+        from .workers import WorkerPool, auto_processes
+
+        n = 1 if save_poses is not None else (processes or auto_processes(usable_cores(), todo))
+        return WorkerPool(job, n) if n > 1 else None
+
+    report = run_entries(job, local, [(name, (path, name)) for path, name in items], read, on_record,
+                         read_skipped=save_poses is not None, failed=[(n, str(e)) for n, e in unreadable],
+                         pool=pool)
     if save_poses is not None:
         try:
             outputs.write_atomic(save_poses, export.json_bytes(poses_to_json([saved[n] for _, n in items

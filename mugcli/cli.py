@@ -78,10 +78,10 @@ def _in_range(lo: float, hi: float, unit: str):
 
 # Options that one kind of run reads and the other ignores: given there, they are a usage error, not a silent no-op.
 IMAGE_ONLY = ("recursive", "save_poses", "detector_model", "detector_kind", "pose_model", "min_score", "max_people",
-              "stage", "no_tiles", "refine")
+              "stage", "no_tiles", "refine", "processes")
 POSES_ONLY = ("coco_images", "layout")
 RAY_ONLY = ("address", "workers", "batch_size")
-RAY_UNSUPPORTED = ("save_poses",)
+RAY_UNSUPPORTED = ("save_poses", "processes")
 
 
 def _refuse_ignored_options(ctx: click.Context, poses: bool, engine: str) -> None:
@@ -198,7 +198,12 @@ def main(verbose: bool) -> None:
 @click.option("--threads", type=click.IntRange(0, MAX_THREADS), default=0, help="CPU threads for the models "
               "(0: the machine's cores, at most 4; never more than the cores; --engine ray: per actor).")
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
-              help="local: this process; ray: a Ray cluster (pip install 'mugcli[ray]', docs/cluster.md).")
+              help="local: this machine (--processes); ray: a Ray cluster (pip install 'mugcli[ray]', "
+              "docs/cluster.md).")
+@click.option("--processes", type=click.IntRange(0, 64), default=0, show_default=True,
+              help="Local engine, photos: worker processes, each with its own models and --threads threads (default "
+              "1); 0: one per core (at most 4) for folders of at least 4 images per process, else 1; 1: all in this "
+              "process. The files are the same either way.")
 @click.option("--address", default=None, help="Ray: the cluster to join (auto, ray://host:10001); default a local one.")
 @click.option("--workers", type=click.IntRange(1, 100_000), default=None,
               help="Ray: actors running the models (default: sized from the cluster's CPUs).")
@@ -212,8 +217,8 @@ def main(verbose: bool) -> None:
               "time, no single body size per track).")
 def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrinsics, epsilon, inter, align_steps,
           model, overwrite, recursive, save_poses, detector_model, detector_kind, pose_model, min_score, max_people,
-          stage, no_tiles, refine, preview, rig, threads, engine, address, workers, batch_size, as_video, fps,
-          no_smooth):
+          stage, no_tiles, refine, preview, rig, threads, engine, processes, address, workers, batch_size, as_video,
+          fps, no_smooth):
     """Reconstruct everyone in photos (INPUTS: images, folders, a text file of paths or a glob with --engine ray)
     or in a poses JSON (--poses)."""
     terminal.quick_exit_on_interrupt()  # until the models are loaded Ctrl-C exits 130 at once (nothing written yet)
@@ -261,11 +266,15 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
         report = distributed.run(job, list(inputs), address=address, workers=workers, batch_size=batch_size,
                                  recursive=recursive, on_record=on_record)
     else:
-        worker = app.Worker(job, images=not poses)
+        def make_worker():  # the models of this process: Ctrl-C while they load exits 130 at once
+            terminal.quick_exit_on_interrupt()
+            made = app.Worker(job, images=not poses)
+            terminal.interrupts_raise()
+            return made
+
+        worker = make_worker() if poses else make_worker
+        _warn_untrained(model, worker if poses else None)
         terminal.interrupts_raise()
-        if not worker.recon.net.trained:
-            click.echo(f"warning: {model} is an UNTRAINED network (initial weights): its meshes are not results; "
-                       "train one with `mug train` and export it with `mug export`", err=True)
         from tqdm import tqdm
 
         total = len(entries) if poses else None
@@ -273,7 +282,8 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
             if poses:
                 report = app.run_poses(job, worker, entries, lambda r: on_record(r, bar), rejected)
             else:
-                report = app.run_images(job, worker, list(inputs), recursive, save_poses, lambda r: on_record(r, bar))
+                report = app.run_images(job, worker, list(inputs), recursive, save_poses, lambda r: on_record(r, bar),
+                                        processes=processes)
     if printed[0] > MAX_ERROR_LINES:
         _fail(f"{printed[0] - MAX_ERROR_LINES} more failures not shown; all are listed in {out / 'failures.jsonl'}")
     if report.stopped:
@@ -283,6 +293,22 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
         _fail("interrupted; finished results are kept, run the same command again to resume")
         sys.exit(130)
     sys.exit(1 if report.failures or report.stopped else 0)
+
+
+def _warn_untrained(model: Path, worker) -> None:
+    """The warning for an untrained --model (initial weights): from the loaded worker, or for a photo run (whose
+    models may load in worker processes) from the file's own metadata; the shipped network is trained."""
+    if worker is not None:
+        trained = worker.recon.net.trained
+    elif Path(model).resolve() == Path(DEFAULT_MODEL).resolve():
+        return
+    else:
+        from .runtime import MugSession
+
+        trained = MugSession(model, threads=1).trained
+    if not trained:
+        click.echo(f"warning: {model} is an UNTRAINED network (initial weights): its meshes are not results; "
+                   "train one with `mug train` and export it with `mug export`", err=True)
 
 
 def _infer_video(job, inputs, poses, meta, entries, bad, fps, smooth, engine) -> None:

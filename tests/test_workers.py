@@ -1,0 +1,76 @@
+"""The local engine's worker processes (workers.py): the files of the one-process loop byte for byte, a bad image
+failing alone, resume, and a worker that dies stopping the run with what was finished kept."""
+import multiprocessing
+import os
+import signal
+
+import cv2
+import pytest
+from click.testing import CliRunner
+
+from mugcli import app
+from mugcli.cli import main
+from mugcli.workers import auto_processes
+from tests.conftest import REPO
+
+
+def test_auto_processes_by_cores_and_images():
+    assert auto_processes(1, 1000) == 1  # one core: no worker processes
+    assert auto_processes(2, 7) == 1  # a short folder: their start-up would cost more than they save
+    assert auto_processes(2, 8) == 2 and auto_processes(2, 1000) == 2
+    assert auto_processes(16, 1000) == 4 and auto_processes(16, 12) == 3
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    """Eight photos (the examples, mirrored and scaled) and a file that is no image."""
+    d = tmp_path_factory.mktemp("photos")
+    for stem in ("astronaut", "camera"):
+        img = cv2.imread(str(REPO / "examples" / f"{stem}.jpg"))
+        for k, pic in enumerate((img, cv2.flip(img, 1), cv2.resize(img, None, fx=0.7, fy=0.7),
+                                 cv2.flip(cv2.resize(img, None, fx=0.8, fy=0.8), 1))):
+            cv2.imwrite(str(d / f"{stem}_{k}.jpg"), pic)
+    (d / "notes.jpg").write_text("not a photo")
+    return d
+
+
+def _tree(root):
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.slow  # the shipped models, in two worker processes and in this one
+def test_worker_processes_write_the_one_process_files_byte_for_byte(folder, tmp_path):
+    runs = {}
+    for n in ("1", "2"):
+        r = CliRunner().invoke(main, ["infer", str(folder), "--out", str(tmp_path / n), "--processes", n,
+                                      "--threads", "1", "--format", "glb", "--preview"])
+        assert r.exit_code == 1, r.output  # notes.jpg failed alone
+        assert "8 done" in r.output and "notes.jpg" in r.output and "Traceback" not in r.output
+        runs[n] = _tree(tmp_path / n)
+    assert runs["1"].keys() == runs["2"].keys() and len(runs["1"]) == 8 * 4 + 1  # + failures.jsonl
+    for name, data in runs["1"].items():
+        assert runs["2"][name] == data, name
+    r = CliRunner().invoke(main, ["infer", str(folder), "--out", str(tmp_path / "2"), "--processes", "2"])
+    assert "8 skipped" in r.output  # resumes
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_stops_the_run_and_keeps_what_is_finished(folder, tmp_path):
+    job = app.InferJob(out=tmp_path / "out", threads=1)
+    seen = []
+
+    def on_record(rec):
+        seen.append(rec)
+        if len(seen) == 1:  # kill every worker process once the first image is in
+            for child in multiprocessing.active_children():
+                os.kill(child.pid, signal.SIGKILL)
+
+    report = app.run_images(job, lambda: pytest.fail("no model in this process"), [folder], on_record=on_record,
+                            processes=2)
+    assert report.stopped and "worker process died" in report.stopped and "resume" in report.stopped
+    done = [rec.name for rec in seen if rec.status == "done"]
+    assert done and all((tmp_path / "out" / n.rsplit(".", 1)[0] / "result.json").is_file() for n in done)
+    assert not list((tmp_path / "out").glob(".*tmp*"))
+    again = app.run_images(app.InferJob(out=tmp_path / "out", threads=1), lambda: pytest.fail("pool expected"),
+                           [folder], processes=2)
+    assert again.done + again.skipped == 8 and not again.stopped
