@@ -201,6 +201,8 @@ def write(scene: "SceneResult", out: str | Path, fmt: str = "obj", axes: str | N
         files = export.result_files(scene, faces, fmt, axes)
         if preview:
             files["preview.jpg"] = preview_jpeg(scene, faces, image)
+        if not str(out).strip():  # Path("") is "." and would write into the working folder
+            raise MugError("out is empty; give a folder (it is created if missing)")
         out = outputs.check_output_root(Path(out))
         return outputs.write_result_folder(out, outputs.folder_parts(scene.name), files)
 

@@ -447,8 +447,9 @@ def run_entries(job: InferJob, worker: "Worker | Callable[[], Worker]", items: l
         finally:
             if workers is not None:
                 workers.close(wait=False)
-            for f in reads:
-                f.cancel()
+            else:
+                for f in reads:
+                    f.cancel()
             for f, _ in writes:  # KeyboardInterrupt: let the writes in flight finish, count them
                 try:
                     record(f.result())
@@ -493,7 +494,8 @@ def run_images(job: InferJob, worker: "Worker | Callable[[], Worker]", inputs: l
     def pool(todo: int):
         from .workers import WorkerPool, auto_processes
 
-        n = 1 if save_poses is not None else (processes or auto_processes(usable_cores(), todo))
+        cores = usable_cores()  # more processes than cores cannot run at once, and each holds its models' memory
+        n = 1 if save_poses is not None else min(processes, cores) if processes else auto_processes(cores, todo)
         return WorkerPool(job, n) if n > 1 else None
 
     report = run_entries(job, local, [(name, (path, name)) for path, name in items], read, on_record,

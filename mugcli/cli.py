@@ -203,7 +203,7 @@ def main(verbose: bool) -> None:
 @click.option("--processes", type=click.IntRange(0, 64), default=0, show_default=True,
               help="Local engine, photos: worker processes, each with its own models and --threads threads (default "
               "1); 0: one per core (at most 4) for folders of at least 4 images per process, else 1; 1: all in this "
-              "process. The files are the same either way.")
+              "process; never more than the cores. The files are the same either way.")
 @click.option("--address", default=None, help="Ray: the cluster to join (auto, ray://host:10001); default a local one.")
 @click.option("--workers", type=click.IntRange(1, 100_000), default=None,
               help="Ray: actors running the models (default: sized from the cluster's CPUs).")
@@ -211,7 +211,7 @@ def main(verbose: bool) -> None:
               help="Ray: images per batch handed to an actor.")
 @click.option("--video", "as_video", is_flag=True, help="The folder of frames (sorted by name) or the poses file is "
               "one video: people tracked through it (a clip file is one without it; docs/video.md).")
-@click.option("--fps", type=click.FloatRange(0.1, 1000), default=None,
+@click.option("--fps", type=float, default=None, callback=_in_range(0.1, 1000, "frames per second"),
               help="Video: frames per second (default: the clip's own, a poses file's \"fps\", else 30).")
 @click.option("--no-smooth", is_flag=True, help="Video: keep each frame's reconstruction as it is (no filtering over "
               "time, no single body size per track).")

@@ -192,8 +192,11 @@ def poses_source(path: Path, entries: list[ImagePoses], fps: float | None = None
     name the clip (beside the poses file) whose pixels the preview draws on. meta: poses_meta(path), if read."""
     meta = poses_meta(path, True) if meta is None else meta
     own = meta.get("fps")
-    rate, src = _fps(fps, float(own) if isinstance(own, (int, float)) and not isinstance(own, bool) else None,
-                     "poses file")
+    if fps is None and "fps" in meta and not (isinstance(own, (int, float)) and not isinstance(own, bool)
+                                             and np.isfinite(own) and 0.1 <= own <= 1000):
+        raise MugError(f'{path}: "fps" is {own!r}, not a frame rate; give frames per second from 0.1 to 1000 '
+                       "(or --fps)")
+    rate, src = _fps(fps, float(own) if own is not None else None, "poses file")
     clip = meta.get("video")
     clip = Path(path).parent / clip if isinstance(clip, str) else None
 

@@ -47,6 +47,10 @@ def _start(job) -> None:
     _worker = app.Worker(job, images=True)
 
 
+def _started() -> None:
+    """A task that only makes the pool start a worker process (WorkerPool.__init__)."""
+
+
 def _one(path: Path, name: str):
     """One image in a worker process: (files, record), a failed record, or the MugError of its reading."""
     entry = _worker.read(path, name)
@@ -62,9 +66,21 @@ class WorkerPool:
         child_job = replace(job, threads=job.threads or 1)
         self._pool = ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=_start, initargs=(child_job,))
+        # Ctrl-C signals the whole process group: the workers must ignore SIGINT from their first instruction (their
+        # imports run before the initializer), and a process started with SIGINT ignored keeps it ignored (Python
+        # installs its KeyboardInterrupt handler only over the default). So all of them start now, one per task
+        # (the pool starts a process for a task that finds none idle), with SIGINT ignored here meanwhile.
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            for _ in range(processes):
+                self._pool.submit(_started)
+        finally:
+            signal.signal(signal.SIGINT, old)
 
     def submit(self, item: tuple[Path, str]) -> Future:
         return self._pool.submit(_one, *item)
 
     def close(self, wait: bool = True) -> None:
+        """Stop: the tasks not started are dropped (the pool cancels them itself: cancelling its futures from here
+        races with its result thread), the workers finish the image in hand and exit."""
         self._pool.shutdown(wait=wait, cancel_futures=True)

@@ -433,15 +433,39 @@ def test_pillow_warnings_never_leak(tmp_path):
 
 
 @pytest.mark.parametrize("option", [["--out", ""], ["--epsilon", "nan"], ["--min-score", "nan"],
-                                    ["--epsilon", "inf"], ["--min-score", "-0.1"]])
+                                    ["--epsilon", "inf"], ["--min-score", "-0.1"], ["--fps", "nan"],
+                                    ["--fps", "inf"]])
 def test_more_bad_option_values_are_usage_errors(tmp_path, monkeypatch, option):
     monkeypatch.chdir(tmp_path)
-    args = ["infer", "--poses", EXAMPLE, "--out", tmp_path / "o"]
+    args = ["infer", "--poses", EXAMPLE, "--out", tmp_path / "o"] + (["--video"] if option[0] == "--fps" else [])
     if option[0] == "--out":
         args = args[:-2]
     r = run(*args, *option)
     assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1, r.output
     assert r.output.startswith("error:") and option[0] in r.output
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("fps", [float("nan"), "x", 0, 1e9, True])
+def test_a_poses_file_with_a_bad_frame_rate_is_one_error_line(tmp_path, fps):
+    doc = json.loads(Path(EXAMPLE).read_text())
+    doc.update(video=True, fps=fps)
+    poses = tmp_path / "clip.json"
+    poses.write_text(json.dumps(doc).replace("NaN", '"NaN"') if fps != fps else json.dumps(doc))
+    r = run("infer", "--poses", poses, "--out", tmp_path / "o")
+    assert r.exit_code == 1 and r.output.count("\n") == 1 and '"fps"' in r.output, r.output
+    assert not (tmp_path / "o").exists() or not list((tmp_path / "o").rglob("result.json"))
+
+
+def test_the_library_writes_nowhere_for_an_empty_out(tmp_path, monkeypatch):
+    import mugcli
+
+    monkeypatch.chdir(tmp_path)
+    scene = mugcli.reconstruct_poses(np.array(ONE["people"][0]["keypoints"], np.float32)[:, :2],
+                                     np.ones(17, np.float32), 640, 480)
+    for out in ("", "  "):
+        with pytest.raises(MugError, match="empty"):
+            mugcli.write(scene, out)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -74,3 +74,29 @@ def test_a_worker_that_dies_stops_the_run_and_keeps_what_is_finished(folder, tmp
     again = app.run_images(app.InferJob(out=tmp_path / "out", threads=1), lambda: pytest.fail("pool expected"),
                            [folder], processes=2)
     assert again.done + again.skipped == 8 and not again.stopped
+
+
+@pytest.mark.slow
+def test_ctrl_c_to_the_process_group_stops_cleanly_and_resumes(folder, tmp_path):
+    """A terminal's Ctrl-C reaches every process of the group: the workers ignore it, the parent keeps what is
+    finished, prints one line and exits 130; the rerun completes."""
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mugcli.cli", "infer", str(folder), "--out", str(out), "--processes", "2"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.time() + 60
+    while not list(out.glob("*/result.json")) and time.time() < deadline and p.poll() is None:
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    err = err.decode()
+    if p.returncode == 1:  # it had finished before the signal came
+        pytest.skip("the run ended before Ctrl-C")
+    assert p.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].startswith("error: interrupted")
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 1 and "8 images" not in again.stderr  # notes.jpg fails; 9 inputs in all
+    assert len(list(out.glob("*/result.json"))) == 8, again.stderr
