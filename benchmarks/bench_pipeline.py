@@ -125,7 +125,29 @@ def time_ms(fn, repeat: int, warmup: int = 2) -> float:
     return timed(fn, repeat, warmup)[0]
 
 
-def run_child(cmd: list[str], env: dict | None = None) -> dict:
+def _tree_rss_mb(root: int) -> float:
+    """The resident memory of a process and all its descendants now (MB, /proc), 0 when it is gone."""
+    parent, rss = {}, {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/status") as f:
+                st = dict(line.split(":", 1) for line in f if ":" in line)
+            parent[int(d)] = int(st["PPid"])
+            rss[int(d)] = int(st.get("VmRSS", "0 kB").split()[0])
+        except (OSError, KeyError, ValueError):
+            continue
+
+    def under(pid):
+        while pid in parent and pid != root:
+            pid = parent[pid]
+        return pid == root
+
+    return sum(kb for pid, kb in rss.items() if under(pid)) / 1024.0
+
+
+def run_child(cmd: list[str], env: dict | None = None, tree: bool = False) -> dict:
     """Run a command to its end: wall s, exit code, its own peak RSS (MB), CPU s, stdout, stderr.
 
     Peak RSS by GNU time (/usr/bin/time -f %M): os.wait4's ru_maxrss of a child spawned from this process is at
@@ -137,6 +159,16 @@ def run_child(cmd: list[str], env: dict | None = None) -> dict:
         t = time.perf_counter()
         p = subprocess.Popen(full, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
                              env=None if env is None else {**os.environ, **env})
+        peak = [0.0]
+        if tree:  # the sum over the process and its worker processes, sampled every 50 ms
+            import threading
+
+            def sample():
+                while p.poll() is None:
+                    peak[0] = max(peak[0], _tree_rss_mb(p.pid))
+                    time.sleep(0.05)
+
+            threading.Thread(target=sample, daemon=True).start()
         _, status, ru = os.wait4(p.pid, 0)
         wall = time.perf_counter() - t
         p.returncode = os.waitstatus_to_exitcode(status)
@@ -146,7 +178,7 @@ def run_child(cmd: list[str], env: dict | None = None) -> dict:
             rss_kb, cpu = float(fields[0]), float(fields[1]) + float(fields[2])
         out.seek(0)
         err.seek(0)
-        return {"wall_s": wall, "rc": p.returncode, "maxrss_mb": rss_kb / 1024.0, "cpu_s": cpu,
+        return {"wall_s": wall, "rc": p.returncode, "maxrss_mb": rss_kb / 1024.0, "cpu_s": cpu, "tree_rss_mb": peak[0],
                 "stdout": out.read().decode(errors="replace"), "stderr": err.read().decode(errors="replace")}
 
 
@@ -503,16 +535,31 @@ def main():
             for i in range(rep_folder):
                 out = tmp / f"folder_{fmt}_{i}"
                 runs.append(check(run_child([str(args.mug), "infer", str(args.data), "--recursive", "--out", str(out),
-                                             "--format", fmt, "--threads", th, "--overwrite"]), f"folder {fmt}"))
+                                             "--format", fmt, "--threads", th, "--overwrite"], tree=True),
+                                  f"folder {fmt}"))
                 shutil.rmtree(out, ignore_errors=True)
             wall = med([r["wall_s"] for r in runs])
             m = [SUMMARY.search(r["stderr"]) for r in runs]
             folder[fmt] = {"wall_s": wall, "images_per_s": len(photos) / wall, "maxrss_mb": max(r["maxrss_mb"]
                                                                                               for r in runs),
+                           "tree_rss_mb": max(r["tree_rss_mb"] for r in runs),
                            "cpu_s": med([r["cpu_s"] for r in runs]),
                            "engine_s": med([float(x.group(1)) for x in m if x]) if all(m) else None}
             print(f"folder {fmt}: {wall:.2f} s", flush=True)
         res["folder"] = folder
+        # the engine choice: the same folder in one process (--processes 1, --threads as above) against the default
+        # (worker processes, one thread each, workers.py), interleaved
+        one_proc: dict = {"glb": [], "obj": []}
+        for i in range(rep_folder):
+            for fmt in ("glb", "obj"):
+                out = tmp / f"oneproc_{fmt}_{i}"
+                one_proc[fmt].append(check(run_child([str(args.mug), "infer", str(args.data), "--recursive", "--out",
+                                                      str(out), "--format", fmt, "--threads", th, "--overwrite",
+                                                      "--processes", "1"], tree=True), f"one process {fmt}"))
+                shutil.rmtree(out, ignore_errors=True)
+        res["folder_one_process"] = {fmt: {"wall_s": med([r["wall_s"] for r in runs]),
+                                           "tree_rss_mb": max(r["tree_rss_mb"] for r in runs)}
+                                     for fmt, runs in one_proc.items()}
         # diagnostic: the same runs with numpy's BLAS on one thread (it wakes a second thread for small products,
         # which waits for a core the models' threads hold)
         blas1 = {}
@@ -538,10 +585,11 @@ def main():
             except OSError:
                 shutil.copyfile(src, dst)
         r = check(run_child([str(args.mug), "infer", str(big), "--recursive", "--out", str(tmp / "big_out"),
-                             "--format", "glb", "--threads", th, "--overwrite"]), "big folder")
+                             "--format", "glb", "--threads", th, "--overwrite"], tree=True), "big folder")
         m = SUMMARY.search(r["stderr"])
         res["big"] = {"images": args.copies, "wall_s": r["wall_s"], "images_per_s": args.copies / r["wall_s"],
-                      "maxrss_mb": r["maxrss_mb"], "engine_s": float(m.group(1)) if m else None}
+                      "maxrss_mb": r["maxrss_mb"], "tree_rss_mb": r["tree_rss_mb"],
+                      "engine_s": float(m.group(1)) if m else None}
         shutil.rmtree(tmp / "big_out", ignore_errors=True)
         print(f"{args.copies} copies: {r['wall_s']:.1f} s", flush=True)
 
@@ -651,6 +699,10 @@ def report(res: dict, quick: bool) -> None:
             "images/s", targets.get(fmt, ""), ok, f"{eng}peak RSS {f['maxrss_mb']:.0f} MB; CPU {f['cpu_s']:.1f} s "
             f"({f['cpu_s'] / f['wall_s']:.2f} cores busy; its CPU work on {cores} free cores: at most "
             f"{n_b / (f['cpu_s'] / cores):.1f} images/s)")
+    for fmt, f in res.get("folder_one_process", {}).items():
+        row(f"  same, --format {fmt}, one process (--processes 1)", "", f"{f['wall_s']:.2f} s = "
+            f"{n_b / f['wall_s']:.1f} images/s", "", None, f"the default above: worker processes (workers.py); "
+            f"memory of all processes {f['tree_rss_mb']:.0f} MB here vs {folder[fmt].get('tree_rss_mb', 0):.0f} MB")
     for fmt in ("glb", "obj"):
         w = res["folder_blas1"][fmt]["wall_s"]
         row(f"  same, --format {fmt}, OPENBLAS_NUM_THREADS=1 (diagnostic)", "",
@@ -663,9 +715,11 @@ def report(res: dict, quick: bool) -> None:
     rss = max([f["maxrss_mb"] for f in folder.values()] + [big["maxrss_mb"]])
     row(f"folder of {big['images']} copies, GLB, whole process", "", f"{big['wall_s']:.1f} s = "
         f"{big['images_per_s']:.1f} images/s", "", None,
-        f"peak RSS {big['maxrss_mb']:.0f} MB vs {folder['glb']['maxrss_mb']:.0f} MB for {n_b}"
+        f"peak RSS {big['maxrss_mb']:.0f} MB a process ({big.get('tree_rss_mb', 0):.0f} MB all processes) vs "
+        f"{folder['glb']['maxrss_mb']:.0f} MB for {n_b}"
         + (f"; engine {big['images'] / big['engine_s']:.1f} images/s" if big["engine_s"] else ""))
-    row("peak RSS, any folder", "", f"{rss:.0f} MB", "<= 400 MB", rss <= 400, "max over all folder runs")
+    row("peak RSS, any folder", "", f"{rss:.0f} MB", "<= 400 MB", rss <= 400, "max over all folder runs, per "
+        "process (the worker processes hold their own models)")
     for kk, v in k.items():
         kk = int(kk)
         tgt, ok = ("<= 2 ms/person", v["ms_per_person"] <= 2) if kk == 4 else \
