@@ -548,7 +548,7 @@ def main():
             print(f"folder {fmt}: {wall:.2f} s", flush=True)
         res["folder"] = folder
         # the engine choice: the same folder in one process (--processes 1, --threads as above) against the default
-        # (worker processes, one thread each, workers.py), interleaved
+        # (worker processes, one thread each, engine.py), interleaved
         one_proc: dict = {"glb": [], "obj": []}
         for i in range(rep_folder):
             for fmt in ("glb", "obj"):
@@ -701,7 +701,7 @@ def report(res: dict, quick: bool) -> None:
             f"{n_b / (f['cpu_s'] / cores):.1f} images/s)")
     for fmt, f in res.get("folder_one_process", {}).items():
         row(f"  same, --format {fmt}, one process (--processes 1)", "", f"{f['wall_s']:.2f} s = "
-            f"{n_b / f['wall_s']:.1f} images/s", "", None, f"the default above: worker processes (workers.py); "
+            f"{n_b / f['wall_s']:.1f} images/s", "", None, f"the default above: worker processes (engine.py); "
             f"memory of all processes {f['tree_rss_mb']:.0f} MB here vs {folder[fmt].get('tree_rss_mb', 0):.0f} MB")
     for fmt in ("glb", "obj"):
         w = res["folder_blas1"][fmt]["wall_s"]

@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from mugcli import app, distributed
+from mugcli import engine as local_engine
 from mugcli.images import list_images
 from mugcli.runtime import DEFAULT_THREADS
 
@@ -132,8 +133,8 @@ def main() -> None:
                     if workers is None:
                         engine = f"local ({DEFAULT_THREADS} threads)"
                         t0 = time.time()
-                        got = timed(lambda cb, job=job, src=src: app.run_images(job, app.Worker(job), [src], True,
-                                                                                on_record=cb))
+                        got = timed(lambda cb, job=job, src=src: local_engine.run_images(
+                            job, app.Worker(job), [src], True, on_record=cb, processes=1))
                     else:
                         plan = distributed.plan_actors(cpus, workers=workers)
                         engine = (f"ray, {workers} actor{'s' * (workers > 1)} ({plan.cpus:g} CPU, {plan.threads} "

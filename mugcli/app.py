@@ -21,12 +21,10 @@ import logging
 import math
 import os
 import time
-from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable
 
 import numpy as np
 
@@ -35,7 +33,6 @@ from .camera import make_camera
 from .constants import EPSILON_PX, MAX_PEOPLE
 from .errors import MugError
 from .keypoints import ImagePoses
-from .poses import poses_to_json
 
 log = logging.getLogger(__name__)
 
@@ -378,136 +375,6 @@ def write_failures(out: Path, report: Report) -> None:
             path.unlink(missing_ok=True)
     except OSError as exc:
         log.warning("%s: cannot write the failure list (%s)", path, exc.strerror)
-
-
-def run_entries(job: InferJob, worker: "Worker | Callable[[], Worker]", items: list, read: Callable,
-                on_record: Callable | None = None, read_skipped: bool = False, failed: Iterable[tuple[str, str]] = (),
-                pool: Callable | None = None) -> Report:
-    """The local engine: items [(name, item)], `read(item)` -> ImagePoses | MugError, in order, reading ahead and
-    writing behind in threads. on_record(ImageRecord) after each image (the CLI's progress and error lines);
-    read_skipped: also read the images already done (their 2D poses are wanted); failed: (input, reason) of inputs
-    that failed before the run (a poses file's bad entries, an unreadable folder), recorded first; pool: given the
-    number of items to do, a workers.WorkerPool that reads and makes them in worker processes, or None for this
-    process; worker: a Worker or a function that makes one (called only when this process makes the images).
-    Returns the Report; failures.jsonl written in --out."""
-    t0 = time.time()
-    report = Report()
-    _prepare(job)
-    emit = on_record or (lambda rec: None)
-
-    def record(rec: ImageRecord) -> None:
-        report.add(rec)
-        emit(rec)
-
-    for name, reason in failed:
-        record(ImageRecord(name, "failed", error=reason))
-    todo = sort_items(job, items, record, read if read_skipped else None)
-    workers = pool(len(todo)) if pool is not None else None
-    reads: deque[Future] = deque()
-    writes: deque[tuple[Future, ImageRecord]] = deque()
-    with ThreadPoolExecutor(1, thread_name_prefix="mug-read") as reader, \
-            ThreadPoolExecutor(1, thread_name_prefix="mug-write") as writer:
-        if workers is None:  # this process: a reader thread decodes and runs the 2D stage, the models run here
-            make = (worker if isinstance(worker, Worker) else worker()).make
-            submit, ahead = (lambda item: reader.submit(read, item)), PREFETCH
-        else:  # worker processes do whole images: what comes back is made already
-            submit, ahead, make = workers.submit, workers.ahead, (lambda made: made)
-        name = None
-        try:
-            it = iter(todo)
-            for nxt in it:
-                reads.append(submit(nxt[1]))
-                if len(reads) >= ahead:
-                    break
-            for name, _, parts in todo:
-                entry = reads.popleft().result()
-                nxt = next(it, None)
-                if nxt is not None:
-                    reads.append(submit(nxt[1]))
-                if isinstance(entry, MugError):
-                    record(ImageRecord(name, "failed", error=_named(name, entry)))
-                    continue
-                made = make(entry)
-                if isinstance(made, ImageRecord):
-                    record(made)
-                    continue
-                files, rec = made
-                writes.append((writer.submit(write_folder, job, parts, files, rec), rec))
-                while len(writes) > PREFETCH or (writes and writes[0][0].done()):
-                    record(writes.popleft()[0].result())
-            while writes:
-                record(writes.popleft()[0].result())
-        except OutputError as exc:
-            report.stopped = str(exc)
-        except KeyboardInterrupt:
-            report.interrupted = True
-        except BrokenProcessPool as exc:  # a worker process died (killed, out of memory) with images in hand
-            report.stopped = (f"a worker process died ({exc}) while {name} was in hand; the finished results are kept: "
-                              "run the same command again to resume (--processes 1 runs in one process)")
-        finally:
-            if workers is not None:
-                workers.close(wait=False)
-            else:
-                for f in reads:
-                    f.cancel()
-            for f, _ in writes:  # KeyboardInterrupt: let the writes in flight finish, count them
-                try:
-                    record(f.result())
-                except (MugError, OSError):
-                    pass
-    return _finish(job, report, t0)
-
-
-def run_poses(job: InferJob, worker: Worker, entries: list[ImagePoses], on_record: Callable | None = None,
-              rejected: Iterable[tuple[str, str]] = ()) -> Report:
-    """Every image of a poses file (read with poses.load_poses) -> its result folder. rejected: (input, reason) of
-    the file's entries that load_poses refused (its on_error), listed first among the failures (failures.jsonl)."""
-    return run_entries(job, worker, [(e.name, e) for e in entries], lambda e: e, on_record, failed=rejected)
-
-
-def run_images(job: InferJob, worker: "Worker | Callable[[], Worker]", inputs: list[Path], recursive: bool = False,
-               save_poses: Path | None = None, on_record: Callable | None = None, processes: int = 1) -> Report:
-    """Photos -> 2D people (stage2d.Stage2D) -> result folders. With save_poses, every image is read (also those
-    already done) and the 2D poses are written there in the poses schema (checked writable before any work).
-    worker: a Worker, or a function that makes one (called only when this process runs the images); processes:
-    worker processes (workers.py), 0 to pick by the cores and the images to do (workers.auto_processes), 1 for
-    none (with save_poses always none: the skipped images are read here)."""
-    if save_poses is not None:
-        check_writable_file(save_poses, "--save-poses")
-    outputs.check_not_uri(job.out)
-    unreadable: list = []
-    items = collect_images(list(inputs), recursive, job.out, unreadable)
-    saved: dict[str, ImagePoses] = {}
-    box: list = [worker] if isinstance(worker, Worker) else []
-
-    def local() -> Worker:
-        if not box:
-            box.append(worker())
-        return box[0]
-
-    def read(path_name):
-        entry = local().read(*path_name)
-        if save_poses is not None and not isinstance(entry, MugError):
-            saved[entry.name] = entry.without_image()
-        return entry
-
-    def pool(todo: int):
-        from .workers import WorkerPool, auto_processes
-
-        cores = usable_cores()  # more processes than cores cannot run at once, and each holds its models' memory
-        n = 1 if save_poses is not None else min(processes, cores) if processes else auto_processes(cores, todo)
-        return WorkerPool(job, n) if n > 1 else None
-
-    report = run_entries(job, local, [(name, (path, name)) for path, name in items], read, on_record,
-                         read_skipped=save_poses is not None, failed=[(n, str(e)) for n, e in unreadable],
-                         pool=pool)
-    if save_poses is not None:
-        try:
-            outputs.write_atomic(save_poses, export.json_bytes(poses_to_json([saved[n] for _, n in items
-                                                                             if n in saved])))
-        except OSError as exc:
-            report.stopped = f"--save-poses {save_poses}: cannot write ({exc.strerror}); the results are written"
-    return report
 
 
 def check_writable_file(path: Path, what: str) -> None:

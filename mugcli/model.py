@@ -11,10 +11,8 @@ Person lifter (ours, `person_width` > 0; 0 is the paper's network): a per-person
 style, residual, LayerNorm) from the person's standardised 2D pose, where it is, its 2D size and which joints
 are present (in the image frame, or as seen looking down the person's root ray: `lifter_input`, PersonLifter),
 to root-relative joints and coarse vertices; the two GCN branches add their outputs
-to it as corrections, and the depth branch is the paper's. Why: measured with `benchmarks/mlp_baseline.py`,
-such an MLP trained 8 minutes on our scenes reached PA-MPJPE 61.9 mm clean / 79.9 noisy on the held-out set,
-where the GCN network after ~4 CPU hours had 70.6 / 85.1: a GCN with shared weights per node has to lift
-the whole pose through local convolutions over a 431-vertex mesh, and costs ~60x more per person.
+to it as corrections, and the depth branch is the paper's. Why: such an MLP trained 8 minutes reached PA-MPJPE
+61.9 / 79.9 mm clean / noisy where the GCN after ~4 CPU hours had 70.6 / 85.1 (`benchmarks/mlp_baseline.py`).
 
 Without the pose GCN (`pose_gcn` False, needs the lifter): the joint branch makes only the depth; the pose is the
 lifter's. train/surgery.py drop_pose_gcn makes it from a network whose GCN pose heads are zero (reset_pose_heads),
@@ -25,16 +23,13 @@ for the vertices), is averaged with the plain one; measured in MODEL_CARD.md (`m
 Scene depth (ours, `scene_width` > 0, needs the lifter and the scaled head): a small transformer across the
 people of the scene corrects the depth head's log value (SceneDepth, below); trained alone by train/depth.py.
 
-Depth head. "direct" (the paper): the root node's channel is D~. "scaled" (ours, default): the channel is a
-log correction to a reference from the person's 2D size, as RootNet's k value: D~ = exp(out) / s, s the RMS
-spread of the person's joints in the [-1, 1] frame (feature (a)). D~ * s is nearly constant for a given
-pose (a person twice as far is half as big), so the network learns only how pose, truncation and shape
-change it, in relative terms; with the linear head a small absolute error on a far person's small D~ is
-a large relative error. Measured: `benchmarks/ablation.py --study depth` (README, Ablations).
+Depth head. "direct" (the paper): the root node's channel is D~. "scaled" (ours, default): a log correction to a
+reference from the person's 2D size, as RootNet's k: D~ = exp(out) / s, s the RMS spread of the joints in the
+[-1, 1] frame (feature (a)); D~ * s is nearly constant for a pose, so the network learns only how pose, truncation
+and shape change it (`benchmarks/ablation.py --study depth`).
 
-People of one batch are stacked: P people, node tensors (P, n, C). The joint graph operator is per
-batch, (P*J, P*J) (block-diagonal over scenes, inter-human edges inside each); the mesh operator is a
-constant (Vc, Vc). Both are scaled Laplacians (graph/edges.py).
+People of one batch are stacked: P people, node tensors (P, n, C). The joint graph operator is per batch, (P*J,
+P*J) (block-diagonal over scenes); the mesh operator a constant (Vc, Vc); both scaled Laplacians (graph/edges.py).
 """
 from __future__ import annotations
 

@@ -105,6 +105,19 @@ def solve_people(out, graph, xy: np.ndarray, score: np.ndarray, camera: Camera, 
     return coarse, rel_joints, roots, scale, seated
 
 
+def predict_scene(net: MugSession, graph, camera: Camera, assets: BodyAssets, align_steps: int = 0,
+                  place_people: bool = True):
+    """mug eval's path through mug infer's steps (solve_people) for a scene graph whose joints are given (their
+    scores: present 1, absent 0) -> (the network's output with the vertices mug infer writes, root-relative; roots
+    (N, 3); joints (N, J, 3) root-relative)."""
+    from dataclasses import replace
+
+    out = net(graph)
+    coarse, joints, root, _, _ = solve_people(out, graph, graph.xy_px, graph.present.astype(np.float32), camera,
+                                              assets, place_people, True, align_steps)
+    return replace(out, vertices=coarse), root, joints
+
+
 class Reconstructor:
     """2D people of one image + its camera -> SceneResult."""
 

@@ -9,7 +9,7 @@ the progress bar, the error lines and logging cannot stop a run.
 Ctrl-C: quick_exit_on_interrupt() makes SIGINT during start-up (imports, model loading: nothing written yet) print
 the one interrupted line and exit 130 at once, instead of a KeyboardInterrupt traceback or an ImportError that an
 interrupted onnxruntime import becomes; interrupts_raise() restores KeyboardInterrupt once the job starts, whose
-handler keeps the finished results (app.run_entries).
+handler keeps the finished results (engine.run_entries).
 """
 from __future__ import annotations
 

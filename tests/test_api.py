@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mugcli
-from mugcli import app
+from mugcli import app, engine
 from mugcli.cli import main
 from mugcli.errors import MugError
 from tests.conftest import REPO
@@ -59,7 +59,7 @@ def test_the_threaded_folder_engine_writes_what_a_plain_loop_writes(tmp_path):
     for fmt in ("obj", "glb"):
         job = app.InferJob(out=tmp_path / f"threads_{fmt}", fmt=fmt)
         worker = app.Worker(job)
-        report = app.run_poses(job, worker, entries)
+        report = engine.run_poses(job, worker, entries)
         assert report.done == len(entries) and not report.failures
         plain = app.InferJob(out=tmp_path / f"plain_{fmt}", fmt=fmt)
         (tmp_path / f"plain_{fmt}").mkdir()

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-from mugcli import app, distributed, outputs
+from mugcli import app, distributed, engine, outputs
 from mugcli.cli import main
 from mugcli.errors import MugError
 from tests.conftest import SHARED_DATA
@@ -85,7 +85,7 @@ def _same_file(a: Path, b: Path):
 
 def test_the_ray_engine_writes_what_the_local_engine_writes_and_resumes(ray, photos, tmp_path):
     job = app.InferJob(out=tmp_path / "local")
-    local = app.run_images(job, app.Worker(job), [photos], recursive=True)
+    local = engine.run_images(job, app.Worker(job), [photos], recursive=True, processes=1)
     r = run("infer", photos, "--out", tmp_path / "ray", "--engine", "ray", "--recursive")
     assert r.exit_code == 1, r.output  # notes.jpg failed, the rest went on
     assert "error:" in r.output and "notes.jpg: not an image" in r.output and "Traceback" not in r.output

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from mugcli import app, distributed
+from mugcli import app, distributed, engine
 from tests.conftest import SHARED_DATA
 from tests.test_distributed import _files, _same_file
 
@@ -60,7 +60,7 @@ def photos(tmp_path_factory):
 def local(photos, tmp_path_factory):
     out = tmp_path_factory.mktemp("cluster_local")
     job = app.InferJob(out=out)
-    report = app.run_images(job, app.Worker(job), [photos])
+    report = engine.run_images(job, app.Worker(job), [photos], processes=1)
     assert report.done == 18 and not report.failures
     return out
 

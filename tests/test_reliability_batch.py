@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from mugcli import app, camera, outputs
+from mugcli import app, camera, engine, outputs
 from mugcli.cli import main
 from mugcli.errors import MugError
 from mugcli.images import exif_focal_px
@@ -481,7 +481,7 @@ def test_the_library_refuses_nan_and_bounds_people(tmp_path):
                         np.ones((n, 19), np.float32), np.ones(n, np.float32), np.full((n, 4), np.nan, np.float32))
     ok = ImagePoses("ok.jpg", 640, 480, Keypoints2D.empty())
     wrong = ImagePoses("wrong.jpg", 640, 480, Keypoints2D.empty(), image=np.zeros((10, 10), np.uint8))
-    report = app.run_poses(job, worker, [ImagePoses("crowd.jpg", 640, 480, crowd), wrong, ok],
+    report = engine.run_poses(job, worker, [ImagePoses("crowd.jpg", 640, 480, crowd), wrong, ok],
                            rejected=[("p.json", "p.json: images[7]: bad")])
     assert report.done == 1 and [f[0] for f in report.failures] == ["p.json", "crowd.jpg", "wrong.jpg"]
     assert "1000 people, more than the 128" in report.failures[1][1]

@@ -17,7 +17,7 @@ from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mugcli import app, outputs, poses
+from mugcli import app, engine, outputs, poses
 from mugcli.cli import main
 from mugcli.constants import MAX_IMAGE_SIDE_PX
 from mugcli.errors import MugError
@@ -80,7 +80,7 @@ def test_generated_sizes_and_names_lose_no_result(batch, preview):
         job = app.InferJob(out=Path(tmp) / "o", fmt="obj", preview=preview)
         worker = _worker()
         worker.job = job
-        report = app.run_poses(job, worker, parsed, rejected=[(str(p), str(e)) for e in bad])
+        report = engine.run_poses(job, worker, parsed, rejected=[(str(p), str(e)) for e in bad])
         assert report.done + report.skipped + len(report.failures) == len(batch)
         assert report.stopped is None and all(isinstance(r, str) and r for _, r in report.failures)
         assert len(_failures(Path(tmp) / "o")) == len(report.failures)

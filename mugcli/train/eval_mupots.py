@@ -3,7 +3,7 @@
 The file (`mupots_odd_sequences.npz`, evaluation only, never training data) holds per person-frame the 17 joints of the
 MPI-INF-3DHP order (joints.MPI17_NAMES) in 2D (px) and 3D (camera frame, mm), a camera per sequence and occlusion
 flags. Each frame is one scene: all its valid people through the path of `mug infer` (graph, network, depth, roots;
-evaluate._predict) with the sequence's intrinsics; joints outside the image are absent. Two routes of the same 2D:
+pipeline.predict_scene) with the sequence's intrinsics; joints outside the image are absent. Two routes of the same 2D:
   * "h36m17": the 2D given as the h36m17 layout (MPI's neck as H36M's thorax, its head as H36M's neck/nose), the way
     a user's mocap-style 2D comes in: the network is told it marks joint centres (graph/features.py (i)) when it
     reads that, and its joints in that layout are the rig's joint centres regressed from the output mesh
@@ -27,6 +27,7 @@ from ..camera import Camera
 from ..graph.features import MIN_PRESENT_JOINTS, build_scene_graph
 from ..joints import COCO17_NAMES, JOINT_INDEX, LAYOUTS, MPI17_NAMES, layout_to_19
 from ..metrics import procrustes_align
+from ..pipeline import predict_scene
 
 MUPOTS_FILE = "mupots_odd_sequences.npz"
 EVERY_DEFAULT = 5
@@ -82,8 +83,6 @@ def load(folder: Path) -> dict | None:
 
 def evaluate_mupots(net, folder: Path, assets, every: int = EVERY_DEFAULT, align_steps: int = 0) -> dict | None:
     """The rows of the module docstring for the network `net` (runtime.MugSession); None when the file is absent."""
-    from .evaluate import _predict
-
     d = load(folder)
     if d is None:
         return None
@@ -111,7 +110,7 @@ def evaluate_mupots(net, folder: Path, assets, every: int = EVERY_DEFAULT, align
             centre = route == "h36m17" and getattr(net, "reads_joint_kind", False)
             graph = build_scene_graph(xy[ok], score[ok], cam.width, cam.height, assets, whole_pose=net.whole_pose,
                                       camera=cam, centre=centre)
-            out, root, _ = _predict(net, graph, cam, assets, align_steps)
+            out, root, _ = predict_scene(net, graph, cam, assets, align_steps)
             own = "centre" if route == "h36m17" else "ours"
             for k, n in enumerate(np.flatnonzero(ok)):
                 rec = {"seq": seq, "occ": occ[n], "gt": gt[n], "own": own}

@@ -11,7 +11,6 @@ and the default camera (camera.make_camera, DEFAULT_FOV_DEG) instead of the real
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
 import pickle
 from pathlib import Path
@@ -24,6 +23,7 @@ from ..constants import MIN_JOINT_SCORE
 from ..graph.features import build_scene_graph
 from ..joints import JOINT_INDEX, LIMB_NAMES, ROOT, SKELETON_EDGES
 from ..metrics import depth_order_correct, mpjpe, pa_mpjpe, rotation_error_deg
+from ..pipeline import predict_scene
 from ..runtime import MugSession
 from . import eval_rows as R
 from . import require_torch
@@ -53,24 +53,11 @@ H36M_VARIANTS = (("gt", "GT 2D, coco17-mapped, own intrinsics"), ("gt_h36m17", "
                  ("photo_default_camera", "photo, default camera (60° across)"))
 
 
-def _predict(net: MugSession, graph, camera: Camera, assets, align_steps: int = 0, place: bool = True):
-    """The path of mug infer (pipeline.solve_people): network, depth, roots, seated legs, placement against the 2D
-    joints given (their scores: present 1, absent 0) and align_steps alignment steps -> (the network's output with
-    the vertices mug infer writes, root-relative; roots (N, 3); joints (N, J, 3) root-relative)."""
-    from ..pipeline import solve_people
-
-    out = net(graph)
-    score = graph.present.astype(np.float32)
-    coarse, joints, root, _, _ = solve_people(out, graph, graph.xy_px, score, camera, assets, place, True,
-                                              align_steps)
-    return dataclasses.replace(out, vertices=coarse), root, joints
-
-
 def evaluate_synthetic(net: MugSession, scenes: list, assets, align_steps: int = 0) -> dict:
     rows = []
     order_ok = order_n = 0
     for s in scenes:
-        out, root, joints = _predict(net, s.graph, s.camera, assets, align_steps)
+        out, root, joints = predict_scene(net, s.graph, s.camera, assets, align_steps)
         gt_joints = s.joints
         full = assets.upsample(out.vertices)
         score = s.graph.present.astype(np.float32)
@@ -154,7 +141,7 @@ def _h36m_variant(net: MugSession, assets, align_steps: int, xy: np.ndarray, sco
     """One real frame through one route: xy (1, J, 2) px and score (1, J) given, gt (17, 3) m the H36M 3D joints,
     gt_xy (1, J, 2) px / gt_score (1, J) our joints of the GT 2D, height (1,) px its extent in y."""
     graph = build_scene_graph(xy, score, cam.width, cam.height, assets, whole_pose=net.whole_pose, camera=cam)
-    _, root, joints = _predict(net, graph, cam, assets, align_steps)
+    _, root, joints = predict_scene(net, graph, cam, assets, align_steps)
     mp, pa = _limb_errors(joints[0], gt)
     cam_joints = joints + root[:, None]
     both = np.where(gt_score > 0, score, 0.0)  # against the GT 2D: the given joints the GT has

@@ -1,4 +1,4 @@
-"""The local engine's worker processes (workers.py): the files of the one-process loop byte for byte, a bad image
+"""The local engine's worker processes (engine.py): the files of the one-process loop byte for byte, a bad image
 failing alone, resume, and a worker that dies stopping the run with what was finished kept."""
 import multiprocessing
 import os
@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from mugcli import app
 from mugcli.cli import main
-from mugcli.workers import auto_processes
+from mugcli.engine import auto_processes, run_images
 from tests.conftest import REPO
 
 
@@ -65,13 +65,13 @@ def test_a_worker_that_dies_stops_the_run_and_keeps_what_is_finished(folder, tmp
             for child in multiprocessing.active_children():
                 os.kill(child.pid, signal.SIGKILL)
 
-    report = app.run_images(job, lambda: pytest.fail("no model in this process"), [folder], on_record=on_record,
+    report = run_images(job, lambda: pytest.fail("no model in this process"), [folder], on_record=on_record,
                             processes=2)
     assert report.stopped and "worker process died" in report.stopped and "resume" in report.stopped
     done = [rec.name for rec in seen if rec.status == "done"]
     assert done and all((tmp_path / "out" / n.rsplit(".", 1)[0] / "result.json").is_file() for n in done)
     assert not list((tmp_path / "out").glob(".*tmp*"))
-    again = app.run_images(app.InferJob(out=tmp_path / "out", threads=1), lambda: pytest.fail("pool expected"),
+    again = run_images(app.InferJob(out=tmp_path / "out", threads=1), lambda: pytest.fail("pool expected"),
                            [folder], processes=2)
     assert again.done + again.skipped == 8 and not again.stopped
 
