@@ -49,13 +49,14 @@ def test_layout_regressors_rows_sum_to_one_and_sit_where_the_rig_has_them(assets
     assert np.linalg.norm(ours["left_hip"] - j["left_hip"]) > 0.01  # surface and centre hips are other points
 
 
-def test_joint_centres_follow_the_rig_of_a_posed_body():
+def test_joint_centres_follow_the_rig_of_a_posed_body(request):
     """The centre regressor on a posed, shaped Anny body lies near its bone heads (the fit of the tool)."""
     torch = pytest.importorskip("torch")
     anny = pytest.importorskip("anny")
     from scipy.spatial.transform import Rotation
 
     torch.set_grad_enabled(False)
+    request.addfinalizer(lambda: torch.set_grad_enabled(True))  # not for the tests after this one
     model = anny.Anny().to(torch.float32)
     rng = np.random.default_rng(7)
     pose = np.tile(np.eye(4, dtype=np.float32), (2, model.bone_count, 1, 1))

@@ -127,7 +127,7 @@ def test_body_model_json_round_trip(rig):
 
 @pytest.mark.slow
 @pytest.mark.torch
-def test_anny_posed_with_the_written_parameters_gives_the_mesh(rig):
+def test_anny_posed_with_the_written_parameters_gives_the_mesh(rig, request):
     """The parameters as result.json writes them, given to the anny package: the same mesh (within the top-4 skin
     weights' difference: 1 mm mean)."""
     torch = pytest.importorskip("torch")
@@ -136,6 +136,7 @@ def test_anny_posed_with_the_written_parameters_gives_the_mesh(rig):
 
     assert anny.__version__ == rig.anny_version
     torch.set_grad_enabled(False)
+    request.addfinalizer(lambda: torch.set_grad_enabled(True))  # not for the tests after this one
     model = anny.Anny().to(torch.float64)
     entry = json.loads(json.dumps(person_params(rig, 6).to_json(rig)))
     pose = torch.eye(4, dtype=torch.float64).repeat(1, 104, 1, 1)

@@ -375,7 +375,9 @@ def test_eval_of_a_network_that_returns_the_truth(maker, assets):
     assert r.get("off_axis", {}).get("persons", 0) == (off >= 20).sum()
     whole = sum(int(s.graph.present.all(axis=1).sum()) for s in scenes)
     assert r.get("none_missing", {}).get("persons", 0) == whole and 0 < whole < a["persons"]
-    assert a["root_depth_err_pct"] < 1e-3 and r["depth_order_pct"] == 100.0 and a["orient_median_deg"] < 1.0
+    # mug eval places each person on its 2D joints as mug infer does (align.place): the true body, its joints the
+    # regressor's on the coarse mesh, moves by a few hundredths of a per cent
+    assert a["root_depth_err_pct"] < 0.05 and r["depth_order_pct"] == 100.0 and a["orient_median_deg"] < 1.0
     assert a["mpjpe_mm"] < 15.0 and a["pa_mpjpe_mm"] < 15.0 and a["mpvpe_mm"] < 30.0  # regressor, upsampling error
     report = {"model": "oracle", "trained": True, "step": 0, "scenes": 6, "synthetic_clean": r, "synthetic_noisy": r}
     assert "| clean | all |" in format_report(report)
