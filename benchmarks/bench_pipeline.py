@@ -547,17 +547,17 @@ def main():
                            "engine_s": med([float(x.group(1)) for x in m if x]) if all(m) else None}
             print(f"folder {fmt}: {wall:.2f} s", flush=True)
         res["folder"] = folder
-        # the engine choice: the same folder in one process (--processes 1, --threads as above) against the default
-        # (worker processes, one thread each, engine.py), interleaved
+        # the engine choice: the same folder in two worker processes (--processes 2, one thread each, engine.py)
+        # against the default (one process, --threads as above)
         one_proc: dict = {"glb": [], "obj": []}
         for i in range(rep_folder):
             for fmt in ("glb", "obj"):
-                out = tmp / f"oneproc_{fmt}_{i}"
+                out = tmp / f"workers_{fmt}_{i}"
                 one_proc[fmt].append(check(run_child([str(args.mug), "infer", str(args.data), "--recursive", "--out",
-                                                      str(out), "--format", fmt, "--threads", th, "--overwrite",
-                                                      "--processes", "1"], tree=True), f"one process {fmt}"))
+                                                      str(out), "--format", fmt, "--overwrite", "--processes", "2"],
+                                                     tree=True), f"two worker processes {fmt}"))
                 shutil.rmtree(out, ignore_errors=True)
-        res["folder_one_process"] = {fmt: {"wall_s": med([r["wall_s"] for r in runs]),
+        res["folder_workers"] = {fmt: {"wall_s": med([r["wall_s"] for r in runs]),
                                            "tree_rss_mb": max(r["tree_rss_mb"] for r in runs)}
                                      for fmt, runs in one_proc.items()}
         # diagnostic: the same runs with numpy's BLAS on one thread (it wakes a second thread for small products,
@@ -699,9 +699,9 @@ def report(res: dict, quick: bool) -> None:
             "images/s", targets.get(fmt, ""), ok, f"{eng}peak RSS {f['maxrss_mb']:.0f} MB; CPU {f['cpu_s']:.1f} s "
             f"({f['cpu_s'] / f['wall_s']:.2f} cores busy; its CPU work on {cores} free cores: at most "
             f"{n_b / (f['cpu_s'] / cores):.1f} images/s)")
-    for fmt, f in res.get("folder_one_process", {}).items():
-        row(f"  same, --format {fmt}, one process (--processes 1)", "", f"{f['wall_s']:.2f} s = "
-            f"{n_b / f['wall_s']:.1f} images/s", "", None, f"the default above: worker processes (engine.py); "
+    for fmt, f in res.get("folder_workers", {}).items():
+        row(f"  same, --format {fmt}, two worker processes (--processes 2)", "", f"{f['wall_s']:.2f} s = "
+            f"{n_b / f['wall_s']:.1f} images/s", "", None, f"the default above: one process (engine.py); "
             f"memory of all processes {f['tree_rss_mb']:.0f} MB here vs {folder[fmt].get('tree_rss_mb', 0):.0f} MB")
     for fmt in ("glb", "obj"):
         w = res["folder_blas1"][fmt]["wall_s"]

@@ -199,10 +199,10 @@ def main(verbose: bool) -> None:
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local: this machine (--processes); ray: a Ray cluster (pip install 'mugcli[ray]', "
               "docs/cluster.md).")
-@click.option("--processes", type=click.IntRange(0, 64), default=0, show_default=True,
+@click.option("--processes", type=click.IntRange(0, 64), default=1, show_default=True,
               help="Local engine, photos: worker processes, each with its own models and --threads threads (default "
-              "1); 0: one per core (at most 4) for folders of at least 4 images per process, else 1; 1: all in this "
-              "process; never more than the cores. The files are the same either way.")
+              "1 each); 1: all in this process (measured fastest on 2 cores); 0: one per core (at most 4) for folders "
+              "of at least 50 images per process; never more than the cores. The files are the same either way.")
 @click.option("--address", default=None, help="Ray: the cluster to join (auto, ray://host:10001); default a local one.")
 @click.option("--workers", type=click.IntRange(1, 100_000), default=None,
               help="Ray: actors running the models (default: sized from the cluster's CPUs).")

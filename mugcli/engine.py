@@ -32,9 +32,10 @@ from .poses import poses_to_json
 
 MAX_PROCESSES = 4
 """Worker processes at most when picked automatically (auto_processes); more gain little for these small models."""
-MIN_IMAGES_PER_PROCESS = 4
-"""Below this many images to do per worker the start-up of the workers (≈ 1 s each, in parallel) costs more than
-it saves: the one-process loop runs them."""
+MIN_IMAGES_PER_PROCESS = 50
+"""Below this many images to do per worker the start-up of the workers (their imports and model loads) costs more
+than they save: the one-process loop runs them (`--processes 0`). On 2 cores they save nothing measurable even on 200
+photos (docs/architecture.md), so `mug infer`'s default is one process."""
 
 _worker = None  # the worker process's app.Worker
 
@@ -48,7 +49,7 @@ def auto_processes(cores: int, images: int) -> int:
 
 def run_images(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker]", inputs: list[Path],
                recursive: bool = False, save_poses: Path | None = None, on_record: Callable | None = None,
-               processes: int = 0) -> app.Report:
+               processes: int = 1) -> app.Report:
     """Photos -> result folders (_run_images), with worker processes: `processes` of them (never more than the
     usable cores; 0: as auto_processes picks for the images to do; 1: none, this process runs them with `worker`)."""
     def pool(todo: int):

@@ -16,9 +16,9 @@ from tests.conftest import REPO
 
 def test_auto_processes_by_cores_and_images():
     assert auto_processes(1, 1000) == 1  # one core: no worker processes
-    assert auto_processes(2, 7) == 1  # a short folder: their start-up would cost more than they save
-    assert auto_processes(2, 8) == 2 and auto_processes(2, 1000) == 2
-    assert auto_processes(16, 1000) == 4 and auto_processes(16, 12) == 3
+    assert auto_processes(2, 99) == 1  # a short folder: their start-up would cost more than they save
+    assert auto_processes(2, 100) == 2 and auto_processes(2, 1000) == 2
+    assert auto_processes(16, 1000) == 4 and auto_processes(16, 150) == 3
 
 
 @pytest.fixture(scope="module")
