@@ -193,7 +193,7 @@ def main(verbose: bool) -> None:
               "(--poses: over the photo each entry names, when it is beside the poses file).")
 @click.option("--rig", is_flag=True, help="Also fit Anny's skeleton to each person and write rig.glb (skinned, posed, "
               "with the camera; opens in Blender) and person_XX.bvh, and the body-model parameters in result.json "
-              "(docs/rig.md).")
+              "(docs/rig.md); a video: per track an animated track_XX_rig.glb and track_XX.bvh (docs/video.md).")
 @click.option("--threads", type=click.IntRange(0, MAX_THREADS), default=0, help="CPU threads for the models "
               "(0: the machine's cores, at most 4; never more than the cores; --engine ray: per actor).")
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
