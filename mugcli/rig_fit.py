@@ -25,7 +25,12 @@ from .rig import (
     slot_positions,
 )
 
-FIT_ITERATIONS = 6
+FIT_ITERATIONS = 20
+"""Gauss-Newton steps at most; a fit ends sooner once it is close (RMS vertex distance below FIT_CLOSE_M) and a step
+lowers the cost by less than FIT_CONVERGED of it. Six steps left some of run 15's meshes half-fitted (36 people of
+the shared photos: worst 94 mm mean vertex distance; 20 steps: 20 mm); a far fit keeps going, however slowly."""
+FIT_CONVERGED = 1e-3
+FIT_CLOSE_M = 0.010
 SAMPLE_STEP = 6  # every 6th full-mesh vertex (plus the coarse ones) enters the fit
 TORSO = ("root", "pelvis.L", "pelvis.R", "spine05", "spine04", "spine03")
 NOT_FITTED = ("finger", "metacarpal", "toe", "eye")  # bones the mesh cannot show: kept at their reference pose
@@ -108,7 +113,10 @@ def fit_body(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | No
             if lam > 1e3:
                 break
             continue
+        converged = cost - new_cost < FIT_CONVERGED * new_cost and new_cost < FIT_CLOSE_M ** 2 * len(y)
         cost, lam = new_cost, max(lam / 3, 1e-6)
+        if converged:
+            break
         J = np.zeros((len(e), n_par))
         # rotation of fit bone f's subtree about its posed head: dv = omega x s, s = sum_{k in subtree} w_k (x_k - p)
         m = fs.desc[:, idx]                                          # (F, N, 4)
