@@ -31,6 +31,7 @@ lowers the cost by less than FIT_CONVERGED of it. Six steps left some of run 15'
 the shared photos: worst 94 mm mean vertex distance; 20 steps: 20 mm); a far fit keeps going, however slowly."""
 FIT_CONVERGED = 1e-3
 FIT_CLOSE_M = 0.010
+TRACK_ITERATIONS = 3  # a video's later frames, each started from the frame before (fit_track)
 SAMPLE_STEP = 6  # every 6th full-mesh vertex (plus the coarse ones) enters the fit
 TORSO = ("root", "pelvis.L", "pelvis.R", "spine05", "spine04", "spine03")
 NOT_FITTED = ("finger", "metacarpal", "toe", "eye")  # bones the mesh cannot show: kept at their reference pose
@@ -213,7 +214,7 @@ def fit_track(rig: RigAssets, body, vertices: np.ndarray, joints: np.ndarray | N
     out, prev = [], free[int(pick[0])]
     for t in range(T):
         prev = fit_body(rig, body, vertices[t], None if joints is None else joints[t], init=prev, shape=shape,
-                        iterations=iterations if t == 0 else max(2, iterations // 2))
+                        iterations=iterations if t == 0 else TRACK_ITERATIONS)
         out.append(prev)
     return Track(name, np.stack([p.rotations for p in out]), np.stack([p.translation for p in out]), shape,
                  np.array([[p.vertex_error_mm, p.joint_error_mm] for p in out]))
