@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .align import rodrigues
 from .errors import MugError
 from .models import RIG_ASSETS, verified
 
@@ -92,14 +93,8 @@ def load_rig_assets(path: str | Path = RIG_ASSETS) -> RigAssets:
 # --- rotations --------------------------------------------------------------------------------------------------
 
 def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
-    """(..., 3) rotation vectors (radians) -> (..., 3, 3)."""
-    w = np.asarray(w, np.float64)
-    theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    k = w / np.maximum(theta[..., 0], 1e-12)
-    K = np.zeros(w.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
-    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * (K @ K)
+    """(..., 3) rotation vectors (radians) -> (..., 3, 3) float64 (align.rodrigues: one Rodrigues formula)."""
+    return rodrigues(np.asarray(w, np.float64))
 
 
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
