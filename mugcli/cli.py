@@ -265,14 +265,20 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
         report = distributed.run(job, list(inputs), address=address, workers=workers, batch_size=batch_size,
                                  recursive=recursive, on_record=on_record)
     else:
+        warned: list = []
+
         def make_worker():  # the models of this process: Ctrl-C while they load exits 130 at once
             terminal.quick_exit_on_interrupt()
             made = app.Worker(job, images=not poses)
             terminal.interrupts_raise()
+            _warn_untrained(model, made.recon.net.trained, warned)
             return made
 
         worker = make_worker() if poses else make_worker
-        _warn_untrained(model, worker if poses else None)
+        if not poses and processes != 1 and Path(model).resolve() != Path(DEFAULT_MODEL).resolve():
+            from .runtime import MugSession  # the models may load in worker processes only: ask the file itself
+
+            _warn_untrained(model, MugSession(model, threads=1).trained, warned)
         terminal.interrupts_raise()
         from tqdm import tqdm
 
@@ -298,18 +304,10 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
     sys.exit(1 if report.failures or report.stopped else 0)
 
 
-def _warn_untrained(model: Path, worker) -> None:
-    """The warning for an untrained --model (initial weights): from the loaded worker, or for a photo run (whose
-    models may load in worker processes) from the file's own metadata; the shipped network is trained."""
-    if worker is not None:
-        trained = worker.recon.net.trained
-    elif Path(model).resolve() == Path(DEFAULT_MODEL).resolve():
-        return
-    else:
-        from .runtime import MugSession
-
-        trained = MugSession(model, threads=1).trained
-    if not trained:
+def _warn_untrained(model: Path, trained: bool, warned: list) -> None:
+    """The warning for an untrained --model (initial weights), once a run (warned: whether it was given)."""
+    if not trained and not warned:
+        warned.append(True)
         click.echo(f"warning: {model} is an UNTRAINED network (initial weights): its meshes are not results; "
                    "train one with `mug train` and export it with `mug export`", err=True)
 

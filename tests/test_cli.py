@@ -66,6 +66,22 @@ def test_untrained_model_is_announced(tmp_path):
     assert line.startswith("warning:") and str(model) in line
 
 
+@pytest.mark.slow  # the 2D stage on a photo, in this process and in two worker processes
+@pytest.mark.parametrize("processes", ["1", "2"])
+def test_untrained_model_is_announced_once_for_photos(tmp_path, processes):
+    from tests.conftest import REPO
+
+    model = _untrained_copy(tmp_path / "untrained.onnx")
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for k in range(2):
+        (photos / f"p{k}.jpg").write_bytes((REPO / "examples" / "camera.jpg").read_bytes())
+    r = run("infer", photos, "--out", tmp_path / "out", "--model", model, "--processes", processes)
+    assert r.exit_code == 0, r.output
+    (line,) = [ln for ln in r.output.splitlines() if "UNTRAINED" in ln]
+    assert line.startswith("warning:") and str(model) in line
+
+
 @pytest.mark.parametrize("fmt", ["ply", "glb"])
 def test_formats_and_axes(tmp_path, fmt):
     r = run("infer", "--poses", EXAMPLE, "--out", tmp_path, "--format", fmt, "--axes", "opengl")
