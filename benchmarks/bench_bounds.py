@@ -1,9 +1,10 @@
 """Peak memory of one `mug infer` run at the README's other bounds (the poses file's: bench_poses_memory.py).
 
-    python benchmarks/bench_bounds.py image --mpx 150 [--preview]   # one photo of the pixel limit (150 Mpx)
+    python benchmarks/bench_bounds.py image --mpx 150 [--preview] [--ext png]  # one photo of the pixel limit
     python benchmarks/bench_bounds.py people --people 128 [--preview]  # one poses entry of the people limit
     python benchmarks/bench_bounds.py threads --threads 256           # the thread limit, a 3-photo folder
 
+image: examples/astronaut.jpg (or --photo) enlarged to that many pixels, 3:2, written as JPEG (or PNG, BMP, WEBP).
 Each runs the command in a fresh process and prints its peak RSS (VmHWM, read at exit) and its summary line.
 """
 from __future__ import annotations
@@ -38,6 +39,8 @@ def main() -> None:
     ap.add_argument("--people", type=int, default=128)
     ap.add_argument("--threads", type=int, default=256)
     ap.add_argument("--preview", action="store_true")
+    ap.add_argument("--photo", type=Path, default=Path(__file__).resolve().parents[1] / "examples" / "astronaut.jpg")
+    ap.add_argument("--ext", choices=["jpg", "png", "bmp", "webp"], default="jpg")
     args = ap.parse_args()
     extra = ["--preview"] if args.preview else []
     with tempfile.TemporaryDirectory() as tmp:
@@ -45,12 +48,19 @@ def main() -> None:
         if args.what == "image":
             w = int(math.sqrt(args.mpx * 1e6 * 1.5))
             h = int(args.mpx * 1e6 // w)
+            photo = cv2.imread(str(args.photo))
+            side = min(w, h)  # the photo (square or not) enlarged into the middle of a grey 3:2 frame
             img = np.full((h, w, 3), 110, np.uint8)
-            cv2.rectangle(img, (w // 3, h // 4), (w // 2, h - h // 8), (40, 60, 200), -1)
-            cv2.imwrite(str(tmp / "big.jpg"), img)
+            sh, sw = photo.shape[:2]
+            s = side / max(sh, sw)
+            big = cv2.resize(photo, (round(sw * s), round(sh * s)), interpolation=cv2.INTER_LINEAR)
+            y, x = (h - big.shape[0]) // 2, (w - big.shape[1]) // 2
+            img[y:y + big.shape[0], x:x + big.shape[1]] = big
+            del big
+            cv2.imwrite(str(tmp / f"big.{args.ext}"), img)
             del img
-            peak, line = mug(tmp / "big.jpg", "--out", tmp / "o", *extra)
-            what = f"one {w}x{h} JPEG ({w * h / 1e6:.0f} Mpx)"
+            peak, line = mug(tmp / f"big.{args.ext}", "--out", tmp / "o", *extra)
+            what = f"one {w}x{h} {args.ext.upper()} ({w * h / 1e6:.0f} Mpx, {args.photo.name} in it)"
         elif args.what == "people":
             rng = np.random.default_rng(0)
             people = []

@@ -108,14 +108,13 @@ def reconstruct(photo: str | Path, *, focal: float | None = None, fov: float | N
     The camera: intrinsics {"fx", "fy", "cx", "cy"} px, else focal (px), else fov (degrees across the long side),
     else the photo's EXIF focal length, else a 60 degree field of view. stage: "bottom-up" (default) or
     "top-down". Raises MugError for a file that is not a readable image."""
-    from .images import exif_focal_px, read_image
+    from .images import exif_focal_px, read_photo
 
     with _library_errors():
         threads = _checked_threads(threads)
-        image = read_image(photo)
-        h, w = image.shape[:2]
+        image, w, h = read_photo(photo)  # a large photo decoded reduced; its people back in its own pixels
         camera = _camera(w, h, focal, fov, intrinsics, exif_focal_px(photo, w, h))
-        people = _stage(stage, threads)(image)
+        people = _stage(stage, threads)(image).scaled(w / image.shape[1], h / image.shape[0])
         scene = _reconstructor(None if model is None else str(model), threads).reconstruct(Path(photo).name,
                                                                                            people, camera)
         return _with_rig(scene) if rig else scene

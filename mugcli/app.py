@@ -194,12 +194,12 @@ class Worker:
     def read(self, path: Path, name: str) -> ImagePoses | MugError:
         """Decode a photo and run the 2D stage: its ImagePoses (the image itself kept for a preview); any failure
         is this image's (a MugError with the reason)."""
-        from .images import exif_focal_px, read_image
+        from .images import exif_focal_px, read_photo
 
         try:
-            image = read_image(path)
-            h, w = image.shape[:2]
-            return ImagePoses(name, w, h, self.stage(image), None, exif_focal_px(path, w, h), image)
+            image, w, h = read_photo(path)  # a large photo decoded reduced; its people back in its own pixels
+            people = self.stage(image).scaled(w / image.shape[1], h / image.shape[0])
+            return ImagePoses(name, w, h, people, None, exif_focal_px(path, w, h), image)
         except Exception as exc:  # noqa: BLE001 - one image's failure, whatever it is, is that image's alone
             return exc if isinstance(exc, MugError) else MugError(_reason(name, exc))
 
@@ -221,11 +221,11 @@ class Worker:
             raise MugError(f"{entry.name}: {n} people, more than the {MAX_PEOPLE} one image may hold; keep the "
                            f"best-scored {MAX_PEOPLE}")
         image = entry.image
-        if image is not None and not (isinstance(image, np.ndarray) and image.dtype == np.uint8
-                                      and image.shape == (entry.height, entry.width, 3)):
+        if image is not None and not _photo_of_size(image, entry.width, entry.height):
             shape = getattr(image, "shape", type(image).__name__)
             raise MugError(f"{entry.name}: its image is {shape} {getattr(image, 'dtype', '')}, not the "
-                           f"({entry.height}, {entry.width}, 3) uint8 BGR photo of the entry's size; pass that photo")
+                           f"({entry.height}, {entry.width}, 3) uint8 BGR photo of the entry's size (or that photo "
+                           "reduced); pass that photo")
         camera = make_camera(entry.width, entry.height, job.focal, entry.intrinsics or job.intrinsics,
                              entry.exif_focal_px, job.fov)
         result = self.recon.reconstruct(entry.name, entry.keypoints, camera, layout=entry.layout)
@@ -238,8 +238,9 @@ class Worker:
 
     def _photo_of(self, entry: ImagePoses):
         """Poses mode: the photo a poses entry names, in the poses file's folder (job.photos) and of the entry's
-        size, for its preview; None (a grey background) when there is none."""
-        from .images import read_image
+        size, for its preview (a large one decoded reduced: images.read_photo); None (a grey background) when there
+        is none."""
+        from .images import read_photo
 
         if self.job.photos is None:
             return None
@@ -248,10 +249,10 @@ class Worker:
         if root not in path.parents or not path.is_file():
             return None
         try:
-            image = read_image(path)
+            image, w, h = read_photo(path)
         except MugError:
             return None
-        return image if image.shape[:2] == (entry.height, entry.width) else None
+        return image if (w, h) == (entry.width, entry.height) else None
 
     def write(self, parts: tuple[str, ...], files: dict[str, bytes], rec: ImageRecord) -> ImageRecord:
         return write_folder(self.job, parts, files, rec)
@@ -262,6 +263,17 @@ class Worker:
             return ImageRecord(name, "failed", error=_named(name, entry))
         made = self.make(entry)
         return made if isinstance(made, ImageRecord) else self.write(parts, *made)
+
+
+def _photo_of_size(image, width: int, height: int) -> bool:
+    """Whether image is a (H, W, 3) uint8 BGR photo of width x height pixels, or that photo reduced (as
+    images.read_photo decodes a large one): no larger, the same shape to within a pixel's rounding."""
+    if not (isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3):
+        return False
+    h, w = image.shape[:2]
+    if (h, w) == (height, width):
+        return True
+    return 0 < w <= width and 0 < h <= height and abs(w / width - h / height) <= 1.0 / min(w, h)
 
 
 def write_folder(job: InferJob, parts: tuple[str, ...], files: dict[str, bytes], rec: ImageRecord) -> ImageRecord:

@@ -72,8 +72,9 @@ def _u16be(b: bytes, i: int) -> int:
     return struct.unpack_from(">H", b, i)[0]
 
 
-def _jpeg_size(data: bytes) -> tuple[int, int, bool]:
-    """(width, height, complete) from the first SOF marker; complete when an EOI follows the scan data."""
+def _jpeg_scan(data: bytes) -> tuple[int, int, int]:
+    """(width, height) from the first SOF marker, and where the first scan's entropy-coded data starts (-1: not
+    within data)."""
     i, w, h = 2, 0, 0
     while i + 4 <= len(data):
         if data[i] != 0xFF:
@@ -93,9 +94,15 @@ def _jpeg_size(data: bytes) -> tuple[int, int, bool]:
                 break
             h, w = _u16be(data, i + 5), _u16be(data, i + 7)
         if marker == 0xDA:  # start of scan: entropy-coded data follows; 0xFF bytes in it are stuffed
-            return w, h, data.find(b"\xff\xd9", i + 2 + length) != -1
+            return w, h, i + 2 + length
         i += 2 + length
-    return w, h, False
+    return w, h, -1
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int, bool]:
+    """(width, height, complete) from the first SOF marker; complete when an EOI follows the scan data."""
+    w, h, scan = _jpeg_scan(data)
+    return w, h, scan != -1 and data.find(b"\xff\xd9", scan) != -1
 
 
 def _png_size(data: bytes) -> tuple[int, int, bool]:
@@ -105,7 +112,7 @@ def _png_size(data: bytes) -> tuple[int, int, bool]:
     return w, h, data.rfind(b"IEND", max(0, len(data) - 64)) != -1
 
 
-def _bmp_size(data: bytes) -> tuple[int, int, bool]:
+def _bmp_size(data: bytes, size: int | None = None) -> tuple[int, int, bool]:
     offset, header = struct.unpack_from("<II", data, 10)
     if header == 12:
         w, h = struct.unpack_from("<HH", data, 18)
@@ -116,11 +123,11 @@ def _bmp_size(data: bytes) -> tuple[int, int, bool]:
     h = abs(h)
     complete = True
     if compression in (0, 3) and w > 0 and bpp > 0:  # uncompressed rows, 4-byte aligned
-        complete = offset + (w * bpp + 31) // 32 * 4 * h <= len(data)
+        complete = offset + (w * bpp + 31) // 32 * 4 * h <= (len(data) if size is None else size)
     return w, h, complete
 
 
-def _webp_size(data: bytes) -> tuple[int, int, bool]:
+def _webp_size(data: bytes, size: int | None = None) -> tuple[int, int, bool]:
     riff_size = struct.unpack_from("<I", data, 4)[0]
     chunk = data[12:16]
     p = 20
@@ -139,7 +146,7 @@ def _webp_size(data: bytes) -> tuple[int, int, bool]:
         h = int.from_bytes(data[p + 7:p + 10], "little") + 1
     else:
         raise ValueError("unknown WEBP chunk")
-    return w, h, riff_size + 8 <= len(data)
+    return w, h, riff_size + 8 <= (len(data) if size is None else size)
 
 
 def image_header(data: bytes) -> tuple[str, int, int, bool]:
@@ -160,10 +167,9 @@ def image_header(data: bytes) -> tuple[str, int, int, bool]:
     raise ValueError("unknown format")
 
 
-def read_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
-    """A photo as (H, W, 3) uint8 BGR. Raises MugError (one line) for anything that is not a complete,
-    decodable JPEG/PNG/BMP/WEBP of at most max_pixels pixels, before decoding where the header tells."""
-    path = Path(path)
+def _checked_header(path: Path, max_pixels: int, head_bytes: int | None = None) -> tuple[bytes, str, int, int]:
+    """A photo file's bytes (all of them, or its first head_bytes when given), its format and header-declared size,
+    each check of read_image passed (completeness of a file read in part: _large_complete). Raises MugError."""
     try:
         if not path.is_file():
             raise MugError(f"{path}: not a file; {_WHAT_TO_DO}")
@@ -173,7 +179,11 @@ def read_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarr
         if nbytes > MAX_FILE_BYTES:
             raise MugError(f"{path}: file is {nbytes / 2**20:.0f} MiB, over the {MAX_FILE_BYTES // 2**20} MiB limit; "
                            "pass a smaller photo")
-        data = path.read_bytes()
+        if head_bytes is None:
+            data = path.read_bytes()
+        else:
+            with open(path, "rb") as f:
+                data = f.read(head_bytes)
     except OSError as exc:
         raise MugError(f"{path}: cannot read ({exc.strerror or exc}); check the path and its permissions") from exc
     try:
@@ -186,13 +196,97 @@ def read_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarr
     if w * h > max_pixels:
         raise MugError(f"{path}: {fmt} header declares {w} x {h} = {w * h / 1e6:.0f} Mpx, over the "
                        f"{max_pixels / 1e6:.0f} Mpx limit (not decoded); resize the photo")
+    if head_bytes is not None:
+        complete = _large_complete(path, fmt, data, nbytes)
     if not complete:
-        raise MugError(f"{path}: truncated {fmt} file ({len(data)} bytes); re-export or re-copy the photo")
+        raise MugError(f"{path}: truncated {fmt} file ({nbytes} bytes); re-export or re-copy the photo")
+    return data, fmt, w, h
+
+
+def _large_complete(path: Path, fmt: str, head: bytes, size: int) -> bool:
+    """Whether a file read only in part (head: its first bytes, size: its length) is complete, as image_header
+    tells for a whole one: a JPEG's EOI after its scan, a PNG's IEND at its end, a BMP's rows or a WEBP's RIFF
+    length within its size."""
+    if fmt == "JPEG":
+        return _jpeg_complete(path, head)
+    if fmt == "PNG":
+        with open(path, "rb") as f:
+            f.seek(max(0, size - 64))
+            return b"IEND" in f.read()
+    return (_bmp_size if fmt == "BMP" else _webp_size)(head, size)[2]
+
+
+def _jpeg_complete(path: Path, head: bytes, chunk: int = 1 << 20) -> bool:
+    """Whether an EOI marker follows the first scan's header, read through the file a chunk at a time (a JPEG may
+    carry data after its image: a phone's motion photo appends a video)."""
+    start = _jpeg_scan(head)[2]
+    if start == -1:
+        return False
+    with open(path, "rb") as f:
+        f.seek(start)
+        last = b""
+        while block := f.read(chunk):
+            if (last + block).find(b"\xff\xd9") != -1:
+                return True
+            last = block[-1:]
+    return False
+
+
+def read_image(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """A photo as (H, W, 3) uint8 BGR. Raises MugError (one line) for anything that is not a complete,
+    decodable JPEG/PNG/BMP/WEBP of at most max_pixels pixels, before decoding where the header tells."""
+    path = Path(path)
+    data, fmt, _, _ = _checked_header(path, max_pixels)
     with _decoder_messages(path):
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if image is None or image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
         raise MugError(f"{path}: cannot decode {fmt} data (corrupt file); {_WHAT_TO_DO}")
     return image
+
+
+# What read_photo decodes at most: a photo of more pixels is decoded at 1/2, 1/4 or 1/8 of its size (a JPEG in
+# the decoder itself, the others decoded whole and then reduced), so that a 150 Mpx photo costs 9 Mpx of memory.
+# The 2D models read 256-px windows and crops of people: a 4000 x 4000 decode keeps every person they can see.
+WORK_PIXELS = 16_000_000
+# OpenCV decodes only a JPEG reduced; the other formats are decoded whole first, 3 bytes a pixel, so they are held to
+# this (6000 x 4000 px) to keep a run's memory bounded (README: Errors).
+MAX_LOSSLESS_PIXELS = 24_000_000
+_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+_HEAD_BYTES = 1 << 20  # where a large file's header is looked for (a JPEG's APP segments are at most 64 KiB each)
+_STREAM_BYTES = 64 << 20  # a file larger than this is decoded from disk, not from its bytes in memory
+
+
+def read_photo(path: str | Path, max_pixels: int = MAX_IMAGE_PIXELS,
+               work_pixels: int | None = None) -> tuple[np.ndarray, int, int]:
+    """A photo for the 2D stage: (image, width, height), image (H', W', 3) uint8 BGR decoded at 1, 1/2, 1/4 or 1/8 of
+    the photo's size, the least reduction that keeps it within work_pixels (None: WORK_PIXELS); width, height: the
+    photo's own size (EXIF orientation applied), which its keypoints and camera are in (scale them by width / W',
+    height / H'). Checked as read_image, and a PNG, BMP or WEBP (decoded whole before it is reduced) of at most
+    MAX_LOSSLESS_PIXELS; a file over _STREAM_BYTES is not held in memory: it is read from disk as it decodes."""
+    path = Path(path)
+    work_pixels = WORK_PIXELS if work_pixels is None else work_pixels
+    try:
+        big_file = path.is_file() and path.stat().st_size > _STREAM_BYTES
+    except OSError:
+        big_file = False
+    data, fmt, w, h = _checked_header(path, max_pixels, head_bytes=_HEAD_BYTES if big_file else None)
+    if fmt != "JPEG" and w * h > min(max_pixels, MAX_LOSSLESS_PIXELS):
+        raise MugError(f"{path}: {fmt} of {w} x {h} = {w * h / 1e6:.0f} Mpx, over the {MAX_LOSSLESS_PIXELS / 1e6:.0f} "
+                       f"Mpx limit of PNG, BMP and WEBP photos (JPEG: {max_pixels / 1e6:.0f} Mpx; not decoded); "
+                       "save it as JPEG or resize it")
+    f = next((f for f in (1, 2, 4, 8) if w * h <= work_pixels * f * f), 8)
+    flag = _REDUCED[f] if f > 1 and fmt == "JPEG" else cv2.IMREAD_COLOR
+    with _decoder_messages(path):
+        image = cv2.imread(str(path), flag) if big_file else cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+    del data
+    if image is None or image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
+        raise MugError(f"{path}: cannot decode {fmt} data (corrupt file); {_WHAT_TO_DO}")
+    hh, ww = image.shape[:2]
+    if (ww > hh) != (w > h) and w != h:  # EXIF orientation turned it a quarter
+        w, h = h, w
+    if f > 1 and fmt != "JPEG":
+        image = cv2.resize(image, (-(-w // f), -(-h // f)), interpolation=cv2.INTER_AREA)
+    return image, w, h
 
 
 # EXIF tags: the Exif sub-IFD, and in it FocalLengthIn35mmFilm (mm, the focal length a 36 x 24 mm frame would need

@@ -47,6 +47,15 @@ class Keypoints2D:
     def num_people(self) -> int:
         return len(self.xy)
 
+    def scaled(self, sx: float, sy: float) -> "Keypoints2D":
+        """The same people in an image sx times as wide and sy times as tall (the image frame's origin is the
+        top-left pixel corner, so pixel positions scale as they are)."""
+        if sx == 1 and sy == 1:
+            return self
+        s = np.array([sx, sy], np.float32)
+        return replace(self, xy=(self.xy * s).astype(np.float32),
+                       box_xyxy=(self.box_xyxy * np.tile(s, 2)).astype(np.float32))
+
     @staticmethod
     def empty() -> "Keypoints2D":
         return Keypoints2D(np.zeros((0, NUM_JOINTS, 2), np.float32), np.zeros((0, NUM_JOINTS), np.float32),

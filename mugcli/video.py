@@ -56,6 +56,7 @@ class Frame:
     name: str
     entry: ImagePoses | MugError | None = None
     image: np.ndarray | None = None
+    size: tuple[int, int] | None = None  # the frame's own (width, height) when image is it reduced (read_photo)
 
 
 @dataclass
@@ -145,7 +146,7 @@ def clip_source(path: Path, fps: float | None = None) -> VideoSource:
 
 def folder_source(folder: Path, fps: float | None = None) -> VideoSource:
     """A folder of frames, in the order of their sorted names; a file that cannot be decoded fails alone."""
-    from .images import list_images, read_image
+    from .images import list_images, read_photo
 
     files = list_images(folder)
     if not files:
@@ -155,14 +156,15 @@ def folder_source(folder: Path, fps: float | None = None) -> VideoSource:
     def images():
         for i, f in enumerate(files):
             try:
-                yield i, read_image(f)
+                yield i, read_photo(f)[0]
             except MugError:
                 yield i, None
 
     def frames():
         for i, f in enumerate(files):
             try:
-                yield Frame(i, f.name, None, read_image(f))
+                image, w, h = read_photo(f)  # a large frame decoded reduced
+                yield Frame(i, f.name, None, image, (w, h))
             except MugError as exc:
                 yield Frame(i, f.name, exc)
 
@@ -312,9 +314,11 @@ def run_video(job, worker, source: VideoSource, smooth: bool = True,
             return fr
         if fr.index in cache:
             return replace(fr, entry=cache[fr.index], image=None)
-        h, w = fr.image.shape[:2]
+        ih, iw = fr.image.shape[:2]
+        w, h = fr.size or (iw, ih)
         try:
-            return replace(fr, entry=ImagePoses(fr.name, w, h, worker.stage(fr.image)), image=None)
+            people = worker.stage(fr.image).scaled(w / iw, h / ih)
+            return replace(fr, entry=ImagePoses(fr.name, w, h, people), image=None)
         except MugError as exc:
             return replace(fr, entry=exc, image=None)
 

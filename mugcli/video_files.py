@@ -144,6 +144,8 @@ def _write_preview(out: Path, source, frames, assets) -> None:
             if i not in by_index:
                 continue
             res, ids = by_index[i]
+            if img is not None and img.shape[:2] != (cam0.height, cam0.width) and img.shape[:2] == _reduced(cam0, img):
+                img = cv2.resize(img, (cam0.width, cam0.height), interpolation=cv2.INTER_LINEAR)  # a large frame
             if img is None or img.shape[:2] != (cam0.height, cam0.width):
                 img = np.full((cam0.height, cam0.width, 3), 90, np.uint8)
             slots: list = []
@@ -166,3 +168,9 @@ def _write_preview(out: Path, source, frames, assets) -> None:
         vw.release()
     if tmp.is_file():
         os.replace(tmp, out / "preview.mp4")
+
+
+def _reduced(cam, img: np.ndarray) -> tuple[int, int]:
+    """The (H, W) images.read_photo decodes a frame of the camera's size to, at the reduction img's width shows."""
+    f = max(1, round(cam.width / img.shape[1]))
+    return -(-cam.height // f), -(-cam.width // f)

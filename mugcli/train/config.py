@@ -74,7 +74,8 @@ RANGES = {"threads": (0, None), "hidden": (1, None), "batch_scenes": (1, None), 
           "noise_level_max": (1.0, 10.0), "person_width": (0, None), "person_blocks": (0, None),
           "person_minutes": (0.0, None), "person_batch": (1, None), "person_lr": (1e-12, 10.0),
           "person_buffer": (1, None), "person_lr_scale": (0.0, 10.0), "scene_width": (0, None),
-          "depth_minutes": (0.0, None), "depth_batch": (1, None), "depth_lr": (1e-12, 10.0), "depth_buffer": (1, None)}
+          "depth_minutes": (0.0, None), "depth_batch": (1, None), "depth_lr": (1e-12, 10.0), "depth_buffer": (1, None),
+          "min_age": (0.0, 80.0)}
 
 
 @dataclass
@@ -120,6 +121,7 @@ class TrainConfig:
     depth_batch: int = 128  # scenes per step of that stage
     depth_lr: float = 3e-4  # Adam lr of that stage (drops 10x at lr_drop_at of depth_minutes)
     depth_buffer: int = 24_000  # scenes kept in memory for it
+    min_age: float = 0.0  # youngest morphological age of a training body, years (data.BodyMaker); 0 = Anny's own 0..90
     scene_style: str = "photo"  # training scenes: "photo" (SceneConfig with PHOTO_SCENE) or "heldout" (as mug eval's)
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     scene: SceneConfig = field(default_factory=SceneConfig)

@@ -95,7 +95,7 @@ def main(cfg: TrainConfig) -> dict:
     assets = load_body_assets(cfg.assets)
     faces = torch.as_tensor(assets.coarse_faces, device=device)
     reg_c = torch.as_tensor(assets.regressor_coarse, device=device)
-    maker = D.BodyMaker(assets, pose_sampler(cfg), device=device)
+    maker = D.BodyMaker(assets, pose_sampler(cfg), device=device, min_age=cfg.min_age)
 
     ckpt = cfg.out / "ckpt.pt"
     step, best, base = 0, math.inf, 0
