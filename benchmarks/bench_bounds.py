@@ -1,7 +1,7 @@
 """Peak memory of one `mug infer` run at the README's other bounds (the poses file's: bench_poses_memory.py).
 
     python benchmarks/bench_bounds.py image --mpx 150 [--preview] [--ext png]  # one photo of the pixel limit
-    python benchmarks/bench_bounds.py people --people 128 [--preview]  # one poses entry of the people limit
+    python benchmarks/bench_bounds.py people --people 128 [--preview] [--format glb]  # one entry of the people limit
     python benchmarks/bench_bounds.py threads --threads 256           # the thread limit, a 3-photo folder
 
 image: examples/astronaut.jpg (or --photo) enlarged to that many pixels, 3:2, written as JPEG (or PNG, BMP, WEBP).
@@ -40,9 +40,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=256)
     ap.add_argument("--preview", action="store_true")
     ap.add_argument("--photo", type=Path, default=Path(__file__).resolve().parents[1] / "examples" / "astronaut.jpg")
+    ap.add_argument("--format", default="obj", help="the mesh files' format (mug infer --format)")
     ap.add_argument("--ext", choices=["jpg", "png", "bmp", "webp"], default="jpg")
     args = ap.parse_args()
-    extra = ["--preview"] if args.preview else []
+    extra = (["--preview"] if args.preview else []) + ["--format", args.format]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if args.what == "image":
@@ -76,9 +77,9 @@ def main() -> None:
             (tmp / "d").mkdir()
             for i in range(3):
                 cv2.imwrite(str(tmp / "d" / f"{i}.jpg"), np.full((480, 640, 3), 60 + 40 * i, np.uint8))
-            peak, line = mug(tmp / "d", "--out", tmp / "o", "--threads", args.threads, "--format", "none")
+            peak, line = mug(tmp / "d", "--out", tmp / "o", "--threads", args.threads, *extra[:-2], "--format", "none")
             what = f"3 photos with --threads {args.threads}"
-        print(f"{what}{' with --preview' if args.preview else ''}: peak RSS {peak} MB ({line})")
+        print(f"{what}{' with --preview' if args.preview else ''}, --format {args.format}: peak RSS {peak} MB ({line})")
 
 
 if __name__ == "__main__":

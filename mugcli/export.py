@@ -5,8 +5,9 @@ for "opengl" (x right, y up, z backward). GLB holds glTF's own frame by definiti
 unless the user asks otherwise, so that every glTF viewer shows the people upright. result.json names the axes of
 its numbers and of each file.
 
-Writers return bytes (`export_<fmt>(vertices, faces) -> bytes`, EXPORTERS by suffix); nothing here touches the
-disk (outputs.py writes). OBJ, PLY and GLB are written by numpy in one
+Writers return bytes (`export_<fmt>(vertices, faces) -> bytes`, EXPORTERS by suffix); an image's mesh files are
+FileParts, made a person at a time as outputs.py writes them (a crowd's files never sit in memory whole); nothing
+here touches the disk. OBJ, PLY and GLB are written by numpy in one
 pass over the whole arrays (trimesh's OBJ text export took ~85 ms a person, and importing trimesh ~1 s); the OBJ
 numbers are those of Python's "%.8f" of each coordinate (see _fixed8). The tests read every file back with trimesh.
 """
@@ -15,6 +16,8 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -95,11 +98,12 @@ def obj_vertex_lines(vertices: np.ndarray) -> bytes:
 
 
 _FACE_TEXT: dict[tuple[bytes, int], bytes] = {}
+_FACE_TEXT_BYTES = 32 << 20  # what the kept face texts may hold (Anny's: 0.6 MB each, the first 50 scene positions)
 
 
 def obj_face_lines(faces: np.ndarray, offset: int = 0) -> bytes:
     """1-based "f a b c" lines of (F, 3) faces + offset; every person has the same faces, so the text of each
-    (faces, offset) is made once per process (a few of them: one per scene position)."""
+    (faces, offset) is made once per process and kept while they fit _FACE_TEXT_BYTES (one per scene position)."""
     f = np.asarray(faces, np.int64).reshape(-1, 3)
     key = (hashlib.blake2b(f.tobytes(), digest_size=16).digest(), int(offset))
     text = _FACE_TEXT.get(key)
@@ -108,7 +112,7 @@ def obj_face_lines(faces: np.ndarray, offset: int = 0) -> bytes:
         w = len(str(int(f.max(initial=0))))
         d = _digits(f.ravel(), w).reshape(len(f), 3, w)
         text = _lines(b"f", [d[:, 0], d[:, 1], d[:, 2]]) if len(f) else b""
-        if len(_FACE_TEXT) >= 256:
+        if sum(map(len, _FACE_TEXT.values())) + len(text) > _FACE_TEXT_BYTES:
             _FACE_TEXT.clear()
         _FACE_TEXT[key] = text
     return text
@@ -127,9 +131,13 @@ def export_ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
     f = np.asarray(faces, np.int64).reshape(-1, 3)
     header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y\n"
               f"property float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n").encode()
+    return header + v.tobytes() + _ply_faces(f)
+
+
+def _ply_faces(f: np.ndarray) -> bytes:
     rec = np.empty(len(f), np.dtype([("n", "u1"), ("i", "<i4", (3,))]))
     rec["n"], rec["i"] = 3, f
-    return header + v.tobytes() + rec.tobytes()
+    return rec.tobytes()
 
 
 def _pad4(data: bytes, fill: bytes) -> bytes:
@@ -142,20 +150,24 @@ def export_scene_glb(meshes: list[tuple[str, np.ndarray, np.ndarray]]) -> bytes:
     Written with numpy: float32 positions (with their min/max, which glTF requires) and uint32 indices in one buffer,
     triangles, no materials. trimesh's exporter gives the same file contents but its import alone costs ~1 s (it pulls
     in scipy), more than the rest of a one-photo run (benchmarks/bench_pipeline.py)."""
-    views, accessors, gmeshes, nodes, blobs, offset = [], [], [], [], [], 0
+    return b"".join(scene_glb_parts(meshes))
+
+
+def scene_glb_parts(meshes: list[tuple[str, np.ndarray, np.ndarray]]) -> Iterator[bytes]:
+    """export_scene_glb's bytes in order, a person's buffers at a time (its header is made from the sizes first)."""
+    views, accessors, gmeshes, nodes, offset = [], [], [], [], 0
     for name, v, f in meshes:
         v = np.ascontiguousarray(v, "<f4").reshape(-1, 3)
         if not np.isfinite(v).all():
             raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
-        f = np.ascontiguousarray(f, "<u4").reshape(-1)
-        for data, target in ((v.tobytes(), 34962), (f.tobytes(), 34963)):  # ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER
-            views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(data), "target": target})
-            blobs.append(_pad4(data, b"\0"))
-            offset += len(blobs[-1])
+        for nbytes, target in ((v.nbytes, 34962), (4 * np.size(f), 34963)):  # ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER
+            views.append({"buffer": 0, "byteOffset": offset, "byteLength": nbytes, "target": target})
+            offset += nbytes + (-nbytes % 4)
         accessors.append({"bufferView": len(views) - 2, "componentType": 5126, "count": len(v), "type": "VEC3",
                           "min": v.min(0).tolist() if len(v) else [0.0] * 3,
                           "max": v.max(0).tolist() if len(v) else [0.0] * 3})
-        accessors.append({"bufferView": len(views) - 1, "componentType": 5125, "count": len(f), "type": "SCALAR"})
+        accessors.append({"bufferView": len(views) - 1, "componentType": 5125, "count": int(np.size(f)),
+                          "type": "SCALAR"})
         gmeshes.append({"name": name, "primitives": [{"attributes": {"POSITION": len(accessors) - 2},
                                                        "indices": len(accessors) - 1, "mode": 4}]})
         nodes.append({"name": name, "mesh": len(gmeshes) - 1})
@@ -163,10 +175,12 @@ def export_scene_glb(meshes: list[tuple[str, np.ndarray, np.ndarray]]) -> bytes:
            "scenes": [{"nodes": list(range(len(nodes)))}], "nodes": nodes, "meshes": gmeshes,
            "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": offset}]}
     js = _pad4(json.dumps(doc, separators=(",", ":")).encode(), b" ")
-    binary = b"".join(blobs)
-    total = 12 + 8 + len(js) + 8 + len(binary)
-    return b"".join([b"glTF", np.array([2, total], "<u4").tobytes(), np.array([len(js)], "<u4").tobytes(), b"JSON",
-                     js, np.array([len(binary)], "<u4").tobytes(), b"BIN\0", binary])
+    total = 12 + 8 + len(js) + 8 + offset
+    yield b"".join([b"glTF", np.array([2, total], "<u4").tobytes(), np.array([len(js)], "<u4").tobytes(), b"JSON",
+                    js, np.array([offset], "<u4").tobytes(), b"BIN\0"])
+    for _, v, f in meshes:
+        yield _pad4(np.ascontiguousarray(v, "<f4").tobytes(), b"\0")
+        yield _pad4(np.ascontiguousarray(f, "<u4").tobytes(), b"\0")
 
 
 def export_glb(vertices: np.ndarray, faces: np.ndarray) -> bytes:
@@ -180,20 +194,62 @@ EXPORTERS = {"obj": export_obj, "ply": export_ply, "glb": export_glb}
 
 def export_scene(meshes: list[tuple[str, np.ndarray, np.ndarray]], fmt: str) -> bytes:
     """Everyone in one file (at least one person): GLB keeps a node per person; OBJ/PLY concatenate the meshes."""
+    return b"".join(scene_parts(meshes, fmt))
+
+
+def scene_parts(meshes: list[tuple[str, np.ndarray, np.ndarray]], fmt: str) -> Iterator[bytes]:
+    """export_scene's bytes in order, a person at a time (what a crowd's scene file costs in memory)."""
     if fmt == "glb":
-        return export_scene_glb(meshes)
+        yield from scene_glb_parts(meshes)
+        return
     offsets = np.cumsum([0] + [len(v) for _, v, _ in meshes])[:-1]
     if fmt == "obj":
-        return b"".join([obj_vertex_lines(v) for _, v, _ in meshes]
-                        + [obj_face_lines(f, int(o)) for (_, _, f), o in zip(meshes, offsets)])
-    verts = np.concatenate([v for _, v, _ in meshes])
-    faces = np.concatenate([f + o for (_, _, f), o in zip(meshes, offsets)])
-    return EXPORTERS[fmt](verts, faces)
+        for _, v, _ in meshes:
+            yield obj_vertex_lines(v)
+        for (_, _, f), o in zip(meshes, offsets):
+            yield obj_face_lines(f, int(o))
+        return
+    header, _, _ = export_ply(np.zeros((0, 3)), np.zeros((0, 3), np.int64)).partition(b"end_header\n")
+    nv, nf = sum(len(v) for _, v, _ in meshes), sum(len(f) for _, _, f in meshes)
+    yield (header.replace(b"element vertex 0\n", f"element vertex {nv}\n".encode())
+           .replace(b"element face 0\n", f"element face {nf}\n".encode()) + b"end_header\n")
+    for _, v, _ in meshes:
+        v = np.ascontiguousarray(v, "<f4").reshape(-1, 3)
+        if not np.isfinite(v).all():
+            raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
+        yield v.tobytes()
+    for (_, _, f), o in zip(meshes, offsets):
+        yield _ply_faces(np.asarray(f, np.int64).reshape(-1, 3) + o)
+
+
+@dataclass(frozen=True, eq=False)
+class FileParts:
+    """A file made as it is written: make(*args) yields its bytes in order, so that an image's files never sit in
+    memory whole (a crowd's OBJ files are 2 MB a person). Picklable (a module function and its arguments: worker
+    processes hand them to the parent's writer); bytes(it) is the whole file."""
+
+    make: Callable[..., Iterable[bytes]]
+    args: tuple
+
+    def parts(self) -> Iterator[bytes]:
+        yield from self.make(*self.args)
+
+    def __bytes__(self) -> bytes:
+        return b"".join(self.parts())
+
+
+def _person_parts(fmt: str, v: np.ndarray, faces: np.ndarray) -> Iterator[bytes]:
+    if fmt == "obj":  # the face text is the same for everyone: made once (obj_face_lines)
+        yield obj_vertex_lines(v)
+        yield obj_face_lines(faces)
+    else:
+        yield EXPORTERS[fmt](v, faces)
 
 
 def mesh_files(fmt: str, vertices: list[np.ndarray], faces: np.ndarray, joints: list[np.ndarray],
-               roots: list[np.ndarray]) -> dict[str, bytes]:
-    """The mesh files of one image in `fmt` ({file name: bytes}); vertices, joints, roots already in the file's axes.
+               roots: list[np.ndarray]) -> dict[str, "bytes | FileParts"]:
+    """The mesh files of one image in `fmt` ({file name: bytes or FileParts, made as written}); vertices, joints,
+    roots already in the file's axes.
 
     obj/ply/glb: person_XX.<fmt> and scene.<fmt>; npz: people.npz (vertices (N, V, 3) float32, faces (F, 3) int32
     once, joints (N, J, 3) float32, roots (N, 3) float64); none: nothing. No people: no mesh files in any format."""
@@ -209,15 +265,12 @@ def mesh_files(fmt: str, vertices: list[np.ndarray], faces: np.ndarray, joints: 
         np.savez(buf, vertices=v, faces=np.asarray(faces, np.int32), joints=np.stack(joints).astype(np.float32),
                  roots=np.stack(roots).astype(np.float64))
         return {"people.npz": buf.getvalue()}
+    if not all(np.isfinite(v).all() for v in vertices):  # before anything is made (the files are made as written)
+        raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
     names = [f"person_{i:02d}" for i in range(len(vertices))]
-    if fmt == "obj":  # each person's text once: the scene file is the same lines with shifted face numbers
-        vtext = [obj_vertex_lines(v) for v in vertices]
-        files = {f"{n}.obj": vt + obj_face_lines(faces) for n, vt in zip(names, vtext)}
-        files["scene.obj"] = b"".join(vtext + [obj_face_lines(faces, i * len(vertices[0]))
-                                               for i in range(len(vertices))])
-        return files
-    files = {f"{n}.{fmt}": EXPORTERS[fmt](v, faces) for n, v in zip(names, vertices)}
-    files[f"scene.{fmt}"] = export_scene([(n, v, faces) for n, v in zip(names, vertices)], fmt)
+    files: dict[str, bytes | FileParts] = {f"{n}.{fmt}": FileParts(_person_parts, (fmt, v, faces))
+                                           for n, v in zip(names, vertices)}
+    files[f"scene.{fmt}"] = FileParts(scene_parts, ([(n, v, faces) for n, v in zip(names, vertices)], fmt))
     return files
 
 
@@ -269,8 +322,9 @@ def layout_json(layout: str | None) -> dict:
     return {} if layout is None else {"layout": layout, "layout_joints": list(LAYOUTS[layout])}
 
 
-def result_files(res, faces: np.ndarray, fmt: str = "obj", axes: str | None = None) -> dict[str, bytes]:
-    """All files of one pipeline.SceneResult but the preview: the mesh files in `fmt` and result.json ({name: bytes}).
+def result_files(res, faces: np.ndarray, fmt: str = "obj", axes: str | None = None) -> dict[str, "bytes | FileParts"]:
+    """All files of one pipeline.SceneResult but the preview: the mesh files in `fmt` (FileParts: made as written)
+    and result.json ({name: bytes or FileParts}).
     axes: None for each format's own (FORMAT_AXES: camera axes, glTF's for GLB); result.json's numbers are in
     `axes` (camera axes when None)."""
     mesh_axes = axes or FORMAT_AXES.get(fmt, "opencv")

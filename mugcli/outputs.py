@@ -138,11 +138,12 @@ def write_atomic(path: Path, data: bytes) -> None:
         raise
 
 
-def write_result_folder(out_root: Path, parts: tuple[str, ...], files: dict[str, bytes]) -> Path:
+def write_result_folder(out_root: Path, parts: tuple[str, ...], files: dict) -> Path:
     """Create out_root/<parts> holding exactly `files`: built in a temporary folder beside it, then renamed, so an
     interrupted run leaves the old folder or the complete new one (plus a TMP_PREFIX folder that
     remove_leftovers clears). An existing result folder is replaced; anything else in the way (a file, a link, a
-    folder that holds no result.json) is refused."""
+    folder that holds no result.json) is refused. files: {name: bytes, or an export.FileParts written part by
+    part as it makes them}."""
     out_root = Path(out_root)
     target = out_root.joinpath(*parts)
     _check_no_symlink(out_root, parts)
@@ -154,7 +155,8 @@ def write_result_folder(out_root: Path, parts: tuple[str, ...], files: dict[str,
         os.chmod(tmp, 0o777 & ~_umask())
         for name, data in files.items():
             with open(tmp / name, "wb") as fh:
-                fh.write(data)
+                for part in data.parts() if hasattr(data, "parts") else (data,):
+                    fh.write(part)
             os.chmod(tmp / name, 0o666 & ~_umask())
         if target.exists():
             old = Path(tempfile.mkdtemp(dir=target.parent, prefix=TMP_PREFIX, suffix=".old"))

@@ -35,57 +35,79 @@ def _shade(tri: np.ndarray) -> np.ndarray:
     return np.sign(cos + 1e-12) * (0.25 + 0.75 * np.abs(cos))
 
 
+class Canvas:
+    """A z-buffer of height x width pixels that triangles are drawn into, a batch at a time (a person each: memory
+    of one person's triangles, not a crowd's), the nearest triangle per pixel winning whatever the order; work:
+    at most MAX_CANDIDATES pixel candidates in all."""
+
+    def __init__(self, height: int, width: int):
+        self.height, self.width = height, width
+        self.img, self.mask = np.zeros((height * width, 3)), np.zeros(height * width, bool)
+        self.zbuf = np.full(height * width, np.inf)
+        self.budget = MAX_CANDIDATES
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W, 3) float image and (H, W) bool coverage."""
+        return self.img.reshape(self.height, self.width, 3), self.mask.reshape(self.height, self.width)
+
+    def draw(self, px: np.ndarray, z: np.ndarray, colour: np.ndarray) -> None:
+        """Triangles (F, 3, 2) px, depth (F,) m and colour (F, 3). A pixel is covered when its centre (integer
+        coordinates) is inside the triangle (either winding)."""
+        height, width = self.height, self.width
+        # the pixel centres (integer points) within each triangle's box: none for most sub-pixel triangles
+        lo = np.ceil(np.minimum(np.minimum(px[:, 0], px[:, 1]), px[:, 2])).astype(np.int64)
+        hi = np.floor(np.maximum(np.maximum(px[:, 0], px[:, 1]), px[:, 2])).astype(np.int64)
+        lo = np.maximum(lo, 0)
+        hi = np.minimum(hi, [width - 1, height - 1])
+        size = np.maximum(hi - lo + 1, 0)
+        ok = (size[:, 0] > 0) & (size[:, 1] > 0)
+        px, z, colour, lo, size = px[ok], z[ok], colour[ok], lo[ok], size[ok]
+        count = size[:, 0] * size[:, 1]
+        if count.sum() > self.budget:  # triangles far larger than the canvas: keep the nearest work-bound share
+            keep = np.cumsum(count[np.argsort(z)]) <= self.budget
+            sel = np.argsort(z)[keep]
+            px, z, colour, lo, size, count = px[sel], z[sel], colour[sel], lo[sel], size[sel], count[sel]
+        self.budget -= int(count.sum())
+        if not count.sum():
+            return
+        # edge functions e_k = A_k x + B_k y + C_k of each triangle, the sign of the area folded in (either winding)
+        p, q = px, np.roll(px, -1, axis=1)
+        coef = np.stack([-(q[..., 1] - p[..., 1]), q[..., 0] - p[..., 0],
+                         (q[..., 1] - p[..., 1]) * p[..., 0] - (q[..., 0] - p[..., 0]) * p[..., 1]], -1)  # (F, 3, 3)
+        area = (px[:, 1, 0] - px[:, 0, 0]) * (px[:, 2, 1] - px[:, 0, 1]) - (px[:, 1, 1] - px[:, 0, 1]) * (
+            px[:, 2, 0] - px[:, 0, 0])
+        coef = (coef * np.where(area < 0, -1.0, 1.0)[:, None, None]).reshape(-1, 9).astype(np.float32)
+        lo, size, count = lo.astype(np.int32), size.astype(np.int32), count.astype(np.int64)
+        zbuf, img, mask = self.zbuf, self.img, self.mask
+        # in chunks of about CHUNK candidates (bounded memory): a chunk's nearer triangles overwrite earlier ones'
+        edges = np.searchsorted(np.cumsum(count), np.arange(CHUNK, count.sum() + CHUNK, CHUNK), side="right")
+        for a, b in zip(np.r_[0, edges[:-1]], np.r_[edges[:-1], len(count)]):
+            b = max(b, a + 1)
+            if a >= len(count):
+                break
+            n = count[a:b].astype(np.int32)
+            tri = np.repeat(np.arange(a, b, dtype=np.int32), n)
+            local = np.arange(int(n.sum()), dtype=np.int32) - np.repeat(np.cumsum(n, dtype=np.int32) - n, n)
+            w = size[tri, 0]
+            xi, yi = lo[tri, 0] + local % w, lo[tri, 1] + local // w
+            x, y = xi.astype(np.float32), yi.astype(np.float32)
+            k = coef[tri]
+            inside = k[:, 0] * x + k[:, 1] * y + k[:, 2] >= 0
+            inside &= k[:, 3] * x + k[:, 4] * y + k[:, 5] >= 0
+            inside &= k[:, 6] * x + k[:, 7] * y + k[:, 8] >= 0
+            tri, pix = tri[inside], yi[inside] * width + xi[inside]
+            np.minimum.at(zbuf, pix, z[tri])
+            win = z[tri] <= zbuf[pix]
+            img[pix[win]] = colour[tri[win]]
+            mask[pix[win]] = True
+
+
 def rasterise(px: np.ndarray, z: np.ndarray, colour: np.ndarray, height: int, width: int):
     """Triangles (F, 3, 2) px, depth (F,) m and colour (F, 3) -> the nearest triangle's colour per pixel:
-    (H, W, 3) float image and (H, W) bool coverage. A pixel is covered when its centre (integer coordinates) is
-    inside the triangle (either winding)."""
-    img, mask = np.zeros((height * width, 3)), np.zeros(height * width, bool)
-    # the pixel centres (integer points) within each triangle's box: none for most sub-pixel triangles
-    lo = np.ceil(np.minimum(np.minimum(px[:, 0], px[:, 1]), px[:, 2])).astype(np.int64)
-    hi = np.floor(np.maximum(np.maximum(px[:, 0], px[:, 1]), px[:, 2])).astype(np.int64)
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, [width - 1, height - 1])
-    size = np.maximum(hi - lo + 1, 0)
-    ok = (size[:, 0] > 0) & (size[:, 1] > 0)
-    px, z, colour, lo, size = px[ok], z[ok], colour[ok], lo[ok], size[ok]
-    count = size[:, 0] * size[:, 1]
-    if count.sum() > MAX_CANDIDATES:  # triangles far larger than the canvas: keep the nearest work-bound share
-        keep = np.cumsum(count[np.argsort(z)]) <= MAX_CANDIDATES
-        sel = np.argsort(z)[keep]
-        px, z, colour, lo, size, count = px[sel], z[sel], colour[sel], lo[sel], size[sel], count[sel]
-    if not count.sum():
-        return img.reshape(height, width, 3), mask.reshape(height, width)
-    # edge functions e_k = A_k x + B_k y + C_k of each triangle, the sign of the area folded in (either winding)
-    p, q = px, np.roll(px, -1, axis=1)
-    coef = np.stack([-(q[..., 1] - p[..., 1]), q[..., 0] - p[..., 0],
-                     (q[..., 1] - p[..., 1]) * p[..., 0] - (q[..., 0] - p[..., 0]) * p[..., 1]], -1)  # (F, 3, 3)
-    area = (px[:, 1, 0] - px[:, 0, 0]) * (px[:, 2, 1] - px[:, 0, 1]) - (px[:, 1, 1] - px[:, 0, 1]) * (
-        px[:, 2, 0] - px[:, 0, 0])
-    coef = (coef * np.where(area < 0, -1.0, 1.0)[:, None, None]).reshape(-1, 9).astype(np.float32)
-    lo, size, count = lo.astype(np.int32), size.astype(np.int32), count.astype(np.int64)
-    zbuf = np.full(height * width, np.inf)
-    # in chunks of about CHUNK candidates (bounded memory): a chunk's nearer triangles overwrite earlier ones' pixels
-    edges = np.searchsorted(np.cumsum(count), np.arange(CHUNK, count.sum() + CHUNK, CHUNK), side="right")
-    for a, b in zip(np.r_[0, edges[:-1]], np.r_[edges[:-1], len(count)]):
-        b = max(b, a + 1)
-        if a >= len(count):
-            break
-        n = count[a:b].astype(np.int32)
-        tri = np.repeat(np.arange(a, b, dtype=np.int32), n)
-        local = np.arange(int(n.sum()), dtype=np.int32) - np.repeat(np.cumsum(n, dtype=np.int32) - n, n)
-        w = size[tri, 0]
-        xi, yi = lo[tri, 0] + local % w, lo[tri, 1] + local // w
-        x, y = xi.astype(np.float32), yi.astype(np.float32)
-        k = coef[tri]
-        inside = k[:, 0] * x + k[:, 1] * y + k[:, 2] >= 0
-        inside &= k[:, 3] * x + k[:, 4] * y + k[:, 5] >= 0
-        inside &= k[:, 6] * x + k[:, 7] * y + k[:, 8] >= 0
-        tri, pix = tri[inside], yi[inside] * width + xi[inside]
-        np.minimum.at(zbuf, pix, z[tri])
-        win = z[tri] <= zbuf[pix]
-        img[pix[win]] = colour[tri[win]]
-        mask[pix[win]] = True
-    return img.reshape(height, width, 3), mask.reshape(height, width)
+    (H, W, 3) float image and (H, W) bool coverage (Canvas.draw, once)."""
+    canvas = Canvas(height, width)
+    canvas.draw(px, z, colour)
+    return canvas.result()
 
 
 def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, camera: Camera,
@@ -103,9 +125,11 @@ def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, 
     sx, sy = w / camera.width, h / camera.height
     cam = SimpleNamespace(fx=camera.fx * sx, fy=camera.fy * sy, cx=(camera.cx + 0.5) * sx - 0.5,
                           cy=(camera.cy + 0.5) * sy - 0.5)
-    pxs, zs, cols = [], [], []
-    for k, v in enumerate(meshes):
-        v = np.asarray(v, np.float32)
+    canvas, drawn = Canvas(h, w), 0
+    # a person at a time, the nearest first (the work bound goes to them): memory of one person's triangles
+    nearest = [float(np.min(v[:, 2], initial=np.inf)) if len(v) else np.inf for v in meshes]
+    for k in sorted(range(len(meshes)), key=lambda i: nearest[i]):
+        v = np.asarray(meshes[k], np.float32)
         tri = v[faces]  # (F, 3, 3)
         shade = _shade(tri)
         z3 = tri[..., 2]
@@ -116,12 +140,11 @@ def draw_meshes(image: np.ndarray, meshes: list[np.ndarray], faces: np.ndarray, 
             c[light] = (1 - INFERRED_LIGHT) * c[light] + INFERRED_LIGHT * 255.0
         ok = v[:, 2] > 0.05  # each vertex projected once, then gathered per face
         pv = project_points(np.where(ok[:, None], v, 1.0), cam)
-        pxs.append(pv[faces[front]])
-        zs.append((z3[front, 0] + z3[front, 1] + z3[front, 2]) / 3)
-        cols.append(c)
-    if not pxs or not sum(len(p) for p in pxs):
+        canvas.draw(pv[faces[front]], (z3[front, 0] + z3[front, 1] + z3[front, 2]) / 3, c)
+        drawn += int(front.sum())
+    if not drawn:
         return image.copy()
-    col, mask = rasterise(np.concatenate(pxs), np.concatenate(zs), np.concatenate(cols), h, w)
+    col, mask = canvas.result()
     if (h, w) != (h0, w0):  # premultiplied: the colour of covered pixels only, the coverage as a soft alpha
         cover = cv2.resize(mask.astype(np.float32), (w0, h0), interpolation=cv2.INTER_LINEAR)
         col = cv2.resize((col * mask[..., None]).astype(np.float32), (w0, h0), interpolation=cv2.INTER_LINEAR)

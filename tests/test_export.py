@@ -65,7 +65,7 @@ def test_mesh_files_per_format():
     np.testing.assert_allclose(npz["vertices"][1], TET_V + 1, rtol=1e-6)
     # the scene OBJ is the people's lines with shifted face numbers
     files = mesh_files("obj", verts, TET_F, joints, roots)
-    scene = trimesh.load(io.BytesIO(files["scene.obj"]), file_type="obj", process=False)
+    scene = trimesh.load(io.BytesIO(bytes(files["scene.obj"])), file_type="obj", process=False)
     np.testing.assert_array_equal(scene.faces, np.r_[TET_F, TET_F + 4])
 
 
@@ -110,3 +110,40 @@ def test_result_json_says_what_was_seen_and_who_was_left_out():
     assert seen[13] is False and seen[15] is False and sum(seen) == NUM_JOINTS - 2
     assert js["people"][0]["body_scale"] == 1.05 and js["model"]["placed"] is True
     assert js["people_found"] == 7 and js["left_out"] == {"too_few_joints": 2, "duplicates": 1, "over_max_people": 3}
+
+
+def test_files_made_as_written_equal_the_whole_writers(tmp_path):
+    """mesh_files makes each file a person at a time (FileParts): the same bytes as the one-pass writers, pickled
+    (worker processes) and written (outputs.write_result_folder) as they are."""
+    import pickle
+
+    from mugcli.export import FileParts, export_ply
+    from mugcli.outputs import write_result_folder
+
+    rng = np.random.default_rng(3)
+    verts = [TET_V + rng.normal(size=(4, 3)) for _ in range(3)]
+    joints, roots = [v[:2] for v in verts], [v[0] for v in verts]
+    for fmt in ("obj", "ply", "glb"):
+        files = mesh_files(fmt, verts, TET_F, joints, roots)
+        assert all(isinstance(f, FileParts) for f in files.values())
+        for i, v in enumerate(verts):
+            assert bytes(files[f"person_{i:02d}.{fmt}"]) == EXPORTERS[fmt](v, TET_F)
+        scene = bytes(files[f"scene.{fmt}"])
+        assert scene == bytes(pickle.loads(pickle.dumps(files[f"scene.{fmt}"])))
+        if fmt == "ply":  # one PLY of everyone: the concatenated vertices, face numbers shifted
+            assert scene == export_ply(np.concatenate(verts), np.concatenate([TET_F + 4 * i for i in range(3)]))
+        else:
+            mesh = trimesh.load(io.BytesIO(scene), file_type=fmt, process=False, force="mesh")
+            np.testing.assert_allclose(np.sort(mesh.vertices, 0), np.sort(np.concatenate(verts), 0), rtol=1e-5,
+                                       atol=1e-6)
+            assert len(mesh.faces) == 3 * len(TET_F)
+        folder = write_result_folder(tmp_path / fmt, ("img",), files)
+        assert (folder / f"scene.{fmt}").read_bytes() == scene
+
+
+def test_nan_mesh_refused_before_any_file_is_made():
+    bad = TET_V.copy()
+    bad[0, 0] = np.nan
+    for fmt in ("obj", "ply", "glb", "npz"):
+        with pytest.raises(MugError, match="NaN"):
+            mesh_files(fmt, [TET_V, bad], TET_F, [TET_V[:2]] * 2, [TET_V[0]] * 2)

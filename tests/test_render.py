@@ -52,3 +52,22 @@ def test_preview_is_bounded_for_huge_and_extreme_images():
         cam = Camera(1000.0, 1000.0, w / 2, h / 2, w, h, "focal")
         pic = preview(None, np.zeros((0, 3)), [], np.zeros((0, 3), np.int64), cam)
         assert max(pic.shape[:2]) <= 2048 and min(pic.shape[:2]) >= 1
+
+
+def test_canvas_drawn_in_batches_equals_one_pass():
+    """Triangles drawn a person at a time into one z-buffer (draw_meshes) give the one-pass picture: the nearest
+    triangle per pixel, whatever the order."""
+    from mugcli.render import Canvas, rasterise
+
+    rng = np.random.default_rng(5)
+    px = rng.uniform(0, 60, (300, 3, 2))
+    z = rng.uniform(1, 5, 300)
+    colour = rng.uniform(0, 255, (300, 3))
+    img, mask = rasterise(px, z, colour, 48, 64)
+    assert mask.mean() > 0.5
+    canvas = Canvas(48, 64)
+    for part in np.array_split(rng.permutation(300), 7):
+        canvas.draw(px[part], z[part], colour[part])
+    img2, mask2 = canvas.result()
+    np.testing.assert_array_equal(mask2, mask)
+    np.testing.assert_array_equal(img2, img)
