@@ -211,10 +211,40 @@ class Worker:
         except Exception as exc:  # noqa: BLE001 - see _reason
             return ImageRecord(entry.name, "failed", error=_reason(entry.name, exc))
 
+    def make_many(self, entries: list[ImagePoses], wanted: list[bool] | None = None) -> list:
+        """make() of several images, their MUG network calls shared (pipeline.Reconstructor.reconstruct_many):
+        each one's (files, record) or failed record, in order; None for those not wanted (made only for the
+        shared calls: engine._make_group)."""
+        if len(entries) == 1 and (wanted is None or wanted[0]):
+            return [self.make(entries[0])]
+        out: list = [None] * len(entries)
+        scenes, at = [], []
+        for i, entry in enumerate(entries):
+            try:
+                scenes.append(self._scene_of(entry))
+                at.append(i)
+            except Exception as exc:  # noqa: BLE001 - see _reason
+                out[i] = None if wanted is not None and not wanted[i] else ImageRecord(
+                    entry.name, "failed", error=_reason(entry.name, exc))
+        for i, result in zip(at, self.recon.reconstruct_many(scenes)):
+            entry = entries[i]
+            if wanted is not None and not wanted[i]:
+                out[i] = None
+                continue
+            try:
+                if isinstance(result, BaseException):
+                    raise result
+                out[i] = self._files_of(entry, result)
+            except Exception as exc:  # noqa: BLE001 - see _reason
+                out[i] = ImageRecord(entry.name, "failed", error=_reason(entry.name, exc))
+        return out
+
     def reconstruct(self, entry: ImagePoses) -> tuple[dict[str, bytes], ImageRecord]:
         """One image's people -> its files ({name: bytes}) and record (not yet written)."""
-        from .render import preview_jpeg
+        return self._files_of(entry, self.recon.reconstruct(*self._scene_of(entry)))
 
+    def _scene_of(self, entry: ImagePoses) -> tuple:
+        """An entry, checked -> what the reconstructor reads: (name, keypoints, camera, layout)."""
         job = self.job
         n = entry.keypoints.num_people
         if n > MAX_PEOPLE:
@@ -228,12 +258,18 @@ class Worker:
                            "reduced); pass that photo")
         camera = make_camera(entry.width, entry.height, job.focal, entry.intrinsics or job.intrinsics,
                              entry.exif_focal_px, job.fov)
-        result = self.recon.reconstruct(entry.name, entry.keypoints, camera, layout=entry.layout)
+        return entry.name, entry.keypoints, camera, entry.layout
+
+    def _files_of(self, entry: ImagePoses, result) -> tuple[dict[str, bytes], ImageRecord]:
+        """An image's SceneResult -> its files and record."""
+        from .render import preview_jpeg
+
+        job = self.job
         files = export.result_files(result, self.recon.assets.faces, job.fmt, job.axes)
         if job.preview:
-            image = image if image is not None else self._photo_of(entry)
+            image = entry.image if entry.image is not None else self._photo_of(entry)
             files["preview.jpg"] = preview_jpeg(result, self.recon.assets.faces, image)
-        return files, ImageRecord(entry.name, "done", len(result.people), camera_source=camera.source,
+        return files, ImageRecord(entry.name, "done", len(result.people), camera_source=result.camera.source,
                                   left_out=result.found - len(result.people))
 
     def _photo_of(self, entry: ImagePoses):

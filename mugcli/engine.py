@@ -29,6 +29,7 @@ from . import app, export, outputs
 from .errors import MugError
 from .keypoints import ImagePoses
 from .poses import poses_to_json
+from .runtime import BATCH_PEOPLE
 
 MAX_PROCESSES = 4
 """Worker processes at most when picked automatically (auto_processes); more gain little for these small models."""
@@ -36,6 +37,12 @@ MIN_IMAGES_PER_PROCESS = 50
 """Below this many images to do per worker the start-up of the workers (their imports and model loads) costs more
 than they save: the one-process loop runs them (`--processes 0`). On 2 cores they save nothing measurable even on 200
 photos (docs/architecture.md), so `mug infer`'s default is one process."""
+
+POSES_BATCH = 8
+"""Images of a poses file made together (run_entries batch): their MUG calls shared, ~2x fewer ms a person at 4 people
+an image (benchmarks/bench_pipeline.py). Photos are made one by one: their 2D stage, not MUG, sets the pace, and
+their files stay those of the worker processes byte for byte (a batched call rounds the last float bits
+differently)."""
 
 _worker = None  # the worker process's app.Worker
 
@@ -111,13 +118,16 @@ class WorkerPool:
 
 def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker]", items: list, read: Callable,
                 on_record: Callable | None = None, read_skipped: bool = False, failed: Iterable[tuple[str, str]] = (),
-                pool: Callable | None = None) -> app.Report:
+                pool: Callable | None = None, batch: int = 1) -> app.Report:
     """The local engine: items [(name, item)], `read(item)` -> ImagePoses | MugError, in order, reading ahead and
     writing behind in threads. on_record(app.ImageRecord) after each image (the CLI's progress and error lines);
     read_skipped: also read the images already done (their 2D poses are wanted); failed: (input, reason) of inputs
     that failed before the run (a poses file's bad entries, an unreadable folder), recorded first; pool: given the
     number of items to do, a WorkerPool that reads and makes them in worker processes, or None for this
-    process; worker: a app.Worker or a function that makes one (called only when this process makes the images).
+    process; worker: a app.Worker or a function that makes one (called only when this process makes the images);
+    batch: up to this many consecutive items (ImagePoses; at most runtime.BATCH_PEOPLE people) made together, their
+    MUG calls shared (app.Worker.make_many), in groups fixed by the items alone (_groups), never by timing or by
+    what is done already, so a run's files are the same bytes each time, resumed or not.
     Returns the app.Report; failures.jsonl written in --out."""
     t0 = time.time()
     report = app.Report()
@@ -137,10 +147,13 @@ def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker
     with ThreadPoolExecutor(1, thread_name_prefix="mug-read") as reader, \
             ThreadPoolExecutor(1, thread_name_prefix="mug-write") as writer:
         if workers is None:  # this process: a reader thread decodes and runs the 2D stage, the models run here
-            make = (worker if isinstance(worker, app.Worker) else worker()).make
-            submit, ahead = (lambda item: reader.submit(read, item)), app.PREFETCH
+            w = worker if isinstance(worker, app.Worker) else worker()
+            make, make_many = w.make, w.make_many
+            submit, ahead = (lambda item: reader.submit(read, item)), max(app.PREFETCH, batch)
         else:  # worker processes do whole images: what comes back is made already
-            submit, ahead, make = workers.submit, workers.ahead, (lambda made: made)
+            submit, ahead, make, make_many = workers.submit, workers.ahead, (lambda made: made), None
+            batch = 1
+        groups, members = _groups(items, batch)
         name = None
         try:
             it = iter(todo)
@@ -148,22 +161,38 @@ def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker
                 reads.append(submit(nxt[1]))
                 if len(reads) >= ahead:
                     break
-            for name, _, parts in todo:
+
+            def take():  # the next item's entry (ImagePoses | MugError), the next read started behind it
                 entry = reads.popleft().result()
                 nxt = next(it, None)
                 if nxt is not None:
                     reads.append(submit(nxt[1]))
-                if isinstance(entry, MugError):
-                    record(app.ImageRecord(name, "failed", error=app._named(name, entry)))
-                    continue
-                made = make(entry)
-                if isinstance(made, app.ImageRecord):
-                    record(made)
-                    continue
-                files, rec = made
-                writes.append((writer.submit(app.write_folder, job, parts, files, rec), rec))
-                while len(writes) > app.PREFETCH or (writes and writes[0][0].done()):
-                    record(writes.popleft()[0].result())
+                return entry
+
+            k = 0
+            while k < len(todo):
+                group, entries = [todo[k]], [take()]
+                k += 1
+                gid = groups.get(group[0][0])
+                while gid is not None and k < len(todo) and groups.get(todo[k][0]) == gid:
+                    group.append(todo[k])
+                    entries.append(take())
+                    k += 1
+                made_all = _make_group(make_many, read, members[gid], group, entries) if gid is not None \
+                    else [None] * len(entries)
+                for (name, _, parts), entry, made in zip(group, entries, made_all):
+                    if isinstance(entry, MugError):
+                        record(app.ImageRecord(name, "failed", error=app._named(name, entry)))
+                        continue
+                    if made is None:
+                        made = make(entry)
+                    if isinstance(made, app.ImageRecord):
+                        record(made)
+                        continue
+                    files, rec = made
+                    writes.append((writer.submit(app.write_folder, job, parts, files, rec), rec))
+                    while len(writes) > app.PREFETCH or (writes and writes[0][0].done()):
+                        record(writes.popleft()[0].result())
             while writes:
                 record(writes.popleft()[0].result())
         except app.OutputError as exc:
@@ -187,11 +216,49 @@ def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker
     return app._finish(job, report, t0)
 
 
+def _make_group(make_many: Callable, read: Callable, members: list, group: list, entries: list) -> list:
+    """The images of one group to do (group: their todo rows, entries: what read gave) made with the group's
+    others (members: the whole group, done already or not: read again, made with them, not written), so that every
+    MUG call holds the same images whatever is done already. -> what make gives for each entry (None: make it
+    alone: a read failure, or a group of one)."""
+    doing = {row[0]: entry for row, entry in zip(group, entries)}
+    full = [doing[name] if name in doing else read(item) for name, item in members]
+    good = [(e, name in doing) for (name, _), e in zip(members, full) if isinstance(e, ImagePoses)]
+    if len(good) < 2:
+        return [None] * len(entries)
+    made = make_many([e for e, _ in good], wanted=[mine for _, mine in good])
+    by_entry = {id(e): m for (e, mine), m in zip(good, made) if mine}
+    return [by_entry.get(id(e)) for e in entries]
+
+
+def _groups(items: list, batch: int) -> tuple[dict, list]:
+    """The images made together when batch > 1: consecutive items [(name, ImagePoses)] of the whole input, up to
+    `batch` images and BATCH_PEOPLE people a group, fixed by the input alone (a resumed run makes each group as the
+    first run did, so its files are the same bytes). ({name: group}, [[(name, item), ...] per group])."""
+    if batch <= 1:
+        return {}, []
+    groups: dict = {}
+    members: list[list] = []
+    people = 0
+    for name, item in items:
+        n = item.keypoints.num_people if isinstance(item, ImagePoses) else None
+        if n is None or name in groups:
+            continue
+        if not members or len(members[-1]) >= batch or people + n > BATCH_PEOPLE:
+            members.append([])
+            people = 0
+        groups[name] = len(members) - 1
+        members[-1].append((name, item))
+        people += n
+    return groups, members
+
+
 def run_poses(job: app.InferJob, worker: app.Worker, entries: list[ImagePoses], on_record: Callable | None = None,
               rejected: Iterable[tuple[str, str]] = ()) -> app.Report:
     """Every image of a poses file (read with poses.load_poses) -> its result folder. rejected: (input, reason) of
     the file's entries that load_poses refused (its on_error), listed first among the failures (failures.jsonl)."""
-    return run_entries(job, worker, [(e.name, e) for e in entries], lambda e: e, on_record, failed=rejected)
+    return run_entries(job, worker, [(e.name, e) for e in entries], lambda e: e, on_record, failed=rejected,
+                       batch=POSES_BATCH)
 
 
 def _run_images(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker]", inputs: list[Path],

@@ -146,6 +146,33 @@ class Reconstructor:
     def reconstruct(self, name: str, keypoints: Keypoints2D, camera: Camera, layout: str | None = None) -> SceneResult:
         """layout: the keypoints' layout as given (joints.LAYOUTS; None: our own): mocap-style layouts are read as
         joint centres (graph/features.py (i)), and each person's joints in that layout are in the result."""
+        scene = self._prepare(name, keypoints, camera, layout)
+        return self._finish(scene, self.net(scene[3]))
+
+    def reconstruct_many(self, scenes: list[tuple]) -> list:
+        """[(name, keypoints, camera, layout), ...] of several images -> each one's SceneResult, or the exception
+        that failed it (that image alone): the MUG network's calls shared among them (MugSession.run_many), each
+        result what reconstruct gives to float rounding."""
+        out: list = [None] * len(scenes)
+        ready = []
+        for i, sc in enumerate(scenes):
+            try:
+                ready.append((i, self._prepare(*sc)))
+            except Exception as exc:  # noqa: BLE001 - this image's failure alone
+                out[i] = exc
+        try:
+            nets = self.net.run_many([p[3] for _, p in ready])
+        except Exception:  # noqa: BLE001 - one image's input failing the shared call: each on its own
+            nets = [None] * len(ready)
+        for (i, prepared), net in zip(ready, nets):
+            try:
+                out[i] = self._finish(prepared, net if net is not None else self.net(prepared[3]))
+            except Exception as exc:  # noqa: BLE001
+                out[i] = exc
+        return out
+
+    def _prepare(self, name: str, keypoints: Keypoints2D, camera: Camera, layout: str | None):
+        """The people kept (enough confident joints) and their scene graph: what the network reads."""
         keep = (keypoints.score >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
         if (~keep).any():
             log.warning("%s: %d people with fewer than %d confident joints left out", name, int((~keep).sum()),
@@ -156,7 +183,11 @@ class Reconstructor:
                                   self.inter, self.net.whole_pose, camera=camera,
                                   centre=is_centre_layout(layout) and self.net.reads_joint_kind,
                                   mesh=self.net.reads_mesh)
-        out = self.net(graph)
+        return name, keypoints, camera, graph, kp, keep, layout
+
+    def _finish(self, prepared: tuple, out) -> SceneResult:
+        """The network's output for a prepared image -> its SceneResult (placement, meshes, rig)."""
+        name, keypoints, camera, graph, kp, keep, layout = prepared
         coarse, rel_joints, roots, scale, seated = solve_people(out, graph, kp.xy, kp.score, camera, self.assets,
                                                                 self.place, self.sit, self.align_steps)
         full = self.assets.upsample(coarse)  # (N, V, 3) root-relative

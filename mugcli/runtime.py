@@ -147,6 +147,9 @@ def create_session(path: str | Path, threads: int = DEFAULT_THREADS, rebuild_hin
 
 
 DEFAULT_MODEL = MUG_ONNX
+BATCH_PEOPLE = 32
+"""People in one batched MUG call at most (MugSession.run_many): the joint Laplacian is dense, (19 P)^2, so past
+this the call costs more per person, not less (benchmarks/bench_pipeline.py, MUG rows)."""
 MODEL_HINT = "export one with `mug export CHECKPOINT` or pass --model"
 
 
@@ -192,18 +195,68 @@ class MugSession:
             raise MugError(f"{self.path}: trained with other body assets than {assets_path}; "
                            "use the matching mugcli/models/body_assets.npz")
 
+    @property
+    def batches(self) -> bool:
+        """Whether one call can serve several images (the network takes scene_id: train/export.py)."""
+        return "scene_id" in self.inputs
+
     def __call__(self, graph: SceneGraph) -> NetOutput:
         n = graph.num_people
         if n == 0:
             return NetOutput(np.zeros(0, np.float32), np.zeros((0, NUM_JOINTS, 3), np.float32),
                              np.zeros((0, self.num_coarse, 3), np.float32))
+        return self._run(graph.joint_features, graph.mesh_features, graph.joint_laplacian, np.zeros(n, np.int64))
+
+    def run_many(self, graphs: list[SceneGraph]) -> list[NetOutput]:
+        """Several images' graphs -> their outputs, in as few calls as the network allows: the people of up to
+        BATCH_PEOPLE at a time in one call, each image's joint graph a block of one block-diagonal Laplacian and its
+        people attending to their own image's alone (scene_id), so each image's output is its own call's to float
+        rounding. A network without scene_id runs them one by one."""
+        if not self.batches or len(graphs) < 2:
+            return [self(g) for g in graphs]
+        out: list[NetOutput | None] = [None] * len(graphs)
+        group: list[int] = []
+
+        def flush():
+            if len(group) == 1:
+                out[group[0]] = self(graphs[group[0]])
+            elif group:
+                gs = [graphs[i] for i in group]
+                counts = [g.num_people for g in gs]
+                nodes = [len(g.joint_laplacian) for g in gs]
+                lap = np.zeros((sum(nodes), sum(nodes)), np.float32)
+                at = np.cumsum([0] + nodes)
+                for g, a, b in zip(gs, at[:-1], at[1:]):
+                    lap[a:b, a:b] = g.joint_laplacian
+                res = self._run(np.concatenate([g.joint_features for g in gs]),
+                                np.concatenate([g.mesh_features for g in gs]), lap,
+                                np.repeat(np.arange(len(gs), dtype=np.int64), counts))
+                cut = np.cumsum([0] + counts)
+                for i, a, b in zip(group, cut[:-1], cut[1:]):
+                    out[i] = NetOutput(res.depth_measure[a:b], res.joints[a:b], res.vertices[a:b])
+            group.clear()
+
+        people = 0
+        for i, g in enumerate(graphs):
+            if g.num_people == 0:
+                out[i] = self(g)
+                continue
+            if group and people + g.num_people > BATCH_PEOPLE:
+                flush()
+                people = 0
+            group.append(i)
+            people += g.num_people
+        flush()
+        return out
+
+    def _run(self, joint_features, mesh_features, joint_laplacian, scene_id) -> NetOutput:
         d = self.feature_dim
 
         def cut(f):  # a network from before feature (i) reads the channels before it
             return f if d == f.shape[-1] else np.ascontiguousarray(f[..., :d])
 
-        feed = {"joint_features": cut(graph.joint_features), "mesh_features": cut(graph.mesh_features),
-                "joint_laplacian": graph.joint_laplacian}
+        feed = {"joint_features": cut(joint_features), "mesh_features": cut(mesh_features),
+                "joint_laplacian": joint_laplacian, "scene_id": scene_id}
         # a network without the GCN pose branches (model.py pose_gcn) has no mesh_features input
         depth, joints, verts = self.session.run(None, {k: feed[k] for k in self.inputs})
         if not (np.isfinite(depth).all() and np.isfinite(joints).all() and np.isfinite(verts).all()):

@@ -48,9 +48,10 @@ def test_every_option_of_every_command_has_help():
 
 
 @pytest.mark.slow
-def test_the_threaded_folder_engine_writes_what_a_plain_loop_writes(tmp_path):
+def test_the_threaded_folder_engine_writes_what_a_plain_loop_writes(tmp_path, monkeypatch):
     """run_poses reads ahead and writes behind in threads; its files are byte for byte those of one image after the
-    other through Worker.process."""
+    other through Worker.process (images one by one: made together, the last float bits differ: test_batching.py)."""
+    monkeypatch.setattr(engine, "POSES_BATCH", 1)
     from mugcli.outputs import assign_folders
     from mugcli.poses import load_poses
 

@@ -209,6 +209,39 @@ def test_torch_and_onnx_agree_for_1_2_and_7_people(net, assets, tmp_path):
             np.testing.assert_allclose(a, b.numpy(), atol=2e-4, rtol=1e-3)
 
 
+def test_one_call_for_several_images_gives_each_image_its_own_output(net, assets, tmp_path):
+    """MugSession.run_many: several images' people in one call (block-diagonal joint graph, scene_id keeping the
+    scene depth module's attention within each image) = each image run alone, to float rounding; an empty image and
+    a group split at BATCH_PEOPLE on the way."""
+    from mugcli import runtime
+
+    path = tmp_path / "mug.onnx"
+    export_onnx(net, path, trained=False, step=0, assets_sha256=file_sha256(DEFAULT_ASSETS))
+    onnx_net = MugSession(path, DEFAULT_ASSETS)
+    assert onnx_net.batches and "scene_id" in onnx_net.inputs
+    rng = np.random.default_rng(2)
+    graphs = [random_graph(rng, n, assets) for n in (3, 1, 0, 4, 2, 5)]
+    alone = [onnx_net(g) for g in graphs]
+    for cap in (32, 6):  # 6: the groups (3, 1), (4, 2), (5)
+        old = runtime.BATCH_PEOPLE
+        runtime.BATCH_PEOPLE = cap
+        try:
+            together = onnx_net.run_many(graphs)
+        finally:
+            runtime.BATCH_PEOPLE = old
+        for g, a, b in zip(graphs, alone, together):
+            assert b.vertices.shape == (g.num_people, assets.num_coarse, 3)
+            for x, y in zip((a.depth_measure, a.joints, a.vertices), (b.depth_measure, b.joints, b.vertices)):
+                np.testing.assert_allclose(y, x, atol=1e-5, rtol=1e-4)
+    # the scene module does read the other people of its image: the same person in another scene differs
+    two = onnx_net.run_many([graphs[0], graphs[3]])
+    mixed = onnx_net._run(np.concatenate([graphs[0].joint_features, graphs[3].joint_features]),
+                          np.concatenate([graphs[0].mesh_features, graphs[3].mesh_features]),
+                          np.pad(graphs[0].joint_laplacian, (0, len(graphs[3].joint_laplacian))),
+                          np.zeros(7, np.int64))
+    assert np.abs(mixed.depth_measure[:3] - two[0].depth_measure).max() > 1e-6
+
+
 def test_people_do_not_leak_without_inter_edges(assets):
     torch.manual_seed(0)
     net = randomise_heads(MugNet.from_assets(assets, MugConfig(hidden=32))).eval()
@@ -344,7 +377,7 @@ def test_without_the_pose_gcn_the_outputs_are_the_same_and_onnx_has_no_mesh_inpu
     path = tmp_path / "small.onnx"
     export_onnx(small, path, trained=False, step=0, assets_sha256=file_sha256(DEFAULT_ASSETS))
     onnx_net = MugSession(path, DEFAULT_ASSETS)
-    assert onnx_net.inputs == ["joint_features", "joint_laplacian"]
+    assert onnx_net.inputs == ["joint_features", "joint_laplacian", "scene_id"] and onnx_net.batches
     out = onnx_net(g)
     for a, b in zip((out.depth_measure, out.joints, out.vertices), ref):
         np.testing.assert_allclose(a, b.numpy(), atol=2e-4, rtol=1e-3)

@@ -93,7 +93,9 @@ def half_initializers(m, min_size: int = 4096) -> None:
 
 def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str,
                 half_weights: bool = False) -> None:
-    """Write the network as ONNX with a variable number of people, and its metadata:
+    """Write the network as ONNX with a variable number of people, and its metadata (a network with the scene depth
+    module also takes scene_id (P,) int64: which image of a batch each person is in, so that one call serves
+    several images: runtime.MugSession.run_many):
     joint order, feature size, coarse vertex count, whether it is trained, step, body-assets hash.
     half_weights: large weight matrices stored as float16 (half_initializers). model: a model.MugNet; written
     whole or not at all (write_atomic)."""
@@ -106,13 +108,17 @@ def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str,
     p = 2
     args = (torch.zeros(p, cfg.num_joints, cfg.feature_dim), torch.zeros(p, cfg.num_coarse, cfg.feature_dim),
             torch.zeros(p * cfg.num_joints, p * cfg.num_joints))
+    names = ["joint_features", "mesh_features", "joint_laplacian"]
+    axes = {"joint_features": {0: "people"}, "mesh_features": {0: "people"},
+            "joint_laplacian": {0: "nodes", 1: "nodes"}, "depth_measure": {0: "people"}, "joints": {0: "people"},
+            "vertices": {0: "people"}}
+    if model.scene is not None and cfg.scene_mode == "scene":  # people attend to the others of their own image only
+        args += (torch.tensor([0, 1], dtype=torch.int64),)
+        names.append("scene_id")
+        axes["scene_id"] = {0: "people"}
     buf = io.BytesIO()
-    torch.onnx.export(
-        model, args, buf, input_names=["joint_features", "mesh_features", "joint_laplacian"],
-        output_names=["depth_measure", "joints", "vertices"], opset_version=17, dynamo=False,
-        dynamic_axes={"joint_features": {0: "people"}, "mesh_features": {0: "people"},
-                      "joint_laplacian": {0: "nodes", 1: "nodes"}, "depth_measure": {0: "people"},
-                      "joints": {0: "people"}, "vertices": {0: "people"}})
+    torch.onnx.export(model, args, buf, input_names=names, output_names=["depth_measure", "joints", "vertices"],
+                      opset_version=17, dynamo=False, dynamic_axes=axes)
     m = onnx.load_from_string(buf.getvalue())
     if half_weights:
         half_initializers(m)
