@@ -365,6 +365,25 @@ def mug_sweep(recon, pool, repeat: int) -> dict:
     return {k: mug_one(recon, pool, k, repeat if k <= 16 else max(3, repeat // 2)) for k in KS}
 
 
+BATCHED_KS = (1, 2, 4, 8, 16)
+
+
+def mug_batched(recon, pool, k: int, repeat: int) -> dict:
+    """K people an image, as many images as one batched call takes (runtime.BATCH_PEOPLE people, at most
+    engine.POSES_BATCH images): MugSession.run_many, ms per person."""
+    from mugcli.engine import POSES_BATCH
+    from mugcli.runtime import BATCH_PEOPLE
+
+    n = max(1, min(POSES_BATCH, BATCH_PEOPLE // k))
+    graphs = []
+    for i in range(n):
+        xy, sc, w, h = tiled_scene(pool[i * k % len(pool):] + pool, k)
+        graphs.append(build_scene_graph(xy, sc, w, h, recon.assets, recon.epsilon_px, recon.inter,
+                                        recon.net.whole_pose, camera=make_camera(w, h), mesh=recon.net.reads_mesh))
+    ms, cpu = timed(partial(recon.net.run_many, graphs), repeat, warmup=3)
+    return {"images": n, "ms": ms, "cpu_ms": cpu, "ms_per_person": ms / (n * k), "batches": recon.net.batches}
+
+
 # --- the HRNet-W32 yardstick ---------------------------------------------------------------------------------------
 
 def hrnet_crops(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -494,6 +513,7 @@ def main():
 
         # 2. MUG alone for K people
         res["mug_k"] = mug_sweep(worker.recon, pool, rep_k)
+        res["mug_batched"] = {k: mug_batched(worker.recon, pool, k, rep_k) for k in BATCHED_KS}
         print("MUG sweep done", flush=True)
 
         # 3. whole process, one photo; start-up split
@@ -722,11 +742,17 @@ def report(res: dict, quick: bool) -> None:
         "process (the worker processes hold their own models)")
     for kk, v in k.items():
         kk = int(kk)
-        tgt, ok = ("<= 2 ms/person", v["ms_per_person"] <= 2) if kk == 4 else \
-            (("<= 1 ms/person", v["ms_per_person"] <= 1) if kk >= 16 else ("", None))
+        tgt, ok = ("<= 1 ms/person", v["ms_per_person"] <= 1) if kk >= 16 else ("", None)
         row(f"MUG alone, K = {kk}", f"{v['ms']:.1f} ms = {v['ms_per_person']:.2f} ms/person (CPU {v['cpu_ms']:.0f} ms)",
             "", tgt, ok,
             f"graph build {v['graph_ms']:.1f} ms; {v['inter_edges']} inter-human edges")
+    for kk, v in res.get("mug_batched", {}).items():
+        kk = int(kk)
+        tgt, ok = ("<= 1.5 ms/person", v["ms_per_person"] <= 1.5) if kk == 4 else \
+            (("<= 1 ms/person", v["ms_per_person"] <= 1) if kk >= 16 else ("", None))
+        row(f"MUG batched, K = {kk} an image x {v['images']} images", f"{v['ms']:.1f} ms = "
+            f"{v['ms_per_person']:.2f} ms/person (CPU {v['cpu_ms']:.0f} ms)", "", tgt, ok,
+            "one call (MugSession.run_many)" if v["batches"] else "the network takes no scene_id: one call an image")
 
     load = res["env"]
     print(f"\nphoto (a): {res['photo_a']}; (b): the {n_b} photos of {res['data']}; {load['threads']} threads; "

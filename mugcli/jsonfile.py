@@ -60,33 +60,159 @@ def read_json(path: Path, what: str = "intrinsics JSON", max_bytes: int | None =
 
 _WS = re.compile(r"[ \t\n\r]*")
 _DECODERS = (json.JSONDecoder(), json.JSONDecoder(parse_int=_parse_int))
+_STRING_ERRORS = ("Unterminated string", "Invalid \\uXXXX escape", "Invalid \\escape")  # told where a string starts
+_SEARCH_OVERLAP = 4096  # JsonStream.search: bytes kept from one block to the next (a key and its colon)
 
 
 class JsonStream:
     """A JSON text read value by value, so that a big file's top-level list (or a top-level object's lists) is
     parsed one element at a time and never held whole as Python objects: ~10 times the text's size (a 480 MB file
-    took 5.5 GB in json.loads). The text itself stays in memory (one copy); raises MugError as read_json does."""
+    took 5.5 GB in json.loads). From a str (JsonStream(text, ...)) or from a file (JsonStream.open), whose text is
+    read and decoded a chunk at a time, what is passed dropped: memory of the values in hand, not of the file.
+    Raises MugError as read_json does. pos: the absolute character position (setting it to a passed one reads the
+    file again from its start)."""
+
+    CHUNK = 1 << 20  # bytes a file read (doubling while one value is longer)
+    MARGIN = 1 << 16  # a parse failing this close to the end of what is read may be a value cut by the chunk
 
     def __init__(self, text: str, path: Path, what: str):
-        self.text, self.pos, self.path, self.what = text, 0, path, what
+        self.buf, self.off, self._pos, self.path, self.what = text, 0, 0, path, what
+        self.lines = 0  # newlines before off
+        self.fh = self.decoder = None
+        self.eof, self.read_bytes, self.max_bytes = True, 0, len(text)
+
+    @classmethod
+    def open(cls, path: Path, what: str, max_bytes: int) -> "JsonStream":
+        """The UTF-8 JSON file at path (a BOM dropped), read as it is parsed; MugError if it is missing, larger
+        than max_bytes or not UTF-8 (found where the reading gets to). close() it (or read it to its end)."""
+        path = Path(path)
+        try:
+            if path.stat().st_size > max_bytes:
+                raise MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
+        except (OSError, ValueError) as exc:
+            raise MugError(f"{path}: cannot read {what} ({getattr(exc, 'strerror', None) or exc}); check the path") \
+                from exc
+        stream = cls("", path, what)
+        stream.max_bytes = max_bytes
+        stream._start()
+        return stream
+
+    def close(self) -> None:
+        if self.fh is not None:
+            self.fh.close()
+            self.fh = None
+
+    def _fill(self) -> bool:
+        """Read on: drop what is passed, decode the next chunk (as long as what is in hand, at least CHUNK) onto
+        the buffer; False at the end of the file."""
+        if self.eof:
+            return False
+        cut = self._pos - self.off
+        if cut > 0:
+            self.lines += self.buf.count("\n", 0, cut)
+            self.buf, self.off = self.buf[cut:], self._pos
+        try:
+            data = self.fh.read(max(self.CHUNK, len(self.buf)))
+        except OSError as exc:
+            raise MugError(f"{self.path}: cannot read {self.what} ({exc.strerror or exc}); check the path") from exc
+        self.eof = not data
+        try:
+            text = self.decoder.decode(data, final=self.eof)
+        except UnicodeDecodeError as exc:
+            raise MugError(f"{self.path}: {self.what} is not UTF-8 text (byte {self.read_bytes + exc.start}); save "
+                           "it as UTF-8 JSON") from exc
+        self.read_bytes += len(data)
+        if self.read_bytes > self.max_bytes:  # grew while it was read
+            raise MugError(f"{self.path}: {self.what} is larger than {self.max_bytes / 2**20:g} MiB; split it into "
+                           "smaller files")
+        self.buf += text
+        if self.eof:
+            self.close()
+        return True
+
+    @property
+    def pos(self) -> int:
+        return self._pos
+
+    @pos.setter
+    def pos(self, value: int) -> None:
+        if value < self.off:  # passed and dropped: read the file again up to it
+            self._start()
+            while self.off + len(self.buf) < value:
+                self._pos = self.off + len(self.buf)
+                if not self._fill():
+                    break
+        self._pos = value
+
+    def _start(self) -> None:
+        """(Re)open the file at its start."""
+        import codecs
+
+        try:
+            self.fh = open(self.path, "rb")
+        except OSError as exc:
+            raise MugError(f"{self.path}: cannot read {self.what} ({exc.strerror or exc}); check the path") from exc
+        self.decoder, self.eof, self.read_bytes = codecs.getincrementaldecoder("utf-8")(), False, 0
+        self.buf, self.off, self._pos, self.lines = "", 0, 0, 0
+        while not self.buf and self._fill():  # a chunk may end inside the first character (the BOM's 3 bytes)
+            pass
+        if self.buf.startswith("\ufeff"):
+            self.buf = self.buf[1:]
+
+    def search(self, pattern: "re.Pattern[str]", start: int | None = None) -> bool:
+        """Whether pattern (ASCII text, matching at most _SEARCH_OVERLAP characters) occurs at or after character
+        start (None: anywhere in the text), reading the file through on a separate handle if need be."""
+        if start is not None and start >= self.off:
+            if pattern.search(self.buf, start - self.off):
+                return True
+            if self.eof:
+                return False
+            skip = self.read_bytes - _SEARCH_OVERLAP  # bytes decoded already: searched above, but for an overlap
+        else:
+            if self.fh is None and self.off == 0:  # the whole text is in hand
+                return pattern.search(self.buf, start or 0) is not None
+            skip = 0
+        raw = re.compile(pattern.pattern.encode())
+        with open(self.path, "rb") as fh:
+            fh.seek(max(0, skip))
+            tail = b""
+            while block := fh.read(max(self.CHUNK, 1 << 16)):
+                if raw.search(tail + block):
+                    return True
+                tail = (tail + block)[-_SEARCH_OVERLAP:]
+        return False
 
     def _error(self, msg: str, pos: int | None = None) -> MugError:
-        line = self.text.count("\n", 0, self.pos if pos is None else pos) + 1
+        at = max(self._pos if pos is None else pos, self.off)
+        line = self.lines + self.buf.count("\n", 0, at - self.off) + 1
         return MugError(f"{self.path}: not valid JSON (line {line}: {msg}); fix the file")
 
     def peek(self) -> str:
-        self.pos = _WS.match(self.text, self.pos).end()
-        return self.text[self.pos:self.pos + 1]
+        while True:
+            end = _WS.match(self.buf, self._pos - self.off).end()
+            self._pos = self.off + end
+            if end < len(self.buf) or not self._fill():
+                return self.buf[end:end + 1]
 
     def value(self):
         """The next whole value."""
         self.peek()
         for decoder in _DECODERS:  # the second (a call per integer) only after an over-long integer
             try:
-                value, self.pos = decoder.raw_decode(self.text, self.pos)
-                return value
+                while True:
+                    try:
+                        value, end = decoder.raw_decode(self.buf, self._pos - self.off)
+                    except json.JSONDecodeError as exc:
+                        cut = exc.pos >= len(self.buf) - self.MARGIN or exc.msg.startswith(_STRING_ERRORS)
+                        if cut and self._fill():
+                            continue  # maybe cut by the chunk's end: again with more text
+                        raise
+                    if end >= len(self.buf) - self.MARGIN and self._fill():
+                        continue  # a number or word near the chunk's end may go on in the next ("0" of "0.5")
+                    self._pos = self.off + end
+                    return value
             except json.JSONDecodeError as exc:
-                raise self._error(exc.msg, exc.pos) from exc
+                raise self._error(exc.msg, self.off + exc.pos) from exc
             except RecursionError as exc:
                 raise MugError(f"{self.path}: JSON nested too deeply for a {self.what}; fix the file") from exc
             except ValueError as exc:  # Python's limit on the digits of an int

@@ -39,7 +39,7 @@ import numpy as np
 from .constants import MAX_PEOPLE
 from .errors import MugError
 from .joints import JOINT_NAMES, LAYOUTS, layout_to_19
-from .jsonfile import MAX_JSON_BYTES, JsonStream, read_json, read_text  # noqa: F401  (read_json, MAX_JSON_BYTES: API)
+from .jsonfile import MAX_JSON_BYTES, JsonStream, read_json  # noqa: F401  (read_json, MAX_JSON_BYTES: API)
 from .keypoints import ImagePoses, stack_people
 from .pose_values import (  # noqa: F401  (keypoints_from_rows, parse_intrinsics, _side: the package's API)
     FAR_SIDES,
@@ -58,8 +58,9 @@ from .pose_values import (  # noqa: F401  (keypoints_from_rows, parse_intrinsics
 
 MAX_POSES_BYTES = 512 * 2**20
 """A poses (or COCO image list) file larger than this, bytes, is refused before it is read (512 MiB). Such files are
-read entry by entry (their text in memory, each entry parsed and kept as arrays), so memory stays near twice the
-file's size: `python benchmarks/bench_poses_memory.py` measures it at this limit."""
+read entry by entry, their text a chunk at a time (jsonfile.JsonStream.open), each entry kept as arrays (~0.25 kB a
+person): 438 MB at this limit with 100 people an image, 0.86 MB per MiB of file (`python
+benchmarks/bench_poses_memory.py --mib 512 --people 100`)."""
 MAX_BAD_ENTRIES = 1000
 """Bad entries of one file after which load_poses stops with one MugError: a file this broken is no poses file."""
 
@@ -156,8 +157,7 @@ def _parse_object(stream: JsonStream, path: Path, layout: str | None, reject) ->
     read key by key. Our "images" are parsed as they stream by, unless a "layout" key comes after them (they are
     passed over and read again once it is known); a file with an "annotations" key keeps its "images" as they are
     (COCO image records are small) and streams the annotations when they come after them, as COCO writes them."""
-    text = stream.text
-    coco = _ANNOTATIONS_KEY.search(text) is not None  # maybe a COCO dataset file; settled when its keys are read
+    coco = stream.search(_ANNOTATIONS_KEY)  # maybe a COCO dataset file; settled when its keys are read
     given = layout
     file_layout, seen_layout = None, False
     parsed = raw = images_at = annotations = None
@@ -170,7 +170,7 @@ def _parse_object(stream: JsonStream, path: Path, layout: str | None, reject) ->
                 raw = stream.value()  # not a list: refused below, as json would show it
             elif coco:
                 raw = list(stream.elements())
-            elif given is None and not seen_layout and _LAYOUT_KEY.search(text, stream.pos):
+            elif given is None and not seen_layout and stream.search(_LAYOUT_KEY, stream.pos):
                 images_at = stream.pos  # a "layout" may follow: read them again once it is known
                 stream.skip()
             else:
@@ -274,18 +274,21 @@ def _coco_out(coco_images: tuple[dict, set], reject) -> list[ImagePoses]:
 
 def _read_coco_images(images_path: Path) -> list:
     """The "images" records of a COCO-style file (its other keys, "annotations" among them, streamed past)."""
-    stream = JsonStream(read_text(images_path, "COCO image list", MAX_POSES_BYTES), images_path, "COCO image list")
+    stream = JsonStream.open(images_path, "COCO image list", MAX_POSES_BYTES)
     records = None
-    if stream.peek() != "{":
-        stream.value()
-        stream.end()
-    else:
-        for key in stream.members():
-            if key == "images" and stream.peek() == "[":
-                records = list(stream.elements())
-            else:
-                stream.skip()
-        stream.end()
+    try:
+        if stream.peek() != "{":
+            stream.value()
+            stream.end()
+        else:
+            for key in stream.members():
+                if key == "images" and stream.peek() == "[":
+                    records = list(stream.elements())
+                else:
+                    stream.skip()
+            stream.end()
+    finally:
+        stream.close()
     if records is None:
         raise MugError(f'{images_path}: expected a COCO-style file with '
                        '"images": [{"id", "file_name", "width", "height"}]')
@@ -304,7 +307,14 @@ def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error
     path = Path(path)
     layout = _check_layout(layout, "layout")
     reject = _rejecter(path, on_error)
-    stream = JsonStream(read_text(path, "poses file", MAX_POSES_BYTES), path, "poses file")
+    stream = JsonStream.open(path, "poses file", MAX_POSES_BYTES)
+    try:
+        return _load(stream, path, coco_images, layout, reject)
+    finally:
+        stream.close()
+
+
+def _load(stream: JsonStream, path: Path, coco_images, layout: str | None, reject) -> list[ImagePoses]:
     first = stream.peek()
     if first == "[":
         if coco_images is None:
