@@ -79,7 +79,8 @@ def main() -> None:
                 cv2.imwrite(str(tmp / "d" / f"{i}.jpg"), np.full((480, 640, 3), 60 + 40 * i, np.uint8))
             peak, line = mug(tmp / "d", "--out", tmp / "o", "--threads", args.threads, *extra[:-2], "--format", "none")
             what = f"3 photos with --threads {args.threads}"
-        print(f"{what}{' with --preview' if args.preview else ''}, --format {args.format}: peak RSS {peak} MB ({line})")
+        fmt = f", --format {args.format}" if args.what != "threads" else ""
+        print(f"{what}{' with --preview' if args.preview else ''}{fmt}: peak RSS {peak} MB ({line})")
 
 
 if __name__ == "__main__":
