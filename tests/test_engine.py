@@ -98,5 +98,5 @@ def test_ctrl_c_to_the_process_group_stops_cleanly_and_resumes(folder, tmp_path)
     assert p.returncode == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1].startswith("error: interrupted")
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert again.returncode == 1 and "8 images" not in again.stderr  # notes.jpg fails; 9 inputs in all
+    assert again.returncode == 1 and "9 images: " in again.stderr, again.stderr  # notes.jpg fails; 9 inputs in all
     assert len(list(out.glob("*/result.json"))) == 8, again.stderr

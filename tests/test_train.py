@@ -164,7 +164,7 @@ def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path,
     assert export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "m.onnx") == tmp_path / "m.pt"
     assert MugSession(tmp_path / "m.onnx").step == 7  # all the steps the weights had
     m = onnx.load(tmp_path / "m.onnx")
-    assert [i.name for i in m.graph.input] == ["joint_features", "joint_laplacian"]
+    assert [i.name for i in m.graph.input] == ["joint_features", "joint_laplacian", "scene_id"]
     assert any(i.data_type == onnx.TensorProto.FLOAT16 for i in m.graph.initializer)
     small, saved = load_model(tmp_path / "m.pt", assets)
     assert not small.cfg.pose_gcn and small.cfg.mirror_average
