@@ -20,6 +20,7 @@ import json
 import logging
 import math
 import os
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -38,6 +39,9 @@ log = logging.getLogger(__name__)
 
 PREFETCH = 2
 """Images decoded ahead of the models, and result folders waiting for the writer, at most."""
+READ_THREADS = 2
+"""Reader threads of a one-process folder run: two images decoded and through the 2D stage at once (its sessions
+are shared; onnxruntime runs calls from several threads), beside the network in the main thread."""
 DISK_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EIO, errno.EACCES, errno.EPERM}
 """Write errors that stop the job (the disk, not the image): always ENOSPC, EDQUOT and EIO; the others only when
 --out itself can no longer be written (a read-only sub-folder in the way fails its image alone)."""
@@ -171,6 +175,7 @@ class Worker:
             kw["assets"] = job.assets
         self._stage = None
         self._stage_future: Future | None = None
+        self._stage_lock = threading.Lock()
         if images:  # the 2D stage's imports and session load alongside the network's (~0.3 s of a one-photo run)
             self._loader = ThreadPoolExecutor(1, thread_name_prefix="mug-load")
             self._stage_future = self._loader.submit(self._make_stage)
@@ -185,7 +190,10 @@ class Worker:
     @property
     def stage(self):
         if self._stage is None:
-            self._stage = self._stage_future.result() if self._stage_future is not None else self._make_stage()
+            with self._stage_lock:  # the reader threads may ask at once
+                if self._stage is None:
+                    self._stage = self._stage_future.result() if self._stage_future is not None \
+                        else self._make_stage()
         return self._stage
 
     def done_already(self, parts: tuple[str, ...]) -> bool:

@@ -144,12 +144,12 @@ def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker
     workers = pool(len(todo)) if pool is not None else None
     reads: deque[Future] = deque()
     writes: deque[tuple[Future, app.ImageRecord]] = deque()
-    with ThreadPoolExecutor(1, thread_name_prefix="mug-read") as reader, \
+    with ThreadPoolExecutor(app.READ_THREADS if workers is None else 1, thread_name_prefix="mug-read") as reader, \
             ThreadPoolExecutor(1, thread_name_prefix="mug-write") as writer:
         if workers is None:  # this process: a reader thread decodes and runs the 2D stage, the models run here
             w = worker if isinstance(worker, app.Worker) else worker()
             make, make_many = w.make, w.make_many
-            submit, ahead = (lambda item: reader.submit(read, item)), max(app.PREFETCH, batch)
+            submit, ahead = (lambda item: reader.submit(read, item)), max(app.PREFETCH, app.READ_THREADS, batch)
         else:  # worker processes do whole images: what comes back is made already
             submit, ahead, make, make_many = workers.submit, workers.ahead, (lambda made: made), None
             batch = 1
