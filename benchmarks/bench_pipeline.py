@@ -268,8 +268,8 @@ def image_stages(path: Path, worker: Worker, tmp: Path, repeat: int, detail: boo
     result = recon.reconstruct(path.name, keypoints, camera)
     counter = iter(range(10 ** 9))
     for fmt in FORMATS:
-        m(f"writer_{fmt}", partial(export.result_files, result, faces, fmt))
-        files = export.result_files(result, faces, fmt)
+        m(f"writer_{fmt}", partial(result_bytes, result, faces, fmt))
+        files = result_bytes(result, faces, fmt)
         t[f"bytes_{fmt}"] = sum(len(b) for b in files.values())
         t[f"files_{fmt}"] = len(files)
         root = tmp / "disk" / fmt
@@ -348,6 +348,11 @@ def tiled_scene(pool: list[tuple[np.ndarray, np.ndarray]], k: int, height_px: fl
         xy.append((p_xy - centre) * s + cell)
         sc.append(p_sc)
     return np.stack(xy).astype(np.float32), np.stack(sc).astype(np.float32), int(cols * cell_w), int(rows * cell_h)
+
+
+def result_bytes(result, faces, fmt: str) -> dict[str, bytes]:
+    """export.result_files with every file made (its FileParts are made as they are written)."""
+    return {k: bytes(v) for k, v in export.result_files(result, faces, fmt).items()}
 
 
 def mug_one(recon, pool, k: int, repeat: int) -> dict:
