@@ -169,3 +169,45 @@ def test_cli_on_a_photo_decoded_reduced(tmp_path, monkeypatch):
         assert np.median(np.linalg.norm(xa[:, :2] - xb[:, :2], axis=-1)) < 0.02 * np.hypot(w, h)
     pic = cv2.imread(str(tmp_path / "half" / "camera" / "preview.jpg"))
     assert pic is not None and pic.shape[0] > 0
+
+
+def test_video_frames_decoded_reduced_keep_their_own_size(tmp_path, monkeypatch):
+    """`mug infer FRAMES --video --preview` on frames decoded at half size: each frame's result in its own pixels
+    (as the whole decode gives it), the preview video of the frames' size."""
+    import json
+    import shutil
+
+    from click.testing import CliRunner
+
+    from mugcli.cli import main
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(3):
+        shutil.copy(EXAMPLES / "camera.jpg", frames / f"f{i}.jpg")
+    h, w = read_image(EXAMPLES / "camera.jpg").shape[:2]
+
+    def run(out):
+        r = CliRunner().invoke(main, ["infer", str(frames), "--video", "--out", str(out), "--fps", "10",
+                                      "--preview", "--threads", "1"])
+        assert r.exit_code == 0, r.output
+        return [json.loads((out / "frames" / f"f{i}" / "result.json").read_text()) for i in range(3)]
+
+    whole = run(tmp_path / "whole")
+    monkeypatch.setattr(images, "WORK_PIXELS", w * h // 4)
+    half = run(tmp_path / "half")
+    for a, b in zip(whole, half):
+        assert (b["image"]["width"], b["image"]["height"]) == (w, h) and len(b["people"]) == len(a["people"]) >= 1
+        for p, q in zip(a["people"], b["people"]):
+            d = np.array(p["keypoints_2d"], float)[:, :2] - np.array(q["keypoints_2d"], float)[:, :2]
+            assert np.median(np.linalg.norm(d, axis=-1)) < 0.02 * np.hypot(w, h)
+    firsts = []
+    for run_name in ("whole", "half"):
+        cap = cv2.VideoCapture(str(tmp_path / run_name / "preview.mp4"))
+        assert (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))) == (w, h)
+        ok, first = cap.read()
+        cap.release()
+        assert ok
+        firsts.append(first.astype(int))
+    # the photo under the meshes (enlarged from the half-size decode), not the grey of a missing frame
+    assert np.abs(firsts[0] - firsts[1]).mean() < 8 and np.abs(firsts[1] - 90).mean() > 20
