@@ -129,9 +129,12 @@ def export_ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
     if not np.isfinite(v).all():
         raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
     f = np.asarray(faces, np.int64).reshape(-1, 3)
-    header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y\n"
-              f"property float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n").encode()
-    return header + v.tobytes() + _ply_faces(f)
+    return _ply_header(len(v), len(f)) + v.tobytes() + _ply_faces(f)
+
+
+def _ply_header(vertices: int, faces: int) -> bytes:
+    return (f"ply\nformat binary_little_endian 1.0\nelement vertex {vertices}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face {faces}\nproperty list uchar int vertex_indices\nend_header\n").encode()
 
 
 def _ply_faces(f: np.ndarray) -> bytes:
@@ -209,10 +212,7 @@ def scene_parts(meshes: list[tuple[str, np.ndarray, np.ndarray]], fmt: str) -> I
         for (_, _, f), o in zip(meshes, offsets):
             yield obj_face_lines(f, int(o))
         return
-    header, _, _ = export_ply(np.zeros((0, 3)), np.zeros((0, 3), np.int64)).partition(b"end_header\n")
-    nv, nf = sum(len(v) for _, v, _ in meshes), sum(len(f) for _, _, f in meshes)
-    yield (header.replace(b"element vertex 0\n", f"element vertex {nv}\n".encode())
-           .replace(b"element face 0\n", f"element face {nf}\n".encode()) + b"end_header\n")
+    yield _ply_header(sum(len(v) for _, v, _ in meshes), sum(len(f) for _, _, f in meshes))
     for _, v, _ in meshes:
         v = np.ascontiguousarray(v, "<f4").reshape(-1, 3)
         if not np.isfinite(v).all():

@@ -5,6 +5,7 @@ than _MAX_INT_DIGITS are read as floats, so Python's limit on the digits of an i
 """
 from __future__ import annotations
 
+import codecs
 import json
 import re
 from pathlib import Path
@@ -20,19 +21,26 @@ def _parse_int(text: str):
     return int(text) if len(text) <= _MAX_INT_DIGITS else float(text)
 
 
+def _too_large(path: Path, what: str, max_bytes: int) -> MugError:
+    return MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
+
+
+def _cannot_read(path: Path, what: str, exc: Exception) -> MugError:
+    return MugError(f"{path}: cannot read {what} ({getattr(exc, 'strerror', None) or exc}); check the path")
+
+
 def read_text(path: Path, what: str, max_bytes: int) -> str:
     """A UTF-8 file's text (a BOM dropped); MugError if missing, larger than max_bytes or not UTF-8."""
     path = Path(path)
     try:
         if path.stat().st_size > max_bytes:
-            raise MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
+            raise _too_large(path, what, max_bytes)
         with open(path, "rb") as fh:
             data = fh.read(max_bytes + 1)
     except (OSError, ValueError) as exc:
-        raise MugError(f"{path}: cannot read {what} ({getattr(exc, 'strerror', None) or exc}); check the path") \
-            from exc
+        raise _cannot_read(path, what, exc) from exc
     if len(data) > max_bytes:
-        raise MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
+        raise _too_large(path, what, max_bytes)
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -60,7 +68,9 @@ def read_json(path: Path, what: str = "intrinsics JSON", max_bytes: int | None =
 
 _WS = re.compile(r"[ \t\n\r]*")
 _DECODERS = (json.JSONDecoder(), json.JSONDecoder(parse_int=_parse_int))
-_STRING_ERRORS = ("Unterminated string", "Invalid \\uXXXX escape", "Invalid \\escape")  # told where a string starts
+# json's messages for a string it could not finish: their position is where the string (or escape) starts, which
+# may lie well before the end of what is read, so JsonStream.value reads on before it believes them
+_STRING_ERRORS = ("Unterminated string", "Invalid \\uXXXX escape", "Invalid \\escape")
 _SEARCH_OVERLAP = 4096  # JsonStream.search: bytes kept from one block to the next (a key and its colon)
 
 
@@ -88,10 +98,9 @@ class JsonStream:
         path = Path(path)
         try:
             if path.stat().st_size > max_bytes:
-                raise MugError(f"{path}: {what} is larger than {max_bytes / 2**20:g} MiB; split it into smaller files")
+                raise _too_large(path, what, max_bytes)
         except (OSError, ValueError) as exc:
-            raise MugError(f"{path}: cannot read {what} ({getattr(exc, 'strerror', None) or exc}); check the path") \
-                from exc
+            raise _cannot_read(path, what, exc) from exc
         stream = cls("", path, what)
         stream.max_bytes = max_bytes
         stream._start()
@@ -114,7 +123,7 @@ class JsonStream:
         try:
             data = self.fh.read(max(self.CHUNK, len(self.buf)))
         except OSError as exc:
-            raise MugError(f"{self.path}: cannot read {self.what} ({exc.strerror or exc}); check the path") from exc
+            raise _cannot_read(self.path, self.what, exc) from exc
         self.eof = not data
         try:
             text = self.decoder.decode(data, final=self.eof)
@@ -123,8 +132,7 @@ class JsonStream:
                            "it as UTF-8 JSON") from exc
         self.read_bytes += len(data)
         if self.read_bytes > self.max_bytes:  # grew while it was read
-            raise MugError(f"{self.path}: {self.what} is larger than {self.max_bytes / 2**20:g} MiB; split it into "
-                           "smaller files")
+            raise _too_large(self.path, self.what, self.max_bytes)
         self.buf += text
         if self.eof:
             self.close()
@@ -146,12 +154,10 @@ class JsonStream:
 
     def _start(self) -> None:
         """(Re)open the file at its start."""
-        import codecs
-
         try:
             self.fh = open(self.path, "rb")
         except OSError as exc:
-            raise MugError(f"{self.path}: cannot read {self.what} ({exc.strerror or exc}); check the path") from exc
+            raise _cannot_read(self.path, self.what, exc) from exc
         self.decoder, self.eof, self.read_bytes = codecs.getincrementaldecoder("utf-8")(), False, 0
         self.buf, self.off, self._pos, self.lines = "", 0, 0, 0
         while not self.buf and self._fill():  # a chunk may end inside the first character (the BOM's 3 bytes)
