@@ -154,6 +154,7 @@ def _summary(rows: list, joints: str) -> dict:
         "mpjpe_mm": float(err.mean()), "pck150_pct": float(100 * (err < PCK_MM).mean()),
         "root_depth_err_pct": float(100 * depth_rel.mean()),
         "root_depth_err_median_pct": float(100 * np.median(depth_rel)),
+        "root_depth_bias_median_pct": float(100 * np.median((zp - zg) / zg)),
         "depth_order_pct": float(100 * ok / max(tot, 1)), "pairs": tot,
         "per_joint_pa_mm": {n: float(pa_joint[:, i].mean()) for i, n in enumerate(LIMBS)},
         "pa_joint_seen_mm": float(pa_joint[~occ].mean()) if (~occ).any() else float("nan"),
@@ -189,5 +190,7 @@ def format_mupots(m: dict) -> list[str]:
             f"{n} {v:.0f}" for n, v in s["per_joint_pa_mm"].items()),
             "Bone lengths, median, ours / truth (mm) and median ratio: " + ", ".join(
             f"{b} {v['ours']:.0f} / {v['truth']:.0f} ({v['ratio_median']:.2f})" for b, v in s["bones_mm"].items()),
-            "Per sequence PA-MPJPE: " + ", ".join(f"{k} {v:.1f}" for k, v in s["per_sequence_pa_mm"].items())]
+            "Per sequence PA-MPJPE: " + ", ".join(f"{k} {v:.1f}" for k, v in s["per_sequence_pa_mm"].items()),
+            "Root depth, signed, median (ours - truth) / truth (negative: placed too near): " + ", ".join(
+            f"{r} {m[r][m[r]['own']]['root_depth_bias_median_pct']:+.1f} %" for r in ROUTES if m[r][m[r]["own"]])]
     return lines
