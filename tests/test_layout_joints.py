@@ -140,6 +140,6 @@ def test_mupots_rows_of_the_shipped_network():
     s = m["h36m17"]["centre"]
     assert 30 < s["pa_mpjpe_mm"] < 120 and 40 < s["pck150_pct"] <= 100 and s["pairs"] > 5
     assert set(s["per_joint_pa_mm"]) == set(LAYOUTS["coco17"][5:])
-    assert abs(s["root_depth_bias_median_pct"]) <= s["root_depth_err_pct"] * 3 + 1e-6  # signed, within the abs spread
+    assert 0 < abs(s["root_depth_bias_median_pct"]) <= s["root_depth_err_median_pct"] + 1e-9  # |median x| <= median |x|
     assert "MuPoTS-3D" in "\n".join(format_mupots(m))
     assert evaluate_mupots(MugSession(), Path("/nonexistent"), assets) is None
