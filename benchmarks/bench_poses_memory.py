@@ -1,13 +1,16 @@
-"""Peak memory of reading a poses file (poses.load_poses) at a given size: the bound behind the README's
-"poses files of 512 MiB".
+"""Peak memory of a poses file at a given size: the bound behind the README's "poses files of 512 MiB".
 
     python benchmarks/bench_poses_memory.py --mib 512 --people 100     # the issue-25 shape: 100 people an image
     python benchmarks/bench_poses_memory.py --mib 512 --people 1       # many small entries
     python benchmarks/bench_poses_memory.py --mib 512 --coco           # COCO keypoint results + an image list
+    python benchmarks/bench_poses_memory.py --mib 512 --infer 60       # `mug infer --poses` itself, stopped at 60 s
 
-Writes the file into a temporary folder, reads it in a fresh process (its own peak: VmHWM, not ru_maxrss, which a
-child inherits from its parent) and prints the file's size, the entries, the seconds and the peak RSS. The process
-needs ~60 MB before it reads anything (Python, numpy).
+Writes the file into a temporary folder and, in a fresh process (its own peak: VmHWM, not ru_maxrss, which a child
+inherits from its parent), either reads it as `mug infer --poses` does (poses.open_poses, then every image in turn:
+names and people counts kept, one image's arrays at a time) and as load_poses does (every image's arrays kept), or
+with --infer runs `mug infer --poses FILE --format npz` for that many seconds and stops it as Ctrl-C would (the
+models, the batches and the writes in flight included). Prints the file's size, the entries, the seconds and the peak
+RSS. The process needs ~60 MB before it reads anything (Python, numpy).
 """
 from __future__ import annotations
 
@@ -20,12 +23,27 @@ from pathlib import Path
 
 READ = """
 import sys, time
-from mugcli.poses import load_poses
+from mugcli.poses import load_poses, open_poses
 t = time.time()
-entries = load_poses(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None)
+if sys.argv[1] == "load":
+    entries = load_poses(sys.argv[2], sys.argv[3] if len(sys.argv) > 3 else None)
+    people = sum(e.keypoints.num_people for e in entries)
+else:
+    entries = open_poses(sys.argv[2], sys.argv[3] if len(sys.argv) > 3 else None)
+    people = sum(e.keypoints.num_people for e in entries)  # each image read again, one at a time
 seconds = time.time() - t
 hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0]
-print(len(entries), sum(e.keypoints.num_people for e in entries), round(seconds, 1), int(hwm) // 1024)
+print(len(entries), people, round(seconds, 1), int(hwm) // 1024)
+"""
+INFER = """
+import atexit, os, signal, sys, threading
+def peak():
+    hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0]
+    os.write(2, f"PEAK {int(hwm) // 1024}\\n".encode())
+atexit.register(peak)
+threading.Timer(float(sys.argv[3]), lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+from mugcli.cli import main
+main(["infer", "--poses", sys.argv[1], "--out", sys.argv[2], "--format", "npz"])
 """
 
 
@@ -76,6 +94,8 @@ def main() -> None:
     ap.add_argument("--mib", type=float, default=512, help="file size, MiB")
     ap.add_argument("--people", type=int, default=100, help="people an image (our schema)")
     ap.add_argument("--coco", action="store_true", help="COCO keypoint results (4 people an image) + an image list")
+    ap.add_argument("--infer", type=float, default=None, metavar="SECONDS",
+                    help="run mug infer --poses on the file for this long (then Ctrl-C) instead of reading it")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "poses.json"
@@ -86,14 +106,30 @@ def main() -> None:
         else:
             n = write_ours(path, int(args.mib * 2**20), args.people)
         size = path.stat().st_size
-        r = subprocess.run([sys.executable, "-c", READ, str(path), *extra], capture_output=True, text=True)
-        if r.returncode:
-            sys.exit(r.stderr)
-        entries, people, seconds, peak_mb = r.stdout.split()
         kind = "COCO results" if args.coco else f"our schema, {args.people} people an image"
-        print(f"{kind}: {size / 2**20:.0f} MiB file ({n} {'detections' if args.coco else 'entries'}), "
-              f"{entries} images, {people} people read in {seconds} s; peak RSS {peak_mb} MB "
-              f"({int(peak_mb) / (size / 2**20):.2f} MB per MiB of file)")
+        head = f"{kind}: {size / 2**20:.0f} MiB file ({n} {'detections' if args.coco else 'entries'})"
+        if args.infer is not None:
+            if args.coco:
+                sys.exit("--infer runs our schema only")
+            out = Path(tmp) / "out"
+            r = subprocess.run([sys.executable, "-c", INFER, str(path), str(out), str(args.infer)],
+                               capture_output=True, text=True)
+            peak = [ln.split()[1] for ln in r.stderr.splitlines() if ln.startswith("PEAK")]
+            if not peak:
+                sys.exit(r.stderr[-2000:])
+            done = sum(1 for _ in out.glob("*/result.json"))
+            print(f"{head}: mug infer --poses stopped after {args.infer:g} s with {done} images written; "
+                  f"peak RSS {peak[0]} MB")
+            return
+        for how in ("open", "load"):
+            r = subprocess.run([sys.executable, "-c", READ, how, str(path), *extra], capture_output=True, text=True)
+            if r.returncode:
+                sys.exit(r.stderr)
+            entries, people, seconds, peak_mb = r.stdout.split()
+            label = ("open_poses, images read one at a time (mug infer --poses)" if how == "open"
+                     else "load_poses, every image's arrays kept")
+            print(f"{head}, {label}: {entries} images, {people} people in {seconds} s; peak RSS {peak_mb} MB "
+                  f"({int(peak_mb) / (size / 2**20):.2f} MB per MiB of file)")
 
 
 if __name__ == "__main__":

@@ -222,7 +222,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
     or in a poses JSON (--poses)."""
     terminal.quick_exit_on_interrupt()  # until the models are loaded Ctrl-C exits 130 at once (nothing written yet)
     from . import app
-    from .poses import load_poses
+    from .poses import open_poses
 
     if bool(inputs) == bool(poses):
         raise click.UsageError("give images/folders or --poses FILE (one of them)")
@@ -238,7 +238,7 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
                        threads=threads or None,
                        preview=preview, photos=Path(poses).parent if poses else None, stage=stage_opts, rig=rig)
     bad: list = []
-    entries = load_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load
+    entries = open_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load
     rejected = [(str(poses), str(exc)) for exc in bad]  # the poses file's entries that could not be read
     from . import video
 

@@ -28,7 +28,7 @@ from typing import Callable, Iterable
 from . import app, export, outputs
 from .errors import MugError
 from .keypoints import ImagePoses
-from .poses import poses_to_json
+from .poses import PosesFile, poses_to_json
 from .runtime import BATCH_PEOPLE
 
 MAX_PROCESSES = 4
@@ -119,7 +119,7 @@ class WorkerPool:
 
 def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker]", items: list, read: Callable,
                 on_record: Callable | None = None, read_skipped: bool = False, failed: Iterable[tuple[str, str]] = (),
-                pool: Callable | None = None, batch: int = 1) -> app.Report:
+                pool: Callable | None = None, batch: int = 1, people: Callable | None = None) -> app.Report:
     """The local engine: items [(name, item)], `read(item)` -> ImagePoses | MugError, in order, reading ahead and
     writing behind in threads. on_record(app.ImageRecord) after each image (the CLI's progress and error lines);
     read_skipped: also read the images already done (their 2D poses are wanted); failed: (input, reason) of inputs
@@ -128,7 +128,8 @@ def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker
     process; worker: a app.Worker or a function that makes one (called only when this process makes the images);
     batch: up to this many consecutive items (ImagePoses; at most runtime.BATCH_PEOPLE people) made together, their
     MUG calls shared (app.Worker.make_many), in groups fixed by the items alone (_groups), never by timing or by
-    what is done already, so a run's files are the same bytes each time, resumed or not.
+    what is done already, so a run's files are the same bytes each time, resumed or not; people(item): its number of
+    people (None: an item that is an ImagePoses, or the item's read failure: made alone).
     Returns the app.Report; failures.jsonl written in --out."""
     t0 = time.time()
     report = app.Report()
@@ -154,7 +155,7 @@ def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker
         else:  # worker processes do whole images: what comes back is made already
             submit, ahead, make, make_many = workers.submit, workers.ahead, (lambda made: made), None
             batch = 1
-        groups, members = _groups(items, batch)
+        groups, members = _groups(items, batch, people or _people_of)
         name = None
         try:
             it = iter(todo)
@@ -232,17 +233,21 @@ def _make_group(make_many: Callable, read: Callable, members: list, group: list,
     return [by_entry.get(id(e)) for e in entries]
 
 
-def _groups(items: list, batch: int) -> tuple[dict, list]:
-    """The images made together when batch > 1: consecutive items [(name, ImagePoses)] of the whole input, up to
-    `batch` images and BATCH_PEOPLE people a group, fixed by the input alone (a resumed run makes each group as the
-    first run did, so its files are the same bytes). ({name: group}, [[(name, item), ...] per group])."""
+def _people_of(item) -> int | None:
+    return item.keypoints.num_people if isinstance(item, ImagePoses) else None
+
+
+def _groups(items: list, batch: int, people_of: Callable = _people_of) -> tuple[dict, list]:
+    """The images made together when batch > 1: consecutive items [(name, item)] of the whole input, up to `batch`
+    images and BATCH_PEOPLE people (people_of(item)) a group, fixed by the input alone (a resumed run makes each group
+    as the first run did, so its files are the same bytes). ({name: group}, [[(name, item), ...] per group])."""
     if batch <= 1:
         return {}, []
     groups: dict = {}
     members: list[list] = []
     people = 0
     for name, item in items:
-        n = item.keypoints.num_people if isinstance(item, ImagePoses) else None
+        n = people_of(item)
         if n is None or name in groups:
             continue
         if not members or len(members[-1]) >= batch or people + n > BATCH_PEOPLE:
@@ -254,12 +259,16 @@ def _groups(items: list, batch: int) -> tuple[dict, list]:
     return groups, members
 
 
-def run_poses(job: app.InferJob, worker: app.Worker, entries: list[ImagePoses], on_record: Callable | None = None,
-              rejected: Iterable[tuple[str, str]] = ()) -> app.Report:
-    """Every image of a poses file (read with poses.load_poses) -> its result folder. rejected: (input, reason) of
-    the file's entries that load_poses refused (its on_error), listed first among the failures (failures.jsonl)."""
-    return run_entries(job, worker, [(e.name, e) for e in entries], lambda e: e, on_record, failed=rejected,
-                       batch=POSES_BATCH)
+def run_poses(job: app.InferJob, worker: app.Worker, entries: "PosesFile | list[ImagePoses]",
+              on_record: Callable | None = None, rejected: Iterable[tuple[str, str]] = ()) -> app.Report:
+    """Every image of a poses file (poses.open_poses, or load_poses' list) -> its result folder, each image read
+    from the file as its turn comes. rejected: (input, reason) of the file's entries that were refused (its
+    on_error), listed first among the failures (failures.jsonl)."""
+    if not isinstance(entries, PosesFile):
+        entries = PosesFile.of(entries)
+    counts = entries.people
+    return run_entries(job, worker, [(n, k) for k, n in enumerate(entries.names)], entries.reader(), on_record,
+                       failed=rejected, batch=POSES_BATCH, people=counts.__getitem__)
 
 
 def _run_images(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker]", inputs: list[Path],

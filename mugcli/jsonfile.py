@@ -80,7 +80,7 @@ class JsonStream:
     took 5.5 GB in json.loads). From a str (JsonStream(text, ...)) or from a file (JsonStream.open), whose text is
     read and decoded a chunk at a time, what is passed dropped: memory of the values in hand, not of the file.
     Raises MugError as read_json does. pos: the absolute character position (setting it to a passed one reads the
-    file again from its start)."""
+    file again from its start, to one not read yet reads on to it)."""
 
     CHUNK = 1 << 20  # bytes a file read (doubling while one value is longer)
     MARGIN = 1 << 16  # a parse failing this close to the end of what is read may be a value cut by the chunk
@@ -146,10 +146,10 @@ class JsonStream:
     def pos(self, value: int) -> None:
         if value < self.off:  # passed and dropped: read the file again up to it
             self._start()
-            while self.off + len(self.buf) < value:
-                self._pos = self.off + len(self.buf)
-                if not self._fill():
-                    break
+        while self.off + len(self.buf) < value:  # not read yet: read (not parse) up to it
+            self._pos = self.off + len(self.buf)
+            if not self._fill():
+                break
         self._pos = value
 
     def _start(self) -> None:

@@ -1,5 +1,6 @@
 """The values of a poses file, checked one by one (poses.py reads the file): names, numbers, image sides, keypoint
-rows in a layout, boxes and intrinsics. Each check raises MugError naming where the value is (the file, the entry)."""
+rows in a layout, boxes, intrinsics and whole people. Each check raises MugError naming where the value is (the
+file, the entry)."""
 from __future__ import annotations
 
 import json
@@ -7,7 +8,7 @@ import math
 
 import numpy as np
 
-from .constants import FOCAL_RANGE_PX, MAX_IMAGE_SIDE_PX
+from .constants import FOCAL_RANGE_PX, MAX_IMAGE_SIDE_PX, MAX_PEOPLE
 from .errors import MugError
 from .joints import LAYOUTS, layout_for_count, layout_to_19
 
@@ -200,3 +201,36 @@ def parse_intrinsics(obj, where: str, size: tuple[int, int] | None = None) -> di
                            "give the principal point in pixels of this image")
         out[key] = v
     return out
+
+
+def _parse_person(person, where: str, layout: str | None, size: tuple[int, int], xywh: bool = False) -> tuple:
+    """One person, checked: (rows (K, 3), layout name, score or None, box); _map_people maps them to our joints."""
+    if not isinstance(person, dict) or "keypoints" not in person:
+        raise MugError(f'{where}: must be an object {{"keypoints": [[x, y, confidence], ...]}}, got {_show(person)}')
+    arr, name = _checked_rows(person["keypoints"], f"{where}.keypoints", layout, size)
+    box = _parse_box(person.get("bbox"), f"{where}.bbox", size, xywh)
+    pscore = person.get("score")
+    if pscore is not None:
+        pscore = _number(pscore, f"{where}.score")
+        if not 0.0 <= pscore <= 1.0:
+            raise MugError(f"{where}.score: {pscore:g} is outside 0..1; give a confidence from 0 to 1")
+    return arr, name, pscore, box
+
+
+def _map_people(people: list[tuple]) -> list[tuple]:
+    """_parse_person's people of one image -> (xy (19, 2), score (19,), person score, box), each layout's people
+    mapped at once (joints.layout_to_19); a person without a score gets the mean of its joints' scores."""
+    out: list = [None] * len(people)
+    for name in dict.fromkeys(p[1] for p in people):
+        idx = [i for i, p in enumerate(people) if p[1] == name]
+        rows = np.stack([people[i][0] for i in idx])
+        xy19, s19 = layout_to_19(rows[:, :, :2], np.clip(rows[:, :, 2], 0.0, 1.0), name)
+        for j, i in enumerate(idx):
+            _, _, pscore, box = people[i]
+            out[i] = (xy19[j], s19[j], float(s19[j].mean()) if pscore is None else pscore, box)
+    return out
+
+
+def _too_many(where: str, n: int) -> MugError:
+    return MugError(f"{where}: {n} people, more than the {MAX_PEOPLE} one image may hold; keep the best-scored "
+                    f"{MAX_PEOPLE} or split the image")

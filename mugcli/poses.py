@@ -32,25 +32,31 @@ is refused before it is read; more than MAX_BAD_ENTRIES bad entries stop the fil
 from __future__ import annotations
 
 import re
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from .constants import MAX_PEOPLE
 from .errors import MugError
-from .joints import JOINT_NAMES, LAYOUTS, layout_to_19
+from .joints import JOINT_NAMES, LAYOUTS
 from .jsonfile import MAX_JSON_BYTES, JsonStream, read_json  # noqa: F401  (read_json, MAX_JSON_BYTES: API)
 from .keypoints import ImagePoses, stack_people
-from .pose_values import (  # noqa: F401  (keypoints_from_rows, parse_intrinsics, _side: the package's API)
+from .pose_values import (  # noqa: F401  (keypoints_from_rows, parse_intrinsics, _side, _too_many: the API)
     FAR_SIDES,
     _checked_rows,
+    _map_people,
     _name,
     _number,
     _parse_box,
+    _parse_person,
     _rows,
     _show,
     _show_name,
     _side,
+    _too_many,
     _where_size,
     keypoints_from_rows,
     parse_intrinsics,
@@ -90,39 +96,6 @@ def _check_layout(layout, where: str) -> str | None:
     return layout
 
 
-def _parse_person(person, where: str, layout: str | None, size: tuple[int, int], xywh: bool = False) -> tuple:
-    """One person, checked: (rows (K, 3), layout name, score or None, box); _map_people maps them to our joints."""
-    if not isinstance(person, dict) or "keypoints" not in person:
-        raise MugError(f'{where}: must be an object {{"keypoints": [[x, y, confidence], ...]}}, got {_show(person)}')
-    arr, name = _checked_rows(person["keypoints"], f"{where}.keypoints", layout, size)
-    box = _parse_box(person.get("bbox"), f"{where}.bbox", size, xywh)
-    pscore = person.get("score")
-    if pscore is not None:
-        pscore = _number(pscore, f"{where}.score")
-        if not 0.0 <= pscore <= 1.0:
-            raise MugError(f"{where}.score: {pscore:g} is outside 0..1; give a confidence from 0 to 1")
-    return arr, name, pscore, box
-
-
-def _map_people(people: list[tuple]) -> list[tuple]:
-    """_parse_person's people of one image -> (xy (19, 2), score (19,), person score, box), each layout's people
-    mapped at once (joints.layout_to_19); a person without a score gets the mean of its joints' scores."""
-    out: list = [None] * len(people)
-    for name in dict.fromkeys(p[1] for p in people):
-        idx = [i for i, p in enumerate(people) if p[1] == name]
-        rows = np.stack([people[i][0] for i in idx])
-        xy19, s19 = layout_to_19(rows[:, :, :2], np.clip(rows[:, :, 2], 0.0, 1.0), name)
-        for j, i in enumerate(idx):
-            _, _, pscore, box = people[i]
-            out[i] = (xy19[j], s19[j], float(s19[j].mean()) if pscore is None else pscore, box)
-    return out
-
-
-def _too_many(where: str, n: int) -> MugError:
-    return MugError(f"{where}: {n} people, more than the {MAX_PEOPLE} one image may hold; keep the best-scored "
-                    f"{MAX_PEOPLE} or split the image")
-
-
 def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
     if not isinstance(img, dict):
         raise MugError(f'{where}: must be an object {{"name", "width", "height", "people"}}, got {_show(img)}')
@@ -141,22 +114,26 @@ def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
                       layout=names.pop() if len(names) == 1 else layout)
 
 
-def _parse_images(images, path: Path, layout: str | None, reject) -> list[ImagePoses]:
-    """Our schema's image entries (any iterable: a list, or a stream's elements) -> their ImagePoses."""
+def _parse_images(images, path: Path, layout: str | None, reject, summary: bool = False) -> list:
+    """Our schema's image entries (any iterable: a list, or a stream's elements) -> their ImagePoses (summary: only
+    (name, people) of each, PosesFile reads them again when they are wanted)."""
     out = []
     for i, img in enumerate(images):
         try:
-            out.append(_parse_image(img, f"{path}: images[{i}]", layout))
+            e = _parse_image(img, f"{path}: images[{i}]", layout)
+            out.append((e.name, e.keypoints.num_people) if summary else e)
         except MugError as exc:
             reject(exc)
     return out
 
 
-def _parse_object(stream: JsonStream, path: Path, layout: str | None, reject) -> list[ImagePoses]:
+def _parse_object(stream: JsonStream, path: Path, layout: str | None, reject) -> tuple[list, int | None, str | None]:
     """A top-level object: our schema ({"layout", "images"}), or a COCO dataset file ("images" + "annotations"),
     read key by key. Our "images" are parsed as they stream by, unless a "layout" key comes after them (they are
     passed over and read again once it is known); a file with an "annotations" key keeps its "images" as they are
-    (COCO image records are small) and streams the annotations when they come after them, as COCO writes them."""
+    (COCO image records are small) and streams the annotations when they come after them, as COCO writes them.
+    -> (ImagePoses, None, None), or for our streamed "images" ((name, people) of each, the list's position, its
+    layout): PosesFile reads them again from there."""
     coco = stream.search(_ANNOTATIONS_KEY)  # maybe a COCO dataset file; settled when its keys are read
     given = layout
     file_layout, seen_layout = None, False
@@ -175,7 +152,8 @@ def _parse_object(stream: JsonStream, path: Path, layout: str | None, reject) ->
                 stream.skip()
             else:
                 lay = given if given is not None else _check_layout(file_layout, f"{path}: \"layout\"")
-                parsed = _parse_images(stream.elements(), path, lay, reject)
+                images_at = stream.pos
+                parsed = _parse_images(stream.elements(), path, lay, reject, summary=True)
         elif key == "annotations" and coco:
             if stream.peek() == "[" and isinstance(raw, list):  # after the image records: streamed
                 coco_images = _coco_images(raw, path, reject)
@@ -192,18 +170,18 @@ def _parse_object(stream: JsonStream, path: Path, layout: str | None, reject) ->
                                '"images": [{"id", "file_name", "width", "height"}]')
             coco_images = _coco_images(raw, path, reject)
             _add_detections(annotations, coco_images, path, path, layout, reject)
-        return _coco_out(coco_images, reject)
+        return _coco_out(coco_images, reject), None, None
     if parsed is not None:
-        return parsed
+        return parsed, images_at, lay
     if raw is None and images_at is None:
         raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
     if raw is not None and not isinstance(raw, list):
         raise MugError(f'{path}: expected {{"images": [...]}} (see the poses schema in the README)')
     lay = given if given is not None else _check_layout(file_layout, f"{path}: \"layout\"")
     if raw is not None:
-        return _parse_images(raw, path, lay, reject)
+        return _parse_images(raw, path, lay, reject), None, None
     stream.pos = images_at
-    return _parse_images(stream.elements(), path, lay, reject)
+    return _parse_images(stream.elements(), path, lay, reject, summary=True), images_at, lay
 
 
 def _coco_id(value, where: str, what: str = "image_id"):
@@ -303,18 +281,117 @@ def load_poses(path: str | Path, coco_images: str | Path | None = None, on_error
     Raises only MugError. A bad entry (an image of our schema; a COCO detection or image record) raises, or, when
     on_error is given, is passed to on_error(MugError) and left out while every good entry comes out; more than
     MAX_BAD_ENTRIES of them stop the file with one MugError. A whole-file problem (unreadable, not JSON, no
-    "images", an unknown layout) always raises. The file is read entry by entry (see MAX_POSES_BYTES)."""
+    "images", an unknown layout) always raises. All entries in memory: open_poses holds one at a time."""
+    return list(open_poses(path, coco_images, on_error, layout))
+
+
+def open_poses(path: str | Path, coco_images: str | Path | None = None, on_error=None,
+               layout: str | None = None) -> "PosesFile":
+    """load_poses' file checked whole now (the same errors, the same on_error), its images read when they are
+    wanted (PosesFile): what `mug infer --poses` runs on, so that a big file never sits in memory as arrays."""
     path = Path(path)
     layout = _check_layout(layout, "layout")
     reject = _rejecter(path, on_error)
+    stamp = _stamp(path)
     stream = JsonStream.open(path, "poses file", MAX_POSES_BYTES)
     try:
-        return _load(stream, path, coco_images, layout, reject)
+        out, images_at, lay = _load(stream, path, coco_images, layout, reject)
     finally:
         stream.close()
+    if images_at is None:
+        return PosesFile.of(out)
+    return PosesFile(path, [n for n, _ in out], [p for _, p in out], images_at=images_at, layout=lay, stamp=stamp)
 
 
-def _load(stream: JsonStream, path: Path, coco_images, layout: str | None, reject) -> list[ImagePoses]:
+def _stamp(path: Path) -> tuple | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None  # JsonStream.open says why
+    return st.st_size, st.st_mtime_ns
+
+
+class PosesFile:
+    """The good images of a poses file (open_poses), in its order: names and people counts in hand, each image's
+    keypoints parsed again from the file when it is wanted (iteration, reader()), so a run holds a name and a count
+    per image, not every person's arrays (0.25 kB a person: 345 MB for a 512 MiB file of 100 people an image). COCO
+    inputs are gathered from all over their file and stay in memory (PosesFile.of). A file changed since it was
+    checked is refused (MugError) rather than read as something else."""
+
+    def __init__(self, path: Path | None, names: list[str], people: list[int], entries: list | None = None,
+                 images_at: int | None = None, layout: str | None = None, stamp: tuple | None = None):
+        self.path, self.names, self.people = path, names, people
+        self._entries, self._images_at, self._layout, self._stamp = entries, images_at, layout, stamp
+
+    @classmethod
+    def of(cls, entries: list[ImagePoses]) -> "PosesFile":
+        """Entries already in memory."""
+        return cls(None, [e.name for e in entries], [e.keypoints.num_people for e in entries], entries=list(entries))
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __iter__(self):
+        if self._entries is not None:
+            yield from self._entries
+            return
+        stream = JsonStream.open(self.path, "poses file", MAX_POSES_BYTES)
+        try:
+            if _stamp(self.path) != self._stamp:
+                raise self._changed()
+            stream.pos = self._images_at
+            k = 0
+            for i, img in enumerate(stream.elements()):
+                try:
+                    e = _parse_image(img, f"{self.path}: images[{i}]", self._layout)
+                except MugError:
+                    continue  # refused when the file was checked (open_poses' on_error)
+                if k >= len(self.names) or (e.name, e.keypoints.num_people) != (self.names[k], self.people[k]):
+                    raise self._changed()
+                k += 1
+                yield e
+        finally:
+            stream.close()
+        if k != len(self.names):
+            raise self._changed()
+
+    def _changed(self) -> MugError:
+        return MugError(f"{self.path}: the poses file changed while it was read; run the command again")
+
+    def reader(self, keep: int = 64) -> "Callable[[int], ImagePoses | MugError]":
+        """get(k) -> image k (or the MugError that stopped its reading), for the engine's reader threads: read on
+        from the last one asked (a lock), the last `keep` kept; one asked before those reads the file again."""
+        if self._entries is not None:
+            return self._entries.__getitem__
+        lock = threading.Lock()
+        kept: OrderedDict = OrderedDict()
+        state: list = [None, 0]  # the iteration in hand, the index it gives next
+
+        def get(k: int):
+            with lock:
+                if k in kept:
+                    return kept[k]
+                if state[0] is None or k < state[1]:
+                    state[:] = [iter(self), 0]
+                try:
+                    while state[1] <= k:
+                        kept[state[1]] = next(state[0])
+                        state[1] += 1
+                        if len(kept) > keep:
+                            kept.popitem(last=False)
+                except StopIteration:
+                    state[0] = None
+                    return self._changed()
+                except MugError as exc:
+                    state[0] = None
+                    return exc
+                return kept[k]
+
+        return get
+
+
+def _load(stream: JsonStream, path: Path, coco_images, layout: str | None,
+          reject) -> tuple[list, int | None, str | None]:
     first = stream.peek()
     if first == "[":
         if coco_images is None:
@@ -325,7 +402,7 @@ def _load(stream: JsonStream, path: Path, coco_images, layout: str | None, rejec
         images = _coco_images(_read_coco_images(images_path), images_path, reject)
         _add_detections(stream.elements(), images, images_path, path, layout, reject)
         stream.end()
-        return _coco_out(images, reject)
+        return _coco_out(images, reject), None, None
     if first == "{":
         return _parse_object(stream, path, layout, reject)
     stream.value()

@@ -26,7 +26,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import TYPE_CHECKING, Callable, Iterator
 
 import numpy as np
 
@@ -36,6 +36,9 @@ from .errors import MugError
 from .joints import NUM_JOINTS
 from .keypoints import ImagePoses, Keypoints2D
 from .motion import Clip
+
+if TYPE_CHECKING:
+    from .poses import PosesFile
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +191,7 @@ def poses_meta(path: Path, video: bool = False) -> dict:
     return {k: data[k] for k in ("video", "fps") if k in data} if isinstance(data, dict) else {}
 
 
-def poses_source(path: Path, entries: list[ImagePoses], fps: float | None = None,
+def poses_source(path: Path, entries: list[ImagePoses] | PosesFile, fps: float | None = None,
                  meta: dict | None = None) -> VideoSource:
     """A poses file's entries as the frames, in the file's order; its "fps" key gives the rate, its "video" key may
     name the clip (beside the poses file) whose pixels the preview draws on. meta: poses_meta(path), if read."""
@@ -210,7 +213,7 @@ def poses_source(path: Path, entries: list[ImagePoses], fps: float | None = None
         if clip is not None and clip.is_file():
             yield from clip_source(clip).pixels()
         else:
-            for i, _ in enumerate(entries):
+            for i in range(len(entries)):
                 yield i, None
 
     return VideoSource(f"poses {Path(path).resolve()}", rate, src, frames, images, needs_2d=False)

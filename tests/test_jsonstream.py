@@ -94,6 +94,23 @@ def test_rewinding_to_a_passed_position_reads_the_file_again(tmp_path, small_chu
     assert keys == ["images", "layout"]
 
 
+def test_a_fresh_stream_set_to_a_later_position_reads_on_to_it(tmp_path, small_chunks):
+    doc = {"head": ["é" * 300] * 5, "images": [{"name": f"a{i}", "x": "é€" * i} for i in range(100)]}
+    path = tmp_path / "d.json"
+    path.write_text(json.dumps(doc, ensure_ascii=False, indent=1))
+    small_chunks(64, 16)
+    first = JsonStream.open(path, "poses file", 2**20)
+    for key in first.members():
+        if key == "images":
+            at = first.peek() and first.pos
+            break
+        first.skip()
+    first.close()
+    again = JsonStream.open(path, "poses file", 2**20)  # a new handle: nothing of the file read but its first chunk
+    again.pos = at
+    assert at > 1000 and list(again.elements()) == doc["images"]
+
+
 def test_search_finds_a_key_beyond_the_buffer_and_across_chunk_ends(tmp_path, small_chunks):
     path = tmp_path / "d.json"
     body = "[" + ",".join(["1"] * 5000) + "]"

@@ -433,3 +433,52 @@ def test_a_coco_dataset_file_reads_as_poses(tmp_path):
     assert score[3] == 0 and score[4] == 1 and score[0] == 1
     np.testing.assert_allclose(out[0].keypoints.xy[0, 5], [105, 30])
     np.testing.assert_allclose(out[0].keypoints.box_xyxy[0], [90, 10, 130, 60])
+
+
+def _same(a, b) -> None:
+    assert (a.name, a.width, a.height, a.layout, a.intrinsics) == (b.name, b.width, b.height, b.layout, b.intrinsics)
+    np.testing.assert_array_equal(a.keypoints.xy, b.keypoints.xy)
+    np.testing.assert_array_equal(a.keypoints.score, b.keypoints.score)
+
+
+def test_open_poses_checks_the_file_and_reads_each_image_again_when_wanted(tmp_path, monkeypatch):
+    from mugcli.jsonfile import JsonStream
+
+    def person(i):
+        return {"keypoints": [[100 + i + j, 200 + j, 0.9] for j in range(17)]}
+
+    images = [image(f"im{i:02d}.jpg", people=[person(i)] * (i % 3)) for i in range(40)]
+    images[7]["width"] = -1  # refused, when checked and again when read
+    p = write(tmp_path, {"images": images, "layout": "coco17"})  # a layout after the images: read twice
+    monkeypatch.setattr(JsonStream, "CHUNK", 256)
+    monkeypatch.setattr(JsonStream, "MARGIN", 64)
+    whole, errors = load_collecting(p)
+    bad = []
+    pf = poses.open_poses(p, on_error=bad.append)
+    assert len(errors) == len(bad) == 1 and "images[7]" in str(bad[0])
+    assert pf._entries is None and len(pf) == 39  # names and counts in hand, no arrays
+    assert pf.names == [e.name for e in whole] and pf.people == [e.keypoints.num_people for e in whole]
+    for a, b in zip(pf, whole, strict=True):
+        _same(a, b)
+    get = pf.reader(keep=4)
+    for k in (10, 12, 11, 30, 2, 38, 38):  # ahead, behind within the kept, before them (the file read again)
+        _same(get(k), whole[k])
+    assert get(38) is get(38)
+
+
+def test_a_poses_file_changed_after_its_check_is_refused_not_misread(tmp_path):
+    p = write(tmp_path, {"images": [image(f"im{i}.jpg") for i in range(5)]})
+    pf = poses.open_poses(p)
+    write(tmp_path, {"images": [image(f"other{i}.jpg") for i in range(5)]})
+    err = pf.reader()(0)
+    assert isinstance(err, MugError) and "changed while it was read" in str(err)
+    with pytest.raises(MugError, match="changed"):
+        list(pf)
+
+
+def test_coco_results_stay_in_memory(tmp_path):
+    meta = write(tmp_path, {"images": [{"id": 1, "file_name": "a.jpg", "width": 640, "height": 480}]}, "meta.json")
+    det = write(tmp_path, [{"image_id": 1, "keypoints": [v for r in KP17 for v in (r[0], r[1], 2)], "score": 0.9}])
+    pf = poses.open_poses(det, meta)
+    assert pf._entries is not None and pf.names == ["a.jpg"] and pf.people == [1]
+    assert pf.reader()(0) is pf._entries[0]
