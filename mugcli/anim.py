@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import MugError
-from .export import AXES, _pad4
+from .export import AXES, _pad4, bounds
 
 _FLOAT, _UINT = 5126, 5125
 
@@ -99,8 +99,7 @@ def export_mesh_animation(anim: TrackAnimation, axes: str = "opengl") -> bytes:
     pos_view = g.view(poses.tobytes(), 34962, 12)
     stride = poses.shape[1] * 12
     for i in range(n):
-        pos = g.accessor(pos_view, _FLOAT, poses.shape[1], "VEC3", i * stride, poses[i].min(0).tolist(),
-                         poses[i].max(0).tolist())
+        pos = g.accessor(pos_view, _FLOAT, poses.shape[1], "VEC3", i * stride, *bounds(poses[i]))
         g.doc["meshes"].append({"name": f"{anim.name}_{i:05d}", "primitives": [{"attributes": {"POSITION": pos},
                                                                                "indices": faces, "mode": 4}]})
         g.doc["nodes"].append({"name": f"{anim.name}_{i:05d}", "mesh": i, "scale": [1.0 if i == 0 else 0.0] * 3})

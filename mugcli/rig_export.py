@@ -97,8 +97,8 @@ class _Glb:
         if normalized:
             acc["normalized"] = True
         if minmax:
-            flat = np.asarray(array, np.float64).reshape(-1, n)
-            acc["min"], acc["max"] = flat.min(0).tolist(), flat.max(0).tolist()
+            cols = np.asarray(array, np.float64).reshape(-1, n).T.copy()  # rows: fast reductions (export.bounds)
+            acc["min"], acc["max"] = cols.min(1).tolist(), cols.max(1).tolist()
         self.doc["accessors"].append(acc)
         return len(self.doc["accessors"]) - 1
 

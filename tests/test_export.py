@@ -147,3 +147,13 @@ def test_nan_mesh_refused_before_any_file_is_made():
     for fmt in ("obj", "ply", "glb", "npz"):
         with pytest.raises(MugError, match="NaN"):
             mesh_files(fmt, [TET_V, bad], TET_F, [TET_V[:2]] * 2, [TET_V[0]] * 2)
+
+
+def test_bounds_are_the_column_min_and_max():
+    from mugcli.export import bounds
+
+    rng = np.random.default_rng(3)
+    for shape in ((13718, 3), (5, 4), (1, 3)):
+        v = rng.normal(0, 100, shape).astype(np.float32)
+        lo, hi = bounds(v)
+        assert lo == v.min(0).tolist() and hi == v.max(0).tolist()
