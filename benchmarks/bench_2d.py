@@ -162,6 +162,8 @@ def main(argv=None) -> int:
     ap.add_argument("--refine", action="store_true", help="bottom-up: a second MultiPose call on each person's "
                     "crop (multipose.refine_people, mug infer --refine)")
     ap.add_argument("--mp-tiles", type=int, default=0, help="bottom-up: also an n x n grid of tiles")
+    ap.add_argument("--mp-windows", action="store_true", help="bottom-up: wide images through their square windows "
+                    "only (before 2026-12-25), not first one call on the whole image (multipose.MULTIPOSE_ONE_CALL)")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"no data at {args.data}")
@@ -169,6 +171,8 @@ def main(argv=None) -> int:
     stage = Stage2D(args.detector_model, args.pose_model, min_score=args.min_score, max_people=args.max_people,
                       tiles=not args.no_tiles, second_pass=not args.no_second_pass, threads=args.threads,
                       stage=args.stage, refine=args.refine, multipose_tiles=args.mp_tiles)
+    if args.mp_windows and hasattr(stage.pose, "one_call"):
+        stage.pose.one_call = 0.0
     print(f"{'folder':10s} {'images':>6s} {'GT':>4s} {'found':>5s} {'recall':>7s} {'pred':>5s} {'FP':>4s} "
           f"{'FP/pred':>7s} {'FP*':>4s} {'FP*/pred':>8s} {'PCK@0.2':>8s} {'ms/img':>7s}")
     rows = []

@@ -29,6 +29,7 @@ MULTIPOSE_MAX = 6  # people the model returns at most
 MULTIPOSE_WIDE = 1.5  # images wider than this x their height go through square windows (multipose_windows)
 MULTIPOSE_OVERLAP = 0.25
 MULTIPOSE_MAX_WINDOWS = 16
+MULTIPOSE_ONE_CALL = 2.0  # images up to this x as wide as tall: first one call at the windows' scale (run)
 REFINE_GROW = 1.4  # refinement crop: a square this many times the person's box's long side, about its centre
 REFINE_MAX_SIDE = 0.7  # refine only people whose crop would be smaller than this x the image's long side
 REFINE_MAX_PEOPLE = 8  # at most this many crops an image (the smallest people first)
@@ -60,11 +61,13 @@ class MultiPoseEstimator:
         self.input_name, self.side, self.min_pose_score = inp.name, side, min_pose_score
         self.refine = refine  # a second call on a crop about each person found (refine_people)
         self.tiles = tiles  # also an n x n grid of overlapping tiles (0: none)
+        self.one_call = MULTIPOSE_ONE_CALL  # run: the widest image read in one call first (0: windows only)
 
-    def preprocess(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """BGR image -> (1, H, W, 3) int32 RGB input and the (x, y) factors from normalised input to image px."""
+    def preprocess(self, image: np.ndarray, short: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """BGR image -> (1, H, W, 3) int32 RGB input and the (x, y) factors from normalised input to image px. The
+        long side scaled to self.side (short: the short side, as each square window of a wide image is)."""
         h, w = image.shape[:2]
-        s = self.side / max(h, w)
+        s = self.side / (min(h, w) if short else max(h, w))
         nw, nh = max(1, round(w * s)), max(1, round(h * s))
         small = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
         pw, ph = (-(-v // MULTIPOSE_STRIDE) * MULTIPOSE_STRIDE for v in (nw, nh))
@@ -125,6 +128,16 @@ class MultiPoseEstimator:
         h, w = image.shape[:2]
         parts, full = [], False
         windows = multipose_windows(w, h)
+        if len(windows) > 1 and w <= self.one_call * h and self.tiles <= 1:
+            # one call on the whole image at the windows' scale (its short side at self.side: people as large as
+            # in a window), for one call's cost instead of 2-3 (12 -> 19 ms for 3 windows of a 16:9 photo); only
+            # a call that returns its MULTIPOSE_MAX people (there may be more) is read again through the windows
+            x, to_px = self.preprocess(image, short=True)
+            people = self.postprocess(self.session.run(None, {self.input_name: x})[0], to_px, (w, h))
+            if people.num_people < MULTIPOSE_MAX:
+                if self.refine and people.num_people:
+                    people = self.refine_people(image, people)
+                return people, False
         if self.tiles > 1:
             windows = windows + tile_windows(w, h, self.tiles)
         for x0, y0, ww, wh in windows:

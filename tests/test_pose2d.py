@@ -382,10 +382,58 @@ def test_multipose_places_each_windows_people_in_the_image(tmp_path):
     kp[:, 0], kp[:, 1], kp[:, 2] = np.linspace(0.2, 0.8, 17), 0.5, 0.9
     rows[0, :51], rows[0, 51:56] = kp.ravel(), [0.2, 0.4, 0.8, 0.6, 0.8]
     est = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
+    est.one_call = 0.0  # windows only
     kp2d = est(np.zeros((720, 1280, 3), np.uint8))  # windows at x 0, 280, 560, each 720 px: to_px = 720
     assert kp2d.num_people == 3
     np.testing.assert_allclose(np.sort(kp2d.xy[:, JOINT_INDEX["nose"], 0]), [360, 640, 920], atol=1e-3)
     np.testing.assert_allclose(np.sort(kp2d.box_xyxy[:, 0]), [288, 568, 848], atol=1e-3)
+
+
+def _counted(est) -> list:
+    shapes, run = [], est.session.run
+
+    def counting(names, feed):
+        shapes.append(next(iter(feed.values())).shape)
+        return run(names, feed)
+
+    est.session = type("Counted", (), {"run": staticmethod(counting)})()
+    return shapes
+
+
+def test_a_wide_image_is_one_call_at_the_windows_scale_unless_it_is_full(tmp_path):
+    from mugcli.multipose import MULTIPOSE_MAX, MultiPoseEstimator
+
+    rows = np.zeros((MULTIPOSE_MAX, 56))
+    kp = np.zeros((17, 3))
+    kp[:, 0], kp[:, 1], kp[:, 2] = np.linspace(0.2, 0.8, 17), 0.5, 0.9
+    rows[0, :51], rows[0, 51:56] = kp.ravel(), [0.2, 0.4, 0.8, 0.6, 0.8]
+    est = MultiPoseEstimator(fake_multipose(tmp_path / "mp.onnx", rows), threads=1)
+    shapes = _counted(est)
+    kp2d, full = est.run(np.zeros((720, 1280, 3), np.uint8))
+    # the short side 720 -> 256 as in a window: 455 x 256 of content, padded to 480 x 256; to_px x = 480 * 1280 / 455
+    assert shapes == [(1, 256, 480, 3)] and kp2d.num_people == 1 and not full
+    np.testing.assert_allclose(kp2d.xy[0, JOINT_INDEX["nose"]], [0.5 * 480 * 1280 / 455, 0.2 * 720], atol=1e-2)
+    assert est.run(np.zeros((720, 1600, 3), np.uint8))[0].num_people == 3  # wider than 2:1: the windows
+    rows[:, 55] = 0.8  # the call returns its limit: there may be more people, read through the 3 windows
+    full_est = MultiPoseEstimator(fake_multipose(tmp_path / "full.onnx", rows), threads=1)
+    shapes = _counted(full_est)
+    full_est.run(np.zeros((720, 1280, 3), np.uint8))
+    assert shapes == [(1, 256, 480, 3)] + [(1, 256, 256, 3)] * 3
+
+
+def test_the_shipped_multipose_reads_a_wide_input(tmp_path):
+    from mugcli.multipose import MULTIPOSE_PATH, MultiPoseEstimator
+
+    est = MultiPoseEstimator(MULTIPOSE_PATH, threads=1)
+    img = cv2.imread(str(Path(__file__).resolve().parents[1] / "examples" / "astronaut.jpg"))
+    pad = np.zeros_like(img)[:, : img.shape[1] // 3]
+    wide = np.concatenate([pad, img, pad], 1)  # 5:3
+    one, _ = est.run(wide)
+    est.one_call = 0.0
+    windows, _ = est.run(wide)
+    assert one.num_people >= 1 and windows.num_people >= 1
+    d = np.abs(one.xy[0] - windows.xy[0])[one.score[0] > 0.5]  # the same person, found both ways
+    assert d.size and np.median(d) < 0.02 * wide.shape[0]
 
 
 def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
