@@ -2,7 +2,7 @@
 
     python benchmarks/bench_poses_memory.py --mib 512 --people 100     # the issue-25 shape: 100 people an image
     python benchmarks/bench_poses_memory.py --mib 512 --people 1       # many small entries
-    python benchmarks/bench_poses_memory.py --mib 512 --coco           # COCO keypoint results + an image list
+    python benchmarks/bench_poses_memory.py --mib 512 --coco --coco-people 5   # COCO results + an image list
     python benchmarks/bench_poses_memory.py --mib 512 --infer 60       # `mug infer --poses` itself, stopped at 60 s
 
 Writes the file into a temporary folder and, in a fresh process (its own peak: VmHWM, not ru_maxrss, which a child
@@ -70,21 +70,22 @@ def write_ours(path: Path, target: int, people: int) -> int:
     return n
 
 
-def write_coco(path: Path, meta: Path, target: int) -> int:
+def write_coco(path: Path, meta: Path, target: int, per_image: int = 4) -> int:
     n = 0
     with open(path, "w") as fh:
         fh.write("[")
         size = 2
         while True:
             rows = ",".join(f"{300.25 + n % 50 + 10 * (k % 2):.2f},{100.5 + 20 * k:.2f},2" for k in range(17))
-            det = f'{{"image_id":{n // 4},"category_id":1,"keypoints":[{rows}],"score":0.9}}'
+            det = f'{{"image_id":{n // per_image},"category_id":1,"keypoints":[{rows}],"score":0.9}}'
             if size + len(det) + 1 > target:
                 break
             fh.write(("," if n else "") + det)
             size += len(det) + 1
             n += 1
         fh.write("]")
-    images = [{"id": i, "file_name": f"im{i:07d}.jpg", "width": 640, "height": 480} for i in range(n // 4 + 1)]
+    images = [{"id": i, "file_name": f"im{i:07d}.jpg", "width": 640, "height": 480}
+              for i in range(n // per_image + 1)]
     meta.write_text(json.dumps({"images": images}))
     return n
 
@@ -93,7 +94,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mib", type=float, default=512, help="file size, MiB")
     ap.add_argument("--people", type=int, default=100, help="people an image (our schema)")
-    ap.add_argument("--coco", action="store_true", help="COCO keypoint results (4 people an image) + an image list")
+    ap.add_argument("--coco", action="store_true", help="COCO keypoint results + an image list")
+    ap.add_argument("--coco-people", type=int, default=4, help="--coco: detections an image")
     ap.add_argument("--infer", type=float, default=None, metavar="SECONDS",
                     help="run mug infer --poses on the file for this long (then Ctrl-C) instead of reading it")
     args = ap.parse_args()
@@ -101,12 +103,13 @@ def main() -> None:
         path = Path(tmp) / "poses.json"
         extra = []
         if args.coco:
-            n = write_coco(path, Path(tmp) / "meta.json", int(args.mib * 2**20))
+            n = write_coco(path, Path(tmp) / "meta.json", int(args.mib * 2**20), args.coco_people)
             extra = [str(Path(tmp) / "meta.json")]
         else:
             n = write_ours(path, int(args.mib * 2**20), args.people)
         size = path.stat().st_size
-        kind = "COCO results" if args.coco else f"our schema, {args.people} people an image"
+        kind = (f"COCO results, {args.coco_people} people an image" if args.coco
+                else f"our schema, {args.people} people an image")
         head = f"{kind}: {size / 2**20:.0f} MiB file ({n} {'detections' if args.coco else 'entries'})"
         if args.infer is not None:
             if args.coco:

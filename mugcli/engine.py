@@ -246,7 +246,8 @@ def _groups(items: list, batch: int, people_of: Callable = _people_of) -> tuple[
     groups: dict = {}
     members: list[list] = []
     people = 0
-    for name, item in items:
+    for pair in items:
+        name, item = pair
         n = people_of(item)
         if n is None or name in groups:
             continue
@@ -254,7 +255,7 @@ def _groups(items: list, batch: int, people_of: Callable = _people_of) -> tuple[
             members.append([])
             people = 0
         groups[name] = len(members) - 1
-        members[-1].append((name, item))
+        members[-1].append(pair)  # the input's own pair: no copy kept (a poses file may hold 10^5 images)
         people += n
     return groups, members
 

@@ -27,7 +27,7 @@ record), the other entries going on when load_poses has an on_error: values that
 are not non-empty strings; width/height outside 1 .. MAX_IMAGE_SIDE_PX; fx, fy outside FOCAL_RANGE_PX; a principal
 point, keypoint or box corner far outside the image (x outside [-10 W, 11 W], y outside [-10 H, 11 H]); scores outside
 0..1; more than MAX_PEOPLE people in one image; a row count that does not fit the layout. A file over MAX_POSES_BYTES
-is refused before it is read; more than MAX_BAD_ENTRIES bad entries stop the file.
+is refused before it is read; more than MAX_BAD_ENTRIES bad entries or MAX_POSES_IMAGES images stop the file.
 """
 from __future__ import annotations
 
@@ -64,9 +64,12 @@ from .pose_values import (  # noqa: F401  (keypoints_from_rows, parse_intrinsics
 
 MAX_POSES_BYTES = 512 * 2**20
 """A poses (or COCO image list) file larger than this, bytes, is refused before it is read (512 MiB). Such files are
-read entry by entry, their text a chunk at a time (jsonfile.JsonStream.open), each entry kept as arrays (~0.25 kB a
-person): 438 MB at this limit with 100 people an image, 0.86 MB per MiB of file (`python
-benchmarks/bench_poses_memory.py --mib 512 --people 100`)."""
+read entry by entry, their text a chunk at a time (jsonfile.JsonStream.open); `mug infer --poses` keeps a name and
+a people count per image (open_poses), each image's arrays only while it is made."""
+MAX_POSES_IMAGES = 300_000
+"""Images of one poses file (or COCO image list) at most: a run keeps ~0.5 kB per image (its name, folder, place in
+the batches), 424 MB at 404,383 images against 214 MB for a small file (`python benchmarks/bench_poses_memory.py
+--mib 172 --people 1 --infer 100`); a larger set is split into several files, each run into the same --out."""
 MAX_BAD_ENTRIES = 1000
 """Bad entries of one file after which load_poses stops with one MugError: a file this broken is no poses file."""
 
@@ -119,6 +122,8 @@ def _parse_images(images, path: Path, layout: str | None, reject, summary: bool 
     (name, people) of each, PosesFile reads them again when they are wanted)."""
     out = []
     for i, img in enumerate(images):
+        if i >= MAX_POSES_IMAGES:
+            raise _too_many_images(path)
         try:
             e = _parse_image(img, f"{path}: images[{i}]", layout)
             out.append((e.name, e.keypoints.num_people) if summary else e)
@@ -184,6 +189,11 @@ def _parse_object(stream: JsonStream, path: Path, layout: str | None, reject) ->
     return _parse_images(stream.elements(), path, lay, reject, summary=True), images_at, lay
 
 
+def _too_many_images(path: Path) -> MugError:
+    return MugError(f"{path}: more than {MAX_POSES_IMAGES} images; split it into files of at most {MAX_POSES_IMAGES} "
+                    "(each run into the same --out)")
+
+
 def _coco_id(value, where: str, what: str = "image_id"):
     if isinstance(value, bool) or not isinstance(value, (int, str)):
         raise MugError(f"{where}: {what} must be an integer or a string, got {_show(value)}")
@@ -192,6 +202,8 @@ def _coco_id(value, where: str, what: str = "image_id"):
 
 def _coco_images(records: list, images_path: Path, reject) -> tuple[dict, set]:
     """A COCO file's "images" records -> ({id: [where, name, (w, h), people]}, ids refused)."""
+    if len(records) > MAX_POSES_IMAGES:
+        raise _too_many_images(images_path)
     images: dict = {}
     refused: set = set()  # ids of image records refused (their detections go with them, unreported)
     for i, rec in enumerate(records):

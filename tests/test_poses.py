@@ -482,3 +482,15 @@ def test_coco_results_stay_in_memory(tmp_path):
     pf = poses.open_poses(det, meta)
     assert pf._entries is not None and pf.names == ["a.jpg"] and pf.people == [1]
     assert pf.reader()(0) is pf._entries[0]
+
+
+def test_a_poses_file_of_too_many_images_is_one_line(tmp_path, monkeypatch):
+    monkeypatch.setattr(poses, "MAX_POSES_IMAGES", 3)
+    assert len(poses.open_poses(write(tmp_path, {"images": [image(f"{i}.jpg") for i in range(3)]}))) == 3
+    p = write(tmp_path, {"images": [image(f"{i}.jpg") for i in range(4)]})
+    with pytest.raises(MugError, match=r"more than 3 images; split it"):
+        poses.open_poses(p, on_error=lambda e: None)
+    meta = write(tmp_path, {"images": [{"id": i, "file_name": f"{i}.jpg", "width": 64, "height": 48}
+                                       for i in range(4)]}, "meta.json")
+    with pytest.raises(MugError, match=r"meta.json: more than 3 images"):
+        poses.open_poses(write(tmp_path, [], "det.json"), meta)
