@@ -245,17 +245,28 @@ def _add_detections(results, coco_images: tuple[dict, set], images_path: Path, p
             image[4] += 1
             if image[4] > MAX_PEOPLE:  # the image is refused at the end; no need to keep more of its people
                 continue
-            image[3].append(_parse_person(det, f"{where} (image_id {_show(key)})", layout, image[2], xywh=True))
+            rows, name, pscore, box = _parse_person(det, f"{where} (image_id {_show(key)})", layout, image[2],
+                                                    xywh=True)
+            # one float32 array a person (rows, box, score): 0.35 kB, not the 1.3 kB of the parsed arrays
+            image[3].append((np.concatenate([rows.ravel(), box, [np.nan if pscore is None else pscore]])
+                             .astype(np.float32), name))
         except MugError as exc:
             reject(exc)
 
 
 def _coco_out(coco_images: tuple[dict, set], reject) -> list[ImagePoses]:
     out = []
-    for where, name, size, people, count in coco_images[0].values():
+    for image in coco_images[0].values():
+        where, name, size, packed, count = image
+        image[3] = None  # each image's packed people freed as its arrays are made
         if count > MAX_PEOPLE:
             reject(_too_many(where, count))
             continue
+        people = []
+        for row, layout in packed:
+            pscore = float(row[-1])
+            people.append((row[:-5].astype(np.float64).reshape(-1, 3), layout, None if np.isnan(pscore) else pscore,
+                           row[-5:-1].astype(np.float64)))
         names = {p[1] for p in people}
         out.append(ImagePoses(name, size[0], size[1], stack_people(_map_people(people)),
                               layout=names.pop() if len(names) == 1 else "coco17"))
