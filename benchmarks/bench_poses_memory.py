@@ -43,7 +43,8 @@ def peak():
 atexit.register(peak)
 threading.Timer(float(sys.argv[3]), lambda: os.kill(os.getpid(), signal.SIGINT)).start()
 from mugcli.cli import main
-main(["infer", "--poses", sys.argv[1], "--out", sys.argv[2], "--format", "npz"])
+main(["infer", "--poses", sys.argv[1], "--out", sys.argv[2], "--format", "npz"]
+     + (["--coco-images", sys.argv[4]] if len(sys.argv) > 4 else []))
 """
 
 
@@ -112,10 +113,8 @@ def main() -> None:
                 else f"our schema, {args.people} people an image")
         head = f"{kind}: {size / 2**20:.0f} MiB file ({n} {'detections' if args.coco else 'entries'})"
         if args.infer is not None:
-            if args.coco:
-                sys.exit("--infer runs our schema only")
             out = Path(tmp) / "out"
-            r = subprocess.run([sys.executable, "-c", INFER, str(path), str(out), str(args.infer)],
+            r = subprocess.run([sys.executable, "-c", INFER, str(path), str(out), str(args.infer), *extra],
                                capture_output=True, text=True)
             peak = [ln.split()[1] for ln in r.stderr.splitlines() if ln.startswith("PEAK")]
             if not peak:

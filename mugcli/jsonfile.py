@@ -246,12 +246,16 @@ class JsonStream:
             return False
         raise self._error("Expecting ',' delimiter", self.pos - 1)
 
-    def elements(self):
-        """The elements of the list that comes next, one at a time."""
+    def elements(self, starts=None):
+        """The elements of the list that comes next, one at a time (starts: a list or array('q') that gets each
+        element's character position as it is read)."""
         if self._open("["):
             return
         more = True
         while more:
+            if starts is not None:
+                self.peek()
+                starts.append(self._pos)
             yield self.value()
             more = self._next("]")
 

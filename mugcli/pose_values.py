@@ -5,17 +5,30 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 
 from .constants import FOCAL_RANGE_PX, MAX_IMAGE_SIDE_PX, MAX_PEOPLE
 from .errors import MugError
 from .joints import LAYOUTS, layout_for_count, layout_to_19
+from .keypoints import ImagePoses, stack_people
 
 FAR_SIDES = 10
 """Keypoints, box corners and principal points may lie at most this many image sizes outside the image (as
 camera.Camera's principal point): x in [-10 W, 11 W], y in [-10 H, 11 H]."""
 _MAX_ROWS = max(len(names) for names in LAYOUTS.values())
+MAX_POSES_BYTES = 512 * 2**20
+"""A poses (or COCO image list) file larger than this, bytes, is refused before it is read (512 MiB). Such files are
+read entry by entry, their text a chunk at a time (jsonfile.JsonStream.open); `mug infer --poses` keeps a name and
+a people count per image (open_poses), each image's arrays only while it is made."""
+MAX_POSES_IMAGES = 300_000
+"""Images of one poses file (or COCO image list) at most: a run keeps ~0.5 kB per image (its name, folder, place in
+the batches), 424 MB at 404,383 images against 214 MB for a small file (`python benchmarks/bench_poses_memory.py
+--mib 172 --people 1 --infer 100`); a larger set is split into several files, each run into the same --out."""
+MAX_BAD_ENTRIES = 1000
+"""Bad entries of one file after which load_poses stops with one MugError: a file this broken is no poses file."""
+
 
 
 def _show(value) -> str:
@@ -234,3 +247,41 @@ def _map_people(people: list[tuple]) -> list[tuple]:
 def _too_many(where: str, n: int) -> MugError:
     return MugError(f"{where}: {n} people, more than the {MAX_PEOPLE} one image may hold; keep the best-scored "
                     f"{MAX_PEOPLE} or split the image")
+
+
+def _too_many_images(path: Path) -> MugError:
+    return MugError(f"{path}: more than {MAX_POSES_IMAGES} images; split it into files of at most {MAX_POSES_IMAGES} "
+                    "(each run into the same --out)")
+
+
+def _parse_image(img, where: str, layout: str | None) -> ImagePoses:
+    if not isinstance(img, dict):
+        raise MugError(f'{where}: must be an object {{"name", "width", "height", "people"}}, got {_show(img)}')
+    name = _name(img.get("name"), where)
+    where = f"{where} ({_show_name(name)})"
+    size = (_side(img.get("width"), f"{where}.width"), _side(img.get("height"), f"{where}.height"))
+    intrinsics = parse_intrinsics(img.get("intrinsics"), where, size)
+    people_in = img.get("people", [])
+    if not isinstance(people_in, list):
+        raise MugError(f'{where}.people: must be a list of {{"keypoints": [...]}}, got {_show(people_in)}')
+    if len(people_in) > MAX_PEOPLE:
+        raise _too_many(where, len(people_in))
+    people = [_parse_person(p, f"{where}.people[{k}]", layout, size) for k, p in enumerate(people_in)]
+    names = {p[1] for p in people}  # the image's layout when its people agree (joints.is_centre_layout)
+    return ImagePoses(name, size[0], size[1], stack_people(_map_people(people)), intrinsics,
+                      layout=names.pop() if len(names) == 1 else layout)
+
+
+def _parse_images(images, path: Path, layout: str | None, reject, summary: bool = False) -> list:
+    """Our schema's image entries (any iterable: a list, or a stream's elements) -> their ImagePoses (summary: only
+    (name, people) of each, PosesFile reads them again when they are wanted)."""
+    out = []
+    for i, img in enumerate(images):
+        if i >= MAX_POSES_IMAGES:
+            raise _too_many_images(path)
+        try:
+            e = _parse_image(img, f"{path}: images[{i}]", layout)
+            out.append((e.name, e.keypoints.num_people) if summary else e)
+        except MugError as exc:
+            reject(exc)
+    return out

@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mugcli import poses
+from mugcli import pose_values, poses
 from mugcli.constants import MAX_PEOPLE
 from mugcli.errors import MugError
 from mugcli.joints import JOINT_INDEX, LAYOUTS, NECK, ROOT, layout_to_19
@@ -476,16 +476,39 @@ def test_a_poses_file_changed_after_its_check_is_refused_not_misread(tmp_path):
         list(pf)
 
 
-def test_coco_results_stay_in_memory(tmp_path):
-    meta = write(tmp_path, {"images": [{"id": 1, "file_name": "a.jpg", "width": 640, "height": 480}]}, "meta.json")
-    det = write(tmp_path, [{"image_id": 1, "keypoints": [v for r in KP17 for v in (r[0], r[1], 2)], "score": 0.9}])
-    pf = poses.open_poses(det, meta)
-    assert pf._entries is not None and pf.names == ["a.jpg"] and pf.people == [1]
-    assert pf.reader()(0) is pf._entries[0]
+def test_coco_inputs_are_read_again_detection_by_detection(tmp_path):
+    meta = write(tmp_path, {"images": [{"id": i, "file_name": f"{i}.jpg", "width": 640, "height": 480}
+                                       for i in range(4)]}, "meta.json")
+
+    def det(i, dx, **kw):
+        return {"image_id": i, "keypoints": [v for r in KP17 for v in (r[0] + dx, r[1], 2)], "score": 0.9, **kw}
+
+    dets = [det(2, 0), det(1, 5), det(2, 9), {"image_id": 1, "keypoints": [1, 2]}, det(2, 3, bbox=[1, 2, 30, 40])]
+    lazy_file = write(tmp_path, dets, "det.json")
+    packed_file = write(tmp_path, json.dumps(dets[:-1] + [det(2, 3, bbox=[1, 2, 30, 40], note="é")],
+                                             ensure_ascii=False), "det_utf8.json")
+    bad = []
+    lazy = poses.open_poses(lazy_file, meta, bad.append)
+    packed = poses.open_poses(packed_file, meta, lambda e: None)
+    assert len(bad) == 1 and lazy._entries is None and packed._entries is not None  # not ASCII: held packed
+    assert lazy.names == packed.names == ["0.jpg", "1.jpg", "2.jpg", "3.jpg"] and lazy.people == [0, 1, 3, 0]
+    for a, b in zip(lazy, packed, strict=True):
+        _same(a, b)
+    two = lazy.reader()(2)  # the file's order within the image
+    np.testing.assert_allclose(two.keypoints.xy[:, JOINT_INDEX["nose"], 0], [100, 109, 103])
+    np.testing.assert_allclose(two.keypoints.box_xyxy[2], [1, 2, 31, 42])
+    dataset = write(tmp_path, {"images": json.loads(meta.read_text())["images"], "annotations": dets[:3]}, "gt.json")
+    gt = poses.open_poses(dataset, on_error=lambda e: None)
+    assert gt._entries is None and gt.people == [0, 1, 2, 0]
+    write(tmp_path, dets[::-1], "det.json")
+    assert "changed while it was read" in str(lazy.reader()(1))
 
 
 def test_a_poses_file_of_too_many_images_is_one_line(tmp_path, monkeypatch):
-    monkeypatch.setattr(poses, "MAX_POSES_IMAGES", 3)
+    from mugcli import posefile
+
+    for module in (pose_values, posefile):  # our schema's check, COCO's
+        monkeypatch.setattr(module, "MAX_POSES_IMAGES", 3)
     assert len(poses.open_poses(write(tmp_path, {"images": [image(f"{i}.jpg") for i in range(3)]}))) == 3
     p = write(tmp_path, {"images": [image(f"{i}.jpg") for i in range(4)]})
     with pytest.raises(MugError, match=r"more than 3 images; split it"):
