@@ -216,6 +216,26 @@ def make_photo_a(data: Path, tmp: Path) -> tuple[Path, str]:
 
 # --- the stages of one image, in this process ----------------------------------------------------------------------
 
+def movenet_calls(stage, image: np.ndarray) -> int:
+    """The MoveNet MultiPose calls the 2D stage makes on an image (a wide photo: one, or its windows: multipose.py)."""
+    pose = getattr(stage, "pose", None)
+    if pose is None or not hasattr(pose, "one_call"):
+        return len(multipose_windows(image.shape[1], image.shape[0]))
+    calls, session = [0], pose.session
+
+    class Counted:
+        def run(self, *a, **k):
+            calls[0] += 1
+            return session.run(*a, **k)
+
+    pose.session = Counted()
+    try:
+        stage(image)
+    finally:
+        pose.session = session
+    return calls[0]
+
+
 def graph_stage(recon, keypoints: Keypoints2D, camera):
     """What Reconstructor.reconstruct does before the network: drop thin people, build the scene graph."""
     keep = (keypoints.score >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
@@ -254,9 +274,9 @@ def image_stages(path: Path, worker: Worker, tmp: Path, repeat: int, detail: boo
     m("camera", lambda: make_camera(w, h, None, None, exif_focal_px(path, w, h), None))
     camera = make_camera(w, h, None, None, exif_focal_px(path, w, h), None)
     m("2d", lambda: stage(image))
+    t["windows"] = movenet_calls(stage, image)
     keypoints = stage(image)
     t["people_2d"] = keypoints.num_people
-    t["windows"] = len(multipose_windows(w, h))
     m("graph", lambda: graph_stage(recon, keypoints, camera))
     kp, graph, dropped = graph_stage(recon, keypoints, camera)
     t["people"] = kp.num_people
@@ -648,8 +668,8 @@ def report(res: dict, quick: bool) -> None:
     row("EXIF focal + camera (exif_focal_px, make_camera)", wc(a, "camera"), wc(b, "camera"),
         notes="Pillow opens the header")
     row("2D stage (Stage2D, MoveNet MultiPose)", wc(a, "2d"), wc(b, "2d"),
-        notes=f"MoveNet calls (windows): (a) {a['windows']}, (b) {int(b['windows'])} (photos wider than 3:2 run "
-        "several square windows)")
+        notes=f"MoveNet calls: (a) {a['windows']}, (b) {int(b['windows'])} (a photo wider than 3:2 and up to 2:1: one "
+        "call at its windows' scale, its windows only when that call returns 6 people)")
     row("graph + features (build_scene_graph)", wc(a, "graph"), wc(b, "graph"))
     row("MUG (MugSession.__call__)", wc(a, "mug"), wc(b, "mug"),
         notes=f"(a) {a['mug'] / max(pa, 1):.2f} ms/person; (b) {b['mug'] / max(pb, 1):.2f} ms/person")

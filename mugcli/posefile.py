@@ -125,16 +125,18 @@ class _CocoPoses(PosesFile):
     """A COCO input's images read again when wanted: each image's detections parsed from where they start in the
     file (_Found), 12 bytes a detection in hand instead of its person's arrays."""
 
-    def __init__(self, path: Path, kept: list, total: int, found: _Found, layout: str | None):
-        """kept: the image entries of _coco_images not refused; total: how many entries it made (ordinals)."""
+    def __init__(self, path: Path, images: _CocoImages, kept: list[int], found: _Found, layout: str | None):
+        """images: the image records; kept: the ordinals of those not refused."""
         image = np.frombuffer(found.image, np.int32)
         order = np.argsort(image, kind="stable")  # each image's detections in the file's order
         self._pos = np.frombuffer(found.pos, np.int64)[order] + found.bom
-        self._at = np.searchsorted(image[order], np.arange(total + 1))  # ordinal o: _pos[_at[o]:_at[o + 1]]
-        super().__init__(path, [im[1] for im in kept], [int(self._at[im[5] + 1] - self._at[im[5]]) for im in kept],
+        self._at = np.searchsorted(image[order], np.arange(len(images) + 1))  # ordinal o: _pos[_at[o]:_at[o + 1]]
+        del order, image
+        found.starts = found.pos = found.image = None
+        super().__init__(path, [images.names[o] for o in kept], [int(self._at[o + 1] - self._at[o]) for o in kept],
                          stamp=_stamp(path))
-        self._images = [(im[0], im[2], im[5]) for im in kept]  # where, (w, h), ordinal
-        self._layout = layout
+        images.ids = images.refused = images.packed = None  # where() needs the keys, names and records alone
+        self._images, self._kept, self._layout = images, np.asarray(kept, np.int32), layout
 
     def __iter__(self):
         get = self.reader()
@@ -148,7 +150,8 @@ class _CocoPoses(PosesFile):
         lock = threading.Lock()
 
         def get(k: int):
-            where, size, ordinal = self._images[k]
+            ordinal = int(self._kept[k])
+            where, size = self._images.where(ordinal), self._images.size(ordinal)
             with lock:
                 try:
                     if _stamp(self.path) != self._stamp:
@@ -193,11 +196,49 @@ def _coco_id(value, where: str, what: str = "image_id"):
     return value
 
 
-def _coco_images(records, images_path: Path, reject) -> tuple[dict, set]:
-    """A COCO file's "images" records (any iterable: a list, or a stream's elements) -> ({id: [where, name, (w, h),
-    people, detections naming it, ordinal]}, ids refused)."""
-    images: dict = {}
-    refused: set = set()  # ids of image records refused (their detections go with them, unreported)
+class _CocoImages:
+    """A COCO file's good "images" records, ordinal by ordinal in the file's order, compactly (names, sizes and
+    detection counts in arrays: ~0.2 kB an image): ids {id: ordinal}, refused (ids of records refused: their
+    detections go with them, unreported), packed (the packed path: each image's people, _add_detections)."""
+
+    def __init__(self, path: Path):
+        self.path, self.ids, self.refused = path, {}, set()
+        self.keys, self.names, self.packed = [], [], []
+        self.record, self.width, self.height, self.count = array("i"), array("i"), array("i"), array("i")
+
+    def add(self, i: int, key, name: str, size: tuple[int, int]) -> None:
+        self.ids[key] = len(self.keys)
+        self.keys.append(key)
+        self.names.append(name)
+        self.record.append(i)
+        self.width.append(size[0])
+        self.height.append(size[1])
+        self.count.append(0)
+        self.packed.append(None)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def where(self, o: int) -> str:
+        return f"{self.path}: images[{self.record[o]}] (id {_show(self.keys[o])}, {_show_name(self.names[o])})"
+
+    def size(self, o: int) -> tuple[int, int]:
+        return self.width[o], self.height[o]
+
+    def kept(self, reject) -> list[int]:
+        """The ordinals of the images not refused for more than MAX_PEOPLE detections (those rejected)."""
+        out = []
+        for o, count in enumerate(self.count):
+            if count > MAX_PEOPLE:
+                reject(_too_many(self.where(o), count))
+            else:
+                out.append(o)
+        return out
+
+
+def _coco_images(records, images_path: Path, reject) -> _CocoImages:
+    """A COCO file's "images" records (any iterable: a list, or a stream's elements) -> _CocoImages."""
+    images = _CocoImages(images_path)
     for i, rec in enumerate(records):
         if i >= MAX_POSES_IMAGES:
             raise _too_many_images(images_path)
@@ -207,65 +248,64 @@ def _coco_images(records, images_path: Path, reject) -> tuple[dict, set]:
                 raise MugError(f'{where}: must be an object {{"id", "file_name", "width", "height"}}, '
                                f"got {_show(rec)}")
             key = _coco_id(rec.get("id"), where, "id")
-            if key in images or key in refused:
+            if key in images.ids or key in images.refused:
                 raise MugError(f"{where}: id {_show(key)} appears twice; give each image its own id")
-            refused.add(key)  # until the record proves good
+            images.refused.add(key)  # until the record proves good
             name = _name(rec.get("file_name"), f"{where} (id {_show(key)})")
             where = f"{where} (id {_show(key)}, {_show_name(name)})"
             size = (_side(rec.get("width"), f"{where}.width"), _side(rec.get("height"), f"{where}.height"))
-            images[key] = [where, name, size, [], 0, len(images)]  # ..., people, detections naming it, ordinal
-            refused.discard(key)
+            images.add(i, key, name, size)
+            images.refused.discard(key)
         except MugError as exc:
             reject(exc)
-    return images, refused
+    return images
 
 
-def _add_detections(results, coco_images: tuple[dict, set], images_path: Path, path: Path, layout: str | None,
+def _add_detections(results, images: _CocoImages, images_path: Path, path: Path, layout: str | None,
                     reject, starts=None, found=None) -> None:
-    """COCO keypoint results (any iterable) -> each person added to its image of coco_images (at most MAX_PEOPLE
-    kept: an image with more is refused by _coco_out). With found (_Found): each good detection's position (from
-    starts, the element positions JsonStream.elements records) and image ordinal kept instead of its person."""
-    images, refused = coco_images
+    """COCO keypoint results (any iterable) -> each person added to its image (at most MAX_PEOPLE kept: an image
+    with more is refused later, _CocoImages.kept). With found (_Found): each good detection's position (from starts,
+    the element positions JsonStream.elements records) and image ordinal kept instead of its person."""
     for k, det in enumerate(results):
         where = f"{path}: [{k}]"
         try:
             if not isinstance(det, dict) or "image_id" not in det or "keypoints" not in det:
                 raise MugError(f'{where}: a COCO result needs "image_id" and "keypoints", got {_show(det)}')
             key = _coco_id(det["image_id"], where)
-            if key in refused:
+            if key in images.refused:
                 continue
-            if key not in images:
+            if key not in images.ids:
                 raise MugError(f"{where}: image_id {_show(key)} is not in {images_path}")
-            image = images[key]
-            image[4] += 1
-            if image[4] > MAX_PEOPLE:  # the image is refused at the end; no need to keep more of its people
+            o = images.ids[key]
+            images.count[o] += 1
+            if images.count[o] > MAX_PEOPLE:  # the image is refused at the end; no need to keep more of its people
                 continue
-            rows, name, pscore, box = _parse_person(det, f"{where} (image_id {_show(key)})", layout, image[2],
+            rows, name, pscore, box = _parse_person(det, f"{where} (image_id {_show(key)})", layout, images.size(o),
                                                     xywh=True)
             if found is not None:
                 found.pos.append(starts[k])
-                found.image.append(image[5])
+                found.image.append(o)
                 continue
             # one array a person (rows, box, score): 0.55 kB, not the 1.3 kB of the parsed arrays
-            image[3].append((np.concatenate([rows.ravel(), box, [np.nan if pscore is None else pscore]]), name))
+            if images.packed[o] is None:
+                images.packed[o] = []
+            images.packed[o].append((np.concatenate([rows.ravel(), box, [np.nan if pscore is None else pscore]]),
+                                     name))
         except MugError as exc:
             reject(exc)
 
 
-def _coco_out(coco_images: tuple[dict, set], reject) -> list[ImagePoses]:
+def _coco_out(images: _CocoImages, reject) -> list[ImagePoses]:
     out = []
-    for image in coco_images[0].values():
-        where, name, size, packed, count, _ = image
-        image[3] = None  # each image's packed people freed as its arrays are made
-        if count > MAX_PEOPLE:
-            reject(_too_many(where, count))
-            continue
+    for o in images.kept(reject):
+        packed, images.packed[o] = images.packed[o] or [], None  # each image's packed people freed as it is made
         people = []
         for row, layout in packed:
             pscore = float(row[-1])
             people.append((row[:-5].reshape(-1, 3), layout, None if np.isnan(pscore) else pscore, row[-5:-1]))
         names = {p[1] for p in people}
-        out.append(ImagePoses(name, size[0], size[1], stack_people(_map_people(people)),
+        w, h = images.size(o)
+        out.append(ImagePoses(images.names[o], w, h, stack_people(_map_people(people)),
                               layout=names.pop() if len(names) == 1 else "coco17"))
     return out
 
@@ -293,22 +333,16 @@ class _Found:
         return cls(bom)
 
 
-def _coco_file(path: Path, coco_images: tuple[dict, set], found: "_Found | None", layout: str | None,
+def _coco_file(path: Path, images: _CocoImages, found: "_Found | None", layout: str | None,
                reject) -> "PosesFile":
     """A COCO input's images: read again detection by detection when wanted (_CocoPoses), or, when their positions
     are not kept (not ASCII, or the annotations before the images), made now (_coco_out)."""
     if found is None:
-        return PosesFile.of(_coco_out(coco_images, reject))
-    kept = []
-    for image in coco_images[0].values():
-        if image[4] > MAX_PEOPLE:
-            reject(_too_many(image[0], image[4]))
-        else:
-            kept.append(image)
-    return _CocoPoses(path, kept, len(coco_images[0]), found, layout)
+        return PosesFile.of(_coco_out(images, reject))
+    return _CocoPoses(path, images, images.kept(reject), found, layout)
 
 
-def _read_coco_images(images_path: Path, reject) -> tuple[dict, set]:
+def _read_coco_images(images_path: Path, reject) -> _CocoImages:
     """_coco_images of the "images" records of a COCO-style file, read as they stream by (its other keys,
     "annotations" among them, streamed past)."""
     stream = JsonStream.open(images_path, "COCO image list", MAX_POSES_BYTES)
