@@ -177,18 +177,41 @@ def folder_source(folder: Path, fps: float | None = None) -> VideoSource:
 def poses_meta(path: Path, video: bool = False) -> dict:
     """The video keys of a poses file: {"video": true or the clip's file name, "fps": frames per second} (those it
     has; a "video" key makes it a video without --video). video False (no --video): a file whose bytes hold no
-    "video" key is not parsed a second time (poses files may be hundreds of MB)."""
-    from .poses import read_json
+    "video" key is not parsed a second time (poses files may be hundreds of MB); either way the file is read a
+    chunk at a time (JsonStream), never whole."""
+    from .jsonfile import JsonStream
+    from .poses import MAX_POSES_BYTES
 
     if not video:
         try:
             with open(path, "rb") as fh:
-                if b'"video"' not in fh.read():
+                tail = b""
+                while block := fh.read(1 << 20):
+                    if b'"video"' in tail + block:
+                        break
+                    tail = block[-8:]
+                else:
                     return {}
         except OSError:
-            return {}  # load_poses has said why already
-    data = read_json(path)
-    return {k: data[k] for k in ("video", "fps") if k in data} if isinstance(data, dict) else {}
+            return {}  # open_poses has said why already
+    try:
+        stream = JsonStream.open(path, "poses file", MAX_POSES_BYTES)
+    except MugError:
+        return {}
+    try:
+        if stream.peek() != "{":
+            return {}
+        out = {}
+        for key in stream.members():
+            if key in ("video", "fps"):
+                out[key] = stream.value()
+            else:
+                stream.skip()
+        return out
+    except MugError:
+        return {}  # open_poses has said why already
+    finally:
+        stream.close()
 
 
 def poses_source(path: Path, entries: list[ImagePoses] | PosesFile, fps: float | None = None,
