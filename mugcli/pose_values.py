@@ -24,8 +24,9 @@ read entry by entry, their text a chunk at a time (jsonfile.JsonStream.open); `m
 a people count per image (open_poses), each image's arrays only while it is made."""
 MAX_POSES_IMAGES = 300_000
 """Images of one poses file (or COCO image list) at most: a run keeps ~0.5 kB per image (its name, folder, place in
-the batches), 424 MB at 404,383 images against 214 MB for a small file (`python benchmarks/bench_poses_memory.py
---mib 172 --people 1 --infer 100`); a larger set is split into several files, each run into the same --out."""
+the batches): 333 MB for 296,234 images of one person against 214 MB for a small file (`python
+benchmarks/bench_poses_memory.py --mib 126 --people 1 --infer 100`); a larger set is split into several files,
+each run into the same --out."""
 MAX_BAD_ENTRIES = 1000
 """Bad entries of one file after which load_poses stops with one MugError: a file this broken is no poses file."""
 
