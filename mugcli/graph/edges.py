@@ -60,8 +60,9 @@ def inter_human_edges(xy_frame: np.ndarray, present: np.ndarray, epsilon_px: flo
         flat = xy_frame.reshape(-1, 2)
         ok = present.reshape(-1)
         person = np.repeat(np.arange(n), NUM_JOINTS)
-        d = np.linalg.norm(flat[:, None] - flat[None], axis=-1)
-        pairs = (d < epsilon_px) & ok[:, None] & ok[None] & (person[:, None] < person[None])
+        dx, dy = flat[:, 0, None] - flat[None, :, 0], flat[:, 1, None] - flat[None, :, 1]
+        d = np.sqrt(dx * dx + dy * dy)  # np.linalg.norm's arithmetic (the same bits), without its (n, n, 2) array
+        pairs = (d < epsilon_px) & (ok[:, None] & ok[None]) & (person[:, None] < person[None])
     else:
         pairs = np.zeros((n * NUM_JOINTS, n * NUM_JOINTS), bool)
     pairs[pa * NUM_JOINTS + ROOT, pb * NUM_JOINTS + ROOT] = True
