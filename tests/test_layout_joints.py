@@ -141,5 +141,7 @@ def test_mupots_rows_of_the_shipped_network():
     assert 30 < s["pa_mpjpe_mm"] < 120 and 40 < s["pck150_pct"] <= 100 and s["pairs"] > 5
     assert set(s["per_joint_pa_mm"]) == set(LAYOUTS["coco17"][5:])
     assert 0 < abs(s["root_depth_bias_median_pct"]) <= s["root_depth_err_median_pct"] + 1e-9  # |median x| <= median |x|
-    assert "MuPoTS-3D" in "\n".join(format_mupots(m))
+    aligned = m["aligned"]["h36m17"]  # the same people with mug infer --align: nearer their 2D, so not farther in PA
+    assert aligned["persons"] == s["persons"] and aligned["pa_mpjpe_mm"] < s["pa_mpjpe_mm"] + 5
+    assert "MuPoTS-3D" in "\n".join(format_mupots(m)) and "--align 10" in "\n".join(format_mupots(m))
     assert evaluate_mupots(MugSession(), Path("/nonexistent"), assets) is None

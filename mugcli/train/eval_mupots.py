@@ -81,21 +81,41 @@ def load(folder: Path) -> dict | None:
         return {k: d[k] for k in d.files}
 
 
-def evaluate_mupots(net, folder: Path, assets, every: int = EVERY_DEFAULT, align_steps: int = 0) -> dict | None:
-    """The rows of the module docstring for the network `net` (runtime.MugSession); None when the file is absent."""
+ALIGNED_STEPS = 10
+"""The report's aligned rows: each person's mesh pulled onto its 2D joints by this many steps (mug infer --align N,
+align.align) after the placement; more steps change nothing (10 and 40 the same to 0.1 mm on the odd sequences)."""
+
+
+def evaluate_mupots(net, folder: Path, assets, every: int = EVERY_DEFAULT, align_steps: int = 0,
+                    aligned_steps: int = ALIGNED_STEPS) -> dict | None:
+    """The rows of the module docstring for the network `net` (runtime.MugSession); None when the file is absent.
+    aligned_steps > 0: also each route's own joints with `mug infer --align aligned_steps` (report["aligned"])."""
     d = load(folder)
     if d is None:
         return None
+    keep = d["valid"] & (d["frame"] % every == 0)
+    frames: dict = {}
+    for i in np.flatnonzero(keep):
+        frames.setdefault((int(d["seq"][i]), int(d["frame"][i])), []).append(i)
+    rows = _route_rows(net, d, frames, assets, align_steps)
+    report = {"every": every, "frames": len(frames), "persons": len(rows[ROUTES[0]])}
+    for route in ROUTES:
+        report[route] = {name: _summary(rows[route], name) for name in ("centre", "ours")}
+        report[route]["own"] = "centre" if route == "h36m17" else "ours"
+    if aligned_steps > 0 and align_steps == 0:
+        rows = _route_rows(net, d, frames, assets, aligned_steps)
+        report["aligned"] = {"steps": aligned_steps, **{r: _summary(rows[r], report[r]["own"]) for r in ROUTES}}
+    return report
+
+
+def _route_rows(net, d: dict, frames: dict, assets, align_steps: int) -> dict:
+    """{route: [per person: its frame, occlusion flags, GT and predicted joints (both joint kinds), mm]}."""
     cams = {int(s): c for s, c in zip(d["cams_seq"], d["cams"], strict=True)}
     centres = load_joint_centres()
     reg = {"centre": centres.centre_limbs_coarse(assets),
            "ours": assets.regressor_coarse[[JOINT_INDEX[n] for n in LIMBS]]}
     gt_at = [MPI17_NAMES.index(n) for n in LIMBS]
-    keep = d["valid"] & (d["frame"] % every == 0)
-    frames = {}
-    for i in np.flatnonzero(keep):
-        frames.setdefault((int(d["seq"][i]), int(d["frame"][i])), []).append(i)
-    rows = {r: [] for r in ROUTES}
+    rows: dict = {r: [] for r in ROUTES}
     for (seq, _), idx in sorted(frames.items()):
         fx, fy, cx, cy, w, h = cams[seq]
         cam = Camera(float(fx), float(fy), float(cx), float(cy), int(w), int(h), "intrinsics")
@@ -118,11 +138,7 @@ def evaluate_mupots(net, folder: Path, assets, every: int = EVERY_DEFAULT, align
                     rec[name] = 1000.0 * (np.einsum("jv,vd->jd", r, out.vertices[k]) + root[k])  # mm, camera
                 rec["frame_key"] = (seq, int(d["frame"][idx[n]]))
                 rows[route].append(rec)
-    report = {"every": every, "frames": len(frames), "persons": len(rows[ROUTES[0]])}
-    for route in ROUTES:
-        report[route] = {name: _summary(rows[route], name) for name in ("centre", "ours")}
-        report[route]["own"] = "centre" if route == "h36m17" else "ours"
-    return report
+    return rows
 
 
 def _summary(rows: list, joints: str) -> dict:
@@ -191,6 +207,12 @@ def format_mupots(m: dict) -> list[str]:
             "Bone lengths, median, ours / truth (mm) and median ratio: " + ", ".join(
             f"{b} {v['ours']:.0f} / {v['truth']:.0f} ({v['ratio_median']:.2f})" for b, v in s["bones_mm"].items()),
             "Per sequence PA-MPJPE: " + ", ".join(f"{k} {v:.1f}" for k, v in s["per_sequence_pa_mm"].items()),
+            *([] if "aligned" not in m else [
+                f"With `mug infer --align {m['aligned']['steps']}` (each mesh pulled onto its 2D joints), own joints: "
+                + "; ".join(f"{r} PA-MPJPE {a['pa_mpjpe_mm']:.1f} ({a['pa_mpjpe_median_mm']:.1f}), MPJPE "
+                            f"{a['mpjpe_mm']:.1f}, PCK@150 {a['pck150_pct']:.1f} %, root depth "
+                            f"{a['root_depth_err_pct']:.1f} % ({a['root_depth_err_median_pct']:.1f} %), order "
+                            f"{a['depth_order_pct']:.1f} %" for r in ROUTES if (a := m["aligned"][r]))]),
             "Root depth, signed, median (ours - truth) / truth (negative: placed too near): " + ", ".join(
             f"{r} {m[r][m[r]['own']]['root_depth_bias_median_pct']:+.1f} %" for r in ROUTES if m[r][m[r]["own"]])]
     return lines
