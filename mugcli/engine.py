@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from . import app, export, outputs
-from .errors import MugError
+from .errors import InputChanged, MugError
 from .keypoints import ImagePoses
 from .poses import PosesFile, poses_to_json
 from .runtime import BATCH_PEOPLE
@@ -183,6 +183,8 @@ def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker
                 made_all = _make_group(make_many, read, members[gid], group, entries) if gid is not None \
                     else [None] * len(entries)
                 for (name, _, parts), entry, made in zip(group, entries, made_all):
+                    if isinstance(entry, InputChanged):
+                        raise entry
                     if isinstance(entry, MugError):
                         record(app.ImageRecord(name, "failed", error=app._named(name, entry)))
                         continue
@@ -197,7 +199,7 @@ def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker
                         record(writes.popleft()[0].result())
             while writes:
                 record(writes.popleft()[0].result())
-        except app.OutputError as exc:
+        except (app.OutputError, InputChanged) as exc:  # the disk or the input file: the run stops, one line
             report.stopped = str(exc)
         except KeyboardInterrupt:
             report.interrupted = True

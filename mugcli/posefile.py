@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .constants import MAX_PEOPLE
-from .errors import MugError
+from .errors import InputChanged, MugError
 from .jsonfile import JsonStream
 from .keypoints import ImagePoses, stack_people
 from .pose_values import (
@@ -86,8 +86,8 @@ class PosesFile:
         if k != len(self.names):
             raise self._changed()
 
-    def _changed(self) -> MugError:
-        return MugError(f"{self.path}: the poses file changed while it was read; run the command again")
+    def _changed(self) -> InputChanged:
+        return InputChanged(f"{self.path}: the poses file changed while it was read; run the command again")
 
     def reader(self, keep: int = 64) -> "Callable[[int], ImagePoses | MugError]":
         """get(k) -> image k (or the MugError that stopped its reading), for the engine's reader threads: read on
@@ -159,7 +159,7 @@ class _CocoPoses(PosesFile):
                     with open(self.path, "rb") as fh:
                         dets = [_value_at(fh, int(p)) for p in self._pos[self._at[ordinal]:self._at[ordinal + 1]]]
                 except OSError as exc:
-                    return MugError(f"{self.path}: cannot read the poses file again ({exc.strerror})")
+                    return InputChanged(f"{self.path}: cannot read the poses file again ({exc.strerror})")
             try:
                 people = [_parse_person(d, where, self._layout, size, xywh=True) for d in dets]
             except (MugError, TypeError, KeyError):  # it was a good detection when the file was checked

@@ -105,3 +105,17 @@ def test_groups_follow_the_input_alone():
     groups, members = engine._groups(items, 3)
     assert [[n for n, _ in m] for m in members] == [["i0", "i1"], ["i2", "i3", "i4"], ["i5", "i6"]]  # <= 32 people
     assert groups["i3"] == 1 and engine._groups(items, 1) == ({}, [])
+
+
+def test_a_poses_file_changed_during_the_run_stops_it_with_one_line(tmp_path):
+    from mugcli import app
+    from mugcli.poses import open_poses
+
+    poses = _poses(tmp_path, 6)
+    entries = open_poses(poses)
+    job = app.InferJob(out=tmp_path / "out", fmt="none")
+    worker = app.Worker(job)
+    _poses(tmp_path, 4)  # rewritten after it was checked
+    report = engine.run_poses(job, worker, entries)
+    assert report.stopped and "changed while it was read" in report.stopped
+    assert report.done == 0 and not report.failures  # one line, not six failed images
