@@ -46,8 +46,8 @@ class PosesFile:
     """The good images of a poses file (open_poses), in its order: names and people counts in hand, each image's
     keypoints parsed again from the file when it is wanted (iteration, reader()), so a run holds a name and a count
     per image, not every person's arrays (0.25 kB a person: 345 MB for a 512 MiB file of 100 people an image). COCO
-    inputs are gathered from all over their file and stay in memory (PosesFile.of). A file changed since it was
-    checked is refused (MugError) rather than read as something else."""
+    inputs: _CocoPoses below; entries already in memory: PosesFile.of. A file changed (or gone) since it was checked
+    stops the reading (errors.InputChanged) rather than being read as something else."""
 
     def __init__(self, path: Path | None, names: list[str], people: list[int], entries: list | None = None,
                  images_at: int | None = None, layout: str | None = None, stamp: tuple | None = None):
@@ -66,7 +66,10 @@ class PosesFile:
         if self._entries is not None:
             yield from self._entries
             return
-        stream = JsonStream.open(self.path, "poses file", MAX_POSES_BYTES)
+        try:
+            stream = JsonStream.open(self.path, "poses file", MAX_POSES_BYTES)
+        except MugError as exc:
+            raise InputChanged(str(exc)) from exc
         try:
             if _stamp(self.path) != self._stamp:
                 raise self._changed()

@@ -474,6 +474,10 @@ def test_a_poses_file_changed_after_its_check_is_refused_not_misread(tmp_path):
     assert isinstance(err, MugError) and "changed while it was read" in str(err)
     with pytest.raises(MugError, match="changed"):
         list(pf)
+    p.unlink()  # gone: the same one line that stops a run (errors.InputChanged)
+    from mugcli.errors import InputChanged
+
+    assert isinstance(pf.reader()(0), InputChanged)
 
 
 def test_coco_inputs_are_read_again_detection_by_detection(tmp_path):
