@@ -169,9 +169,7 @@ class _CocoPoses(PosesFile):
                 return self._changed()
             if len(people) != self.people[k]:
                 return self._changed()
-            names = {p[1] for p in people}
-            return ImagePoses(self.names[k], size[0], size[1], stack_people(_map_people(people)),
-                              layout=names.pop() if len(names) == 1 else "coco17")
+            return _coco_entry(self.names[k], size, people)
 
         return get
 
@@ -298,6 +296,13 @@ def _add_detections(results, images: _CocoImages, images_path: Path, path: Path,
             reject(exc)
 
 
+def _coco_entry(name: str, size: tuple[int, int], people: list) -> ImagePoses:
+    """A COCO image's ImagePoses from its _parse_person people (the layout theirs when they agree, else coco17)."""
+    names = {p[1] for p in people}
+    return ImagePoses(name, size[0], size[1], stack_people(_map_people(people)),
+                      layout=names.pop() if len(names) == 1 else "coco17")
+
+
 def _coco_out(images: _CocoImages, reject) -> list[ImagePoses]:
     out = []
     for o in images.kept(reject):
@@ -306,10 +311,7 @@ def _coco_out(images: _CocoImages, reject) -> list[ImagePoses]:
         for row, layout in packed:
             pscore = float(row[-1])
             people.append((row[:-5].reshape(-1, 3), layout, None if np.isnan(pscore) else pscore, row[-5:-1]))
-        names = {p[1] for p in people}
-        w, h = images.size(o)
-        out.append(ImagePoses(images.names[o], w, h, stack_people(_map_people(people)),
-                              layout=names.pop() if len(names) == 1 else "coco17"))
+        out.append(_coco_entry(images.names[o], images.size(o), people))
     return out
 
 

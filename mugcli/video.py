@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -174,6 +175,9 @@ def folder_source(folder: Path, fps: float | None = None) -> VideoSource:
     return VideoSource(f"folder {Path(folder).resolve()} {len(files)}", rate, src, frames, images)
 
 
+_VIDEO_KEY = re.compile(r'"video"')
+
+
 def poses_meta(path: Path, video: bool = False) -> dict:
     """The video keys of a poses file: {"video": true or the clip's file name, "fps": frames per second} (those it
     has; a "video" key makes it a video without --video). video False (no --video): a file whose bytes hold no
@@ -182,23 +186,13 @@ def poses_meta(path: Path, video: bool = False) -> dict:
     from .jsonfile import JsonStream
     from .poses import MAX_POSES_BYTES
 
-    if not video:
-        try:
-            with open(path, "rb") as fh:
-                tail = b""
-                while block := fh.read(1 << 20):
-                    if b'"video"' in tail + block:
-                        break
-                    tail = block[-8:]
-                else:
-                    return {}
-        except OSError:
-            return {}  # open_poses has said why already
     try:
         stream = JsonStream.open(path, "poses file", MAX_POSES_BYTES)
     except MugError:
-        return {}
+        return {}  # open_poses has said why already
     try:
+        if not video and not stream.search(_VIDEO_KEY):
+            return {}
         if stream.peek() != "{":
             return {}
         out = {}
