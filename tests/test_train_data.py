@@ -91,3 +91,20 @@ def test_training_uses_photo_scenes_and_the_heldout_defaults_stay(pool, assets):
     assert D.photo_scene(cfg.scene).fov_deg == PHOTO_SCENE["fov_deg"] == (20.0, 85.0)
     out = D.training_scenes(np.random.default_rng(1), cfg, pool, assets, 4, full=False)
     assert len(out) == 4
+
+
+def test_centre_exact_scenes_drop_the_detector_errors_and_keep_the_scene(pool, assets):
+    """--centre-exact: a mocap-style (centre) scene drawn exact has the 2D of the same scene without noise; the
+    3D scene and the other scenes' draws are the same as without the option."""
+    centred = D.BodyPool(pool.coarse, pool.joints, centres=pool.joints[:, 5:17] + np.float32(0.01))
+    base = SceneConfig(centre_frac=1.0)
+    exact = scenes(dataclasses.replace(base, centre_exact=1.0), centred, assets, 6)
+    noisy = scenes(base, centred, assets, 6)
+    clean = scenes(base, centred, assets, 6, noise=False)
+    for e, n, c in zip(exact, noisy, clean, strict=True):
+        np.testing.assert_array_equal(e.root_cam, c.root_cam)
+        np.testing.assert_array_equal(e.graph.joint_features, c.graph.joint_features)
+        assert not np.array_equal(n.graph.joint_features, c.graph.joint_features)
+        assert (e.graph.joint_features[..., -1] == 1).all()  # feature (i): told it is given joint centres
+    cfg = TrainConfig(centre_exact=0.5)
+    assert D.training_scenes(np.random.default_rng(1), cfg, centred, assets, 2, full=False)

@@ -44,6 +44,8 @@ class SceneConfig:
     behind_miss: float = 0.0  # chance that a joint inside a nearer person's joint box is hidden
     centre_frac: float = 0.0  # share of scenes whose 2D marks joint centres (mocap-style layouts: limbs from the rig's
     # joint centres, the face absent, feature (i) set; joints.CENTRE_LAYOUTS)
+    centre_exact: float = 0.0  # share of those centre scenes given without detector errors (mocap-style 2D mostly
+    # comes from mocap or annotations, exact)
     epsilon_px: float = EPSILON_PX
     inter: str = "full"
     whole_pose: str = "standardised"  # form of node feature (b) (graph/features.py)
@@ -75,7 +77,7 @@ RANGES = {"threads": (0, None), "hidden": (1, None), "batch_scenes": (1, None), 
           "person_minutes": (0.0, None), "person_batch": (1, None), "person_lr": (1e-12, 10.0),
           "person_buffer": (1, None), "person_lr_scale": (0.0, 10.0), "scene_width": (0, None),
           "depth_minutes": (0.0, None), "depth_batch": (1, None), "depth_lr": (1e-12, 10.0), "depth_buffer": (1, None),
-          "min_age": (0.0, 80.0)}
+          "min_age": (0.0, 80.0), "centre_exact": (0.0, 1.0)}
 
 
 @dataclass
@@ -121,6 +123,7 @@ class TrainConfig:
     depth_batch: int = 128  # scenes per step of that stage
     depth_lr: float = 3e-4  # Adam lr of that stage (drops 10x at lr_drop_at of depth_minutes)
     depth_buffer: int = 24_000  # scenes kept in memory for it
+    centre_exact: float = 0.0  # share of the centre (mocap-style) training scenes without detector errors
     min_age: float = 0.0  # youngest morphological age of a training body, years (data.BodyMaker); 0 = Anny's own 0..90
     scene_style: str = "photo"  # training scenes: "photo" (SceneConfig with PHOTO_SCENE) or "heldout" (as mug eval's)
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))

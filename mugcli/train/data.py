@@ -11,7 +11,7 @@ Everything is deterministic given the np.random.Generator passed in.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -255,13 +255,15 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
         centre_xy = [c - shift for c in centre_xy]
         cam = new
     # mocap-style 2D (joints.CENTRE_LAYOUTS): the limbs at the rig's joint centres, no face (feature (i) set)
-    centre = bool(centre_xy) and np.random.default_rng(rng.integers(2**63)).random() < cfg.centre_frac
+    centre_rng = np.random.default_rng(rng.integers(2**63))
+    centre = bool(centre_xy) and centre_rng.random() < cfg.centre_frac
+    exact = centre and cfg.centre_exact > 0 and centre_rng.random() < cfg.centre_exact
     xy17 = xy_true[:, :17].copy()
     if centre:
         xy17[:, 5:17] = np.stack(centre_xy)
     inside = (xy17[..., 0] >= 0) & (xy17[..., 0] < cam.width) & (xy17[..., 1] >= 0) & (xy17[..., 1] < cam.height)
     size = np.linalg.norm(xy17.max(1) - xy17.min(1), axis=-1)
-    if cfg.noise if noise is None else noise:
+    if (cfg.noise if noise is None else noise) and not exact:
         xy_in, score = simulate_detector(noise_rng, xy17, size, level=noise_level, model=cfg.noise_model)
     else:
         xy_in, score = xy17.copy(), np.ones(xy17.shape[:2])
@@ -291,6 +293,8 @@ def training_scenes(rng, cfg, pool: BodyPool, assets: BodyAssets, count: int, fu
     noisy = rng.random(count) < cfg.noise_frac
     levels = rng.uniform(1.0, cfg.noise_level_max, count) if cfg.noise_level_max > 1.0 else np.ones(count)
     scene = photo_scene(cfg.scene) if cfg.scene_style == "photo" else cfg.scene
+    if cfg.centre_exact:
+        scene = replace(scene, centre_exact=cfg.centre_exact)
     return [make_scenes(rng, scene, pool, assets, 1, noise=bool(z), full=full, noise_level=lv)[0]
             for z, lv in zip(noisy, levels, strict=True)]
 
