@@ -85,12 +85,13 @@ def posed_joints(joints: np.ndarray, params: np.ndarray) -> np.ndarray:
 def vertex_bones(nearest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(Vc,) proximal and distal joint of each coarse vertex's bone (BONES), from its two nearest joints
     (BodyAssets); both the nearest joint where the two are not a bone (the vertex follows that joint)."""
-    bones = {**{(p, d): (p, d) for p, d in BONES}, **{(d, p): (p, d) for p, d in BONES}}
-    prox, dist = nearest_joints[:, 0].copy(), nearest_joints[:, 0].copy()
-    for v, (j1, j2) in enumerate(nearest_joints):
-        if (int(j1), int(j2)) in bones:
-            prox[v], dist[v] = bones[(int(j1), int(j2))]
-    return prox, dist
+    table = np.full((2, NUM_JOINTS, NUM_JOINTS), -1)  # [proximal, distal] of the bone between two joints
+    for p, d in BONES:
+        table[:, p, d] = table[:, d, p] = p, d
+    j1, j2 = nearest_joints[:, 0], nearest_joints[:, 1]
+    prox, dist = table[:, j1, j2]
+    bone = prox >= 0
+    return np.where(bone, prox, j1).astype(nearest_joints.dtype), np.where(bone, dist, j1).astype(nearest_joints.dtype)
 
 
 def pose_vertices(vertices: np.ndarray, joints: np.ndarray, params: np.ndarray, prox: np.ndarray,
@@ -178,6 +179,7 @@ PLACE_PRIOR_DEPTH = 1.0  # weight of log(z / z_network)^2 against the 2D residua
 PLACE_PRIOR_SCALE = 0.05  # weight of log(body scale)^2; the screen-size correction splits between depth and scale
 PLACE_MAX_LOG = 0.7  # |log| of the depth and of the scale change at most (a factor of 2)
 PLACE_HUBER = 0.05
+PLACE_TOL = 1e-9  # the iterations stop once no person's cost falls by more than this share of it
 
 
 def _place_residuals(params, rel, z0, uv, weight, size, camera: Camera) -> np.ndarray:
@@ -201,7 +203,8 @@ def place(joints_rel: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.n
     the network's, which keeps the order between people; each is clipped to +-PLACE_MAX_LOG. Residuals: the seen
     joints' (score >= PLACE_MIN_SCORE) reprojection in units of the person's 2D size (the diagonal of their extent),
     weighted by sqrt(score), Huber beyond PLACE_HUBER (IRLS). A person with fewer than 3 seen joints keeps its
-    roots row and scale 1. Gauss-Newton, numerical Jacobian, all people at once."""
+    roots row and scale 1. Gauss-Newton, numerical Jacobian, all people at once; at most `iterations` steps, fewer
+    once no one's cost falls by more than PLACE_TOL of it."""
     n = len(roots)
     if n == 0 or iterations <= 0:
         return np.asarray(roots, np.float64), np.ones(n)
@@ -227,12 +230,14 @@ def place(joints_rel: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.n
 
     cost, weight = robust(params)
     for _ in range(iterations):
+        before = cost
         trial = params[:, None] + steps[None]
         rr = _place_residuals(trial, rel[:, None], z0[:, None], uv[:, None], weight[:, None], size[:, None], camera)
         jac = np.swapaxes((rr[:, 1:] - rr[:, :1]) / 1e-5, 1, 2)
         h = np.swapaxes(jac, 1, 2) @ jac + 1e-6 * np.eye(4)
         delta = np.linalg.solve(h, np.einsum("nrp,nr->np", jac, rr[:, 0])[..., None])[..., 0]
-        for alpha in (1.0, 0.5, 0.25):
+        moved = False
+        for alpha in (1.0, 0.5, 0.25):  # a step is taken only where it lowers the cost
             cand = params - alpha * delta
             cand[:, 2:] = np.clip(cand[:, 2:], -PLACE_MAX_LOG, PLACE_MAX_LOG)
             new_cost, new_weight = robust(cand)
@@ -240,6 +245,11 @@ def place(joints_rel: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.n
             params = np.where(better[:, None], cand, params)
             cost, weight = np.where(better, new_cost, cost), np.where(better[:, None], new_weight, weight)
             delta = np.where(better[:, None], 0.0, delta)
+            moved |= bool(better.any())
+            if not delta[ok].any():  # everyone who can move took a step
+                break
+        if not moved or ((before - cost) <= PLACE_TOL * before).all():  # converged (Gauss-Newton: in 3-5 steps)
+            break
     out = np.concatenate([params[:, :2], (z0 * np.exp(params[:, 2]))[:, None]], -1)
     return np.where(ok[:, None], out, roots), np.where(ok, np.exp(params[:, 3]), 1.0)
 
@@ -298,8 +308,9 @@ def sit(vertices: np.ndarray, joints: np.ndarray, seated: np.ndarray, nearest_jo
         params[:, 3 + 3 * thigh: 6 + 3 * thigh] = w1
         w2 = _turn(np.einsum("nij,nj->ni", rodrigues(w1), j[:, ankle] - j[:, knee]), -up)
         params[:, 3 + 3 * shin: 6 + 3 * shin] = w2
-    params[~seated] = 0.0
     prox, dist = vertex_bones(nearest_joints)
-    moved = pose_vertices(np.asarray(vertices, np.float64), j, params, prox, dist)
-    return (np.where(seated[:, None, None], moved, vertices).astype(np.asarray(vertices).dtype),
-            np.where(seated[:, None, None], posed_joints(j, params), j))
+    vertices = np.asarray(vertices)
+    out_v, out_j = vertices.copy(), j.copy()
+    out_v[seated] = pose_vertices(vertices[seated].astype(np.float64), j[seated], params[seated], prox, dist)
+    out_j[seated] = posed_joints(j[seated], params[seated])
+    return out_v, out_j

@@ -299,7 +299,8 @@ def result_to_json(res, mesh_names: list[str] | None, axes: str = "opencv", mesh
         box = None if not np.all(np.isfinite(p.box_xyxy)) else _r(p.box_xyxy, 2)
         people.append({
             "id": i, "score": round(float(p.person_score), 4), "bbox": box,
-            "keypoints_2d": [[*_r(xy, 2), round(float(c), 4)] for xy, c in zip(p.xy, p.score)],
+            "keypoints_2d": np.concatenate([np.round(np.asarray(p.xy, np.float64), 2),
+                                            np.round(np.asarray(p.score, np.float64), 4)[:, None]], 1).tolist(),
             "root_cam": _r(t @ p.root), "depth_measure": round(float(p.depth_measure), 6),
             "joints_3d_cam": _r(p.joints @ t.T), "mesh": None if mesh_names is None else mesh_names[i],
             "joints_seen": [bool(v) for v in (p.seen if p.seen is not None else p.score >= SEEN_SCORE)],
@@ -351,8 +352,59 @@ def result_files(res, faces: np.ndarray, fmt: str = "obj", axes: str | None = No
 
 
 def json_bytes(obj) -> bytes:
-    """Standard JSON (no NaN or Infinity: a value that is not finite is a bug upstream and raises MugError)."""
+    """Standard JSON (no NaN or Infinity: a value that is not finite is a bug upstream and raises MugError), ASCII,
+    indented one space a level as json.dumps(indent=1) writes it, but each list without an object in it on one line
+    (a person's 19 joints: one line, not 76): those lines are json's C encoder's, which json.dumps with an indent never
+    uses (a result.json of 4 people 2.6 -> 0.4 ms, benchmarks/bench_pipeline.py)."""
+    out: list[str] = []
     try:
-        return (json.dumps(obj, indent=1, allow_nan=False) + "\n").encode()
+        _json_parts(obj, 0, out)
     except ValueError as exc:
         raise MugError("result has a value that is not finite (NaN or infinity); nothing written for it") from exc
+    out.append("\n")
+    return "".join(out).encode()
+
+
+_JSON_LINE = json.JSONEncoder(allow_nan=False)  # no indent: the C encoder, separators ", " and ": "
+
+
+def _no_object(items) -> bool:
+    """True when no dict is in the list (at any depth)."""
+    for x in items:
+        t = type(x)
+        if t is float or t is int or t is str or t is bool or x is None:
+            continue
+        if isinstance(x, dict) or (isinstance(x, (list, tuple)) and not _no_object(x)):
+            return False
+    return True
+
+
+def _json_key(k) -> str:
+    """A key as json.dumps writes it (it turns numbers, booleans and None into strings)."""
+    if isinstance(k, str):
+        return _JSON_LINE.encode(k)
+    if k is None or isinstance(k, (bool, int, float)):
+        return '"' + _JSON_LINE.encode(k) + '"'
+    raise TypeError(f"keys must be str, int, float, bool or None, not {type(k).__name__}")
+
+
+def _json_parts(obj, level: int, out: list[str]) -> None:
+    """json_bytes' text of obj at indent level `level`, appended to out."""
+    if isinstance(obj, dict) and obj:
+        pad = "\n" + " " * (level + 1)
+        sep = "{"
+        for k, v in obj.items():
+            out.append(sep + pad + _json_key(k) + ": ")
+            _json_parts(v, level + 1, out)
+            sep = ","
+        out.append("\n" + " " * level + "}")
+    elif isinstance(obj, (list, tuple)) and obj and not _no_object(obj):
+        pad = "\n" + " " * (level + 1)
+        sep = "["
+        for v in obj:
+            out.append(sep + pad)
+            _json_parts(v, level + 1, out)
+            sep = ","
+        out.append("\n" + " " * level + "]")
+    else:
+        out.append(_JSON_LINE.encode(obj))

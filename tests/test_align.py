@@ -189,3 +189,34 @@ def test_legs_hidden_inside_the_frame_sit_and_legs_cut_by_it_do_not():
     assert not A.legs_hidden_in_frame(xy, score, 300)[0]    # the frame ends near the hips: cut, not hidden
     score[0, 13] = 1.0
     assert not A.legs_hidden_in_frame(xy, score, 600)[0]    # a knee seen: the network's legs
+
+
+def test_vertex_bones_pick_the_bone_between_the_two_nearest_joints(assets):
+    bones = {**{(p, d): (p, d) for p, d in A.BONES}, **{(d, p): (p, d) for p, d in A.BONES}}
+    prox, dist = A.vertex_bones(assets.nearest_joints)
+    for v, (j1, j2) in enumerate(assets.nearest_joints.tolist()):
+        assert (prox[v], dist[v]) == bones.get((j1, j2), (j1, j1))
+    assert (prox != dist).sum() > 100  # most of the limbs' vertices blend along a bone
+
+
+def test_place_stops_once_converged_where_more_steps_would_not_move_it(assets):
+    _, joints, root = body(assets)
+    joints = np.concatenate([joints, joints * 0.9])
+    root = np.array([[0.2, 0.1, 4.0], [-0.5, 0.0, 6.0]])
+    truth = joints * np.array([1.2, 1.1])[:, None, None] + np.array([[[0.1, -0.05, 4.0]], [[-0.4, 0.1, 6.5]]])
+    target, score = project_points(truth, CAM), np.ones((2, NUM_JOINTS), np.float32)
+    roots, scale = A.place(joints, root, target, score, CAM)
+    more_roots, more_scale = A.place(joints, root, target, score, CAM, iterations=60)
+    np.testing.assert_allclose(roots, more_roots, atol=1e-6)
+    np.testing.assert_allclose(scale, more_scale, rtol=1e-6)
+
+
+def test_sit_of_some_people_is_each_seated_one_alone(assets):
+    verts, joints, _ = body(assets)
+    vv, jj = np.concatenate([verts, verts * 0.9, verts]), np.concatenate([joints, joints * 0.9, joints])
+    v3, j3 = A.sit(vv, jj, np.array([False, True, True]), assets.nearest_joints)
+    v1, j1 = A.sit(vv[1:2], jj[1:2], np.array([True]), assets.nearest_joints)
+    np.testing.assert_array_equal(v3[1], v1[0])
+    np.testing.assert_array_equal(j3[1], j1[0])
+    np.testing.assert_array_equal(v3[0], vv[0])
+    np.testing.assert_array_equal(j3[0], jj[0])

@@ -30,3 +30,15 @@ def test_templates_stand_upright_facing_the_camera(assets):
     assert t[JOINT_INDEX["nose"], 2] < t[JOINT_INDEX["neck"], 2]  # nose toward the camera (-z)
     height = assets.rest_vertices[:, 1].max() - assets.rest_vertices[:, 1].min()
     assert 1.5 < height < 1.9
+
+
+def test_upsample_is_the_weighted_sum_of_its_three_coarse_vertices(assets):
+    """full[v] = sum_k w[v, k] coarse[idx[v, k]], for any leading axes and float32 / float64 (the same sums)."""
+    rng = np.random.default_rng(3)
+    for lead in ((), (4,), (2, 3)):
+        for dtype in (np.float32, np.float64):
+            coarse = rng.normal(size=lead + (assets.num_coarse, 3)).astype(dtype)
+            want = np.einsum("...vkd,vk->...vd", coarse[..., assets.upsample_indices, :], assets.upsample_weights)
+            got = assets.upsample(coarse)
+            assert got.shape == lead + (assets.num_vertices, 3) and got.dtype == dtype
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)

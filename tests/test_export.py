@@ -1,4 +1,5 @@
 import io
+import json
 
 import numpy as np
 import pytest
@@ -71,6 +72,15 @@ def test_mesh_files_per_format():
 
 def test_json_is_standard():
     assert json_bytes({"a": 1.5}) == b'{\n "a": 1.5\n}\n'
+    doc = {"joints": [[0.1, -2.0, 3e-7], [1, 2, 3]], "names": ["\u00e9", "b"], "people": [{"id": 0, "xy": [1.5, 2]}],
+           "empty": [], "none": {}, 3: None, "nested": [[1, [2, [3]]], {"k": (1, 2)}]}
+    text = json_bytes(doc).decode("ascii")
+    assert json.loads(text) == json.loads(json.dumps(doc))  # what json writes, read back
+    lines = text.splitlines()
+    # a list without an object in it is one line; objects (and lists holding them) open one line a member
+    assert ' "joints": [[0.1, -2.0, 3e-07], [1, 2, 3]],' in lines and '   "xy": [1.5, 2]' in lines
+    assert ' "names": ["\\u00e9", "b"],' in lines and ' "3": null,' in lines and ' "empty": [],' in lines
+    assert lines[-1] == "}" and text.endswith("}\n")
     with pytest.raises(MugError, match="not finite"):
         json_bytes({"a": float("inf")})
 
