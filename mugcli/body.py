@@ -8,7 +8,6 @@ Built by tools/build_body_assets.py (needs the train extra); loading needs only 
 """
 from __future__ import annotations
 
-
 import io
 import zipfile
 from dataclasses import dataclass
@@ -85,7 +84,8 @@ class BodyAssets:
     def _upsample_columns(self) -> tuple:
         """upsample's indices and weights as contiguous columns: ((V,) indices, (V, 1) weights) per neighbour."""
         idx, w = self.upsample_indices, self.upsample_weights
-        return tuple((np.ascontiguousarray(idx[:, k]), np.ascontiguousarray(w[:, k, None])) for k in range(idx.shape[1]))
+        return tuple((np.ascontiguousarray(idx[:, k]), np.ascontiguousarray(w[:, k, None]))
+                     for k in range(idx.shape[1]))
 
     def coarse_mirror(self) -> tuple[np.ndarray, np.ndarray]:
         """Where each coarse vertex's mirror image (x -> -x) lies, as coarse vertices: indices (Vc, K) and
