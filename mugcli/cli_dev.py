@@ -24,14 +24,18 @@ from .runtime import DEFAULT_MODEL
               help="Average the lifter's pose with that of the mirrored 2D pose (a second lifter pass).")
 @click.option("--keep-pose-gcn", is_flag=True,
               help="Keep the GCN pose branches even when their heads are zero (they add nothing then).")
-def export(checkpoint, out, weights_out, mirror, keep_pose_gcn):
+@click.option("--weights", "weight_format", type=click.Choice(["int8", "float16", "float32"]), default="int8",
+              show_default=True, help="How the ONNX file stores the weights: int8 (its matrix products quantised, "
+              "1.6-2.6x faster on a CPU, mugcli/train/export.py), float16 or float32 (computed in float32).")
+def export(checkpoint, out, weights_out, mirror, keep_pose_gcn, weight_format):
     """Export a training checkpoint (.pt) to the ONNX network `mug infer` runs (needs the train extra)."""
     from .train import require_torch
 
     require_torch("mug export")
     from .train.export import export_checkpoint
 
-    export_checkpoint(checkpoint, out, weights_out=weights_out, mirror=mirror, drop_pose_gcn=not keep_pose_gcn)
+    export_checkpoint(checkpoint, out, weights_out=weights_out, mirror=mirror, drop_pose_gcn=not keep_pose_gcn,
+                      weights=weight_format)
     click.echo(f"wrote {out}", err=True)
 
 

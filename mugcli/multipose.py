@@ -90,9 +90,12 @@ class MultiPoseEstimator:
         """The people of one window of a BGR image (x0, y0, width, height px; parts outside the image black),
         in image pixels."""
         h, w = image.shape[:2]
-        crop = np.zeros((wh, ww, 3), np.uint8)
         ax, ay, bx, by = max(x0, 0), max(y0, 0), min(x0 + ww, w), min(y0 + wh, h)
-        crop[ay - y0:by - y0, ax - x0:bx - x0] = image[ay:by, ax:bx]
+        if (ax, ay, bx, by) == (x0, y0, x0 + ww, y0 + wh):
+            crop = image[ay:by, ax:bx]  # inside the image (the whole image, most often): a view, OpenCV reads it
+        else:
+            crop = np.zeros((wh, ww, 3), np.uint8)
+            crop[ay - y0:by - y0, ax - x0:bx - x0] = image[ay:by, ax:bx]
         x, to_px = self.preprocess(crop)
         kp = self.postprocess(self.session.run(None, {self.input_name: x})[0], to_px, (ww, wh))
         off = np.array([x0, y0], np.float32)

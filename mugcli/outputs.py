@@ -153,11 +153,10 @@ def write_result_folder(out_root: Path, parts: tuple[str, ...], files: dict) -> 
     tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=TMP_PREFIX, suffix=".tmp"))
     try:
         os.chmod(tmp, 0o777 & ~_umask())
-        for name, data in files.items():
+        for name, data in files.items():  # created 0o666 less the umask, as the folder is now
             with open(tmp / name, "wb") as fh:
                 for part in data.parts() if hasattr(data, "parts") else (data,):
                     fh.write(part)
-            os.chmod(tmp / name, 0o666 & ~_umask())
         if target.exists():
             old = Path(tempfile.mkdtemp(dir=target.parent, prefix=TMP_PREFIX, suffix=".old"))
             os.replace(target, old / "x")

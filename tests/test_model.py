@@ -383,6 +383,38 @@ def test_without_the_pose_gcn_the_outputs_are_the_same_and_onnx_has_no_mesh_inpu
         np.testing.assert_allclose(a, b.numpy(), atol=2e-4, rtol=1e-3)
 
 
+def test_int8_export_quantises_the_matrix_products_and_computes_nearly_the_same(assets, tmp_path):
+    """`mug export --weights int8` (the default): the person lifter's blocks in 8 bits (onnxruntime's dynamic
+    quantisation), a smaller file that MugSession runs, its outputs those of the float32 network to the quantisation's
+    error; the metadata says how the weights are stored."""
+    import onnx
+
+    torch.manual_seed(3)
+    net = drop_pose_gcn(MugNet.from_assets(assets, MugConfig(scene_width=32, scene_layers=2)).eval())
+    g = random_graph(np.random.default_rng(5), 3, assets)
+    paths = {w: tmp_path / f"{w}.onnx" for w in ("float32", "int8")}
+    for w, path in paths.items():
+        export_onnx(net, path, trained=False, step=0, assets_sha256=file_sha256(DEFAULT_ASSETS), weights=w)
+    m = onnx.load(paths["int8"])
+    ops = {n.op_type for n in m.graph.node}
+    assert "MatMulInteger" in ops and "DynamicQuantizeLinear" in ops
+    inits = {i.name: i for i in m.graph.initializer}
+    quantised = [n for n in m.graph.node if n.op_type == "MatMulInteger"]
+    # the lifter's residual blocks (2 products each; twice that with the mirror pass), nothing else (INT8_NODES)
+    assert len(quantised) == 2 * net.cfg.person_blocks and all(n.name.startswith("/blocks.") for n in quantised)
+    weights = [onnx.numpy_helper.to_array(inits[n.input[1]]) for n in quantised]
+    assert all(w.dtype == np.uint8 and w.shape == (1024, 1024) for w in weights)  # uint8 x uint8: exact on any CPU
+    assert {p.key: p.value for p in m.metadata_props}["mug.weights"] == "int8"
+    assert paths["int8"].stat().st_size < 0.5 * paths["float32"].stat().st_size
+    ref, out = MugSession(paths["float32"], DEFAULT_ASSETS)(g), MugSession(paths["int8"], DEFAULT_ASSETS)(g)
+    for k in ("depth_measure", "joints", "vertices"):
+        a, b = getattr(out, k), getattr(ref, k)
+        assert np.abs(a - b).max() < 0.05 * np.abs(b).max(), k
+    assert not np.array_equal(out.vertices, ref.vertices)  # quantised: not the float32 numbers
+    with pytest.raises(MugError, match="weights"):
+        export_onnx(net, tmp_path / "x.onnx", trained=False, step=0, assets_sha256="", weights="int4")
+
+
 def test_mirror_averaged_pose_is_mirror_symmetric(assets, tmp_path):
     """With mirror_average, the pose lifted from the mirror image is the mirror of the pose: exact for the joints
     (a permutation), to the coarse mirror map's error (~2 mm) for the vertices. Without it, a random lifter is not."""

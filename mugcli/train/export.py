@@ -9,6 +9,8 @@ current folder instead (the repository keeps its training weights in checkpoints
 from __future__ import annotations
 
 import io
+import logging
+import re
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -30,12 +32,19 @@ def default_weights_path(out: Path) -> Path:
     return out.with_suffix(".pt")
 
 
+WEIGHT_FORMATS = ("int8", "float16", "float32")
+"""How `mug export` stores the network's weights (export_onnx): "int8", the default: the person lifter's blocks in 8
+bits per output channel (quantize_int8), the rest float16 behind Casts (half_initializers), all computed in float32
+but those blocks' integer products; "float16": all large weights stored as float16; "float32"."""
+
+
 def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None, *, weights_out: Path | None = None,
-                      mirror: bool = True, drop_pose_gcn: bool = True) -> Path:
+                      mirror: bool = True, drop_pose_gcn: bool = True, weights: str = "int8") -> Path:
     """A training checkpoint -> the ONNX network with its metadata at `out`, plus its weights (no optimizer) at
     `weights_out` (default_weights_path(out) if None) for `mug train --init` elsewhere. mirror: the lifter's pose
     averaged with that of the mirrored 2D pose (model.py); drop_pose_gcn: without the GCN pose branches when their
-    heads are zero (the same outputs, ~20x faster on a CPU). Returns the weights' path."""
+    heads are zero (the same outputs, ~20x faster on a CPU); weights: the ONNX file's WEIGHT_FORMATS. Returns the
+    weights' path."""
     require_torch("exporting")
     from ..body import DEFAULT_ASSETS, load_body_assets
     from ..models import file_sha256
@@ -56,7 +65,7 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None, *
     # mug.step: all optimizer steps the weights had (the run's own, its --init's and its pretraining stages'), so a run
     # from --init that only trains stages is not reported as step 0.
     steps = ck["step"] + ck.get("base_steps", 0)
-    export_onnx(model, out, trained=steps > 0, step=steps, assets_sha256=file_sha256(assets), half_weights=True)
+    export_onnx(model, out, trained=steps > 0, step=steps, assets_sha256=file_sha256(assets), weights=weights)
     # The same weights without optimizer state: `mug train --init` resumes from them on a fresh machine. Parameters
     # in float16 (half the size in git; load_state_dict casts them back), the constant graph operators (buffers) exact.
     buffers = {n for n, _ in model.named_buffers()}
@@ -91,13 +100,74 @@ def half_initializers(m, min_size: int = 4096) -> None:
     graph.node.extend(nodes)
 
 
-def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str,
-                half_weights: bool = False) -> None:
+INT8_NODES = r"^/blocks\.\d+/"
+"""The matrix products quantize_int8 quantises: the person lifter's residual blocks (16.8 M of the network's 22.3 M
+weights; their torch.onnx names). Quantising also the lifter's input and output layers, the GCN and the scene depth
+module made it 1.3x faster again but moved the root depth of held-out scenes by 0.9 points (mean error 7.3 -> 8.2 %)
+and MuPoTS's MPJPE by 2.6 mm; the blocks alone move neither (docs/training-runs.md, "The int8 network")."""
+
+
+def quantize_int8(m):
+    """The onnx model m with the weights of its INT8_NODES products in 8 bits: onnxruntime.quantization.
+    quantize_dynamic (symmetric int8 per output channel; their inputs quantised to uint8 per call), then each weight
+    stored as uint8 = int8 + 128 with zero point 128 (u8_weights), which leaves every integer product the same. Why:
+    for uint8 x int8 onnxruntime's x86 kernels without VNNI (AVX2, older AVX-512) add pairs of products in saturating
+    16-bit lanes, so results would depend on the CPU, and the session option that avoids it
+    (session.x64quantprecision) fails to load this graph in onnxruntime 1.32; uint8 x uint8 is exact on every CPU (on
+    this VNNI CPU the same outputs to the bit as int8). Quantised as uint8 with zero points of their own instead, the
+    weights placed MuPoTS's people 7.7 % off, not 7.2. m: float32 weights (no Cast in front of them)."""
+    import tempfile
+
+    import onnx
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    root = logging.getLogger()
+    level = root.level
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = Path(tmp) / "f32.onnx", Path(tmp) / "int8.onnx"
+        onnx.save(m, src)
+        # quantize_dynamic turns each Gemm into a MatMul named <Gemm's name>_MatMul before it quantises
+        nodes = [n.name + ("_MatMul" if n.op_type == "Gemm" else "") for n in m.graph.node
+                 if n.op_type in ("MatMul", "Gemm") and re.match(INT8_NODES, n.name)]
+        if not nodes:
+            raise MugError("no person-lifter block in this network to quantise; export it with --weights float16")
+        root.setLevel(logging.ERROR)  # its advice to run its shape pre-processing (a graph without symbolic shapes)
+        try:
+            quantize_dynamic(src, dst, weight_type=QuantType.QInt8, nodes_to_quantize=nodes, per_channel=True)
+        finally:
+            root.setLevel(level)
+        out = onnx.load(dst)
+    u8_weights(out)
+    return out
+
+
+def u8_weights(m) -> int:
+    """The int8 weights and weight zero points of m's MatMulInteger nodes (inputs 1 and 3) + 128 as uint8, in place:
+    sum(a (w + 128)) - (z + 128) sum(a) = sum(a w) - z sum(a), the same products. Returns how many initializers."""
+    from onnx import numpy_helper
+
+    inits = {i.name: i for i in m.graph.initializer}
+    done = set()
+    for node in m.graph.node:
+        if node.op_type != "MatMulInteger":
+            continue
+        for name in (node.input[1], node.input[3] if len(node.input) > 3 else ""):
+            if name in done or name not in inits:
+                continue
+            a = numpy_helper.to_array(inits[name])
+            if a.dtype != np.int8:
+                raise MugError(f"MatMulInteger input {name}: {a.dtype}, not int8")
+            inits[name].CopyFrom(numpy_helper.from_array((a.astype(np.int16) + 128).astype(np.uint8), name))
+            done.add(name)
+    return len(done)
+
+
+def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str, weights: str = "float32") -> None:
     """Write the network as ONNX with a variable number of people, and its metadata (a network with the scene depth
     module also takes scene_id (P,) int64: which image of a batch each person is in, so that one call serves
     several images: runtime.MugSession.run_many):
     joint order, feature size, coarse vertex count, whether it is trained, step, body-assets hash.
-    half_weights: large weight matrices stored as float16 (half_initializers). model: a model.MugNet; written
+    weights: WEIGHT_FORMATS ("float16": half_initializers; "int8": quantize_int8). model: a model.MugNet; written
     whole or not at all (write_atomic)."""
     import onnx
     import torch
@@ -119,12 +189,19 @@ def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str,
     buf = io.BytesIO()
     torch.onnx.export(model, args, buf, input_names=names, output_names=["depth_measure", "joints", "vertices"],
                       opset_version=17, dynamo=False, dynamic_axes=axes)
+    if weights not in WEIGHT_FORMATS:
+        raise MugError(f"weights {weights!r}: use one of {', '.join(WEIGHT_FORMATS)}")
     m = onnx.load_from_string(buf.getvalue())
-    if half_weights:
+    if weights == "float16":
         half_initializers(m)
+    elif weights == "int8":
+        m = quantize_int8(m)
+        del m.metadata_props[:]
+        half_initializers(m)  # the float weights left (min_size: not the quantisation's scales)
     meta = {"mug.joint_names": ",".join(JOINT_NAMES), "mug.feature_dim": str(cfg.feature_dim),
             "mug.num_coarse": str(cfg.num_coarse), "mug.trained": "1" if trained else "0", "mug.step": str(step),
-            "mug.body_assets_sha256": assets_sha256, "mug.whole_pose": cfg.whole_pose, "mug.config": str(asdict(cfg))}
+            "mug.body_assets_sha256": assets_sha256, "mug.whole_pose": cfg.whole_pose, "mug.config": str(asdict(cfg)),
+            "mug.weights": weights}
     for k, v in meta.items():
         entry = m.metadata_props.add()
         entry.key, entry.value = k, v
