@@ -74,7 +74,7 @@ def main() -> None:
         cfg.weights.update({k: v[k] for k in WEIGHT_KEYS if k in v})
         train(cfg)
         onnx = args.out / name / "model.onnx"
-        export_checkpoint(args.out / name / "ckpt.pt", onnx)
+        export_checkpoint(args.out / name / "ckpt.pt", onnx, weights="float16")  # as its published rows
         maker = D.BodyMaker(assets, pose_sampler(cfg))
         held = heldout_scenes(maker, assets, scene, args.scenes, noise=True)
         rows[name] = evaluate_synthetic(MugSession(onnx), held, assets)

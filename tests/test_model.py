@@ -413,6 +413,12 @@ def test_int8_export_quantises_the_matrix_products_and_computes_nearly_the_same(
     assert not np.array_equal(out.vertices, ref.vertices)  # quantised: not the float32 numbers
     with pytest.raises(MugError, match="weights"):
         export_onnx(net, tmp_path / "x.onnx", trained=False, step=0, assets_sha256="", weights="int4")
+    # the paper's network has no person lifter: its weights stay float16, and the file says so
+    paper = MugNet.from_assets(assets, MugConfig(person_width=0, scene_width=0)).eval()
+    export_onnx(paper, tmp_path / "paper.onnx", trained=False, step=0, assets_sha256="", weights="int8")
+    m = onnx.load(tmp_path / "paper.onnx")
+    assert {p.key: p.value for p in m.metadata_props}["mug.weights"] == "float16"
+    assert not any(n.op_type == "MatMulInteger" for n in m.graph.node)
 
 
 def test_mirror_averaged_pose_is_mirror_symmetric(assets, tmp_path):

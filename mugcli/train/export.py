@@ -22,6 +22,8 @@ from ..models import MODELS_DIR
 from ..outputs import write_atomic
 from . import require_torch
 
+log = logging.getLogger(__name__)
+
 
 def default_weights_path(out: Path) -> Path:
     """Where the weights of an ONNX file exported to `out` go: <out>.pt, or checkpoints/<out stem>.pt when `out`
@@ -101,10 +103,10 @@ def half_initializers(m, min_size: int = 4096) -> None:
 
 
 INT8_NODES = r"^/blocks\.\d+/"
-"""The matrix products quantize_int8 quantises: the person lifter's residual blocks (16.8 M of the network's 22.3 M
-weights; their torch.onnx names). Quantising also the lifter's input and output layers, the GCN and the scene depth
-module made it 1.3x faster again but moved the root depth of held-out scenes by 0.9 points (mean error 7.3 -> 8.2 %)
-and MuPoTS's MPJPE by 2.6 mm; the blocks alone move neither (docs/training-runs.md, "The int8 network")."""
+"""The matrix products quantize_int8 quantises: the person lifter's residual blocks (8.4 M of the network's 12.4 M
+parameters; their torch.onnx names). Quantising also the lifter's input and output layers, the GCN and the scene depth
+module made it faster again but moved the root depth of held-out scenes by 0.9 points (mean error 7.3 -> 8.2 %) and
+their clean MPJPE by 2.6 mm; the blocks alone move neither (docs/training.md, "The int8 network")."""
 
 
 def quantize_int8(m):
@@ -115,7 +117,8 @@ def quantize_int8(m):
     16-bit lanes, so results would depend on the CPU, and the session option that avoids it
     (session.x64quantprecision) fails to load this graph in onnxruntime 1.32; uint8 x uint8 is exact on every CPU (on
     this VNNI CPU the same outputs to the bit as int8). Quantised as uint8 with zero points of their own instead, the
-    weights placed MuPoTS's people 7.7 % off, not 7.2. m: float32 weights (no Cast in front of them)."""
+    weights placed MuPoTS's people 7.7 % off, not 7.2. m: float32 weights (no Cast in front of them). None when m has
+    no INT8_NODES (a network without the person lifter)."""
     import tempfile
 
     import onnx
@@ -130,7 +133,7 @@ def quantize_int8(m):
         nodes = [n.name + ("_MatMul" if n.op_type == "Gemm" else "") for n in m.graph.node
                  if n.op_type in ("MatMul", "Gemm") and re.match(INT8_NODES, n.name)]
         if not nodes:
-            raise MugError("no person-lifter block in this network to quantise; export it with --weights float16")
+            return None
         root.setLevel(logging.ERROR)  # its advice to run its shape pre-processing (a graph without symbolic shapes)
         try:
             quantize_dynamic(src, dst, weight_type=QuantType.QInt8, nodes_to_quantize=nodes, per_channel=True)
@@ -195,8 +198,13 @@ def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str, we
     if weights == "float16":
         half_initializers(m)
     elif weights == "int8":
-        m = quantize_int8(m)
-        del m.metadata_props[:]
+        q = quantize_int8(m)
+        if q is None:
+            log.warning("%s: the network has no person-lifter blocks to quantise; its weights stored as float16", path)
+            weights = "float16"
+        else:
+            m = q
+            del m.metadata_props[:]
         half_initializers(m)  # the float weights left (min_size: not the quantisation's scales)
     meta = {"mug.joint_names": ",".join(JOINT_NAMES), "mug.feature_dim": str(cfg.feature_dim),
             "mug.num_coarse": str(cfg.num_coarse), "mug.trained": "1" if trained else "0", "mug.step": str(step),
