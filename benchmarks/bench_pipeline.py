@@ -777,7 +777,8 @@ def report(res: dict, quick: bool) -> None:
             (("<= 1 ms/person", v["ms_per_person"] <= 1) if kk >= 16 else ("", None))
         row(f"MUG batched, K = {kk} an image x {v['images']} images", f"{v['ms']:.1f} ms = "
             f"{v['ms_per_person']:.2f} ms/person (CPU {v['cpu_ms']:.0f} ms)", "", tgt, ok,
-            "one call (MugSession.run_many)" if v["batches"] else "the network takes no scene_id: one call an image")
+            "one call (MugSession.run_many)" if v["batches"]
+            else "one call an image (MugSession.batches: an int8 network, or one without scene_id)")
 
     load = res["env"]
     print(f"\nphoto (a): {res['photo_a']}; (b): the {n_b} photos of {res['data']}; {load['threads']} threads; "

@@ -101,11 +101,17 @@ _FACE_TEXT: dict[tuple[bytes, int], bytes] = {}
 _FACE_TEXT_BYTES = 32 << 20  # what the kept face texts may hold (Anny's: 0.6 MB each, the first 50 scene positions)
 
 
-def obj_face_lines(faces: np.ndarray, offset: int = 0) -> bytes:
+def faces_key(faces: np.ndarray) -> bytes:
+    """What obj_face_lines keeps a face array's text under (a hash of its values: 1 ms for Anny's)."""
+    return hashlib.blake2b(np.asarray(faces, np.int64).reshape(-1, 3).tobytes(), digest_size=16).digest()
+
+
+def obj_face_lines(faces: np.ndarray, offset: int = 0, fkey: bytes | None = None) -> bytes:
     """1-based "f a b c" lines of (F, 3) faces + offset; every person has the same faces, so the text of each
-    (faces, offset) is made once per process and kept while they fit _FACE_TEXT_BYTES (one per scene position)."""
+    (faces, offset) is made once per process and kept while they fit _FACE_TEXT_BYTES (one per scene position).
+    fkey: faces_key(faces) when the caller has it (an image's files hash the faces once)."""
     f = np.asarray(faces, np.int64).reshape(-1, 3)
-    key = (hashlib.blake2b(f.tobytes(), digest_size=16).digest(), int(offset))
+    key = (fkey if fkey is not None else faces_key(f), int(offset))
     text = _FACE_TEXT.get(key)
     if text is None:
         f = f + (offset + 1)
@@ -208,17 +214,43 @@ def export_scene(meshes: list[tuple[str, np.ndarray, np.ndarray]], fmt: str) -> 
     return b"".join(scene_parts(meshes, fmt))
 
 
-def scene_parts(meshes: list[tuple[str, np.ndarray, np.ndarray]], fmt: str) -> Iterator[bytes]:
-    """export_scene's bytes in order, a person at a time (what a crowd's scene file costs in memory)."""
+class _ImageText:
+    """The OBJ text of one image's people, made once for both their person files and the scene file: each person's
+    vertex lines (kept while they fit IMAGE_TEXT_BYTES: 0.45 MB a person) and the faces' key. Picklable: a worker
+    process hands an image's FileParts to the parent in one piece, this shared."""
+
+    def __init__(self, faces: np.ndarray):
+        self.fkey = faces_key(faces)
+        self.vertex_text: dict[int, bytes] = {}
+        self.held = 0
+
+    def vertex_lines(self, person: int, v: np.ndarray) -> bytes:
+        text = self.vertex_text.get(person)
+        if text is None:
+            text = obj_vertex_lines(v)
+            if self.held + len(text) <= IMAGE_TEXT_BYTES:
+                self.vertex_text[person] = text
+                self.held += len(text)
+        return text
+
+
+IMAGE_TEXT_BYTES = 16 << 20
+"""The vertex text an image's OBJ files keep for the scene file (35 people of Anny's; the rest are made again)."""
+
+
+def scene_parts(meshes: list[tuple[str, np.ndarray, np.ndarray]], fmt: str,
+                text: _ImageText | None = None) -> Iterator[bytes]:
+    """export_scene's bytes in order, a person at a time (what a crowd's scene file costs in memory); text: the
+    image's OBJ text made for its person files (mesh_files)."""
     if fmt == "glb":
         yield from scene_glb_parts(meshes)
         return
     offsets = np.cumsum([0] + [len(v) for _, v, _ in meshes])[:-1]
     if fmt == "obj":
-        for _, v, _ in meshes:
-            yield obj_vertex_lines(v)
+        for i, (_, v, _) in enumerate(meshes):
+            yield obj_vertex_lines(v) if text is None else text.vertex_lines(i, v)
         for (_, _, f), o in zip(meshes, offsets):
-            yield obj_face_lines(f, int(o))
+            yield obj_face_lines(f, int(o), None if text is None else text.fkey)
         return
     yield _ply_header(sum(len(v) for _, v, _ in meshes), sum(len(f) for _, _, f in meshes))
     for _, v, _ in meshes:
@@ -246,10 +278,11 @@ class FileParts:
         return b"".join(self.parts())
 
 
-def _person_parts(fmt: str, v: np.ndarray, faces: np.ndarray) -> Iterator[bytes]:
+def _person_parts(fmt: str, v: np.ndarray, faces: np.ndarray, text: _ImageText | None = None,
+                  person: int = 0) -> Iterator[bytes]:
     if fmt == "obj":  # the face text is the same for everyone: made once (obj_face_lines)
-        yield obj_vertex_lines(v)
-        yield obj_face_lines(faces)
+        yield obj_vertex_lines(v) if text is None else text.vertex_lines(person, v)
+        yield obj_face_lines(faces, 0, None if text is None else text.fkey)
     else:
         yield EXPORTERS[fmt](v, faces)
 
@@ -276,9 +309,10 @@ def mesh_files(fmt: str, vertices: list[np.ndarray], faces: np.ndarray, joints: 
     if not all(np.isfinite(v).all() for v in vertices):  # before anything is made (the files are made as written)
         raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
     names = [f"person_{i:02d}" for i in range(len(vertices))]
-    files: dict[str, bytes | FileParts] = {f"{n}.{fmt}": FileParts(_person_parts, (fmt, v, faces))
-                                           for n, v in zip(names, vertices)}
-    files[f"scene.{fmt}"] = FileParts(scene_parts, ([(n, v, faces) for n, v in zip(names, vertices)], fmt))
+    text = _ImageText(faces) if fmt == "obj" else None  # the vertex text made once for a person's and the scene file
+    files: dict[str, bytes | FileParts] = {f"{n}.{fmt}": FileParts(_person_parts, (fmt, v, faces, text, i))
+                                           for i, (n, v) in enumerate(zip(names, vertices))}
+    files[f"scene.{fmt}"] = FileParts(scene_parts, ([(n, v, faces) for n, v in zip(names, vertices)], fmt, text))
     return files
 
 

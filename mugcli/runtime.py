@@ -191,14 +191,18 @@ class MugSession:
         # whether the network reads feature (i), the joint kind (joints.CENTRE_LAYOUTS); older ones read surface only
         self.reads_joint_kind = "ray_border_centre" in meta.get("mug.config", "")
         self.reads_mesh = "mesh_features" in self.inputs  # the GCN pose branches' input (features.build_scene_graph)
+        self.weights = meta.get("mug.weights", "float16")  # train/export.py WEIGHT_FORMATS
         if assets_path is not None and self.assets_sha256 and file_sha256(assets_path) != self.assets_sha256:
             raise MugError(f"{self.path}: trained with other body assets than {assets_path}; "
                            "use the matching mugcli/models/body_assets.npz")
 
     @property
     def batches(self) -> bool:
-        """Whether one call can serve several images (the network takes scene_id: train/export.py)."""
-        return "scene_id" in self.inputs
+        """Whether one call can serve several images: the network takes scene_id (train/export.py) and its weights
+        are not int8. An int8 network quantises its activations with one scale for all the people of a call
+        (onnxruntime's DynamicQuantizeLinear), so another image's people in the call would move this image's meshes
+        (up to 6 mm, measured): its images run one call each, and an image's files never depend on the others."""
+        return "scene_id" in self.inputs and self.weights != "int8"
 
     def __call__(self, graph: SceneGraph) -> NetOutput:
         n = graph.num_people
