@@ -161,7 +161,7 @@ def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path,
     torch.save(ck, tmp_path / "zeroed.pt")
     with pytest.raises(MugError, match="must be three files"):  # the weights would replace the checkpoint
         export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "zeroed.onnx")
-    assert export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "m.onnx") == tmp_path / "m.pt"
+    assert export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "m.onnx", weights="float16") == tmp_path / "m.pt"
     assert MugSession(tmp_path / "m.onnx").step == 7  # all the steps the weights had
     m = onnx.load(tmp_path / "m.onnx")
     assert [i.name for i in m.graph.input] == ["joint_features", "joint_laplacian", "scene_id"]
