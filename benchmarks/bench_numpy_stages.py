@@ -1,6 +1,7 @@
 """The per-image numpy work after the network, stage by stage, on photo (a) of bench_pipeline.py (4 people, one of
-them seated): the placement (align.place), the seated legs (align.sit), the upsampling (BodyAssets.upsample) and
-result.json (export.result_to_json + json_bytes). Medians of 5 rounds of N calls, ms, one process, models loaded.
+them seated): the placement (align.place), the seated legs (align.sit), the upsampling (BodyAssets.upsample),
+result.json (export.result_to_json + json_bytes) and the bytes of the OBJ files (export.result_files). Medians of
+5 rounds of N calls, ms, one process, models loaded.
 
     python benchmarks/bench_numpy_stages.py [--threads 2] [--rounds 5]
 
@@ -71,6 +72,10 @@ def main() -> None:
     rows["BodyAssets.upsample"] = per_call_ms(lambda: assets.upsample(coarse), 200, args.rounds)
     rows["result.json"] = per_call_ms(lambda: export.json_bytes(export.result_to_json(result, names)), 200,
                                       args.rounds)
+
+    def obj_files():
+        return sum(len(bytes(f)) for f in export.result_files(result, assets.faces, "obj").values())
+    rows["OBJ files (all bytes)"] = per_call_ms(obj_files, 10, args.rounds)
     seated = int(np.sum(calls["sit"][1][2])) if "sit" in calls else 0
     print(f"photo (a): {len(result.people)} people, {seated} seated; result.json "
           f"{len(export.json_bytes(export.result_to_json(result, names)))} bytes")
