@@ -11,6 +11,7 @@ import click
 from .constants import STAGES
 from .errors import MugError
 from .runtime import DEFAULT_MODEL
+from .train.config import WEIGHT_FORMATS
 
 
 @click.command()
@@ -24,9 +25,9 @@ from .runtime import DEFAULT_MODEL
               help="Average the lifter's pose with that of the mirrored 2D pose (a second lifter pass).")
 @click.option("--keep-pose-gcn", is_flag=True,
               help="Keep the GCN pose branches even when their heads are zero (they add nothing then).")
-@click.option("--weights", "weight_format", type=click.Choice(["int8", "float16", "float32"]), default="int8",
-              show_default=True, help="How the ONNX file stores the weights: int8 (its matrix products quantised, "
-              "1.6-2.6x faster on a CPU, mugcli/train/export.py), float16 or float32 (computed in float32).")
+@click.option("--weights", "weight_format", type=click.Choice(WEIGHT_FORMATS), default=WEIGHT_FORMATS[0],
+              show_default=True, help="How the ONNX file stores the weights: int8 (the person lifter's blocks in "
+              "8 bits, the rest float16: 1.1-1.4x faster on a CPU, docs/training.md), float16 or float32.")
 def export(checkpoint, out, weights_out, mirror, keep_pose_gcn, weight_format):
     """Export a training checkpoint (.pt) to the ONNX network `mug infer` runs (needs the train extra)."""
     from .train import require_torch

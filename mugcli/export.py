@@ -389,7 +389,7 @@ def json_bytes(obj) -> bytes:
     """Standard JSON (no NaN or Infinity: a value that is not finite is a bug upstream and raises MugError), ASCII,
     indented one space a level as json.dumps(indent=1) writes it, but each list without an object in it on one line
     (a person's 19 joints: one line, not 76): those lines are json's C encoder's, which json.dumps with an indent never
-    uses (a result.json of 4 people 2.6 -> 0.4 ms, benchmarks/bench_pipeline.py)."""
+    uses (a result.json of 4 people, made and written: 1.1-1.8 -> 0.4-0.7 ms, benchmarks/bench_numpy_stages.py)."""
     out: list[str] = []
     try:
         _json_parts(obj, 0, out)

@@ -191,7 +191,7 @@ class MugSession:
         # whether the network reads feature (i), the joint kind (joints.CENTRE_LAYOUTS); older ones read surface only
         self.reads_joint_kind = "ray_border_centre" in meta.get("mug.config", "")
         self.reads_mesh = "mesh_features" in self.inputs  # the GCN pose branches' input (features.build_scene_graph)
-        self.weights = meta.get("mug.weights", "float16")  # train/export.py WEIGHT_FORMATS
+        self.weights = meta.get("mug.weights", "float16")  # train/config.py WEIGHT_FORMATS
         if assets_path is not None and self.assets_sha256 and file_sha256(assets_path) != self.assets_sha256:
             raise MugError(f"{self.path}: trained with other body assets than {assets_path}; "
                            "use the matching mugcli/models/body_assets.npz")

@@ -58,6 +58,12 @@ PHOTO_SCENE = {"noise_model": "fitted", "fov_deg": (20.0, 85.0), "cut_frac": 0.3
                "eyes_ears_miss": 0.12, "legs_miss": 0.05, "side_miss": 0.04, "behind_miss": 0.5, "centre_frac": 0.3}
 
 
+WEIGHT_FORMATS = ("int8", "float16", "float32")
+"""How `mug export` stores the network's weights (train/export.py export_onnx): "int8", the default: the person
+lifter's blocks in 8 bits per output channel (quantize_int8), the rest float16 behind Casts (half_initializers), all
+computed in float32 but those blocks' integer products; "float16": all large weights stored as float16; "float32"."""
+
+
 # The settings of TrainConfig that take one of a few words, and the number ranges of the others (lo, hi; None: no
 # bound): checked by TrainConfig.__post_init__, and the choices and ranges of `mug train`'s options (cli.py).
 # DEPTH_HEADS, LIFTER_INPUTS and SCENE_MODES are model.py's (tests/test_train.py checks that they agree; model.py

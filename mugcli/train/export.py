@@ -21,6 +21,7 @@ from ..joints import JOINT_NAMES
 from ..models import MODELS_DIR
 from ..outputs import write_atomic
 from . import require_torch
+from .config import WEIGHT_FORMATS
 
 log = logging.getLogger(__name__)
 
@@ -32,12 +33,6 @@ def default_weights_path(out: Path) -> Path:
     if out.resolve().is_relative_to(MODELS_DIR):
         return Path("checkpoints") / f"{out.stem}.pt"
     return out.with_suffix(".pt")
-
-
-WEIGHT_FORMATS = ("int8", "float16", "float32")
-"""How `mug export` stores the network's weights (export_onnx): "int8", the default: the person lifter's blocks in 8
-bits per output channel (quantize_int8), the rest float16 behind Casts (half_initializers), all computed in float32
-but those blocks' integer products; "float16": all large weights stored as float16; "float32"."""
 
 
 def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None, *, weights_out: Path | None = None,
