@@ -78,6 +78,7 @@ print(json.dumps({"ms": 1000 * float(np.median(ts[10:]))}))
 """
 
 # A child process that times what `mug infer PHOTO` does before and for its first result.
+PLAIN_MAIN = "import sys; from mugcli.cli import main; sys.argv[0] = 'mug'; main()"  # no cli.entry: no quick exit
 STARTUP_CHILD = r"""
 import json, sys, time
 t = [time.perf_counter()]
@@ -550,12 +551,16 @@ def main():
                                        for _ in range(rep_imp if mod != "mugcli.cli" else rep_one)])
         res["imports_process_ms"] = imports
         # mug infer GLB, OBJ and the start-up child interleaved, so that a change of load hits them alike
-        one_runs: dict = {"glb": [], "obj": []}
+        # and "teardown": the same GLB run by cli.main, not the `mug` command's cli.entry: the interpreter's own
+        # exit after the run (cli._finish leaves by os._exit)
+        one_runs: dict = {"glb": [], "obj": [], "teardown": []}
         starts = []
         for i in range(rep_one + 1):  # the first round warms the page cache, not counted
-            for fmt in ("glb", "obj"):
-                r = check(run_child([str(args.mug), "infer", str(photo_a), "--out", str(tmp / f"one_{fmt}_{i}"),
-                                     "--format", fmt, "--threads", th, "--overwrite"]), f"mug infer {fmt}")
+            for fmt in one_runs:
+                cmd = [str(args.mug)] if fmt != "teardown" else [py, "-c", PLAIN_MAIN]
+                r = check(run_child(cmd + ["infer", str(photo_a), "--out", str(tmp / f"one_{fmt}_{i}"), "--format",
+                                           "obj" if fmt == "obj" else "glb", "--threads", th, "--overwrite"]),
+                          f"mug infer {fmt}")
                 one_runs[fmt].append(r)
             r = check(run_child([py, "-c", STARTUP_CHILD, str(photo_a), str(tmp / f"start_{i}"), "glb", th]),
                       "start-up child")
@@ -729,15 +734,19 @@ def report(res: dict, quick: bool) -> None:
         w = one[fmt]["wall_s"] * 1000
         imports_ms = imp["pass"] + st["import_cli"] + lazy
         rest = w - imports_ms - loads_child - st["first_image"]
-        row(f"whole process `mug infer PHOTO --format {fmt}`", fmt_ms(w), "", "(a) <= 1.0 s" if fmt == "glb" else "",
-            w <= 1000 if fmt == "glb" else None,
+        row(f"whole process `mug infer PHOTO --format {fmt}`", fmt_ms(w), "", "(a) <= 0.8 s" if fmt == "glb" else "",
+            w <= 800 if fmt == "glb" else None,
             f"start + imports {imports_ms:.0f} + loads {loads_child:.0f} + "
             f"work {st['first_image']:.0f} (GLB) + other {rest:.0f} ms (click, engine threads, exit); "
             f"peak RSS {one[fmt]['maxrss_mb']:.0f} MB; CPU {one[fmt]['cpu_s']:.2f} s")
-    targets = {"glb": ">= 10 images/s", "obj": ">= 8 images/s"}
+    if "teardown" in one:
+        w = one["teardown"]["wall_s"] * 1000
+        row("  same, GLB, by cli.main (the interpreter's exit, no os._exit)", fmt_ms(w), "", "", None,
+            f"the `mug` command's quick exit (cli._finish) saves {w - one['glb']['wall_s'] * 1000:.0f} ms")
+    targets = {"glb": ">= 10 images/s", "obj": ">= 10 images/s"}  # issue 30: both
     for fmt in FORMATS:
         f = folder[fmt]
-        ok = None if fmt not in targets else f["images_per_s"] >= (10 if fmt == "glb" else 8)
+        ok = None if fmt not in targets else f["images_per_s"] >= 10
         eng = f"engine {f['engine_s']:.2f} s ({n_b / f['engine_s']:.1f} images/s) after start-up; " \
             if f["engine_s"] else ""
         row(f"folder of {n_b}, whole process, --format {fmt}", "", f"{f['wall_s']:.2f} s = {f['images_per_s']:.1f} "

@@ -123,12 +123,14 @@ def reconstruct(photo: str | Path, *, focal: float | None = None, fov: float | N
 def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int, *, name: str = "image",
                       layout: str = "coco17", focal: float | None = None, fov: float | None = None,
                       intrinsics: dict | None = None, model: str | Path | None = None,
-                      threads: int | None = None, rig: bool = False) -> "SceneResult":
+                      threads: int | None = None, rig: bool = False, exact_2d: bool = False) -> "SceneResult":
     """2D poses you already have -> SceneResult. xy: (N, K, 2) pixels, score: (N, K) 0..1, in `layout`'s joint order
     (joints.LAYOUTS: coco17, h36m17, mpii16, mpi17, body25, halpe26, mug19); one person may be xy (K, 2), score (K,);
     width, height: the image's size in pixels. Checked as a poses file's entry is (poses.keypoints_from_rows): finite
     keypoints near the image, scores clipped to 0..1, at most MAX_PEOPLE people; a bad one raises MugError;
-    rig: as in reconstruct. The result's people also hold their joints in that layout (PersonMesh.layout_joints)."""
+    rig: as in reconstruct; exact_2d: the 2D is exact (ground truth, annotations, projected mocap), not a 2D
+    detector's (the network is told: docs/accuracy.md). The result's people also hold their joints in that layout
+    (PersonMesh.layout_joints)."""
     from .constants import MAX_PEOPLE
     from .joints import LAYOUTS
     from .keypoints import Keypoints2D
@@ -159,8 +161,8 @@ def reconstruct_poses(xy: np.ndarray, score: np.ndarray, width: int, height: int
         people = Keypoints2D(xy19, s19, s19.mean(1) if n else np.zeros(0, np.float32),
                              np.full((n, 4), np.nan, np.float32))
         camera = _camera(*size, focal, fov, intrinsics)
-        scene = _reconstructor(None if model is None else str(model), threads).reconstruct(name, people, camera,
-                                                                                        layout=layout)
+        scene = _reconstructor(None if model is None else str(model), threads).reconstruct(
+            name, people, camera, layout=layout, exact_2d=bool(exact_2d))
         return _with_rig(scene) if rig else scene
 
 

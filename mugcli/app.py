@@ -94,6 +94,7 @@ class InferJob:
     photos: Path | None = None  # poses mode: the folder of the poses file, where previews look for the photos
     stage: dict = field(default_factory=dict)  # the 2D stage's options (stage2d.Stage2D keyword arguments)
     rig: bool = False  # also fit Anny's skeleton and write rig.glb + person_XX.bvh (rig.py, docs/rig.md)
+    exact_2d: bool = False  # poses mode: the 2D is exact (ground truth), not a detector's (graph/features.py (j))
 
     def __post_init__(self):
         lo, hi = EPSILON_RANGE_PX
@@ -252,7 +253,7 @@ class Worker:
         return self._files_of(entry, self.recon.reconstruct(*self._scene_of(entry)))
 
     def _scene_of(self, entry: ImagePoses) -> tuple:
-        """An entry, checked -> what the reconstructor reads: (name, keypoints, camera, layout)."""
+        """An entry, checked -> what the reconstructor reads: (name, keypoints, camera, layout, exact_2d)."""
         job = self.job
         n = entry.keypoints.num_people
         if n > MAX_PEOPLE:
@@ -266,7 +267,7 @@ class Worker:
                            "reduced); pass that photo")
         camera = make_camera(entry.width, entry.height, job.focal, entry.intrinsics or job.intrinsics,
                              entry.exif_focal_px, job.fov)
-        return entry.name, entry.keypoints, camera, entry.layout
+        return entry.name, entry.keypoints, camera, entry.layout, job.exact_2d
 
     def _files_of(self, entry: ImagePoses, result) -> tuple[dict[str, bytes], ImageRecord]:
         """An image's SceneResult -> its files and record."""

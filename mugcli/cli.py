@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -38,6 +39,28 @@ MAX_ERROR_LINES = 50
 
 def _fail(msg: str) -> None:
     click.echo(f"error: {msg}", err=True)
+
+
+QUICK_EXIT = False
+"""Set by `entry` (the `mug` command): a finished local run leaves by `os._exit` (`_finish`)."""
+
+
+def _finish(code: int) -> None:
+    """The end of a local `mug infer` run: every file is written and renamed, its threads and worker processes are
+    joined (the engine's `with` blocks), the summary is printed. From the `mug` command the process then leaves at
+    once: the interpreter's teardown (freeing the onnxruntime sessions, numpy and OpenCV, the model loader's idle
+    thread) took 130-180 ms of a one-photo run's 0.74-0.88 s (benchmarks/bench_startup.py --exit) and writes
+    nothing. Library callers and tests (click's CliRunner) get SystemExit as before. Not for --engine ray, whose
+    shutdown runs at exit."""
+    if not QUICK_EXIT:
+        sys.exit(code)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken stream (terminal.guard_streams) loses nothing written
+            pass
+    os._exit(code)
 
 
 class MugGroup(click.Group):
@@ -78,7 +101,7 @@ def _in_range(lo: float, hi: float, unit: str):
 # Options that one kind of run reads and the other ignores: given there, they are a usage error, not a silent no-op.
 IMAGE_ONLY = ("recursive", "save_poses", "detector_model", "detector_kind", "pose_model", "min_score", "max_people",
               "stage", "no_tiles", "refine", "processes")
-POSES_ONLY = ("coco_images", "layout")
+POSES_ONLY = ("coco_images", "layout", "exact_2d")
 RAY_ONLY = ("address", "workers", "batch_size")
 RAY_UNSUPPORTED = ("save_poses", "processes")
 
@@ -146,6 +169,8 @@ def main(verbose: bool) -> None:
 @click.option("--layout", type=click.Choice(sorted(LAYOUTS)), default=None,
               help="Keypoint layout of --poses (default: the file's \"layout\" key, else each person's row count: 17 "
               "coco17, 19 mug19, 16 mpii16, 25 body25, 26 halpe26; h36m17 must be named).")
+@click.option("--exact-2d", is_flag=True, help="The --poses are exact (ground truth, annotations, projected mocap), "
+              "not a 2D detector's: the network reads them as such (docs/accuracy.md).")
 @click.option("--out", required=True, type=click.Path(), callback=_nonempty_path,
               help="Output folder (one sub-folder per image).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="obj", show_default=True,
@@ -214,10 +239,10 @@ def main(verbose: bool) -> None:
               help="Video: frames per second (default: the clip's own, a poses file's \"fps\", else 30).")
 @click.option("--no-smooth", is_flag=True, help="Video: keep each frame's reconstruction as it is (no filtering over "
               "time, no single body size per track).")
-def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrinsics, epsilon, inter, align_steps,
-          model, overwrite, recursive, save_poses, detector_model, detector_kind, pose_model, min_score, max_people,
-          stage, no_tiles, refine, preview, rig, threads, engine, processes, address, workers, batch_size, as_video,
-          fps, no_smooth):
+def infer(inputs, poses, coco_images, layout, exact_2d, out, fmt, axes, focal, fov, intrinsics, epsilon, inter,
+          align_steps, model, overwrite, recursive, save_poses, detector_model, detector_kind, pose_model, min_score,
+          max_people, stage, no_tiles, refine, preview, rig, threads, engine, processes, address, workers, batch_size,
+          as_video, fps, no_smooth):
     """Reconstruct everyone in photos (INPUTS: images, folders, a text file of paths or a glob with --engine ray)
     or in a poses JSON (--poses)."""
     terminal.quick_exit_on_interrupt()  # until the models are loaded Ctrl-C exits 130 at once (nothing written yet)
@@ -236,7 +261,8 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
     job = app.InferJob(out=out, fmt=fmt, axes=axes, focal=focal, fov=fov, intrinsics=_read_intrinsics(intrinsics),
                        epsilon=epsilon, inter=inter, align=align_steps, model=model, overwrite=overwrite,
                        threads=threads or None,
-                       preview=preview, photos=Path(poses).parent if poses else None, stage=stage_opts, rig=rig)
+                       preview=preview, photos=Path(poses).parent if poses else None, stage=stage_opts, rig=rig,
+                       exact_2d=exact_2d)
     bad: list = []
     entries = open_poses(poses, coco_images, bad.append, layout=layout) if poses else None  # before models load
     rejected = [(str(poses), str(exc)) for exc in bad]  # the poses file's entries that could not be read
@@ -301,7 +327,10 @@ def infer(inputs, poses, coco_images, layout, out, fmt, axes, focal, fov, intrin
     if report.interrupted:
         _fail("interrupted; finished results are kept, run the same command again to resume")
         sys.exit(130)
-    sys.exit(1 if report.failures or report.stopped else 0)
+    code = 1 if report.failures or report.stopped else 0
+    if engine == "ray":
+        sys.exit(code)
+    _finish(code)
 
 
 def _warn_untrained(model: Path, trained: bool, warned: list) -> None:
@@ -345,7 +374,7 @@ def _infer_video(job, inputs, poses, meta, entries, bad, fps, smooth, engine) ->
     if report.interrupted:
         _fail("interrupted; finished results are kept, run the same command again to resume")
         sys.exit(130)
-    sys.exit(1 if report.failures or report.stopped else 0)
+    _finish(1 if report.failures or report.stopped else 0)
 
 
 from .cli_dev import evaluate, export, train  # noqa: E402  (the developer commands: mugcli/cli_dev.py)
@@ -355,5 +384,12 @@ main.add_command(train)
 main.add_command(evaluate, name="eval")
 
 
-if __name__ == "__main__":
+def entry() -> None:
+    """The `mug` command (pyproject's console script, and `python -m mugcli.cli`): `main` with QUICK_EXIT."""
+    global QUICK_EXIT
+    QUICK_EXIT = True
     main()
+
+
+if __name__ == "__main__":
+    entry()

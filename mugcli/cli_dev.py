@@ -110,8 +110,11 @@ def train(no_amp, loss_weights, **kw):
 @click.option("--mupots-every", type=click.IntRange(1, 1000), default=5, show_default=True,
               help="MuPoTS: every Nth frame of each sequence (1: all 4,470 frames).")
 @click.option("--real-only", is_flag=True, help="Only the real rows (MuPoTS, Human3.6M), no synthetic scenes.")
+@click.option("--exact-2d/--detector-2d", default=True, show_default=True,
+              help="The real rows' ground-truth 2D told exact (as `mug infer --exact-2d`), or read as a 2D "
+              "detector's (a network that reads it: graph/features.py (j)).")
 @click.option("--json-out", type=click.Path(path_type=Path), help="Also write the metrics here.")
-def evaluate(model, scenes, real, noise_level, stage, mupots, mupots_every, real_only, json_out):
+def evaluate(model, scenes, real, noise_level, stage, mupots, mupots_every, real_only, exact_2d, json_out):
     """Accuracy of a network on the held-out synthetic set and on real frames (needs the train extra)."""
     from .train import require_torch
 
@@ -121,7 +124,7 @@ def evaluate(model, scenes, real, noise_level, stage, mupots, mupots_every, real
     from .train import evaluate as ev
 
     report = ev.run(model, scenes, real, noise_level=noise_level, stage=stage, mupots=mupots,
-                    mupots_every=mupots_every, synthetic=not real_only)
+                    mupots_every=mupots_every, synthetic=not real_only, exact_2d=exact_2d)
     click.echo(ev.format_report(report))
     if json_out:
         write_atomic(json_out, json_bytes(report))

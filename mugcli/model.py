@@ -52,7 +52,7 @@ class MugConfig:
     hidden: int = 192  # channels of every GCN block
     cheb_k: int = 3  # Chebyshev order (T0, T1, T2)
     groups: int = 8  # GroupNorm groups
-    feature_dim: int = FEATURE_DIM  # node feature size (86; 85, 81, 76 and 75 for older networks, graph/features.py)
+    feature_dim: int = FEATURE_DIM  # node feature size (87; 86, 85, 81, 76, 75 for older networks: graph/features.py)
     num_joints: int = NUM_JOINTS
     num_coarse: int = 0  # coarse vertices Vc; 0: those of the body assets (MugNet fills it in from its mesh operator)
     whole_pose: str = "standardised"  # form of node feature (b) the network is trained with (graph/features.py)
@@ -64,7 +64,7 @@ class MugConfig:
     scene_mode: str = "scene"  # "scene": people attend to their scene; "self": each only to itself (an ablation)
     pose_gcn: bool = True  # the GCN joint and mesh branches (module docstring); False: the lifter's pose alone
     mirror_average: bool = False  # average the lifter's pose with that of the mirrored 2D pose (module docstring)
-    lifter_input: str = "ray_border_centre"  # the person lifter's input form, LIFTER_INPUTS (PersonLifter)
+    lifter_input: str = "ray_border_centre_exact"  # the person lifter's input form, LIFTER_INPUTS (PersonLifter)
 
 
 DEPTH_HEADS = ("scaled", "direct")
@@ -74,7 +74,8 @@ LIFTER_INPUTS = tuple(LIFTER_CHANNELS)
 MIRROR_INPUT_SIGN = {"frame": (-1.0, 1.0, -1.0, 1.0, 1.0),  # frame x, y, standardised x, y, present
                      "ray": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0),  # virtual u, v, ray x, y, z, present
                      "ray_border": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0),  # ray's, border (h)
-                     "ray_border_centre": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, 1.0)}  # and (i)
+                     "ray_border_centre": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, 1.0),  # and (i)
+                     "ray_border_centre_exact": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0)}  # (j)
 SCENE_MODES = ("scene", "self")
 # log(D~ * s) of the held-out synthetic people: median -5.83 (quartiles -6.15, -5.69); the scaled head starts there.
 SCALED_DEPTH_BIAS = -5.83
@@ -163,7 +164,9 @@ class PersonLifter(nn.Module):
     form "ray_border" (ours, since run 10): the ray form's inputs and how near each joint is to the image's borders
     (features.py (h)), so that the lifter knows where a person cut by the image's edge goes out of it.
     form "ray_border_centre" (ours, issue 28): and whether the 2D marks joint centres or surface keypoints (features.py
-    (i), one value a person), so that H36M / MPI 2D (hips inside the pelvis) is not read as COCO's."""
+    (i), one value a person), so that H36M / MPI 2D (hips inside the pelvis) is not read as COCO's.
+    form "ray_border_centre_exact" (ours, issue 28): and whether the 2D positions are exact (features.py (j)), so
+    that ground-truth 2D is not hedged toward a detector's errors."""
 
     def __init__(self, num_joints: int, num_coarse: int, width: int, blocks: int, form: str = "frame"):
         super().__init__()
@@ -188,13 +191,15 @@ class PersonLifter(nn.Module):
     @staticmethod
     def input_dim(num_joints: int, form: str) -> int:
         border = 4 * num_joints if form.startswith("ray_border") else 0
-        return 3 * num_joints + (3 if form == "frame" else 4) + border + (1 if form == "ray_border_centre" else 0)
+        kinds = 2 if form == "ray_border_centre_exact" else 1 if form == "ray_border_centre" else 0  # (i), (j)
+        return 3 * num_joints + (3 if form == "frame" else 4) + border + kinds
 
     def inputs(self, x):
         """frame: (P, J, 5) -> (P, 3J + 3): standardised pose, frame mean, log 2D spread, present flags.
         ray: (P, J, 6) -> (P, 3J + 4): standardised virtual-camera pose, root ray, log spread there, present flags;
         ray_border: (P, J, 10) -> (P, 7J + 4): those, then the border channels (h) of every joint;
-        ray_border_centre: (P, J, 11) -> (P, 7J + 5): those, then the person's (i)."""
+        ray_border_centre: (P, J, 11) -> (P, 7J + 5): those, then the person's (i);
+        ray_border_centre_exact: (P, J, 12) -> (P, 7J + 6): those, then the person's (j)."""
         if self.form == "frame":
             frame, standard, present = x[..., 0:2], x[..., 2:4], x[..., 4]
             return torch.cat([standard.flatten(1), frame.mean(1), spread_2d(frame).log()[:, None], present], dim=1)
@@ -204,8 +209,8 @@ class PersonLifter(nn.Module):
         parts = [standard.flatten(1), ray, spread.log()[:, None], present]
         if self.form.startswith("ray_border"):
             parts.append(x[..., 6:10].flatten(1))
-        if self.form == "ray_border_centre":
-            parts.append(x[:, 0, 10:11])
+        if self.form.startswith("ray_border_centre"):
+            parts.append(x[:, 0, 10:])  # (i), and (j) for the exact form
         return torch.cat(parts, dim=1)
 
     def encode(self, x):

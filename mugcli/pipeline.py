@@ -143,16 +143,19 @@ class Reconstructor:
             self._layout_regs[layout] = load_joint_centres().layout_regressor(layout, self.assets)
         return self._layout_regs[layout]
 
-    def reconstruct(self, name: str, keypoints: Keypoints2D, camera: Camera, layout: str | None = None) -> SceneResult:
+    def reconstruct(self, name: str, keypoints: Keypoints2D, camera: Camera, layout: str | None = None,
+                    exact_2d: bool = False) -> SceneResult:
         """layout: the keypoints' layout as given (joints.LAYOUTS; None: our own): mocap-style layouts are read as
-        joint centres (graph/features.py (i)), and each person's joints in that layout are in the result."""
-        scene = self._prepare(name, keypoints, camera, layout)
+        joint centres (graph/features.py (i)), and each person's joints in that layout are in the result.
+        exact_2d: the keypoints are exact (ground truth, annotations, projected mocap), not a 2D detector's: a
+        network that reads feature (j) is told so (graph/features.py); others ignore it."""
+        scene = self._prepare(name, keypoints, camera, layout, exact_2d)
         return self._finish(scene, self.net(scene[3]))
 
     def reconstruct_many(self, scenes: list[tuple]) -> list:
-        """[(name, keypoints, camera, layout), ...] of several images -> each one's SceneResult, or the exception
-        that failed it (that image alone): the MUG network's calls shared among them (MugSession.run_many), each
-        result what reconstruct gives to float rounding."""
+        """[(name, keypoints, camera, layout[, exact_2d]), ...] of several images -> each one's SceneResult, or the
+        exception that failed it (that image alone): the MUG network's calls shared among them (MugSession.run_many),
+        each result what reconstruct gives to float rounding."""
         out: list = [None] * len(scenes)
         ready = []
         for i, sc in enumerate(scenes):
@@ -171,7 +174,7 @@ class Reconstructor:
                 out[i] = exc
         return out
 
-    def _prepare(self, name: str, keypoints: Keypoints2D, camera: Camera, layout: str | None):
+    def _prepare(self, name: str, keypoints: Keypoints2D, camera: Camera, layout: str | None, exact_2d: bool = False):
         """The people kept (enough confident joints) and their scene graph: what the network reads."""
         keep = (keypoints.score >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
         if (~keep).any():
@@ -182,7 +185,7 @@ class Reconstructor:
         graph = build_scene_graph(kp.xy, kp.score, camera.width, camera.height, self.assets, self.epsilon_px,
                                   self.inter, self.net.whole_pose, camera=camera,
                                   centre=is_centre_layout(layout) and self.net.reads_joint_kind,
-                                  mesh=self.net.reads_mesh)
+                                  mesh=self.net.reads_mesh, exact=exact_2d and self.net.reads_exact)
         return name, keypoints, camera, graph, kp, keep, layout
 
     def _finish(self, prepared: tuple, out) -> SceneResult:

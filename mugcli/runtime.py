@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MugError
-from .graph.features import CENTRE_CHANNEL, FEATURE_DIM, SceneGraph
+from .graph.features import CENTRE_CHANNEL, EXACT_CHANNEL, FEATURE_DIM, SceneGraph
 from .joints import JOINT_NAMES, NUM_JOINTS
 from .models import MUG_ONNX, file_sha256, verified
 
@@ -146,6 +146,9 @@ def create_session(path: str | Path, threads: int = DEFAULT_THREADS, rebuild_hin
                        f"{rebuild_hint or 'reinstall mugcli'}") from exc
 
 
+ROW_SCALES_KEY = "mug.activation_scale"
+"""Metadata of an int8 network whose products quantise their inputs per person ("row": train/export.py row_scales),
+so that one call may serve several images (MugSession.batches); int8 networks without it quantise per call."""
 DEFAULT_MODEL = MUG_ONNX
 BATCH_PEOPLE = 32
 """People in one batched MUG call at most (MugSession.run_many): the joint Laplacian is dense, (19 P)^2, so past
@@ -178,8 +181,9 @@ class MugSession:
         meta = self.session.get_modelmeta().custom_metadata_map
         names = tuple(meta.get("mug.joint_names", "").split(","))
         self.feature_dim = int(meta.get("mug.feature_dim", -1))
-        # networks from before feature (i) read the first CENTRE_CHANNEL features (graph/features.py): (i) is the last
-        if names != JOINT_NAMES or self.feature_dim not in (FEATURE_DIM, CENTRE_CHANNEL):
+        # networks from before feature (i) or (j) read the first CENTRE_CHANNEL or EXACT_CHANNEL features
+        # (graph/features.py): (i) and (j) are the last
+        if names != JOINT_NAMES or self.feature_dim not in (FEATURE_DIM, EXACT_CHANNEL, CENTRE_CHANNEL):
             raise MugError(f"{self.path}: not a MUG network for this mugcli (joint order or feature size differ); "
                            f"{MODEL_HINT}")
         self.inputs = [i.name for i in self.session.get_inputs()]
@@ -190,8 +194,11 @@ class MugSession:
         self.whole_pose = meta.get("mug.whole_pose", "frame")  # networks without the key used the paper's form
         # whether the network reads feature (i), the joint kind (joints.CENTRE_LAYOUTS); older ones read surface only
         self.reads_joint_kind = "ray_border_centre" in meta.get("mug.config", "")
+        # whether it reads feature (j), the 2D is exact (ground truth); older ones read every 2D as a detector's
+        self.reads_exact = "ray_border_centre_exact" in meta.get("mug.config", "")
         self.reads_mesh = "mesh_features" in self.inputs  # the GCN pose branches' input (features.build_scene_graph)
         self.weights = meta.get("mug.weights", "float16")  # train/config.py WEIGHT_FORMATS
+        self.row_scales = meta.get(ROW_SCALES_KEY) == "row"
         if assets_path is not None and self.assets_sha256 and file_sha256(assets_path) != self.assets_sha256:
             raise MugError(f"{self.path}: trained with other body assets than {assets_path}; "
                            "use the matching mugcli/models/body_assets.npz")
@@ -199,10 +206,11 @@ class MugSession:
     @property
     def batches(self) -> bool:
         """Whether one call can serve several images: the network takes scene_id (train/export.py) and its weights
-        are not int8. An int8 network quantises its activations with one scale for all the people of a call
-        (onnxruntime's DynamicQuantizeLinear), so another image's people in the call would move this image's meshes
-        (up to 6 mm, measured): its images run one call each, and an image's files never depend on the others."""
-        return "scene_id" in self.inputs and self.weights != "int8"
+        are not int8, or int8 with its activations quantised per person (ROW_SCALES_KEY). An int8 network from before
+        quantises its activations with one scale for all the people of a call (onnxruntime's DynamicQuantizeLinear),
+        so another image's people in the call would move this image's meshes (up to 6 mm, measured): its images run
+        one call each, and an image's files never depend on the others."""
+        return "scene_id" in self.inputs and (self.weights != "int8" or self.row_scales)
 
     def __call__(self, graph: SceneGraph) -> NetOutput:
         n = graph.num_people
@@ -256,7 +264,7 @@ class MugSession:
     def _run(self, joint_features, mesh_features, joint_laplacian, scene_id) -> NetOutput:
         d = self.feature_dim
 
-        def cut(f):  # a network from before feature (i) reads the channels before it
+        def cut(f):  # a network from before feature (i) or (j) reads the channels before it
             return f if d == f.shape[-1] else np.ascontiguousarray(f[..., :d])
 
         feed = {"joint_features": cut(joint_features), "mesh_features": cut(mesh_features),

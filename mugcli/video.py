@@ -365,7 +365,8 @@ def run_video(job, worker, source: VideoSource, smooth: bool = True,
                 camera = make_camera(e.width, e.height, job.focal, e.intrinsics or job.intrinsics, e.exif_focal_px,
                                      job.fov)
                 try:
-                    clip.add(fr.index, worker.recon.reconstruct(fr.name, e.keypoints, camera))
+                    clip.add(fr.index, worker.recon.reconstruct(fr.name, e.keypoints, camera,
+                                                                exact_2d=job.exact_2d))
                 except MugError as exc:
                     rep.failures.append((fr.name, _named(fr.name, exc)))
                     fail(rep.failures[-1][1])

@@ -252,6 +252,44 @@ def test_inference_needs_neither_torch_nor_anny(tmp_path):
     assert (tmp_path / "three_people" / "result.json").is_file()
 
 
+def test_the_mug_command_exits_at_once_with_its_files_and_summary(tmp_path):
+    """`mug` (cli.entry) leaves a finished local run by os._exit (cli._finish): the exit code, every file and the
+    summary on stderr are there, as with the interpreter's own exit (cli.main); a failed input still exits 1."""
+    import subprocess
+    import sys
+
+    outs = {}
+    for how in ("entry", "main"):
+        code = f"import sys; from mugcli.cli import {how}; sys.argv[0] = 'mug'; {how}()"
+        r = subprocess.run([sys.executable, "-c", code, "infer", "--poses", str(EXAMPLE), "--out", str(tmp_path / how),
+                            "--format", "glb"], capture_output=True, text=True, cwd=REPO)
+        assert r.returncode == 0, r.stderr
+        assert "1 images: 1 done" in r.stderr, r.stderr
+        outs[how] = {p.name: p.read_bytes() for p in (tmp_path / how / "three_people").iterdir()}
+    assert outs["entry"] == outs["main"] and "result.json" in outs["entry"]
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    r = subprocess.run([sys.executable, "-m", "mugcli.cli", "infer", "--poses", str(bad), "--out", str(tmp_path / "b")],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 1 and r.stderr.startswith("error: ") and len(r.stderr.splitlines()) == 1, r.stderr
+
+
+def test_exact_2d_reaches_the_network(tmp_path):
+    """--exact-2d: a network that reads feature (j) lifts the same poses otherwise (and says so in nothing else);
+    one that does not read it gives the same files."""
+    from mugcli.runtime import DEFAULT_MODEL, MugSession
+
+    for args in ([], ["--exact-2d"]):
+        r = run("infer", "--poses", EXAMPLE, "--out", tmp_path / str(len(args)), "--format", "none", *args)
+        assert r.exit_code == 0, r.output
+    a, b = (json.loads((tmp_path / k / "three_people" / "result.json").read_text()) for k in ("0", "1"))
+    ja, jb = (np.array([p["joints_3d_cam"] for p in x["people"]]) for x in (a, b))
+    if MugSession(DEFAULT_MODEL).reads_exact:
+        assert 1e-4 < np.abs(ja - jb).max() < 0.3  # moved, not thrown
+    else:
+        np.testing.assert_array_equal(ja, jb)
+
+
 def test_poses_preview_uses_the_photo_beside_the_poses_file(tmp_path):
     """--poses --preview: the photo each entry names, beside the poses file and of its size, is under the meshes; a
     missing photo, one of another size, or a name leading outside the folder gives the grey background."""
@@ -301,7 +339,7 @@ def test_usage_errors_are_one_line_with_one_stop(tmp_path):
 
 @pytest.mark.parametrize("args", [
     ["--save-poses", "p.json", "--engine", "ray"],  # Ray writes no poses file
-    ["--layout", "coco17"], ["--coco-images", "c.json"],  # poses options without --poses
+    ["--layout", "coco17"], ["--coco-images", "c.json"], ["--exact-2d"],  # poses options without --poses
     ["--address", "auto"], ["--workers", "2"], ["--batch-size", "4"],  # Ray options with the local engine
     ["--detector-kind", "yolox"],  # a kind of no --detector-model
 ])

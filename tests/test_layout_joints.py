@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mugcli.body import load_body_assets, load_joint_centres
-from mugcli.graph.features import CENTRE_CHANNEL, FEATURE_DIM, build_scene_graph
+from mugcli.graph.features import CENTRE_CHANNEL, EXACT_CHANNEL, FEATURE_DIM, build_scene_graph
 from mugcli.joints import CENTRE_LAYOUTS, CENTRE_NAMES, LAYOUTS, MPI17_NAMES, is_centre_layout, layout_to_19
 
 MUPOTS = Path(__file__).resolve().parents[2] / "shared" / "data" / "real3d" / "mupots"
@@ -76,7 +76,7 @@ def test_joint_centres_follow_the_rig_of_a_posed_body(request):
 def test_joint_kind_is_feature_i(assets):
     xy = np.random.default_rng(1).uniform(100, 400, (3, 19, 2)).astype(np.float32)
     score = np.ones((3, 19), np.float32)
-    assert CENTRE_CHANNEL == FEATURE_DIM - 1
+    assert CENTRE_CHANNEL == FEATURE_DIM - 2
     plain = build_scene_graph(xy, score, 640, 480, assets)
     mixed = build_scene_graph(xy, score, 640, 480, assets, centre=np.array([True, False, True]))
     assert (plain.joint_features[..., CENTRE_CHANNEL] == 0).all()
@@ -84,6 +84,23 @@ def test_joint_kind_is_feature_i(assets):
     assert (mixed.mesh_features[[0, 2], :, CENTRE_CHANNEL] == 1).all()
     np.testing.assert_array_equal(mixed.joint_features[..., :CENTRE_CHANNEL],
                                   plain.joint_features[..., :CENTRE_CHANNEL])
+
+
+def test_exact_2d_is_feature_j(assets):
+    """graph/features.py (j): 1 for every joint and mesh node of a person whose 2D is exact, else 0; nothing else
+    changes; training scenes set it exactly when no detector errors were simulated (data.make_scene)."""
+    xy = np.random.default_rng(2).uniform(100, 400, (3, 19, 2)).astype(np.float32)
+    score = np.ones((3, 19), np.float32)
+    assert EXACT_CHANNEL == FEATURE_DIM - 1
+    plain = build_scene_graph(xy, score, 640, 480, assets)
+    exact = build_scene_graph(xy, score, 640, 480, assets, exact=True)
+    mixed = build_scene_graph(xy, score, 640, 480, assets, centre=True, exact=np.array([False, True, False]))
+    assert (plain.joint_features[..., EXACT_CHANNEL] == 0).all() and (exact.joint_features[..., EXACT_CHANNEL] == 1).all()
+    assert (exact.mesh_features[..., EXACT_CHANNEL] == 1).all()
+    assert mixed.joint_features[:, :, EXACT_CHANNEL].tolist() == [[0.0] * 19, [1.0] * 19, [0.0] * 19]
+    assert (mixed.joint_features[..., CENTRE_CHANNEL] == 1).all()
+    np.testing.assert_array_equal(exact.joint_features[..., :EXACT_CHANNEL], plain.joint_features[..., :EXACT_CHANNEL])
+    np.testing.assert_array_equal(exact.mesh_features[..., :EXACT_CHANNEL], plain.mesh_features[..., :EXACT_CHANNEL])
 
 
 def test_result_holds_the_input_layouts_joints():

@@ -270,14 +270,14 @@ def test_a_network_from_before_new_features_is_refused_as_onnx_and_reexported_fr
     old network did from the old channels."""
     from dataclasses import asdict
 
-    from mugcli.graph.features import CENTRE_CHANNEL
+    from mugcli.graph.features import CENTRE_CHANNEL, EXACT_CHANNEL
     from mugcli.joints import JOINT_NAMES
     from mugcli.train.export import export_checkpoint
 
     torch.manual_seed(3)
     old = randomise_heads(MugNet.from_assets(assets, MugConfig(feature_dim=old_dim, person_width=0))).eval()
     export_onnx(old, tmp_path / "old.onnx", trained=True, step=1, assets_sha256="")
-    if old_dim != CENTRE_CHANNEL:
+    if old_dim not in (CENTRE_CHANNEL, EXACT_CHANNEL):
         with pytest.raises(MugError, match="not a MUG network for this mugcli") as err:
             MugSession(tmp_path / "old.onnx")
         assert "\n" not in str(err.value)
@@ -291,7 +291,7 @@ def test_a_network_from_before_new_features_is_refused_as_onnx_and_reexported_fr
     with torch.no_grad():
         ref = old(torch.as_tensor(g.joint_features[..., :old_dim]), torch.as_tensor(g.mesh_features[..., :old_dim]),
                   torch.as_tensor(g.joint_laplacian))
-    outs = [out] + ([MugSession(tmp_path / "old.onnx")(g)] if old_dim == CENTRE_CHANNEL else [])
+    outs = [out] + ([MugSession(tmp_path / "old.onnx")(g)] if old_dim in (CENTRE_CHANNEL, EXACT_CHANNEL) else [])
     for o in outs:
         for a, b in zip((o.depth_measure, o.joints, o.vertices), ref):  # float16 weights in the new file
             assert np.abs(b.numpy()).max() > 1e-3
@@ -397,20 +397,29 @@ def test_int8_export_quantises_the_matrix_products_and_computes_nearly_the_same(
         export_onnx(net, path, trained=False, step=0, assets_sha256=file_sha256(DEFAULT_ASSETS), weights=w)
     m = onnx.load(paths["int8"])
     ops = {n.op_type for n in m.graph.node}
-    assert "MatMulInteger" in ops and "DynamicQuantizeLinear" in ops
+    # each product's input quantised per person (export.row_scales), not with one scale for the call
+    assert "MatMulInteger" in ops and "DynamicQuantizeLinear" not in ops and "MatMulIntegerToFloat" not in ops
     inits = {i.name: i for i in m.graph.initializer}
     quantised = [n for n in m.graph.node if n.op_type == "MatMulInteger"]
     # the lifter's residual blocks (2 products each; twice that with the mirror pass), nothing else (INT8_NODES)
     assert len(quantised) == 2 * net.cfg.person_blocks and all(n.name.startswith("/blocks.") for n in quantised)
     weights = [onnx.numpy_helper.to_array(inits[n.input[1]]) for n in quantised]
     assert all(w.dtype == np.uint8 and w.shape == (1024, 1024) for w in weights)  # uint8 x uint8: exact on any CPU
-    assert {p.key: p.value for p in m.metadata_props}["mug.weights"] == "int8"
+    meta = {p.key: p.value for p in m.metadata_props}
+    assert meta["mug.weights"] == "int8" and meta["mug.activation_scale"] == "row"
     assert paths["int8"].stat().st_size < 0.5 * paths["float32"].stat().st_size
     ref, out = MugSession(paths["float32"], DEFAULT_ASSETS)(g), MugSession(paths["int8"], DEFAULT_ASSETS)(g)
     for k in ("depth_measure", "joints", "vertices"):
         a, b = getattr(out, k), getattr(ref, k)
         assert np.abs(a - b).max() < 0.05 * np.abs(b).max(), k
     assert not np.array_equal(out.vertices, ref.vertices)  # quantised: not the float32 numbers
+    # per person: a person's result does not depend on who else is in the call, so images may share calls
+    int8 = MugSession(paths["int8"], DEFAULT_ASSETS)
+    graphs = [random_graph(np.random.default_rng(s), k, assets) for s, k in ((7, 1), (8, 4), (9, 2))]
+    assert int8.batches
+    for a, b in zip(int8.run_many(graphs), [int8(x) for x in graphs]):
+        for k in ("depth_measure", "joints", "vertices"):
+            np.testing.assert_allclose(getattr(a, k), getattr(b, k), atol=1e-5, rtol=1e-4)
     with pytest.raises(MugError, match="weights"):
         export_onnx(net, tmp_path / "x.onnx", trained=False, step=0, assets_sha256="", weights="int4")
     # the paper's network has no person lifter: its weights stay float16, and the file says so

@@ -317,6 +317,35 @@ def test_ray_border_to_centre_conversion_computes_the_same(assets):
         assert float((net(*args[1])[1] - net(*args[0])[1]).abs().max()) > 1e-4
 
 
+def test_centre_to_exact_conversion_computes_the_same(assets):
+    """convert_lifter_input ray_border_centre -> ray_border_centre_exact: a zero column for whether the 2D is exact
+    (features.py (j)): the same outputs with it set or not; once that column is trained, it changes the pose."""
+    from mugcli.graph.features import build_scene_graph
+    from mugcli.model import MugConfig, MugNet
+    from mugcli.train.surgery import convert_lifter_input
+
+    torch.manual_seed(4)
+    net = MugNet.from_assets(assets, MugConfig(pose_gcn=False, lifter_input="ray_border_centre", scene_width=16,
+                                               scene_layers=1, mirror_average=True)).eval()
+    for p in list(net.person.parameters()) + list(net.scene.parameters()):
+        p.data += 0.02 * torch.randn_like(p)
+    rng = np.random.default_rng(6)
+    xy = rng.uniform(0, 600, (3, 19, 2)).astype(np.float32)
+    score = rng.uniform(0.2, 1, (3, 19)).astype(np.float32)
+    graphs = [build_scene_graph(xy, score, 640, 480, assets, centre=True, exact=e) for e in (False, True)]
+    args = [[torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)] for g in graphs]
+    with torch.no_grad():
+        ref = net(*args[0])
+        convert_lifter_input(net, "ray_border_centre_exact")
+        assert net.person.inp[0].in_features == 7 * 19 + 6 and net.scene.inp.in_features == 7 * 19 + 7
+        assert tuple(net.mirror_input_sign.shape) == (12,)
+        for a in args:
+            for x, y in zip(net(*a), ref):
+                assert_same_output(x, y)
+        net.person.inp[0].weight[:, -1] += 0.5 * torch.randn(1024)  # the exact flag's column is read
+        assert float((net(*args[1])[1] - net(*args[0])[1]).abs().max()) > 1e-4
+
+
 @pytest.mark.slow  # a training run (tens of seconds)
 def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
     """person.py: the lifter alone gets better on the held-out people, then the run goes on from it."""

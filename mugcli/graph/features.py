@@ -1,6 +1,6 @@
 """Node features of the multi-human graph (paper eq. 1-2) and the SceneGraph value.
 
-Per joint node (d = 2 + 2J + 2 + 3*11 + 1 + 2 + 3 + 4 + 1 = 86):
+Per joint node (d = 2 + 2J + 2 + 3*11 + 1 + 2 + 3 + 4 + 1 + 1 = 87):
   (a) the joint in the 1000-px frame: the image's long edge resized to 1000 px and the image centred
       in a 1000 x 1000 square, then mapped linearly to [-1, 1] (x / 500 - 1), so features stay O(1);
   (b) the person's whole pose (2J values): standardised as in (c) ("standardised", our default), or in the
@@ -30,10 +30,16 @@ Per joint node (d = 2 + 2J + 2 + 3*11 + 1 + 2 + 3 + 4 + 1 = 86):
       mocap-style layouts (joints.CENTRE_LAYOUTS: h36m17, mpii16, mpi17; hips and shoulders inside the body), 0 for
       surface keypoints (COCO and the others). Ours, for the "ray_border_centre" lifter (issue 28): the same name
       is another point of the body in the two kinds (H36M's hips ~0.27 m apart, COCO's ~0.20 m and lower).
-Per mesh node: (a), (c), (e), (f), (g), (h) and (i) of its nearest joint, (b), and the vertex in the 11 templates.
+  (j) whether the 2D positions are exact (the same for all joints of a person): 1 for ground truth, annotations or
+      projected mocap (`mug infer --poses FILE --exact-2d`, `mug eval`'s real rows from ground-truth 2D), 0 for a 2D
+      detector's (photos; the default). Ours, for the "ray_border_centre_exact" lifter (issue 28): trained on scenes
+      with and without simulated detector errors, a network not told which hedges exact 2D toward the errors it
+      expects (docs/training.md "Run 20").
+Per mesh node: (a), (c), (e)-(j) of its nearest joint, (b), and the vertex in the 11 templates.
 LIFTER_CHANNELS[form] are the channels the person lifter of that input form takes per joint (PERSON_CHANNELS
 for "frame": (a), (c) and (e); "ray": (f), (g) and (e); "ray_border": those and (h); "ray_border_centre": those and
-(i)). Networks trained before (i) existed take the first 85 channels (runtime.py); training widens older ones.
+(i); "ray_border_centre_exact": those and (j)). Networks trained before (i) or (j) existed take the first 85 or 86
+channels (runtime.py); training widens older ones.
 
 Missing joints: a joint whose confidence is below MIN_JOINT_SCORE is "absent". Its position is filled
 with that of its nearest present ancestor in the kinematic tree (joints.PARENTS), or with the mean of the
@@ -57,23 +63,25 @@ MIN_PRESENT_JOINTS = 4
 PRESENT_CHANNEL = 2 + 2 * NUM_JOINTS + 2 + 3 * NUM_TEMPLATES  # (e)
 BORDER_CHANNEL = PRESENT_CHANNEL + 1 + 2 + 3  # (h)
 CENTRE_CHANNEL = BORDER_CHANNEL + 4  # (i)
-FEATURE_DIM = CENTRE_CHANNEL + 1
+EXACT_CHANNEL = CENTRE_CHANNEL + 1  # (j)
+FEATURE_DIM = EXACT_CHANNEL + 1
 PERSON_CHANNELS = (0, 1, 2 + 2 * NUM_JOINTS, 3 + 2 * NUM_JOINTS, PRESENT_CHANNEL)  # (a) x y, (c) x y, (e)
 RAY_CHANNELS = tuple(range(PRESENT_CHANNEL + 1, PRESENT_CHANNEL + 6)) + (PRESENT_CHANNEL,)  # (f) u v, (g) xyz, (e)
 BORDER_CHANNELS = tuple(range(BORDER_CHANNEL, BORDER_CHANNEL + 4))  # (h)
-# Feature sizes of older networks (75: before (e); 76: before (f), (g); 81: before (h); 85: before (i)): training
-# converts their checkpoints (train/surgery.py widen_features); inference feeds a network of 85 its first 85
-# (runtime.py: (i) is the last channel), older ones are refused.
-OLD_FEATURE_DIMS = (PRESENT_CHANNEL, PRESENT_CHANNEL + 1, BORDER_CHANNEL, CENTRE_CHANNEL)
+# Feature sizes of older networks (75: before (e); 76: before (f), (g); 81: before (h); 85: before (i); 86: before
+# (j)): training converts their checkpoints (train/surgery.py widen_features); inference feeds a network of 85 or 86
+# its first 85 or 86 (runtime.py: (i) and (j) are the last channels), older ones are refused.
+OLD_FEATURE_DIMS = (PRESENT_CHANNEL, PRESENT_CHANNEL + 1, BORDER_CHANNEL, CENTRE_CHANNEL, EXACT_CHANNEL)
 LIFTER_CHANNELS = {"frame": PERSON_CHANNELS, "ray": RAY_CHANNELS, "ray_border": RAY_CHANNELS + BORDER_CHANNELS,
-                   "ray_border_centre": RAY_CHANNELS + BORDER_CHANNELS + (CENTRE_CHANNEL,)}
+                   "ray_border_centre": RAY_CHANNELS + BORDER_CHANNELS + (CENTRE_CHANNEL,),
+                   "ray_border_centre_exact": RAY_CHANNELS + BORDER_CHANNELS + (CENTRE_CHANNEL, EXACT_CHANNEL)}
 # networks before (e), before (f) and (g), and before (h)
 
 
 @dataclass(frozen=True)
 class SceneGraph:
     """The graph of one scene with N people.
-    joint_features: (N, J, 86) float32; mesh_features: (N, Vc, 86) float32;
+    joint_features: (N, J, 87) float32; mesh_features: (N, Vc, 87) float32;
     joint_laplacian: (N*J, N*J) float32 scaled Laplacian of the joint graph (see edges.py);
     inter_edges: (E, 2) int64 joint-node pairs across people; xy_px: (N, J, 2) float32 filled 2D joints,
     pixels, image frame; present: (N, J) bool."""
@@ -164,11 +172,12 @@ WHOLE_POSE_FORMS = ("standardised", "frame")
 def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets,
                   whole_pose: str = "standardised", present: np.ndarray | None = None,
                   mesh: bool = True, camera: Camera | None = None,
-                  centre=None) -> tuple[np.ndarray, np.ndarray]:
-    """Filled (N, J, 2) pixels and (N, J) bool present (default all) -> (N, J, 86) joint and (N, Vc, 86)
-    mesh features ((N, 0, 86) when mesh is False). camera: the image's intrinsics for (f) and (g); None: the
+                  centre=None, exact=None) -> tuple[np.ndarray, np.ndarray]:
+    """Filled (N, J, 2) pixels and (N, J) bool present (default all) -> (N, J, 87) joint and (N, Vc, 87)
+    mesh features ((N, 0, 87) when mesh is False). camera: the image's intrinsics for (f) and (g); None: the
     default camera of a width x height image (camera.make_camera). centre: (i), a bool or (N,) bools: the 2D marks
-    joint centres (None, False: surface keypoints)."""
+    joint centres (None, False: surface keypoints); exact: (j), a bool or (N,) bools: the 2D positions are exact
+    (None, False: a detector's)."""
     if whole_pose not in WHOLE_POSE_FORMS:
         raise ValueError(f"whole_pose {whole_pose!r}: use one of {WHOLE_POSE_FORMS}")
     n = len(xy_px)
@@ -182,8 +191,8 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
     uv, ray = ray_features(xy_px, camera or make_camera(width, height))
     ray = np.repeat(ray[:, None], NUM_JOINTS, 1)
     border = border_features(xy_px, width, height, std.reshape(n))
-    kind = np.broadcast_to(np.asarray(False if centre is None else centre, np.float32).reshape(-1, 1, 1),
-                           (n, NUM_JOINTS, 1))
+    kind = np.broadcast_to(np.stack([np.broadcast_to(np.asarray(False if v is None else v, np.float32), (n,))
+                                     for v in (centre, exact)], -1)[:, None], (n, NUM_JOINTS, 2))  # (i), (j)
     joint = np.concatenate([frame, np.repeat(whole, NUM_JOINTS, 1), standard,
                             np.broadcast_to(tj, (n,) + tj.shape), flag, uv, ray, border, kind], axis=-1)
     if not mesh:
@@ -198,16 +207,17 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
 def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: int, assets: BodyAssets,
                       epsilon_px: float = EPSILON_PX, inter: str = "full",
                       whole_pose: str = "standardised", full: bool = True, camera: Camera | None = None,
-                      centre=None, mesh: bool = True) -> SceneGraph:
+                      centre=None, mesh: bool = True, exact=None) -> SceneGraph:
     """(N, J, 2) pixels and (N, J) confidences of one image -> its SceneGraph.
 
     epsilon_px is in the 1000-px frame (0 disables epsilon edges); inter is one of edges.INTER_MODES;
     whole_pose is the form of feature (b), WHOLE_POSE_FORMS (it must match the network's).
-    full False: joint features only, no mesh features ((N, 0, 86)), inter-human edges or operator (zeros):
+    full False: joint features only, no mesh features ((N, 0, 87)), inter-human edges or operator (zeros):
     what the person lifter trains on (train/person.py), at half the cost.
     camera: the image's intrinsics (features (f), (g)); None: the default camera (camera.make_camera).
     centre: feature (i), a bool or (N,) bools: the 2D marks joint centres (joints.is_centre_layout); None: surface.
-    mesh False: no mesh features ((N, 0, 86)), the rest as full says: for a network that does not read them (one
+    exact: feature (j), a bool or (N,) bools: the 2D positions are exact (ground truth); None: a detector's.
+    mesh False: no mesh features ((N, 0, 87)), the rest as full says: for a network that does not read them (one
     without the GCN pose branches, runtime.MugSession.reads_mesh): half the time (1.5 -> 0.7 ms for 4 people).
     """
     if len(xy_px) == 0:
@@ -220,7 +230,7 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     if camera is not None and (camera.width, camera.height) != (width, height):
         raise ValueError(f"camera of a {camera.width}x{camera.height} image for a {width}x{height} one")
     jf, mf = node_features(xy, width, height, assets, whole_pose, present, mesh=full and mesh, camera=camera,
-                           centre=centre)
+                           centre=centre, exact=exact)
     if not full:
         n = len(xy) * NUM_JOINTS
         return SceneGraph(jf, mf, np.zeros((n, n), np.float32), np.zeros((0, 2), np.int64), xy, present)
@@ -229,7 +239,7 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     return SceneGraph(jf, mf, lap, inter_e, xy, present)
 
 
-__all__ = ["BORDER_CHANNELS", "CENTRE_CHANNEL", "FEATURE_DIM", "LIFTER_CHANNELS", "MIN_PRESENT_JOINTS",
+__all__ = ["BORDER_CHANNELS", "CENTRE_CHANNEL", "EXACT_CHANNEL", "FEATURE_DIM", "LIFTER_CHANNELS", "MIN_PRESENT_JOINTS",
            "OLD_FEATURE_DIMS",
            "PERSON_CHANNELS", "RAY_CHANNELS", "SceneGraph", "border_features", "build_scene_graph", "fill_missing",
            "node_features", "ray_features", "ray_rotations", "to_frame"]

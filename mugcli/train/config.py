@@ -70,7 +70,7 @@ computed in float32 but those blocks' integer products; "float16": all large wei
 # imports torch, this module must not).
 DEPTH_HEADS = ("scaled", "direct")
 DEPTH_SPACES = ("log", "measure")
-LIFTER_INPUTS = ("frame", "ray", "ray_border", "ray_border_centre")
+LIFTER_INPUTS = ("frame", "ray", "ray_border", "ray_border_centre", "ray_border_centre_exact")
 SCENE_MODES = ("scene", "self")
 SCENE_STYLES = ("photo", "heldout")
 CHOICES = {"depth_head": DEPTH_HEADS, "depth_space": DEPTH_SPACES, "lifter_input": LIFTER_INPUTS,
@@ -116,7 +116,7 @@ class TrainConfig:
     noise_frac: float = 0.8  # share of training scenes with simulated detector errors
     noise_level_max: float = 1.0  # their strength (data.simulate_detector level) is uniform in [1, this]
     person_width: int = 1024  # person lifter width (model.py); 0 = the paper's network; --init adds one
-    lifter_input: str = "ray_border_centre"  # its input form (model.py PersonLifter); --init of older ones converts it
+    lifter_input: str = "ray_border_centre_exact"  # its input form (model.py PersonLifter); --init converts older
     person_blocks: int = 2  # its residual blocks; --init with more grows an existing lifter (surgery.py)
     person_minutes: float = 0.0  # first train the person lifter alone this long (person.py), then the whole net
     person_batch: int = 1024  # people per person-lifter step

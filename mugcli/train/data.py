@@ -263,7 +263,8 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
         xy17[:, 5:17] = np.stack(centre_xy)
     inside = (xy17[..., 0] >= 0) & (xy17[..., 0] < cam.width) & (xy17[..., 1] >= 0) & (xy17[..., 1] < cam.height)
     size = np.linalg.norm(xy17.max(1) - xy17.min(1), axis=-1)
-    if (cfg.noise if noise is None else noise) and not exact:
+    detector = bool(cfg.noise if noise is None else noise) and not exact  # feature (j) is its negation
+    if detector:
         xy_in, score = simulate_detector(noise_rng, xy17, size, level=noise_level, model=cfg.noise_model)
     else:
         xy_in, score = xy17.copy(), np.ones(xy17.shape[:2])
@@ -279,7 +280,7 @@ def make_scene(rng: np.random.Generator, cfg: SceneConfig, pool: BodyPool, asset
         return None
     order = rng.permutation(np.flatnonzero(keep))
     graph = build_scene_graph(xy19[order], s19[order], cam.width, cam.height, assets, cfg.epsilon_px, cfg.inter,
-                              cfg.whole_pose, full, camera=cam, centre=centre)
+                              cfg.whole_pose, full, camera=cam, centre=centre, exact=not detector)
     roots = np.stack(roots_c)[order]
     return Scene(graph, cam, np.stack(verts_c)[order].astype(np.float32), np.stack(joints_c)[order].astype(np.float32),
                  roots.astype(np.float32),

@@ -87,9 +87,11 @@ align.align) after the placement; more steps change nothing (10 and 40 the same 
 
 
 def evaluate_mupots(net, folder: Path, assets, every: int = EVERY_DEFAULT, align_steps: int = 0,
-                    aligned_steps: int = ALIGNED_STEPS) -> dict | None:
+                    aligned_steps: int = ALIGNED_STEPS, exact_2d: bool = True) -> dict | None:
     """The rows of the module docstring for the network `net` (runtime.MugSession); None when the file is absent.
-    aligned_steps > 0: also each route's own joints with `mug infer --align aligned_steps` (report["aligned"])."""
+    aligned_steps > 0: also each route's own joints with `mug infer --align aligned_steps` (report["aligned"]).
+    exact_2d: a network that reads feature (j) is told the ground-truth 2D is exact (`mug infer --exact-2d`);
+    False: read as a detector's (report["exact_2d"] says which)."""
     d = load(folder)
     if d is None:
         return None
@@ -97,18 +99,19 @@ def evaluate_mupots(net, folder: Path, assets, every: int = EVERY_DEFAULT, align
     frames: dict = {}
     for i in np.flatnonzero(keep):
         frames.setdefault((int(d["seq"][i]), int(d["frame"][i])), []).append(i)
-    rows = _route_rows(net, d, frames, assets, align_steps)
-    report = {"every": every, "frames": len(frames), "persons": len(rows[ROUTES[0]])}
+    exact = bool(exact_2d and getattr(net, "reads_exact", False))
+    rows = _route_rows(net, d, frames, assets, align_steps, exact)
+    report = {"every": every, "frames": len(frames), "persons": len(rows[ROUTES[0]]), "exact_2d": exact}
     for route in ROUTES:
         report[route] = {name: _summary(rows[route], name) for name in ("centre", "ours")}
         report[route]["own"] = "centre" if route == "h36m17" else "ours"
     if aligned_steps > 0 and align_steps == 0:
-        rows = _route_rows(net, d, frames, assets, aligned_steps)
+        rows = _route_rows(net, d, frames, assets, aligned_steps, exact)
         report["aligned"] = {"steps": aligned_steps, **{r: _summary(rows[r], report[r]["own"]) for r in ROUTES}}
     return report
 
 
-def _route_rows(net, d: dict, frames: dict, assets, align_steps: int) -> dict:
+def _route_rows(net, d: dict, frames: dict, assets, align_steps: int, exact: bool) -> dict:
     """{route: [per person: its frame, occlusion flags, GT and predicted joints (both joint kinds), mm]}."""
     cams = {int(s): c for s, c in zip(d["cams_seq"], d["cams"], strict=True)}
     centres = load_joint_centres()
@@ -129,7 +132,7 @@ def _route_rows(net, d: dict, frames: dict, assets, align_steps: int) -> dict:
                 continue
             centre = route == "h36m17" and getattr(net, "reads_joint_kind", False)
             graph = build_scene_graph(xy[ok], score[ok], cam.width, cam.height, assets, whole_pose=net.whole_pose,
-                                      camera=cam, centre=centre)
+                                      camera=cam, centre=centre, exact=exact)
             out, root, _ = predict_scene(net, graph, cam, assets, align_steps)
             own = "centre" if route == "h36m17" else "ours"
             for k, n in enumerate(np.flatnonzero(ok)):
@@ -184,7 +187,8 @@ def _summary(rows: list, joints: str) -> dict:
 
 def format_mupots(m: dict) -> list[str]:
     """The report's MuPoTS tables (markdown lines)."""
-    lines = ["", f"MuPoTS-3D odd sequences from GT 2D: every {m['every']}th frame, {m['frames']} frames, "
+    told = "told exact" if m.get("exact_2d") else "read as a detector's"
+    lines = ["", f"MuPoTS-3D odd sequences from GT 2D ({told}): every {m['every']}th frame, {m['frames']} frames, "
              f"{m['persons']} people; 12 limb joints, mm (MPJPE and PCK@150 after aligning the mid-hips)",
              "| route | joints compared | persons | PA-MPJPE (median) | MPJPE | PCK@150 | root depth err (median) | "
              "depth order | seen / occluded joints (PA) |", "|---|---|---|---|---|---|---|---|---|"]

@@ -123,15 +123,17 @@ def remove_face(scene, assets, scene_cfg, whole_pose: str):
     are dropped as the pipeline drops them. None when nobody is left."""
     from dataclasses import replace
 
-    from ..graph.features import MIN_PRESENT_JOINTS, build_scene_graph
+    from ..graph.features import CENTRE_CHANNEL, EXACT_CHANNEL, MIN_PRESENT_JOINTS, build_scene_graph
 
     g = scene.graph
+    kind = g.joint_features[:, 0, [CENTRE_CHANNEL, EXACT_CHANNEL]] > 0.5  # (i), (j) as the scene had them
     score = drop_face(g.present.astype(np.float32))
     keep = (score >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
     if not keep.any():
         return None
     graph = build_scene_graph(g.xy_px[keep], score[keep], scene.camera.width, scene.camera.height, assets,
-                              scene_cfg.epsilon_px, scene_cfg.inter, whole_pose, camera=scene.camera)
+                              scene_cfg.epsilon_px, scene_cfg.inter, whole_pose, camera=scene.camera,
+                              centre=kind[keep, 0], exact=kind[keep, 1])
     full = None if scene.vertices_full is None else scene.vertices_full[keep]
     return replace(scene, graph=graph, vertices=scene.vertices[keep], joints=scene.joints[keep],
                    root_cam=scene.root_cam[keep], depth_measure=scene.depth_measure[keep],

@@ -137,10 +137,13 @@ def _photo_person(front, image_path: Path, gt_xy: np.ndarray):
 
 
 def _h36m_variant(net: MugSession, assets, align_steps: int, xy: np.ndarray, score: np.ndarray, cam: Camera,
-                  gt: np.ndarray, gt_xy: np.ndarray, gt_score: np.ndarray, height: np.ndarray) -> dict:
+                  gt: np.ndarray, gt_xy: np.ndarray, gt_score: np.ndarray, height: np.ndarray,
+                  exact: bool = False) -> dict:
     """One real frame through one route: xy (1, J, 2) px and score (1, J) given, gt (17, 3) m the H36M 3D joints,
-    gt_xy (1, J, 2) px / gt_score (1, J) our joints of the GT 2D, height (1,) px its extent in y."""
-    graph = build_scene_graph(xy, score, cam.width, cam.height, assets, whole_pose=net.whole_pose, camera=cam)
+    gt_xy (1, J, 2) px / gt_score (1, J) our joints of the GT 2D, height (1,) px its extent in y; exact: the network
+    is told the 2D is exact (feature (j), when it reads it)."""
+    graph = build_scene_graph(xy, score, cam.width, cam.height, assets, whole_pose=net.whole_pose, camera=cam,
+                              exact=exact and net.reads_exact)
     _, root, joints = predict_scene(net, graph, cam, assets, align_steps)
     mp, pa = _limb_errors(joints[0], gt)
     cam_joints = joints + root[:, None]
@@ -153,10 +156,12 @@ def _h36m_variant(net: MugSession, assets, align_steps: int, xy: np.ndarray, sco
             "joints_given": int((score >= MIN_JOINT_SCORE).sum())}
 
 
-def evaluate_h36m(net: MugSession, folder: Path, assets, front=None, align_steps: int = 0) -> dict | None:
+def evaluate_h36m(net: MugSession, folder: Path, assets, front=None, align_steps: int = 0,
+                  exact_2d: bool = True) -> dict | None:
     """Per-frame limb MPJPE (mid-hip aligned) and PA-MPJPE on the four real frames; None if absent.
     With `front` (a stage2d.Stage2D), also from the photos through the image path. Each frame's "variants" hold
-    the routes of H36M_VARIANTS (with root depth and reprojection errors); "variants" the means over the frames."""
+    the routes of H36M_VARIANTS (with root depth and reprojection errors); "variants" the means over the frames.
+    exact_2d: the ground-truth 2D routes are told exact (feature (j)); the photos' never are."""
     npz, cams = folder / "test_h36m_body3d.npz", folder / "cameras.pkl"
     if not npz.is_file() or not cams.is_file():
         return None
@@ -175,12 +180,12 @@ def evaluate_h36m(net: MugSession, folder: Path, assets, front=None, align_steps
         height = R.height_px(np.where(score[..., None] > 0, xy, np.nan))
         gt = d["S"][k, :, :3]
         truth = (gt, xy, score, height)
-        v = {"gt": variant(xy, score, cam, *truth),
-             "gt_h36m17": variant(*R.h36m_layout_19(d["part"][k]), cam, *truth),
-             "gt_default_camera": variant(xy, score, default_cam, *truth)}
+        v = {"gt": variant(xy, score, cam, *truth, exact=exact_2d),
+             "gt_h36m17": variant(*R.h36m_layout_19(d["part"][k]), cam, *truth, exact=exact_2d),
+             "gt_default_camera": variant(xy, score, default_cam, *truth, exact=exact_2d)}
         for key, y_cut in R.cut_rows(xy, score).items():
             cut_cam, cut_score = R.crop_bottom(cam, xy, score, y_cut)
-            v["gt_" + key] = variant(xy, cut_score, cut_cam, *truth)
+            v["gt_" + key] = variant(xy, cut_score, cut_cam, *truth, exact=exact_2d)
         row = {m: v["gt"][m] for m in ("limb_mpjpe_mm", "limb_pa_mpjpe_mm", "root_depth_m")}
         row["true_depth_m"] = float(gt[0, 2])
         if front is not None and (folder / stem).is_file():
@@ -209,10 +214,13 @@ def evaluate_h36m(net: MugSession, folder: Path, assets, front=None, align_steps
 
 
 def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS, noise_level: float = 1.0,
-        stage: str | None = None, mupots: Path | None = None, mupots_every: int = 5, synthetic: bool = True) -> dict:
+        stage: str | None = None, mupots: Path | None = None, mupots_every: int = 5, synthetic: bool = True,
+        exact_2d: bool = True) -> dict:
     """noise_level: data.simulate_detector's level for the noisy held-out set (the same 3D scenes at any level);
     stage: the 2D stage for the real photos (stage2d.Stage2D's, None for its default); mupots: MuPoTS-3D's folder
-    (eval_mupots.py; skipped when None or absent), every mupots_every-th frame; synthetic False: the real rows only."""
+    (eval_mupots.py; skipped when None or absent), every mupots_every-th frame; synthetic False: the real rows only;
+    exact_2d: the real ground-truth 2D told exact (a network that reads feature (j)), False: read as a detector's.
+    The synthetic clean scenes are told exact and the noisy ones not, as in training (data.make_scene)."""
     require_torch("mug eval")  # its synthetic scenes are Anny bodies
     from . import data as D
     from .config import TrainConfig
@@ -228,7 +236,7 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
     if mupots is not None:
         from .eval_mupots import evaluate_mupots
 
-        report["mupots"] = evaluate_mupots(net, Path(mupots), assets, mupots_every)
+        report["mupots"] = evaluate_mupots(net, Path(mupots), assets, mupots_every, exact_2d=exact_2d)
     for noise in (False, True) if synthetic else ():
         held = heldout_scenes(maker, assets, cfg.scene, scenes, noise=noise, keep_full=True, noise_level=noise_level)
         key = "synthetic_noisy" if noise else "synthetic_clean"
@@ -239,7 +247,7 @@ def run(model: Path, scenes: int, real: Path, assets_path: Path = DEFAULT_ASSETS
 
     front = Stage2D(stage=stage)
     report["stage_2d"] = front.stage
-    report["h36m"] = evaluate_h36m(net, Path(real), assets, front)
+    report["h36m"] = evaluate_h36m(net, Path(real), assets, front, exact_2d=exact_2d)
     return report
 
 

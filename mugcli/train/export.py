@@ -20,6 +20,7 @@ from ..errors import MugError
 from ..joints import JOINT_NAMES
 from ..models import MODELS_DIR
 from ..outputs import write_atomic
+from ..runtime import ROW_SCALES_KEY
 from . import require_torch
 from .config import WEIGHT_FORMATS
 
@@ -136,7 +137,76 @@ def quantize_int8(m):
             root.setLevel(level)
         out = onnx.load(dst)
     u8_weights(out)
+    row_scales(out)
     return out
+
+
+def row_scales(m) -> int:
+    """Each DynamicQuantizeLinear of m (an activation quantised with one scale for the whole call) made per row, in
+    place: scale = max of the row / 255, q = uint8(clip(round(x / scale), 0, 255)), zero point 0. Its inputs are ReLU
+    outputs or sums of them (the lifter's residual stream), never negative, so that is what DynamicQuantizeLinear
+    computes for a call of one person (the same outputs to the bit), and each person's result no longer depends on
+    the other people of the call (a person's mesh moved up to 6 mm with other images' people batched beside it).
+    The product's float(A W) * Mul(a_scale, w_scale) becomes (float(A W) * row scales) * w_scale: onnxruntime fuses
+    MatMulInteger, Cast and a Mul by a Mul of two scales into MatMulIntegerToFloat, whose a_scale is one value for
+    the whole call (with (P, 1) scales it reads the first person's for all, measured). Returns how many were
+    rewritten."""
+    import onnx
+    from onnx import helper, numpy_helper
+
+    g = m.graph
+    producer = {o: n for n in g.node for o in n.output}
+    consumers: dict = {}
+    for node in g.node:
+        for i in node.input:
+            consumers.setdefault(i, []).append(node)
+    after: dict = {}  # Cast node name -> the row-scale Mul placed right after it
+    done = 0
+    for node in g.node:
+        if node.op_type != "DynamicQuantizeLinear":
+            continue
+        x, (q, scale, zp) = node.input[0], node.output
+        if producer.get(x) is None or producer[x].op_type not in ("Relu", "Add"):
+            raise MugError(f"{node.name}: quantises {x}, not a ReLU output or a residual sum of them")
+        for c in consumers.get(zp, []):
+            if c.op_type != "MatMulInteger":
+                raise MugError(f"{node.name}: its zero point feeds a {c.op_type}, not a MatMulInteger")
+            c.input[2] = "row_scales_zero"
+        for c in consumers.get(scale, []):  # Mul(a_scale, w_scale) -> Mul(1, w_scale)
+            if c.op_type != "Mul":
+                raise MugError(f"{node.name}: its scale feeds a {c.op_type}, not the Mul of the scales")
+            c.input[list(c.input).index(scale)] = "row_scales_one"
+            for mul in consumers.get(c.output[0], []):
+                cast = next(producer[i] for i in mul.input if i in producer and producer[i].op_type == "Cast")
+                rows = cast.output[0] + "_rows"
+                after[cast.name] = helper.make_node("Mul", [cast.output[0], scale], [rows], name=cast.name + "_rows")
+                mul.input[list(mul.input).index(cast.output[0])] = rows
+        done += 1
+    out = []
+    for node in g.node:
+        if node.op_type != "DynamicQuantizeLinear":
+            out.append(node)
+            out += [after[node.name]] if node.name in after else []
+            continue
+        x, (q, scale, _) = node.input[0], node.output
+        t = node.name + "_row"
+        out += [helper.make_node("ReduceMax", [x], [t + "_max"], axes=[-1], keepdims=1, name=t + "_max"),
+                helper.make_node("Max", [t + "_max", "row_scales_floor"], [t + "_maxf"], name=t + "_maxf"),
+                helper.make_node("Div", [t + "_maxf", "row_scales_255"], [scale], name=t + "_scale"),  # (P, 1)
+                helper.make_node("Div", [x, scale], [t + "_div"], name=t + "_div"),
+                helper.make_node("Round", [t + "_div"], [t + "_round"], name=t + "_round"),  # half to even
+                helper.make_node("Clip", [t + "_round", "row_scales_0f", "row_scales_255"], [t + "_clip"],
+                                 name=t + "_clip"),
+                helper.make_node("Cast", [t + "_clip"], [q], to=onnx.TensorProto.UINT8, name=t + "_quant")]
+    if done:
+        g.initializer.extend([numpy_helper.from_array(np.array(v, dt), name) for name, v, dt in (
+            ("row_scales_255", 255.0, np.float32), ("row_scales_floor", 1e-12, np.float32),
+            ("row_scales_0f", 0.0, np.float32), ("row_scales_one", 1.0, np.float32),
+            ("row_scales_zero", 0, np.uint8))])
+    del g.node[:]
+    g.node.extend(out)
+    onnx.checker.check_model(m)
+    return done
 
 
 def u8_weights(m) -> int:
@@ -204,7 +274,7 @@ def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str, we
     meta = {"mug.joint_names": ",".join(JOINT_NAMES), "mug.feature_dim": str(cfg.feature_dim),
             "mug.num_coarse": str(cfg.num_coarse), "mug.trained": "1" if trained else "0", "mug.step": str(step),
             "mug.body_assets_sha256": assets_sha256, "mug.whole_pose": cfg.whole_pose, "mug.config": str(asdict(cfg)),
-            "mug.weights": weights}
+            "mug.weights": weights, **({ROW_SCALES_KEY: "row"} if weights == "int8" else {})}
     for k, v in meta.items():
         entry = m.metadata_props.add()
         entry.key, entry.value = k, v
