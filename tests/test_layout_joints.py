@@ -95,7 +95,8 @@ def test_exact_2d_is_feature_j(assets):
     plain = build_scene_graph(xy, score, 640, 480, assets)
     exact = build_scene_graph(xy, score, 640, 480, assets, exact=True)
     mixed = build_scene_graph(xy, score, 640, 480, assets, centre=True, exact=np.array([False, True, False]))
-    assert (plain.joint_features[..., EXACT_CHANNEL] == 0).all() and (exact.joint_features[..., EXACT_CHANNEL] == 1).all()
+    assert (plain.joint_features[..., EXACT_CHANNEL] == 0).all()
+    assert (exact.joint_features[..., EXACT_CHANNEL] == 1).all()
     assert (exact.mesh_features[..., EXACT_CHANNEL] == 1).all()
     assert mixed.joint_features[:, :, EXACT_CHANNEL].tolist() == [[0.0] * 19, [1.0] * 19, [0.0] * 19]
     assert (mixed.joint_features[..., CENTRE_CHANNEL] == 1).all()
