@@ -418,7 +418,7 @@ class MugNet(nn.Module):
         return hj, head, pin, ph
 
     def forward(self, joint_features, mesh_features, joint_laplacian, scene_id=None):
-        """joint_features (P, J, 76), mesh_features (P, Vc, 76), joint_laplacian (P*J, P*J) dense or sparse;
+        """joint_features (P, J, 87), mesh_features (P, Vc, 87), joint_laplacian (P*J, P*J) dense or sparse;
         scene_id (P,) for a batch of several scenes (training), None for one scene.
         Returns depth measure (P,), joints (P, J, 3) m and coarse vertices (P, Vc, 3) m, root-relative."""
         op = self._joint_op(joint_laplacian, joint_features.shape[0])

@@ -15,7 +15,7 @@ def test_letterbox_frame():
 def test_features_shape_and_values(two_people, assets):
     xy, score = two_people
     g = build_scene_graph(xy, score, 1280, 720, assets)
-    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 86
+    assert g.joint_features.shape == (2, NUM_JOINTS, FEATURE_DIM) and FEATURE_DIM == 87
     assert g.mesh_features.shape == (2, assets.num_coarse, FEATURE_DIM)
     # (a) frame coordinates in [-1, 1]: pelvis of person 0 at (320, 260) px -> frame (250, 343.75)
     s = 1000 / 1280
@@ -128,6 +128,21 @@ def test_scaled_laplacian_of_a_path():
     np.testing.assert_allclose(lap[0, 1], -1 / np.sqrt(2), rtol=1e-6)
     assert lap[0, 0] == 0 and lap[0, 2] == 0
     assert np.linalg.eigvalsh(lap).min() >= -1 - 1e-6  # spectrum of L - I lies in [-1, 1]
+
+
+def test_laplacian_parts_are_the_whole_operator_to_the_bit(assets):
+    """SceneGraph keeps L~ in parts (edges.scaled_laplacian_parts); its joint_laplacian is the scaled Laplacian of
+    the whole scene adjacency, the same float32 bits, with missing joints, epsilon edges and one person alone."""
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 5, 12):
+        xy = (rng.uniform(100, 900, (n, 1, 2)) + rng.normal(0, 40, (n, NUM_JOINTS, 2))).astype(np.float32)
+        score = (rng.uniform(0, 1, (n, NUM_JOINTS)) > 0.15).astype(np.float32)
+        g = build_scene_graph(xy, score, 1000, 800, assets)
+        whole = edges.scaled_laplacian(edges.scene_joint_adjacency(n, g.inter_edges))
+        np.testing.assert_array_equal(g.joint_laplacian, whole)
+        assert g.joint_blocks.shape == (n, NUM_JOINTS, NUM_JOINTS) and len(g.inter_index) == 2 * len(g.inter_edges)
+        if n > 1:
+            assert len(g.inter_edges) >= n * (n - 1) // 2  # at least the root-root edges
 
 
 def test_scene_adjacency_blocks(two_people, assets):
