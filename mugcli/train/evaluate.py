@@ -138,12 +138,12 @@ def _photo_person(front, image_path: Path, gt_xy: np.ndarray):
 
 def _h36m_variant(net: MugSession, assets, align_steps: int, xy: np.ndarray, score: np.ndarray, cam: Camera,
                   gt: np.ndarray, gt_xy: np.ndarray, gt_score: np.ndarray, height: np.ndarray,
-                  exact: bool = False) -> dict:
+                  exact: bool = False, centre: bool = False) -> dict:
     """One real frame through one route: xy (1, J, 2) px and score (1, J) given, gt (17, 3) m the H36M 3D joints,
     gt_xy (1, J, 2) px / gt_score (1, J) our joints of the GT 2D, height (1,) px its extent in y; exact: the network
-    is told the 2D is exact (feature (j), when it reads it)."""
+    is told the 2D is exact (feature (j)), centre: that it marks joint centres (feature (i)), when it reads them."""
     graph = build_scene_graph(xy, score, cam.width, cam.height, assets, whole_pose=net.whole_pose, camera=cam,
-                              exact=exact and net.reads_exact)
+                              exact=exact and net.reads_exact, centre=centre and net.reads_joint_kind)
     _, root, joints = predict_scene(net, graph, cam, assets, align_steps)
     mp, pa = _limb_errors(joints[0], gt)
     cam_joints = joints + root[:, None]
@@ -181,7 +181,7 @@ def evaluate_h36m(net: MugSession, folder: Path, assets, front=None, align_steps
         gt = d["S"][k, :, :3]
         truth = (gt, xy, score, height)
         v = {"gt": variant(xy, score, cam, *truth, exact=exact_2d),
-             "gt_h36m17": variant(*R.h36m_layout_19(d["part"][k]), cam, *truth, exact=exact_2d),
+             "gt_h36m17": variant(*R.h36m_layout_19(d["part"][k]), cam, *truth, exact=exact_2d, centre=True),
              "gt_default_camera": variant(xy, score, default_cam, *truth, exact=exact_2d)}
         for key, y_cut in R.cut_rows(xy, score).items():
             cut_cam, cut_score = R.crop_bottom(cam, xy, score, y_cut)
