@@ -287,62 +287,37 @@ def test_ray_to_ray_border_conversion_computes_the_same(assets):
     assert frame.person.inp[0].in_features == 7 * 19 + 4 and tuple(frame.mirror_input_sign.shape) == (10,)
 
 
-def test_ray_border_to_centre_conversion_computes_the_same(assets):
-    """surgery.convert_lifter_input ray_border -> ray_border_centre: a zero column for the joint kind (features.py (i))
-    in the lifter's and the scene depth module's first layers: the same outputs with either kind given, mirror
-    averaging included; once that column is trained, the kind changes the pose."""
+@pytest.mark.parametrize("old, new, flag", [("ray_border", "ray_border_centre", "centre"),
+                                             ("ray_border_centre", "ray_border_centre_exact", "exact")])
+def test_lifter_input_conversion_computes_the_same(assets, old, new, flag):
+    """surgery.convert_lifter_input ray_border -> ray_border_centre (the joint kind, features.py (i)) and on to
+    ray_border_centre_exact (whether the 2D is exact, (j)): a zero column for the new input in the lifter's and the
+    scene depth module's first layers: the same outputs with the flag set or not, mirror averaging included; once
+    that column is trained, the flag changes the pose."""
     from mugcli.graph.features import build_scene_graph
-    from mugcli.model import MugConfig, MugNet
+    from mugcli.model import MugConfig, MugNet, PersonLifter
     from mugcli.train.surgery import convert_lifter_input
 
     torch.manual_seed(3)
-    net = MugNet.from_assets(assets, MugConfig(pose_gcn=False, lifter_input="ray_border", scene_width=16,
+    net = MugNet.from_assets(assets, MugConfig(pose_gcn=False, lifter_input=old, scene_width=16,
                                                scene_layers=1, mirror_average=True)).eval()
     for p in list(net.person.parameters()) + list(net.scene.parameters()):
         p.data += 0.02 * torch.randn_like(p)
     rng = np.random.default_rng(5)
     xy = rng.uniform(0, 600, (3, 19, 2)).astype(np.float32)
     score = rng.uniform(0.2, 1, (3, 19)).astype(np.float32)
-    graphs = [build_scene_graph(xy, score, 640, 480, assets, centre=c) for c in (False, True)]
+    graphs = [build_scene_graph(xy, score, 640, 480, assets, **{"centre": flag == "exact", flag: on}) for on in (0, 1)]
     args = [[torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)] for g in graphs]
+    width = PersonLifter.input_dim(19, old) + 1
     with torch.no_grad():
         ref = net(*args[0])
-        convert_lifter_input(net, "ray_border_centre")
-        assert net.person.inp[0].in_features == 7 * 19 + 5 and net.scene.inp.in_features == 7 * 19 + 6
-        assert tuple(net.mirror_input_sign.shape) == (11,)
+        convert_lifter_input(net, new)
+        assert net.person.inp[0].in_features == width and net.scene.inp.in_features == width + 1
+        assert tuple(net.mirror_input_sign.shape) == (11 if flag == "centre" else 12,)
         for a in args:
             for x, y in zip(net(*a), ref):
                 assert_same_output(x, y)
-        net.person.inp[0].weight[:, -1] += 0.5 * torch.randn(1024)  # the kind's column is read
-        assert float((net(*args[1])[1] - net(*args[0])[1]).abs().max()) > 1e-4
-
-
-def test_centre_to_exact_conversion_computes_the_same(assets):
-    """convert_lifter_input ray_border_centre -> ray_border_centre_exact: a zero column for whether the 2D is exact
-    (features.py (j)): the same outputs with it set or not; once that column is trained, it changes the pose."""
-    from mugcli.graph.features import build_scene_graph
-    from mugcli.model import MugConfig, MugNet
-    from mugcli.train.surgery import convert_lifter_input
-
-    torch.manual_seed(4)
-    net = MugNet.from_assets(assets, MugConfig(pose_gcn=False, lifter_input="ray_border_centre", scene_width=16,
-                                               scene_layers=1, mirror_average=True)).eval()
-    for p in list(net.person.parameters()) + list(net.scene.parameters()):
-        p.data += 0.02 * torch.randn_like(p)
-    rng = np.random.default_rng(6)
-    xy = rng.uniform(0, 600, (3, 19, 2)).astype(np.float32)
-    score = rng.uniform(0.2, 1, (3, 19)).astype(np.float32)
-    graphs = [build_scene_graph(xy, score, 640, 480, assets, centre=True, exact=e) for e in (False, True)]
-    args = [[torch.as_tensor(a) for a in (g.joint_features, g.mesh_features, g.joint_laplacian)] for g in graphs]
-    with torch.no_grad():
-        ref = net(*args[0])
-        convert_lifter_input(net, "ray_border_centre_exact")
-        assert net.person.inp[0].in_features == 7 * 19 + 6 and net.scene.inp.in_features == 7 * 19 + 7
-        assert tuple(net.mirror_input_sign.shape) == (12,)
-        for a in args:
-            for x, y in zip(net(*a), ref):
-                assert_same_output(x, y)
-        net.person.inp[0].weight[:, -1] += 0.5 * torch.randn(1024)  # the exact flag's column is read
+        net.person.inp[0].weight[:, -1] += 0.5 * torch.randn(1024)  # the new input's column is read
         assert float((net(*args[1])[1] - net(*args[0])[1]).abs().max()) > 1e-4
 
 
