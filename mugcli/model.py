@@ -9,10 +9,10 @@ A GCN block is a residual block of two Chebyshev graph convolutions with GroupNo
 
 Person lifter (ours, `person_width` > 0; 0 is the paper's network): a per-person MLP (Martinez et al. 2017
 style, residual, LayerNorm) from the person's standardised 2D pose, where it is, its 2D size and which joints
-are present (in the image frame, or as seen looking down the person's root ray: `lifter_input`, PersonLifter),
-to root-relative joints and coarse vertices; the two GCN branches add their outputs
-to it as corrections, and the depth branch is the paper's. Why: such an MLP trained 8 minutes reached PA-MPJPE
-61.9 / 79.9 mm clean / noisy where the GCN after ~4 CPU hours had 70.6 / 85.1 (`benchmarks/mlp_baseline.py`).
+are present (in the image frame, or as seen looking down the person's root ray: `lifter_input`, PersonLifter), to
+root-relative joints and coarse vertices; the two GCN branches add their outputs to it as corrections, and the
+depth branch is the paper's. Why: such an MLP trained 8 minutes reached PA-MPJPE 61.9 / 79.9 mm clean / noisy where
+the GCN after ~4 CPU hours had 70.6 / 85.1 (`benchmarks/mlp_baseline.py`).
 
 Without the pose GCN (`pose_gcn` False, needs the lifter): the joint branch makes only the depth; the pose is the
 lifter's. train/surgery.py drop_pose_gcn makes it from a network whose GCN pose heads are zero (reset_pose_heads),
@@ -22,7 +22,6 @@ for the vertices), is averaged with the plain one; measured in MODEL_CARD.md (`m
 
 Scene depth (ours, `scene_width` > 0, needs the lifter and the scaled head): a small transformer across the
 people of the scene corrects the depth head's log value (SceneDepth, below); trained alone by train/depth.py.
-
 Depth head. "direct" (the paper): the root node's channel is D~. "scaled" (ours, default): a log correction to a
 reference from the person's 2D size, as RootNet's k: D~ = exp(out) / s, s the RMS spread of the joints in the
 [-1, 1] frame (feature (a)); D~ * s is nearly constant for a pose, so the network learns only how pose, truncation
@@ -68,14 +67,12 @@ class MugConfig:
 
 
 DEPTH_HEADS = ("scaled", "direct")
-# ("frame", "ray", "ray_border"): also the order in which train/surgery.py convert_lifter_input converts a network
-LIFTER_INPUTS = tuple(LIFTER_CHANNELS)
+LIFTER_INPUTS = tuple(LIFTER_CHANNELS)  # also the order in which train/surgery.py convert_lifter_input converts
 # Per-channel sign of the lifter's inputs (LIFTER_CHANNELS) under the mirror image (x -> -x, left and right swapped)
-MIRROR_INPUT_SIGN = {"frame": (-1.0, 1.0, -1.0, 1.0, 1.0),  # frame x, y, standardised x, y, present
-                     "ray": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0),  # virtual u, v, ray x, y, z, present
-                     "ray_border": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0),  # ray's, border (h)
-                     "ray_border_centre": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, 1.0),  # and (i)
-                     "ray_border_centre_exact": (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0)}  # (j)
+_BORDER_SIGN = (-1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0)  # virtual u, v, ray x, y, z, present, (h)
+MIRROR_INPUT_SIGN = {"frame": (-1.0, 1.0, -1.0, 1.0, 1.0), "ray": _BORDER_SIGN[:6],  # frame x, y, standard, present
+                     "ray_border": _BORDER_SIGN, "ray_border_centre": _BORDER_SIGN + (1.0,),  # and (i), (j):
+                     "ray_border_centre_exact": _BORDER_SIGN + (1.0, 1.0)}
 SCENE_MODES = ("scene", "self")
 # log(D~ * s) of the held-out synthetic people: median -5.83 (quartiles -6.15, -5.69); the scaled head starts there.
 SCALED_DEPTH_BIAS = -5.83
@@ -164,9 +161,8 @@ class PersonLifter(nn.Module):
     form "ray_border" (ours, since run 10): the ray form's inputs and how near each joint is to the image's borders
     (features.py (h)), so that the lifter knows where a person cut by the image's edge goes out of it.
     form "ray_border_centre" (ours, issue 28): and whether the 2D marks joint centres or surface keypoints (features.py
-    (i), one value a person), so that H36M / MPI 2D (hips inside the pelvis) is not read as COCO's.
-    form "ray_border_centre_exact" (ours, issue 28): and whether the 2D positions are exact (features.py (j)), so
-    that ground-truth 2D is not hedged toward a detector's errors."""
+    (i)), so that H36M / MPI 2D (hips inside the pelvis) is not read as COCO's; "ray_border_centre_exact" (run 20):
+    and whether it is exact ((j)), so that ground-truth 2D is not hedged toward a detector's errors."""
 
     def __init__(self, num_joints: int, num_coarse: int, width: int, blocks: int, form: str = "frame"):
         super().__init__()
@@ -191,15 +187,14 @@ class PersonLifter(nn.Module):
     @staticmethod
     def input_dim(num_joints: int, form: str) -> int:
         border = 4 * num_joints if form.startswith("ray_border") else 0
-        kinds = 2 if form == "ray_border_centre_exact" else 1 if form == "ray_border_centre" else 0  # (i), (j)
+        kinds = {"ray_border_centre": 1, "ray_border_centre_exact": 2}.get(form, 0)  # (i), (j)
         return 3 * num_joints + (3 if form == "frame" else 4) + border + kinds
 
     def inputs(self, x):
         """frame: (P, J, 5) -> (P, 3J + 3): standardised pose, frame mean, log 2D spread, present flags.
         ray: (P, J, 6) -> (P, 3J + 4): standardised virtual-camera pose, root ray, log spread there, present flags;
         ray_border: (P, J, 10) -> (P, 7J + 4): those, then the border channels (h) of every joint;
-        ray_border_centre: (P, J, 11) -> (P, 7J + 5): those, then the person's (i);
-        ray_border_centre_exact: (P, J, 12) -> (P, 7J + 6): those, then the person's (j)."""
+        ray_border_centre(_exact): (P, J, 11 / 12) -> (P, 7J + 5 / 6): those, then the person's (i) (and (j))."""
         if self.form == "frame":
             frame, standard, present = x[..., 0:2], x[..., 2:4], x[..., 4]
             return torch.cat([standard.flatten(1), frame.mean(1), spread_2d(frame).log()[:, None], present], dim=1)

@@ -171,11 +171,11 @@ def random_graph(rng, n, assets):
 def test_parameter_count(net, assets):
     gcn = count_parameters(MugNet.from_assets(assets, MugConfig(person_width=0)))
     assert 1.8e6 < gcn < 2.6e6  # the paper: about 2.3 M
-    w, j, vc = 1024, 19, assets.num_coarse  # the ray_border_centre lifter's inputs: 7J + 5 (PersonLifter.inputs)
-    lifter = (7 * j + 5) * w + 3 * w + 4 * (w * w + 3 * w) + (w + 1) * 3 * (j + vc)
+    w, j, vc = 1024, 19, assets.num_coarse  # the ray_border_centre_exact lifter's inputs: 7J + 6 (PersonLifter.inputs)
+    lifter = (7 * j + 6) * w + 3 * w + 4 * (w * w + 3 * w) + (w + 1) * 3 * (j + vc)
     d = 32  # the fixture's scene depth module, 2 layers
     layer = 4 * d + (3 * d * d + 3 * d) + (d * d + d) + (2 * d * d + 2 * d) + (2 * d * d + d)
-    scene = (7 * j + 6) * d + d + w * d + d + 2 * layer + 2 * d + d + 1
+    scene = (7 * j + 7) * d + d + w * d + d + 2 * layer + 2 * d + d + 1
     assert count_parameters(net) == gcn + lifter + scene
 
 

@@ -342,14 +342,14 @@ def test_person_lifter_pretraining_learns_and_finishes(tmp_path, assets):
 def test_scene_depth_stage_learns_and_finishes(tmp_path, assets):
     """depth.py: the scene depth module alone gets better on the held-out people's depth, the rest frozen."""
     out = main(TrainConfig(out=tmp_path / "run", max_steps=0, pool_size=32, eval_scenes=8, hidden=16,
-                           person_width=64, scene_width=32, depth_minutes=5, stage_steps=15, depth_buffer=80,
+                           person_width=64, scene_width=32, depth_minutes=5, stage_steps=60, depth_buffer=80,
                            depth_batch=16, depth_lr=3e-3, warmup_steps=1))
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     held = [r["depth_heldout"] for r in log if "depth_heldout" in r]
     assert len(held) >= 2 and held[-1]["scene"]["log_l1"] < 0.9 * held[0]["scene"]["log_l1"]
     assert held[-1]["gcn"] == held[0]["gcn"]  # the rest of the network stayed as it was
     depth = torch.load(tmp_path / "run" / "depth.pt", weights_only=False)
-    assert depth["step"] == 15  # the step budget ended the stage
+    assert depth["step"] == 60  # the step budget ended the stage
     assert depth["done"] and torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["base_steps"] == depth["step"]
     model, _ = load_model(tmp_path / "run" / "ckpt.pt", assets)
     assert out["step"] == 0 and model.cfg.scene_width == 32 and model.scene is not None

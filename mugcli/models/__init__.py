@@ -26,7 +26,7 @@ BLAZEPOSE_DETECTOR = MODELS_DIR / "pose_detection.onnx"
 RIG_ASSETS = MODELS_DIR / "rig_assets.npz"
 
 SHA256 = {
-    "mug.onnx": "47b612a91f69ecbaeb6cd5794a3e234d07bfb857ce4112a09dac85c12be31694",
+    "mug.onnx": "c9588ace3efe91308b5baddb7d0e4d2188c3f9b8e37de15d4414ebf5783d0a6a",
     "body_assets.npz": "6166635bcf0617ca7c74542d30366ea7eccbf7c5e6dfbccb01021b2fee8a5766",
     "joint_centres.npz": "533634f88f552316522334c1f1afe82190b1e1b3797dc9d5818187f090208c64",
     "movenet_multipose.onnx": "255a998b0efdadc9008cd15d0a10b77d23e5e3c401495dd4abdf9ff1461206a9",

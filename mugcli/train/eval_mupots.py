@@ -101,7 +101,8 @@ def evaluate_mupots(net, folder: Path, assets, every: int = EVERY_DEFAULT, align
         frames.setdefault((int(d["seq"][i]), int(d["frame"][i])), []).append(i)
     exact = bool(exact_2d and getattr(net, "reads_exact", False))
     rows = _route_rows(net, d, frames, assets, align_steps, exact)
-    report = {"every": every, "frames": len(frames), "persons": len(rows[ROUTES[0]]), "exact_2d": exact}
+    report = {"every": every, "frames": len(frames), "persons": len(rows[ROUTES[0]]), "exact_2d": exact,
+              "reads_exact": bool(getattr(net, "reads_exact", False))}
     for route in ROUTES:
         report[route] = {name: _summary(rows[route], name) for name in ("centre", "ours")}
         report[route]["own"] = "centre" if route == "h36m17" else "ours"
@@ -187,7 +188,8 @@ def _summary(rows: list, joints: str) -> dict:
 
 def format_mupots(m: dict) -> list[str]:
     """The report's MuPoTS tables (markdown lines)."""
-    told = "told exact" if m.get("exact_2d") else "read as a detector's"
+    told = ("told exact" if m.get("exact_2d") else "read as a detector's") if m.get("reads_exact", True) else \
+        "a network that is not told whether it is exact"
     lines = ["", f"MuPoTS-3D odd sequences from GT 2D ({told}): every {m['every']}th frame, {m['frames']} frames, "
              f"{m['persons']} people; 12 limb joints, mm (MPJPE and PCK@150 after aligning the mid-hips)",
              "| route | joints compared | persons | PA-MPJPE (median) | MPJPE | PCK@150 | root depth err (median) | "
