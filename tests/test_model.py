@@ -417,6 +417,12 @@ def test_int8_export_quantises_the_matrix_products_and_computes_nearly_the_same(
     int8 = MugSession(paths["int8"], DEFAULT_ASSETS)
     graphs = [random_graph(np.random.default_rng(s), k, assets) for s, k in ((7, 1), (8, 4), (9, 2))]
     assert int8.batches
+    old = onnx.load(paths["int8"])  # an int8 network from before row_scales: its images run one call each
+    kept = [p for p in old.metadata_props if p.key != "mug.activation_scale"]
+    del old.metadata_props[:]
+    old.metadata_props.extend(kept)
+    onnx.save(old, tmp_path / "old_int8.onnx")
+    assert not MugSession(tmp_path / "old_int8.onnx", DEFAULT_ASSETS).batches
     for a, b in zip(int8.run_many(graphs), [int8(x) for x in graphs]):
         for k in ("depth_measure", "joints", "vertices"):
             np.testing.assert_allclose(getattr(a, k), getattr(b, k), atol=1e-5, rtol=1e-4)
