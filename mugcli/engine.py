@@ -42,9 +42,9 @@ POSES_BATCH = 8
 """Images of a poses file made together (run_entries batch): their MUG calls shared where the network allows it
 (runtime.MugSession.batches: the shipped int8 network quantises each person's activations on their own), 1.83 ->
 0.93 ms a person at 4 people an image (benchmarks/bench_pipeline.py --quick, 2026-12-25; a whole poses run gains
-less: the files and the placement are most of an image's work). Photos are made one by one: their 2D stage, not MUG, sets the pace, and
-their files stay those of the worker processes byte for byte (a batched call rounds the last float bits
-differently)."""
+less: the files and the placement are most of an image's work). Photos are made one by one: their 2D stage, not
+MUG, sets the pace, and their files stay those of the worker processes byte for byte (a batched call rounds the last
+float bits differently)."""
 
 _worker = None  # the worker process's app.Worker
 
