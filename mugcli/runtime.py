@@ -74,7 +74,9 @@ def _session(ort, path: Path, opts):
 def _cached_session(ort, path: Path, opts):
     """A shipped model's session from its optimised copy (made on the first load, then loaded with the graph
     optimisations off: ≈ 100 ms less for mug.onnx, 120 ms for MoveNet, benchmarks/bench_startup.py); None when
-    there is no cache (off, unwritable); a copy that fails to load is made again."""
+    there is no cache (off, unwritable); a copy that fails to load is made again. Making a copy removes the copies of
+    the same model's other versions (named by their sha256) from the folder, so an upgrade leaves no stale 17-25 MB
+    files behind (two installed versions sharing one cache each make theirs again, ≈ 100 ms, never fail)."""
     from .models import SHA256
 
     try:
@@ -101,6 +103,9 @@ def _cached_session(ort, path: Path, opts):
         opts.optimized_model_filepath = str(tmp)
         sess = _session(ort, path, opts)
         os.replace(tmp, copy)  # whole or not at all: a concurrent start reads either none or the whole copy
+        for old in folder.glob(f"*-{path.name}"):
+            if old != copy:
+                old.unlink(missing_ok=True)
         return sess
     except Exception:  # noqa: BLE001 - a read-only home, a full disk: run without the cache
         log.info("%s: no optimised copy written in %s", path.name, folder)

@@ -45,6 +45,20 @@ def test_first_load_makes_the_copy_the_next_loads_it(tmp_path, monkeypatch, load
     np.testing.assert_allclose(_run(first), _run(plain), rtol=1e-5, atol=1e-5)
 
 
+def test_a_new_copy_removes_the_copies_of_other_versions(tmp_path, monkeypatch, loads):
+    """An upgraded model (another sha256) makes its copy and removes the old version's; other models' stay."""
+    monkeypatch.setenv("MUG_CACHE_DIR", str(tmp_path))
+    runtime.create_session(MOVENET, 1)
+    (copy,) = list(tmp_path.glob("ort-*/*movenet_multipose.onnx"))
+    stale = copy.with_name("0123456789abcdef-movenet_multipose.onnx")
+    other = copy.with_name("0123456789abcdef-mug.onnx")
+    stale.write_bytes(b"an older version's copy")
+    other.write_bytes(b"another model's copy")
+    copy.unlink()
+    runtime.create_session(MOVENET, 1)
+    assert copy.is_file() and not stale.exists() and other.exists()
+
+
 def test_a_damaged_copy_is_dropped_and_made_again(tmp_path, monkeypatch, loads):
     monkeypatch.setenv("MUG_CACHE_DIR", str(tmp_path))
     runtime.create_session(MOVENET, 1)
