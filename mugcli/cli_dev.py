@@ -48,7 +48,7 @@ def _train_options(f):
                  "ckpt_every noise_frac noise_level_max depth_head depth_space lr_drop_at warmup_steps stage_steps "
                  "person_width lifter_input person_blocks person_minutes person_batch person_lr person_buffer "
                  "person_lr_scale scene_width depth_minutes depth_batch depth_lr depth_buffer scene_style "
-                 "min_age centre_exact").split():
+                 "min_age centre_exact arm_mix").split():
         value = getattr(defaults, name)
         kind = Path if name in ("out", "init", "pose_bank") else type(value) if value is not None else str
         if name in CHOICES:  # the same choices and ranges TrainConfig checks

@@ -175,6 +175,26 @@ def test_sample_poses_is_deterministic_and_valid(rig, tmp_path):
     np.testing.assert_allclose(a[:, 0, 1, 0], a[:, 0, 0, 1], atol=1e-5)
 
 
+def test_swap_arm_takes_one_arm_and_arm_mix_off_draws_the_same_poses(rig, tmp_path):
+    """swap_arm: the side's arm bones (and only those) from the other pose; sample_poses with arm_mix 0 is the
+    sampler as before (no extra draws), with arm_mix 1 other poses, still valid rotations."""
+    from mugcli.train.poses import ARM_PREFIXES, sample_poses, swap_arm
+    rng = np.random.default_rng(3)
+    a, b = (rng.normal(size=(2, len(rig.labels), 3, 3)) for _ in range(2))
+    out = swap_arm(a, b, rig, ".L")
+    arm = [i for i, n in enumerate(rig.labels) if n.startswith(ARM_PREFIXES) and n.endswith(".L")]
+    assert {rig.labels[i] for i in arm} >= {"clavicle.L", "upperarm01.L", "lowerarm01.L", "wrist.L"}
+    rest = [i for i in range(len(rig.labels)) if i not in arm]
+    np.testing.assert_array_equal(out[:, arm], b[:, arm])
+    np.testing.assert_array_equal(out[:, rest], a[:, rest])
+    bank = _tiny_bank(rig)
+    plain = sample_poses(bank, np.random.default_rng(7), 30, rig)
+    np.testing.assert_array_equal(sample_poses(bank, np.random.default_rng(7), 30, rig, arm_mix=0.0), plain)
+    mixed = sample_poses(bank, np.random.default_rng(7), 30, rig, arm_mix=1.0)
+    assert not np.array_equal(mixed, plain)
+    np.testing.assert_allclose(mixed @ np.swapaxes(mixed, -1, -2), np.broadcast_to(np.eye(3), mixed.shape), atol=1e-5)
+
+
 def test_load_pose_bank_error_names_the_file(tmp_path):
     from mugcli.train.poses import load_pose_bank
     path = tmp_path / "nope.npz"

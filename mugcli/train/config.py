@@ -83,7 +83,7 @@ RANGES = {"threads": (0, None), "hidden": (1, None), "batch_scenes": (1, None), 
           "person_minutes": (0.0, None), "person_batch": (1, None), "person_lr": (1e-12, 10.0),
           "person_buffer": (1, None), "person_lr_scale": (0.0, 10.0), "scene_width": (0, None),
           "depth_minutes": (0.0, None), "depth_batch": (1, None), "depth_lr": (1e-12, 10.0), "depth_buffer": (1, None),
-          "min_age": (0.0, 80.0), "centre_exact": (0.0, 1.0)}
+          "min_age": (0.0, 80.0), "centre_exact": (0.0, 1.0), "arm_mix": (0.0, 1.0)}
 
 
 @dataclass
@@ -131,6 +131,7 @@ class TrainConfig:
     depth_buffer: int = 24_000  # scenes kept in memory for it
     centre_exact: float = 0.0  # share of the centre (mocap-style) training scenes without detector errors
     min_age: float = 0.0  # youngest morphological age of a training body, years (data.BodyMaker); 0 = Anny's own 0..90
+    arm_mix: float = 0.0  # share of the training poses whose left (and, again, right) arm is another pose's (poses.py)
     scene_style: str = "photo"  # training scenes: "photo" (SceneConfig with PHOTO_SCENE) or "heldout" (as mug eval's)
     weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
     scene: SceneConfig = field(default_factory=SceneConfig)

@@ -137,12 +137,12 @@ def rest_pose_sampler(rng: np.random.Generator, n: int, num_bones: int = 104, si
     return rot
 
 
-def pose_bank_sampler(path: Path):
+def pose_bank_sampler(path: Path, arm_mix: float = 0.0):
     """The mixed pose source of train/poses.py, from a bank built by tools/build_pose_bank.py."""
     from . import poses
 
     bank = poses.load_pose_bank(path)
-    return lambda rng, n: poses.sample_poses(bank, rng, n)
+    return lambda rng, n: poses.sample_poses(bank, rng, n, arm_mix=arm_mix)
 
 
 def _rot_x(a):

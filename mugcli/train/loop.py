@@ -46,10 +46,11 @@ def bf16_fast(device: str, cpuinfo: str | Path = "/proc/cpuinfo") -> bool:
     return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
-def pose_sampler(cfg: TrainConfig):
+def pose_sampler(cfg: TrainConfig, arm_mix: float | None = None):
+    """The training poses (arm_mix: cfg's unless given; the held-out set's are made with 0)."""
     if Path(cfg.pose_bank).is_file():
         log.info("poses from %s", cfg.pose_bank)
-        return D.pose_bank_sampler(cfg.pose_bank)
+        return D.pose_bank_sampler(cfg.pose_bank, cfg.arm_mix if arm_mix is None else arm_mix)
     log.warning("no pose bank at %s: using rest-pose noise (build one with tools/build_pose_bank.py)", cfg.pose_bank)
     return D.rest_pose_sampler
 
@@ -122,7 +123,9 @@ def main(cfg: TrainConfig) -> dict:
     if device == "cpu":
         model.use_sparse_mesh(True)
     log.info("MugNet: %d parameters, device %s", count_parameters(model), device)
-    held = heldout_scenes(maker, assets, cfg.scene, cfg.eval_scenes, noise=True)
+    held_maker = maker if not cfg.arm_mix else D.BodyMaker(assets, pose_sampler(cfg, 0.0), device=device,
+                                                          min_age=cfg.min_age)  # the held-out poses as ever
+    held = heldout_scenes(held_maker, assets, cfg.scene, cfg.eval_scenes, noise=True)
     if model.person is not None and source != ckpt and cfg.person_minutes > 0:
         from .person import pretrain_person
 

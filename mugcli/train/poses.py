@@ -13,7 +13,10 @@ sample_poses mixes with FAMILY_MIX: 30 % mocap (uniform over all retargeted CMU 
 5 % MakeHuman poses, 45 % procedural (even over its families, uniform within one), 20 % recombined (upper body of one
 pose, root and legs of another, each drawn with the weights above); then mirrors half of all poses and perturbs 70 %
 of them with bounded per-joint noise (PERTURB_RAD). A result whose body parts overlap more than its source allows
-(pose_build.self_penetration_m) is drawn again.
+(pose_build.self_penetration_m) is drawn again. With arm_mix > 0 (`mug train --arm-mix F`, off by default), that
+share of the poses takes its left arm from another drawn pose, and again its right (ARM_PREFIXES, local rotations:
+the arm as it was on its shoulder): MuPoTS's real poses lie farthest from the training poses in the arms (model card,
+"What limits it").
 """
 from __future__ import annotations
 
@@ -55,6 +58,7 @@ PERTURB_RAD = {"spine": 0.06, "neck01": 0.15, "head": 0.2, "clavicle": 0.08, "up
                "lowerarm01": 0.25, "wrist": 0.3, "upperleg01": 0.15, "lowerleg01": 0.15, "foot": 0.2, "root": 0.05}
 MAX_FLEXION_DEG = 150.0        # perturbed knees and elbows stay between straight and this much bent
 LOWER_PREFIXES = ("root", "pelvis", "upperleg", "lowerleg", "foot", "toe")
+ARM_PREFIXES = ("clavicle", "shoulder01", "upperarm", "lowerarm", "wrist", "finger", "metacarpal")
 # Joints compared when dropping near-duplicate frames (metres, Anny default body, root-aligned, no heading).
 DEDUP_BONES = ("lowerleg01", "foot", "toe3-1", "lowerarm01", "wrist", "finger3-1", "upperarm01")
 DEDUP_CENTRAL = ("neck01", "head")
@@ -319,7 +323,13 @@ def _bank_groups(bank: dict) -> dict:
     return hit[1]
 
 
-def _sample_once(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig, groups: dict):
+def swap_arm(pose: np.ndarray, other: np.ndarray, rig: AnnyRig, side: str) -> np.ndarray:
+    """pose (..., 104, 3, 3) with the arm of `side` (".L" or ".R") of `other` (ARM_PREFIXES' bones)."""
+    arm = np.array([n.startswith(ARM_PREFIXES) and n.endswith(side) for n in rig.labels])
+    return np.where(arm[:, None, None], other, pose)
+
+
+def _sample_once(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig, groups: dict, arm_mix: float = 0.0):
     """n mixed / recombined / mirrored / perturbed poses (float64) and the overlap each may have (metres)."""
     R, allow = bank["rotations"], groups["allow"]
     recombined = rng.random(n) < FAMILY_MIX["recombined"]
@@ -330,6 +340,12 @@ def _sample_once(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig, gro
         second = _draw(bank, rng, k, groups)
         out[recombined] = recombine(out[recombined], R[second].astype(np.float64), rig)
         limit[recombined] = np.maximum(limit[recombined], allow[second])
+    for side in (".L", ".R") if arm_mix > 0 else ():  # no draws when off: the same poses as before
+        mixed = np.flatnonzero(rng.random(n) < arm_mix)
+        if len(mixed):
+            donor = _draw(bank, rng, len(mixed), groups)
+            out[mixed] = swap_arm(out[mixed], R[donor].astype(np.float64), rig, side)
+            limit[mixed] = np.maximum(limit[mixed], allow[donor])
     flip = rng.random(n) < MIRROR_PROB
     out[flip] = mirror_poses(out[flip], rig)
     noisy = rng.random(n) < PERTURB_PROB
@@ -337,7 +353,8 @@ def _sample_once(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig, gro
     return out, limit
 
 
-def sample_poses(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig | None = None) -> np.ndarray:
+def sample_poses(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig | None = None,
+                 arm_mix: float = 0.0) -> np.ndarray:
     """n poses (n, 104, 3, 3) float32 from the bank, mixed, recombined, mirrored and perturbed as the module
     docstring says; a result whose body parts overlap deeper than its source family allows (pose_build.
     self_penetration_m) is drawn again (up to 5 rounds). Deterministic given rng. rig defaults to load_rig()."""
@@ -345,10 +362,10 @@ def sample_poses(bank: dict, rng: np.random.Generator, n: int, rig: AnnyRig | No
     if tuple(np.asarray(bank["bone_labels"]).tolist()) != rig.labels:
         raise MugError("pose bank was built for another Anny rig; rebuild it with tools/build_pose_bank.py")
     groups = _bank_groups(bank)
-    out, limit = _sample_once(bank, rng, n, rig, groups)
+    out, limit = _sample_once(bank, rng, n, rig, groups, arm_mix)
     for _ in range(5):
         bad = np.flatnonzero(self_penetration_m(rig, out) > limit)
         if not len(bad):
             break
-        out[bad], limit[bad] = _sample_once(bank, rng, len(bad), rig, groups)
+        out[bad], limit[bad] = _sample_once(bank, rng, len(bad), rig, groups, arm_mix)
     return remove_heading(out).astype(np.float32)
