@@ -49,9 +49,9 @@ def _finish(code: int) -> None:
     """The end of a local `mug infer` run: every file is written and renamed, its threads and worker processes are
     joined (the engine's `with` blocks), the summary is printed. From the `mug` command the process then leaves at
     once: the interpreter's teardown (freeing the onnxruntime sessions, numpy and OpenCV, the model loader's idle
-    thread) took 130-180 ms of a one-photo run's 0.74-0.88 s (benchmarks/bench_startup.py --exit) and writes
-    nothing. Library callers and tests (click's CliRunner) get SystemExit as before. Not for --engine ray, whose
-    shutdown runs at exit."""
+    thread) took 64-165 ms of a one-photo run and writes nothing (benchmarks/bench_pipeline.py, its row "same, GLB,
+    by cli.main"; docs/architecture.md). Library callers and tests (click's CliRunner) get SystemExit as before.
+    Not for --engine ray, whose shutdown runs at exit."""
     if not QUICK_EXIT:
         sys.exit(code)
     logging.shutdown()
