@@ -130,9 +130,9 @@ def test_scaled_laplacian_of_a_path():
     assert np.linalg.eigvalsh(lap).min() >= -1 - 1e-6  # spectrum of L - I lies in [-1, 1]
 
 
-def test_laplacian_parts_are_the_whole_operator_to_the_bit(assets):
-    """SceneGraph keeps L~ in parts (edges.scaled_laplacian_parts); its joint_laplacian is the scaled Laplacian of
-    the whole scene adjacency, the same float32 bits, with missing joints, epsilon edges and one person alone."""
+def test_scene_laplacian_is_the_whole_operator_to_the_bit(assets):
+    """edges.scene_laplacian, made a person's block at a time: the scaled Laplacian of the whole scene adjacency,
+    the same float32 bits, with missing joints, epsilon edges and one person alone."""
     rng = np.random.default_rng(0)
     for n in (1, 2, 5, 12):
         xy = (rng.uniform(100, 900, (n, 1, 2)) + rng.normal(0, 40, (n, NUM_JOINTS, 2))).astype(np.float32)
@@ -140,7 +140,7 @@ def test_laplacian_parts_are_the_whole_operator_to_the_bit(assets):
         g = build_scene_graph(xy, score, 1000, 800, assets)
         whole = edges.scaled_laplacian(edges.scene_joint_adjacency(n, g.inter_edges))
         np.testing.assert_array_equal(g.joint_laplacian, whole)
-        assert g.joint_blocks.shape == (n, NUM_JOINTS, NUM_JOINTS) and len(g.inter_index) == 2 * len(g.inter_edges)
+        assert g.joint_laplacian.shape == (n * NUM_JOINTS,) * 2 and (g.joint_laplacian == g.joint_laplacian.T).all()
         if n > 1:
             assert len(g.inter_edges) >= n * (n - 1) // 2  # at least the root-root edges
 

@@ -7,13 +7,13 @@ Inter-human: every pair of root joints, and any two joints of different people c
 pixels in the 1000-px frame (only joints that are present: score >= MIN_JOINT_SCORE).
 
 The operator given to the Chebyshev convolutions is the scaled Laplacian with lambda_max = 2:
-L~ = L - I = -D^-1/2 A D^-1/2 (an isolated node's row is zero). A scene's graph keeps it in parts
-(scaled_laplacian_parts: each person's (J, J) block and the entries across people) and the network reads it whole
-(dense_laplacian, (19N)^2): an ONNX network that read the parts (a batched matmul of the blocks, a Gather and a
-ScatterElements add of the entries across people) computed the same numbers but took 17 / 220 / 9,855 ms for 2 / 16
-/ 64 people against 6.7 / 13.4 / 104 ms whole (onnxruntime 1.32, 2 threads, beside a training run): its scatter-add
-is slow, and the epsilon edges of a crowd are many (91,413 for 64 people drawn close together). Built from the
-parts, the whole matrix takes 1.3 ms for 64 people where kron + scaled_laplacian took 7.8 (the same bits).
+L~ = L - I = -D^-1/2 A D^-1/2 (an isolated node's row is zero). A scene's (scene_laplacian) is made a person's
+block at a time and then the entries across people: 2.1 ms for 64 people close together where scaled_laplacian of
+the whole adjacency took 11.1 (medians of 15 calls, 2026-12-25; the same bits, tests/test_graph.py). The network
+reads it whole, (19N)^2: an ONNX network that read it in parts (a batched matmul of the blocks, a Gather and a
+ScatterElements add of the entries across people) computed the same numbers but took 17 / 220 / 9,855 ms for 2 / 16 / 64 people against 6.7 / 13.4 / 104 ms whole (onnxruntime 1.32, 2
+threads, beside a training run): its scatter-add is slow, and the epsilon edges of a crowd are many (91,413 for 64
+people drawn close together).
 """
 from __future__ import annotations
 
@@ -84,30 +84,22 @@ def scene_joint_adjacency(num_people: int, inter_edges: np.ndarray) -> np.ndarra
     return a
 
 
-def scaled_laplacian_parts(num_people: int, inter_edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The scene's L~ (scaled_laplacian of scene_joint_adjacency) in parts: blocks (N, J, J) float32, each person's
-    diagonal block, and its entries across people, index (2E, 2) int64 (row, column; both directions of each
-    inter-human edge) and weight (2E,) float32. The same numbers entry by entry (dense_laplacian), made without
-    the (NJ, NJ) matrix."""
+def scene_laplacian(num_people: int, inter_edges: np.ndarray) -> np.ndarray:
+    """(N*J, N*J) float32 L~ of a scene: scaled_laplacian(scene_joint_adjacency(...)) to the bit, made a person's
+    block at a time and the entries across people, without the (N*J, N*J) adjacency (module docstring)."""
     s = skeleton_adjacency()
+    j = NUM_JOINTS
     deg = np.tile(s.sum(1), num_people)  # float32, as adjacency.sum(1)
     if len(inter_edges):
         np.add.at(deg, inter_edges.ravel(), np.float32(1.0))
-    inv = np.where(deg > 0, 1.0 / np.sqrt(np.maximum(deg, 1e-12)), 0.0).reshape(num_people, NUM_JOINTS)
-    blocks = (-(inv[:, :, None] * s[None] * inv[:, None, :])).astype(np.float32)
-    index = np.concatenate([inter_edges, inter_edges[:, ::-1]]).astype(np.int64).reshape(-1, 2)
-    flat = inv.reshape(-1)
-    weight = (-(flat[index[:, 0]] * np.float32(1.0) * flat[index[:, 1]])).astype(np.float32)
-    return blocks, index, weight
-
-
-def dense_laplacian(blocks: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """scaled_laplacian_parts' parts -> the (NJ, NJ) float32 operator (networks that read it whole, training)."""
-    n, j = blocks.shape[:2]
-    lap = np.zeros((n * j, n * j), np.float32)
-    for k in range(n):
-        lap[k * j:(k + 1) * j, k * j:(k + 1) * j] = blocks[k]
-    lap[index[:, 0], index[:, 1]] = weight
+    inv = np.where(deg > 0, 1.0 / np.sqrt(np.maximum(deg, 1e-12)), 0.0)
+    lap = np.zeros((num_people * j, num_people * j), np.float32)
+    for k in range(num_people):
+        d = inv[k * j:(k + 1) * j]
+        lap[k * j:(k + 1) * j, k * j:(k + 1) * j] = -(d[:, None] * s * d[None, :])
+    if len(inter_edges):
+        a, b = inter_edges[:, 0], inter_edges[:, 1]
+        lap[a, b] = lap[b, a] = -(inv[a] * np.float32(1.0) * inv[b])
     return lap
 
 

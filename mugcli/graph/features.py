@@ -50,7 +50,6 @@ A person needs at least MIN_PRESENT_JOINTS present joints; the pipeline drops ot
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -83,16 +82,13 @@ LIFTER_CHANNELS = {"frame": PERSON_CHANNELS, "ray": RAY_CHANNELS, "ray_border": 
 class SceneGraph:
     """The graph of one scene with N people.
     joint_features: (N, J, 87) float32; mesh_features: (N, Vc, 87) float32;
-    joint_blocks (N, J, J) float32, inter_index (2E, 2) int64, inter_weight (2E,) float32: the scaled Laplacian of
-    the joint graph in parts (edges.scaled_laplacian_parts; joint_laplacian the whole (N*J, N*J) matrix);
+    joint_laplacian: (N*J, N*J) float32 scaled Laplacian of the joint graph (see edges.py);
     inter_edges: (E, 2) int64 joint-node pairs across people; xy_px: (N, J, 2) float32 filled 2D joints,
     pixels, image frame; present: (N, J) bool."""
 
     joint_features: np.ndarray
     mesh_features: np.ndarray
-    joint_blocks: np.ndarray
-    inter_index: np.ndarray
-    inter_weight: np.ndarray
+    joint_laplacian: np.ndarray
     inter_edges: np.ndarray
     xy_px: np.ndarray
     present: np.ndarray
@@ -101,15 +97,8 @@ class SceneGraph:
         n = len(self.joint_features)
         if self.joint_features.shape[1:] != (NUM_JOINTS, FEATURE_DIM) or len(self.mesh_features) != n:
             raise ValueError(f"SceneGraph: bad feature shapes {self.joint_features.shape}, {self.mesh_features.shape}")
-        if self.joint_blocks.shape != (n, NUM_JOINTS, NUM_JOINTS) or self.inter_index.shape != (
-                len(self.inter_weight), 2):
-            raise ValueError(f"SceneGraph: joint operator parts {self.joint_blocks.shape}, {self.inter_index.shape}, "
-                             f"{self.inter_weight.shape} for {n} people")
-
-    @cached_property
-    def joint_laplacian(self) -> np.ndarray:
-        """The (N*J, N*J) float32 scaled Laplacian (edges.dense_laplacian): networks from before the parts, training."""
-        return edges.dense_laplacian(self.joint_blocks, self.inter_index, self.inter_weight)
+        if self.joint_laplacian.shape != (n * NUM_JOINTS, n * NUM_JOINTS):
+            raise ValueError(f"SceneGraph: joint_laplacian shape {self.joint_laplacian.shape} for {n} people")
 
     @property
     def num_people(self) -> int:
@@ -202,8 +191,8 @@ def node_features(xy_px: np.ndarray, width: int, height: int, assets: BodyAssets
     uv, ray = ray_features(xy_px, camera or make_camera(width, height))
     ray = np.repeat(ray[:, None], NUM_JOINTS, 1)
     border = border_features(xy_px, width, height, std.reshape(n))
-    kind = np.broadcast_to(np.stack([np.broadcast_to(np.asarray(False if v is None else v, np.float32), (n,))
-                                     for v in (centre, exact)], -1)[:, None], (n, NUM_JOINTS, 2))  # (i), (j)
+    flags = [np.broadcast_to(np.asarray(False if v is None else v, np.float32), (n,)) for v in (centre, exact)]
+    kind = np.repeat(np.stack(flags, -1)[:, None], NUM_JOINTS, 1)  # (i), (j): one value a person
     joint = np.concatenate([frame, np.repeat(whole, NUM_JOINTS, 1), standard,
                             np.broadcast_to(tj, (n,) + tj.shape), flag, uv, ray, border, kind], axis=-1)
     if not mesh:
@@ -231,12 +220,11 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     mesh False: no mesh features ((N, 0, 87)), the rest as full says: for a network that does not read them (one
     without the GCN pose branches, runtime.MugSession.reads_mesh): half the time (1.5 -> 0.7 ms for 4 people).
     """
-    no_edges = np.zeros((0, 2), np.int64)
     if len(xy_px) == 0:
         return SceneGraph(np.zeros((0, NUM_JOINTS, FEATURE_DIM), np.float32),
-                          np.zeros((0, assets.num_coarse, FEATURE_DIM), np.float32),
-                          np.zeros((0, NUM_JOINTS, NUM_JOINTS), np.float32), no_edges, np.zeros(0, np.float32),
-                          no_edges, np.zeros((0, NUM_JOINTS, 2), np.float32), np.zeros((0, NUM_JOINTS), bool))
+                          np.zeros((0, assets.num_coarse, FEATURE_DIM), np.float32), np.zeros((0, 0), np.float32),
+                          np.zeros((0, 2), np.int64), np.zeros((0, NUM_JOINTS, 2), np.float32),
+                          np.zeros((0, NUM_JOINTS), bool))
     present = np.asarray(score) >= MIN_JOINT_SCORE
     xy = fill_missing(np.asarray(xy_px, np.float32), present)
     if camera is not None and (camera.width, camera.height) != (width, height):
@@ -244,10 +232,10 @@ def build_scene_graph(xy_px: np.ndarray, score: np.ndarray, width: int, height: 
     jf, mf = node_features(xy, width, height, assets, whole_pose, present, mesh=full and mesh, camera=camera,
                            centre=centre, exact=exact)
     if not full:
-        zero = np.zeros((len(xy), NUM_JOINTS, NUM_JOINTS), np.float32)
-        return SceneGraph(jf, mf, zero, no_edges, np.zeros(0, np.float32), no_edges, xy, present)
+        n = len(xy) * NUM_JOINTS
+        return SceneGraph(jf, mf, np.zeros((n, n), np.float32), np.zeros((0, 2), np.int64), xy, present)
     inter_e = edges.inter_human_edges(to_frame(xy, width, height), present, epsilon_px, inter)
-    return SceneGraph(jf, mf, *edges.scaled_laplacian_parts(len(xy), inter_e), inter_e, xy, present)
+    return SceneGraph(jf, mf, edges.scene_laplacian(len(xy), inter_e), inter_e, xy, present)
 
 
 __all__ = ["BORDER_CHANNELS", "CENTRE_CHANNEL", "EXACT_CHANNEL", "FEATURE_DIM", "LIFTER_CHANNELS", "MIN_PRESENT_JOINTS",
