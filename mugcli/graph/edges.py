@@ -11,9 +11,9 @@ L~ = L - I = -D^-1/2 A D^-1/2 (an isolated node's row is zero). A scene's (scene
 block at a time and then the entries across people: 2.1 ms for 64 people close together where scaled_laplacian of
 the whole adjacency took 11.1 (medians of 15 calls, 2026-12-25; the same bits, tests/test_graph.py). The network
 reads it whole, (19N)^2: an ONNX network that read it in parts (a batched matmul of the blocks, a Gather and a
-ScatterElements add of the entries across people) computed the same numbers but took 17 / 220 / 9,855 ms for 2 / 16 / 64 people against 6.7 / 13.4 / 104 ms whole (onnxruntime 1.32, 2
-threads, beside a training run): its scatter-add is slow, and the epsilon edges of a crowd are many (91,413 for 64
-people drawn close together).
+ScatterElements add of the entries across people) computed the same numbers but took 17 / 220 / 9,855 ms for 2 /
+16 / 64 people against 6.7 / 13.4 / 104 ms whole (onnxruntime 1.32, 2 threads, beside a training run): its
+scatter-add is slow, and the epsilon edges of a crowd are many (91,413 for 64 people drawn close together).
 """
 from __future__ import annotations
 
