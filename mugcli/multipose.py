@@ -59,6 +59,7 @@ class MultiPoseEstimator:
         if side % MULTIPOSE_STRIDE or side <= 0:
             raise MugError(f"MultiPose input side {side} must be a positive multiple of {MULTIPOSE_STRIDE}")
         self.input_name, self.side, self.min_pose_score = inp.name, side, min_pose_score
+        self.batches = inp.shape[0] != 1  # a free batch dimension: windows of one size read in one call (infer)
         self.refine = refine  # a second call on a crop about each person found (refine_people)
         self.tiles = tiles  # also an n x n grid of overlapping tiles (0: none)
         self.one_call = MULTIPOSE_ONE_CALL  # run: the widest image read in one call first (0: windows only)
@@ -86,21 +87,46 @@ class MultiPoseEstimator:
         return Keypoints2D(xy19.astype(np.float32), s19.astype(np.float32), rows[:, ROW_SCORE].astype(np.float32),
                            box.astype(np.float32))
 
+    def infer(self, inputs: list[np.ndarray]) -> list[np.ndarray]:
+        """Model outputs (1, 6, 56) for (1, H, W, 3) inputs: those of one size in one batched call when the model
+        batches (tools/convert_movenet.py batch_decoder; the same rows as calls one at a time), else one call each."""
+        if not self.batches:
+            return [self.session.run(None, {self.input_name: x})[0] for x in inputs]
+        outs: list[np.ndarray | None] = [None] * len(inputs)
+        for shape in dict.fromkeys(x.shape for x in inputs):
+            idx = [i for i, x in enumerate(inputs) if x.shape == shape]
+            rows = self.session.run(None, {self.input_name: np.concatenate([inputs[i] for i in idx])})[0]
+            for k, i in enumerate(idx):
+                outs[i] = rows[k:k + 1]
+        return outs
+
+    def read_windows(self, image: np.ndarray, windows: list[tuple[int, int, int, int]]) -> list[Keypoints2D]:
+        """The people of each window of a BGR image (x0, y0, width, height px; parts outside the image black), in
+        image pixels; the windows of one size go through one model call."""
+        h, w = image.shape[:2]
+        inputs, scales = [], []
+        for x0, y0, ww, wh in windows:
+            ax, ay, bx, by = max(x0, 0), max(y0, 0), min(x0 + ww, w), min(y0 + wh, h)
+            if (ax, ay, bx, by) == (x0, y0, x0 + ww, y0 + wh):
+                crop = image[ay:by, ax:bx]  # inside the image (the whole image, most often): a view, OpenCV reads it
+            else:
+                crop = np.zeros((wh, ww, 3), np.uint8)
+                crop[ay - y0:by - y0, ax - x0:bx - x0] = image[ay:by, ax:bx]
+            x, to_px = self.preprocess(crop)
+            inputs.append(x)
+            scales.append(to_px)
+        found = []
+        for out, to_px, (x0, y0, ww, wh) in zip(self.infer(inputs), scales, windows):
+            kp = self.postprocess(out, to_px, (ww, wh))
+            off = np.array([x0, y0], np.float32)
+            box = np.clip(kp.box_xyxy + np.tile(off, 2), 0, np.array([w, h, w, h], np.float32))
+            found.append(Keypoints2D(kp.xy + off, kp.score, kp.person_score, box))
+        return found
+
     def call(self, image: np.ndarray, x0: int, y0: int, ww: int, wh: int) -> Keypoints2D:
         """The people of one window of a BGR image (x0, y0, width, height px; parts outside the image black),
         in image pixels."""
-        h, w = image.shape[:2]
-        ax, ay, bx, by = max(x0, 0), max(y0, 0), min(x0 + ww, w), min(y0 + wh, h)
-        if (ax, ay, bx, by) == (x0, y0, x0 + ww, y0 + wh):
-            crop = image[ay:by, ax:bx]  # inside the image (the whole image, most often): a view, OpenCV reads it
-        else:
-            crop = np.zeros((wh, ww, 3), np.uint8)
-            crop[ay - y0:by - y0, ax - x0:bx - x0] = image[ay:by, ax:bx]
-        x, to_px = self.preprocess(crop)
-        kp = self.postprocess(self.session.run(None, {self.input_name: x})[0], to_px, (ww, wh))
-        off = np.array([x0, y0], np.float32)
-        box = np.clip(kp.box_xyxy + np.tile(off, 2), 0, np.array([w, h, w, h], np.float32))
-        return Keypoints2D(kp.xy + off, kp.score, kp.person_score, box)
+        return self.read_windows(image, [(x0, y0, ww, wh)])[0]
 
     def refine_people(self, image: np.ndarray, people: Keypoints2D) -> Keypoints2D:
         """Each person small enough (REFINE_MAX_SIDE) read again from a square crop about its box (REFINE_GROW),
@@ -111,10 +137,12 @@ class MultiPoseEstimator:
         side = REFINE_GROW * np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])
         todo = [int(i) for i in np.argsort(side) if side[i] < REFINE_MAX_SIDE * max(w, h)][:REFINE_MAX_PEOPLE]
         xy, score, person, boxes = (list(getattr(people, f)) for f in ("xy", "score", "person_score", "box_xyxy"))
+        crops = []
         for i in todo:
             c = (box[i, :2] + box[i, 2:]) / 2
             s = int(np.ceil(side[i]))
-            kp = self.call(image, int(round(c[0] - s / 2)), int(round(c[1] - s / 2)), s, s)
+            crops.append((int(round(c[0] - s / 2)), int(round(c[1] - s / 2)), s, s))
+        for i, kp in zip(todo, self.read_windows(image, crops)):  # square crops: one call for all
             if not kp.num_people:
                 continue
             iou = _iou(kp.box_xyxy.astype(np.float64), box[i])
@@ -129,7 +157,6 @@ class MultiPoseEstimator:
         """The people of a BGR image, and whether one model call returned MULTIPOSE_MAX of them (its limit:
         there may be more)."""
         h, w = image.shape[:2]
-        parts, full = [], False
         windows = multipose_windows(w, h)
         if len(windows) > 1 and w <= self.one_call * h and self.tiles <= 1:
             # one call on the whole image at the windows' scale (its short side at self.side: people as large as
@@ -143,14 +170,8 @@ class MultiPoseEstimator:
                 return people, False
         if self.tiles > 1:
             windows = windows + tile_windows(w, h, self.tiles)
-        for x0, y0, ww, wh in windows:
-            crop = image[y0:y0 + wh, x0:x0 + ww]
-            x, to_px = self.preprocess(crop)
-            kp = self.postprocess(self.session.run(None, {self.input_name: x})[0], to_px,
-                                  (crop.shape[1], crop.shape[0]))
-            full |= kp.num_people >= MULTIPOSE_MAX
-            off = np.array([x0, y0], np.float32)
-            parts.append(Keypoints2D(kp.xy + off, kp.score, kp.person_score, kp.box_xyxy + np.tile(off, 2)))
+        parts = self.read_windows(image, windows)  # the windows lie inside the image: views, no black parts
+        full = any(kp.num_people >= MULTIPOSE_MAX for kp in parts)
         people = parts[0] if len(parts) == 1 else merge(parts)
         if len(parts) > 1:
             # A person in two overlapping windows comes out twice, whole or cut by a window's edge: of duplicates the

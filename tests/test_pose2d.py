@@ -436,6 +436,28 @@ def test_the_shipped_multipose_reads_a_wide_input(tmp_path):
     assert d.size and np.median(d) < 0.02 * wide.shape[0]
 
 
+def test_the_shipped_multipose_reads_a_photos_windows_in_one_call():
+    """The shipped model batches (tools/convert_movenet.py batch_decoder): a panorama's windows and the refinement
+    crops go through one call each, with the people that calls one window at a time find, to the bit."""
+    from mugcli.multipose import MULTIPOSE_PATH, MultiPoseEstimator
+
+    est = MultiPoseEstimator(MULTIPOSE_PATH, threads=1, refine=True)
+    assert est.batches
+    img = cv2.imread(str(Path(__file__).resolve().parents[1] / "examples" / "astronaut.jpg"))
+    wide = np.concatenate([img, img[:, ::-1], img], 1)  # 3:1, wider than one call reads: 4 windows
+    calls = []
+    run = est.session.run
+    est.session.run = lambda names, feed: calls.append(next(iter(feed.values())).shape) or run(names, feed)
+    batched, _ = est.run(wide)
+    assert len(calls) == 2 and calls[0] == (4, 256, 256, 3)  # the windows, then the square crops about people
+    assert calls[1] == (batched.num_people, 256, 256, 3) and batched.num_people >= 3
+    est.batches, calls[:] = False, []
+    alone, _ = est.run(wide)
+    assert len(calls) == 4 + alone.num_people
+    for f in ("xy", "score", "person_score", "box_xyxy"):
+        np.testing.assert_array_equal(getattr(batched, f), getattr(alone, f))
+
+
 def test_a_full_window_sends_the_image_to_the_detector_stage(tmp_path):
     """Six people in one call is the model's limit: the bottom-up Stage2D reads such an image top-down."""
     from mugcli.keypoints import Keypoints2D

@@ -29,7 +29,7 @@ SHA256 = {
     "mug.onnx": "c9588ace3efe91308b5baddb7d0e4d2188c3f9b8e37de15d4414ebf5783d0a6a",
     "body_assets.npz": "6166635bcf0617ca7c74542d30366ea7eccbf7c5e6dfbccb01021b2fee8a5766",
     "joint_centres.npz": "533634f88f552316522334c1f1afe82190b1e1b3797dc9d5818187f090208c64",
-    "movenet_multipose.onnx": "255a998b0efdadc9008cd15d0a10b77d23e5e3c401495dd4abdf9ff1461206a9",
+    "movenet_multipose.onnx": "79abbab8f20c2289632fbff12ae364731b0887418e9f84cce6440237a5465ef7",
     "ssdlite_person.onnx": "61992ed0188c4591207c13ce635d0809b915f2068c85c05b5c7b45613516901e",
     "pose_landmark_full.onnx": "2495b4ef6c2f871f750cd9ae039a83772c619777ba0512bf752b35a0a8d632cc",
     "pose_detection.onnx": "fd13527f03bfeec4b8f72ea28cbd23f4cc7ed3e74e8718bf6ba537d546ea648d",
