@@ -1,4 +1,6 @@
+import atexit
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -12,8 +14,10 @@ SHARED_DATA = REPO.parent / "shared" / "data"
 # Tests send nothing beyond loopback (tests/test_distributed.py asserts the node address).
 os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
 # onnxruntime's optimised copies of the shipped models (runtime.optimised_cache_dir) go to a folder of this test
-# session, not to the user's ~/.cache
-os.environ.setdefault("MUG_CACHE_DIR", tempfile.mkdtemp(prefix="mug-test-cache-"))
+# session, not to the user's ~/.cache; removed when the session ends
+if "MUG_CACHE_DIR" not in os.environ:
+    os.environ["MUG_CACHE_DIR"] = tempfile.mkdtemp(prefix="mug-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["MUG_CACHE_DIR"], True)
 
 
 @pytest.fixture(scope="session")

@@ -152,8 +152,11 @@ def poses_file(draw, max_images=6, small=False):
     return doc, truth
 
 
+_FILES = tempfile.TemporaryDirectory(prefix="mug-fuzz-")  # hypothesis' examples: one folder, removed at exit
+
+
 def write(doc) -> Path:
-    d = Path(tempfile.mkdtemp(prefix="mug-fuzz-"))
+    d = Path(tempfile.mkdtemp(dir=_FILES.name))
     p = d / "poses.json"
     p.write_text(json.dumps(doc), encoding="utf-8", errors="surrogatepass")
     return p
