@@ -136,6 +136,11 @@ def test_mupots_rows_on_a_perfect_prediction():
     s = _summary(rows, "ours")
     assert s["pa_mpjpe_mm"] < 1e-6 and s["mpjpe_mm"] < 1e-6 and s["pck150_pct"] == 100.0
     assert s["depth_order_pct"] == 100.0 and s["pairs"] == 2
+    gap = [abs(gt[2 * f, [6, 7], 2].mean() - gt[2 * f + 1, [6, 7], 2].mean()) for f in (0, 1)]  # mid-hips
+    buckets = {k: v["pairs"] for k, v in s["depth_order_by_gap_mm"].items()}
+    assert list(buckets) == ["0-250", "250-500", "500-inf"] and sum(buckets.values()) == 2
+    assert all(v["order_pct"] == 100.0 for v in s["depth_order_by_gap_mm"].values() if v["pairs"])
+    assert buckets["0-250"] == sum(g < 250 for g in gap)
     rows[0]["ours"] = rows[0]["ours"] + [0, 0, 400]  # 10 % farther, same pose
     s = _summary(rows, "ours")
     assert s["pa_mpjpe_mm"] < 1e-6 and abs(s["root_depth_err_pct"] - 100 * 0.25 * 400 / gt[0, [6, 7], 2].mean()) < 0.5

@@ -38,6 +38,7 @@ _H36M_FROM_MPI = {"h36m_neck_nose": "head"}
 BONES = {"thigh": ("hip", "knee"), "shin": ("knee", "ankle"), "upper arm": ("shoulder", "elbow"),
          "forearm": ("elbow", "wrist")}
 ROUTES = ("h36m17", "coco17")
+ORDER_GAPS_MM = (250.0, 500.0)  # depth order also by the pair's true depth gap: under 250 mm, 250-500, 500 and more
 
 
 def _sided(n):
@@ -157,15 +158,19 @@ def _summary(rows: list, joints: str) -> dict:
     pa = pa_joint.mean(1)
     zp, zg = _mid_hip(pred)[:, 2], _mid_hip(gt)[:, 2]
     depth_rel = np.abs(zp - zg) / zg
-    ok = tot = 0
     by_frame: dict = {}
     for k, r in enumerate(rows):
         by_frame.setdefault(r["frame_key"], []).append(k)
-    for ks in by_frame.values():
-        for a in range(len(ks)):
-            for b in range(a + 1, len(ks)):
-                tot += 1
-                ok += (zp[ks[a]] - zp[ks[b]]) * (zg[ks[a]] - zg[ks[b]]) > 0
+    pairs = np.array([(ks[a], ks[b]) for ks in by_frame.values() for a in range(len(ks))
+                      for b in range(a + 1, len(ks))], int).reshape(-1, 2)
+    gap = np.abs(zg[pairs[:, 0]] - zg[pairs[:, 1]])
+    right = (zp[pairs[:, 0]] - zp[pairs[:, 1]]) * (zg[pairs[:, 0]] - zg[pairs[:, 1]]) > 0
+    ok, tot = int(right.sum()), len(pairs)
+    edges, by_gap = (0.0, *ORDER_GAPS_MM, np.inf), {}
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        m = (gap >= lo) & (gap < hi)
+        by_gap[f"{lo:.0f}-{hi:.0f}"] = {"pairs": int(m.sum()),
+                                        "order_pct": float(100 * right[m].mean()) if m.any() else float("nan")}
     bones_p, bones_g = bone_lengths(pred), bone_lengths(gt)
     seqs = sorted({r["seq"] for r in rows})
     seq_of = np.array([r["seq"] for r in rows])
@@ -175,7 +180,7 @@ def _summary(rows: list, joints: str) -> dict:
         "root_depth_err_pct": float(100 * depth_rel.mean()),
         "root_depth_err_median_pct": float(100 * np.median(depth_rel)),
         "root_depth_bias_median_pct": float(100 * np.median((zp - zg) / zg)),
-        "depth_order_pct": float(100 * ok / max(tot, 1)), "pairs": tot,
+        "depth_order_pct": float(100 * ok / max(tot, 1)), "pairs": tot, "depth_order_by_gap_mm": by_gap,
         "per_joint_pa_mm": {n: float(pa_joint[:, i].mean()) for i, n in enumerate(LIMBS)},
         "pa_joint_seen_mm": float(pa_joint[~occ].mean()) if (~occ).any() else float("nan"),
         "pa_joint_occluded_mm": float(pa_joint[occ].mean()) if occ.any() else float("nan"),
@@ -213,6 +218,8 @@ def format_mupots(m: dict) -> list[str]:
             "Bone lengths, median, ours / truth (mm) and median ratio: " + ", ".join(
             f"{b} {v['ours']:.0f} / {v['truth']:.0f} ({v['ratio_median']:.2f})" for b, v in s["bones_mm"].items()),
             "Per sequence PA-MPJPE: " + ", ".join(f"{k} {v:.1f}" for k, v in s["per_sequence_pa_mm"].items()),
+            "Depth order by the pair's true depth gap (mm): " + ", ".join(
+                f"{k}: {v['order_pct']:.1f} % of {v['pairs']}" for k, v in s["depth_order_by_gap_mm"].items()),
             *([] if "aligned" not in m else [
                 f"With `mug infer --align {m['aligned']['steps']}` (each mesh pulled onto its 2D joints), own joints: "
                 + "; ".join(f"{r} PA-MPJPE {a['pa_mpjpe_mm']:.1f} ({a['pa_mpjpe_median_mm']:.1f}), MPJPE "
