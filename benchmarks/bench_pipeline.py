@@ -237,6 +237,28 @@ def movenet_calls(stage, image: np.ndarray) -> int:
     return calls[0]
 
 
+def movenet_windows(stage, image: np.ndarray, repeat: int) -> dict:
+    """A 3:1 panorama of the photo (it, mirrored, it: 4 MoveNet windows) through the bottom-up stage's MoveNet with
+    its windows in one batched call and one call each, interleaved (issue 30)."""
+    pose = getattr(stage, "pose", None)
+    if pose is None or not getattr(pose, "batches", False):
+        return {}
+    wide = np.concatenate([image, image[:, ::-1], image], 1)
+    one, each = [], []
+    try:
+        for i in range(repeat + 1):
+            for batches, into in ((True, one), (False, each)):
+                pose.batches = batches
+                t = time.perf_counter()
+                pose.run(wide)
+                if i:  # the first round warms up
+                    into.append(1000 * (time.perf_counter() - t))
+    finally:
+        pose.batches = True
+    return {"windows": len(multipose_windows(wide.shape[1], wide.shape[0])), "wh": [wide.shape[1], wide.shape[0]],
+            "batched_ms": med(one), "each_ms": med(each)}
+
+
 def graph_stage(recon, keypoints: Keypoints2D, camera):
     """What Reconstructor.reconstruct does before the network: drop thin people, build the scene graph."""
     keep = (keypoints.score >= MIN_JOINT_SCORE).sum(1) >= MIN_PRESENT_JOINTS
@@ -533,6 +555,7 @@ def main():
         loads["session_mug_ms"] = time_ms(lambda: create_session(MUG_ONNX, args.threads), 3, warmup=1)
         loads["session_movenet_ms"] = time_ms(lambda: create_session(MOVENET_MULTIPOSE, args.threads), 3, warmup=1)
         res["loads"] = loads
+        res["movenet_windows"] = movenet_windows(worker.stage, read_image(photo_a), rep_a)
         res["blas_regressor_ms"] = {
             n: json.loads(check(run_child([py, "-c", BLAS_CHILD], env=e), "BLAS child")["stdout"])["ms"]
             for n, e in (("default", None), ("one_thread", {"OPENBLAS_NUM_THREADS": "1"}))}
@@ -675,6 +698,11 @@ def report(res: dict, quick: bool) -> None:
     row("2D stage (Stage2D, MoveNet MultiPose)", wc(a, "2d"), wc(b, "2d"),
         notes=f"MoveNet calls: (a) {a['windows']}, (b) {int(b['windows'])} (a photo wider than 3:2 and up to 2:1: one "
         "call at its windows' scale, its windows only when that call returns 6 people)")
+    mw = res.get("movenet_windows") or {}
+    if mw:
+        row(f"  MoveNet, a {mw['wh'][0]}x{mw['wh'][1]} panorama of (a): {mw['windows']} windows in one batched call",
+            fmt_ms(mw["batched_ms"]), "", "", None, f"one call each: {fmt_ms(mw['each_ms'])} (the same people; "
+            "tools/convert_movenet.py batch_decoder)")
     row("graph + features (build_scene_graph)", wc(a, "graph"), wc(b, "graph"))
     row("MUG (MugSession.__call__)", wc(a, "mug"), wc(b, "mug"),
         notes=f"(a) {a['mug'] / max(pa, 1):.2f} ms/person; (b) {b['mug'] / max(pb, 1):.2f} ms/person")
