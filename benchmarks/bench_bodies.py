@@ -13,7 +13,8 @@ left hip, y: mid-hip to mid-shoulder made orthogonal to x), so that neither the 
 definitions (bone lengths) count; for each real pose the nearest training pose gives a distance, the mean angle
 between corresponding bones (degrees). The same for 1,000 more training poses drawn apart (how near a pose the prior
 does produce lies) gives the yardstick. Printed: the median and 90th percentile of each, per MuPoTS sequence, and
-the bones that differ most at the nearest pose."""
+the bones that differ most at the nearest pose, and the share of people with a hip or a knee bent under 120 degrees
+in each (eval_mupots.joint_angle)."""
 from __future__ import annotations
 
 import argparse
@@ -93,7 +94,7 @@ def pose_prior(n: int, folder: Path, seed: int) -> None:
     from mugcli.joints import MPI17_NAMES
     from mugcli.train.config import DEFAULT_POSE_BANK
     from mugcli.train.data import BodyMaker, pose_bank_sampler
-    from mugcli.train.eval_mupots import LIMBS, load
+    from mugcli.train.eval_mupots import FLEXED_DEG, LIMBS, joint_angle, load
 
     d = load(folder)
     if d is None:
@@ -102,10 +103,15 @@ def pose_prior(n: int, folder: Path, seed: int) -> None:
     maker = BodyMaker(load_body_assets(), pose_bank_sampler(bank))
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    train = bone_directions(maker.make(rng, n).centres.astype(np.float64))
+    train_j = maker.make(rng, n).centres.astype(np.float64)
+    train = bone_directions(train_j)
     apart = bone_directions(maker.make(rng, 1000).centres.astype(np.float64))
     keep = np.flatnonzero(d["valid"])[::5]
-    real = bone_directions(d["j3d"][keep][:, [MPI17_NAMES.index(x) for x in LIMBS]].astype(np.float64))
+    real_j = d["j3d"][keep][:, [MPI17_NAMES.index(x) for x in LIMBS]].astype(np.float64)
+    real = bone_directions(real_j)
+    for what, (a, b, c) in (("hip flexed", ("shoulder", "hip", "knee")), ("knee bent", ("hip", "knee", "ankle"))):
+        share = [100 * (joint_angle(j, a, b, c) < FLEXED_DEG).mean() for j in (train_j, real_j)]
+        print(f"{what} (under {FLEXED_DEG:.0f} degrees): training poses {share[0]:.0f} %, MuPoTS {share[1]:.0f} %")
     base, _ = nearest_angles(apart, train)
     got, per = nearest_angles(real, train)
     print(f"nearest training pose of {n}: mean bone angle, degrees (median / 90th percentile)")

@@ -152,6 +152,29 @@ def test_mupots_rows_on_a_perfect_prediction():
     assert abs(b["thigh"][0] - 0.4) < 1e-9 and abs(b["hip width"][0] - 0.1) < 1e-9
 
 
+def test_mupots_pose_classes_by_joint_angle():
+    """eval_mupots.joint_angle: the smaller of the two sides' angles; a seated body counts as hip flexed."""
+    from mugcli.train.eval_mupots import LIMBS, _summary, joint_angle
+
+    at = {n: i for i, n in enumerate(LIMBS)}
+    j = np.zeros((2, 12, 3))
+    for side, x in (("left_", 0.1), ("right_", -0.1)):
+        j[:, at[side + "shoulder"]] = [x, -0.5, 0]
+        j[:, at[side + "elbow"]] = [x, -0.2, 0]
+        j[:, at[side + "wrist"]] = [x, 0.05, 0]
+        j[:, at[side + "hip"]] = [x, 0, 0]
+        j[:, at[side + "knee"]] = [x, 0.45, 0]  # standing: 180 degrees at hip and knee
+        j[:, at[side + "ankle"]] = [x, 0.9, 0]
+    j[1, at["left_knee"]] = [0.1, 0, -0.45]  # seated on the left: thigh forward (90 degrees), shin down
+    j[1, at["left_ankle"]] = [0.1, 0.45, -0.45]
+    np.testing.assert_allclose(joint_angle(j, "shoulder", "hip", "knee"), [180, 90], atol=1e-6)
+    np.testing.assert_allclose(joint_angle(j, "hip", "knee", "ankle"), [180, 90], atol=1e-6)
+    rows = [{"seq": 1, "occ": np.zeros(12, bool), "gt": g + [0, 0, 4], "ours": g + [0, 0, 4], "frame_key": (1, 0)}
+            for g in j]
+    by = _summary(rows, "ours")["pa_by_pose_mm"]
+    assert {k: v["persons"] for k, v in by.items()} == {"hip flexed": 1, "knee bent": 1, "neither": 1}
+
+
 @pytest.mark.skipif(not (MUPOTS / "mupots_odd_sequences.npz").is_file(), reason="../shared MuPoTS-3D absent")
 def test_mupots_rows_of_the_shipped_network():
     from mugcli.runtime import MugSession

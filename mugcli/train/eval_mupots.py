@@ -38,6 +38,8 @@ _H36M_FROM_MPI = {"h36m_neck_nose": "head"}
 BONES = {"thigh": ("hip", "knee"), "shin": ("knee", "ankle"), "upper arm": ("shoulder", "elbow"),
          "forearm": ("elbow", "wrist")}
 ROUTES = ("h36m17", "coco17")
+FLEXED_DEG = 120.0  # PA-MPJPE also of the people whose hip (shoulder-hip-knee) or knee angle is below this (sitting,
+# crouching, a knee raised) against the rest
 ORDER_GAPS_MM = (250.0, 500.0)  # depth order also by the pair's true depth gap: under 250 mm, 250-500, 500 and more
 
 
@@ -60,6 +62,17 @@ def bone_lengths(j: np.ndarray) -> dict:
     sho = 0.5 * (j[:, at["left_shoulder"]] + j[:, at["right_shoulder"]])
     out["torso"] = np.linalg.norm(sho - hip, axis=-1)
     return out
+
+
+def joint_angle(j: np.ndarray, a: str, b: str, c: str) -> np.ndarray:
+    """(N, 12, 3) LIMBS joints -> (N,) the angle at joint b between a and c, degrees (the smaller of both sides)."""
+    at = {n: i for i, n in enumerate(LIMBS)}
+    out = []
+    for side in ("left_", "right_"):
+        u, v = j[:, at[side + a]] - j[:, at[side + b]], j[:, at[side + c]] - j[:, at[side + b]]
+        cos = (u * v).sum(-1) / np.maximum(np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1), 1e-9)
+        out.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return np.minimum(*out)
 
 
 def _mid_hip(j):
@@ -172,6 +185,9 @@ def _summary(rows: list, joints: str) -> dict:
         by_gap[f"{lo:.0f}-{hi:.0f}"] = {"pairs": int(m.sum()),
                                         "order_pct": float(100 * right[m].mean()) if m.any() else float("nan")}
     bones_p, bones_g = bone_lengths(pred), bone_lengths(gt)
+    pose_class = {"hip flexed": joint_angle(gt, "shoulder", "hip", "knee") < FLEXED_DEG,
+                  "knee bent": joint_angle(gt, "hip", "knee", "ankle") < FLEXED_DEG}
+    pose_class["neither"] = ~(pose_class["hip flexed"] | pose_class["knee bent"])
     seqs = sorted({r["seq"] for r in rows})
     seq_of = np.array([r["seq"] for r in rows])
     return {
@@ -188,6 +204,8 @@ def _summary(rows: list, joints: str) -> dict:
         "bones_mm": {b: {"ours": float(np.median(bones_p[b])), "truth": float(np.median(bones_g[b])),
                          "ratio_median": float(np.median(bones_p[b] / bones_g[b]))} for b in bones_p},
         "per_sequence_pa_mm": {f"TS{s}": float(pa[seq_of == s].mean()) for s in seqs},
+        "pa_by_pose_mm": {k: {"persons": int(m.sum()), "pa_mpjpe_mm": float(pa[m].mean()) if m.any() else float("nan")}
+                          for k, m in pose_class.items()},
     }
 
 
@@ -218,6 +236,8 @@ def format_mupots(m: dict) -> list[str]:
             "Bone lengths, median, ours / truth (mm) and median ratio: " + ", ".join(
             f"{b} {v['ours']:.0f} / {v['truth']:.0f} ({v['ratio_median']:.2f})" for b, v in s["bones_mm"].items()),
             "Per sequence PA-MPJPE: " + ", ".join(f"{k} {v:.1f}" for k, v in s["per_sequence_pa_mm"].items()),
+            f"PA-MPJPE by the true pose (hip or knee angle under {FLEXED_DEG:.0f} degrees): " + ", ".join(
+                f"{k} {v['pa_mpjpe_mm']:.1f} ({v['persons']})" for k, v in s["pa_by_pose_mm"].items()),
             "Depth order by the pair's true depth gap (mm): " + ", ".join(
                 f"{k}: {v['order_pct']:.1f} % of {v['pairs']}" for k, v in s["depth_order_by_gap_mm"].items()),
             *([] if "aligned" not in m else [
