@@ -144,6 +144,7 @@ def test_oracle_network_reprojects_onto_its_2d(assets):
     cut = np.concatenate([R.legs_cut(s.xy_true, s.camera) for s in scenes])
     assert r.get("cut_knees", {}).get("persons", 0) == (cut == R.CUT_KNEES).sum()
     assert r.get("cut_waist", {}).get("persons", 0) == (cut == R.CUT_WAIST).sum()
+    assert r["straight"]["persons"] == r["all"]["persons"] and not r["hip_flexed"]  # rest poses: nothing bent
     report = {"model": "oracle", "trained": True, "step": 0, "scenes": 6, "synthetic_clean": r, "synthetic_noisy": r,
               "synthetic_clean_no_face": r}
     text = format_report(report)

@@ -27,6 +27,8 @@ from ..pipeline import predict_scene
 from ..runtime import MugSession
 from . import eval_rows as R
 from . import require_torch
+from .eval_mupots import FLEXED_DEG, joint_angle
+from .eval_mupots import LIMBS as MUPOTS_LIMBS
 from .eval_rows import H36M_TO_OURS
 
 PEOPLE_BINS = ((1, 1), (2, 3), (4, 5), (6, 8))
@@ -44,7 +46,9 @@ NEAR_AXIS_DEG, OFF_AXIS_DEG = 10.0, 20.0
 # and the row's label.
 GROUP_BINS = (("cut_knees", "cut at the knees (both ankles below the image)"),
             ("cut_waist", "cut at the waist (knees and ankles below)"),
-            ("root_given", "pelvis given"), ("root_absent", "pelvis absent (root placed by its seen joints)"))
+            ("root_given", "pelvis given"), ("root_absent", "pelvis absent (root placed by its seen joints)"),
+            ("hip_flexed", "a hip flexed under 120° (sitting, crouching, a knee raised)"),
+            ("knee_bent", "a knee bent under 120°"), ("straight", "neither"))
 H36M_VARIANTS = (("gt", "GT 2D, coco17-mapped, own intrinsics"), ("gt_h36m17", "GT 2D, h36m17 layout (face absent)"),
                  ("gt_cut_knees", "GT 2D, image cut above the ankles"),
                  ("gt_cut_waist", "GT 2D, image cut above the knees"),
@@ -66,6 +70,8 @@ def evaluate_synthetic(net: MugSession, scenes: list, assets, align_steps: int =
         reproj = R.reprojection_error_pct(cam_joints, s.camera, s.graph.xy_px, score, height)
         reproj_true = R.reprojection_error_pct(cam_joints, s.camera, s.xy_true, score, height)
         cut = R.legs_cut(s.xy_true, s.camera)
+        limbs = gt_joints[:, [JOINT_INDEX[x] for x in MUPOTS_LIMBS]]
+        hip_deg, knee_deg = joint_angle(limbs, "shoulder", "hip", "knee"), joint_angle(limbs, "hip", "knee", "ankle")
         for n in range(s.graph.num_people):
             rows.append({
                 "people": s.graph.num_people,
@@ -79,7 +85,8 @@ def evaluate_synthetic(net: MugSession, scenes: list, assets, align_steps: int =
                 "depth_abs": float(abs(root[n, 2] - s.root_cam[n, 2])),
                 "depth_rel": float(abs(root[n, 2] - s.root_cam[n, 2]) / s.root_cam[n, 2]),
                 "reproj": float(reproj[n]), "reproj_true": float(reproj_true[n]), "cut": int(cut[n]),
-                "root_given": bool(s.graph.present[n, ROOT]),
+                "root_given": bool(s.graph.present[n, ROOT]), "hip_deg": float(hip_deg[n]),
+                "knee_deg": float(knee_deg[n]),
             })
         ok, tot = depth_order_correct(root[:, 2], s.root_cam[:, 2])
         order_ok, order_n = order_ok + ok, order_n + tot
@@ -109,6 +116,9 @@ def evaluate_synthetic(net: MugSession, scenes: list, assets, align_steps: int =
     res["cut_waist"] = summary([r for r in rows if r["cut"] == R.CUT_WAIST])
     res["root_given"] = summary([r for r in rows if r["root_given"]])
     res["root_absent"] = summary([r for r in rows if not r["root_given"]])
+    res["hip_flexed"] = summary([r for r in rows if r["hip_deg"] < FLEXED_DEG])  # as MuPoTS's rows (eval_mupots)
+    res["knee_bent"] = summary([r for r in rows if r["knee_deg"] < FLEXED_DEG])
+    res["straight"] = summary([r for r in rows if min(r["hip_deg"], r["knee_deg"]) >= FLEXED_DEG])
     return {k: ({a: float(b) for a, b in v.items()} if isinstance(v, dict) else float(v)) for k, v in res.items()}
 
 
