@@ -15,7 +15,7 @@ from .train.config import WEIGHT_FORMATS
 
 
 @click.command()
-@click.argument("checkpoint", type=click.Path(exists=True, path_type=Path))
+@click.argument("checkpoint", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_MODEL, show_default=True,
               help="The ONNX network to write.")
 @click.option("--weights-out", type=click.Path(path_type=Path), default=None,
@@ -29,13 +29,14 @@ from .train.config import WEIGHT_FORMATS
               show_default=True, help="How the ONNX file stores the weights: int8 (the person lifter's blocks in "
               "8 bits, the rest float16: 1.1-1.4x faster on a CPU, docs/training.md), float16 or float32.")
 def export(checkpoint, out, weights_out, mirror, keep_pose_gcn, weight_format):
-    """Export a training checkpoint (.pt) to the ONNX network `mug infer` runs (needs the train extra)."""
+    """Export a training checkpoint (.pt) to the ONNX network `mug infer` runs (needs the train extra). Several
+    checkpoints of one network (runs fine-tuned from one --init): their weights averaged (a model soup)."""
     from .train import require_torch
 
     require_torch("mug export")
     from .train.export import export_checkpoint
 
-    export_checkpoint(checkpoint, out, weights_out=weights_out, mirror=mirror, drop_pose_gcn=not keep_pose_gcn,
+    export_checkpoint(list(checkpoint), out, weights_out=weights_out, mirror=mirror, drop_pose_gcn=not keep_pose_gcn,
                       weights=weight_format)
     click.echo(f"wrote {out}", err=True)
 

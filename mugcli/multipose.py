@@ -59,7 +59,9 @@ class MultiPoseEstimator:
         if side % MULTIPOSE_STRIDE or side <= 0:
             raise MugError(f"MultiPose input side {side} must be a positive multiple of {MULTIPOSE_STRIDE}")
         self.input_name, self.side, self.min_pose_score = inp.name, side, min_pose_score
-        self.batches = inp.shape[0] != 1  # a free batch dimension: windows of one size read in one call (infer)
+        # a free batch dimension: windows of one size read in one call (infer); with one thread a batch was slower
+        # than its calls one at a time (4 windows 98 vs 110 ms; 2 threads 87 vs 70 ms: docs/2d-stage.md)
+        self.batches = inp.shape[0] != 1 and threads > 1
         self.refine = refine  # a second call on a crop about each person found (refine_people)
         self.tiles = tiles  # also an n x n grid of overlapping tiles (0: none)
         self.one_call = MULTIPOSE_ONE_CALL  # run: the widest image read in one call first (0: windows only)

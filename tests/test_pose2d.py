@@ -441,7 +441,8 @@ def test_the_shipped_multipose_reads_a_photos_windows_in_one_call():
     crops go through one call each, with the people that calls one window at a time find, to the bit."""
     from mugcli.multipose import MULTIPOSE_PATH, MultiPoseEstimator
 
-    est = MultiPoseEstimator(MULTIPOSE_PATH, threads=1, refine=True)
+    assert not MultiPoseEstimator(MULTIPOSE_PATH, threads=1).batches  # one thread: one call each was faster
+    est = MultiPoseEstimator(MULTIPOSE_PATH, threads=2, refine=True)
     assert est.batches
     img = cv2.imread(str(Path(__file__).resolve().parents[1] / "examples" / "astronaut.jpg"))
     wide = np.concatenate([img, img[:, ::-1], img], 1)  # 3:1, wider than one call reads: 4 windows

@@ -141,6 +141,27 @@ def test_export_cli_writes_a_trained_onnx_and_weights(tmp_path):
     full = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["model"]["joints_out.weight"]
     assert model.joints_out.weight.dtype == torch.float32
     torch.testing.assert_close(model.joints_out.weight, full, atol=1e-3, rtol=1e-3)
+    # several checkpoints: their weights averaged (a model soup), the step the largest, the sources in the metadata
+    ck = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)
+    ck["model"]["joints_out.weight"] = ck["model"]["joints_out.weight"] + 1.0
+    ck["step"] = 9
+    torch.save(ck, tmp_path / "other.pt")
+    r = CliRunner().invoke(cli, ["export", str(tmp_path / "run" / "ckpt.pt"), str(tmp_path / "other.pt"), "--out",
+                                 str(tmp_path / "soup.onnx")])
+    assert r.exit_code == 0, r.output
+    soup, saved = load_model(tmp_path / "soup.pt", load_body_assets())
+    torch.testing.assert_close(soup.joints_out.weight, full + 0.5, atol=1e-3, rtol=1e-3)
+    assert saved["step"] == 9 and MugSession(tmp_path / "soup.onnx").step == 9
+    assert saved["averaged"] == [str(tmp_path / "run" / "ckpt.pt"), str(tmp_path / "other.pt")]
+    import onnx
+
+    meta = {p.key: p.value for p in onnx.load(tmp_path / "soup.onnx").metadata_props}
+    assert meta["mug.averaged_from"] == "run/ckpt.pt,tmp_path_name/other.pt".replace("tmp_path_name", tmp_path.name)
+    ck["model_config"]["hidden"] = 8  # another architecture: refused
+    torch.save(ck, tmp_path / "narrow.pt")
+    r = CliRunner().invoke(cli, ["export", str(tmp_path / "run" / "ckpt.pt"), str(tmp_path / "narrow.pt"), "--out",
+                                 str(tmp_path / "bad.onnx")])
+    assert r.exit_code != 0 and not (tmp_path / "bad.onnx").exists()
 
 
 @pytest.mark.slow  # a training run (tens of seconds)
@@ -159,7 +180,7 @@ def test_export_drops_a_zeroed_pose_gcn_mirrors_and_halves_the_weights(tmp_path,
     ck["model"] = model.state_dict()
     ck["base_steps"] = 5  # as if from --init of a 5-step network
     torch.save(ck, tmp_path / "zeroed.pt")
-    with pytest.raises(MugError, match="must be three files"):  # the weights would replace the checkpoint
+    with pytest.raises(MugError, match="must be different files"):  # the weights would replace the checkpoint
         export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "zeroed.onnx")
     assert export_checkpoint(tmp_path / "zeroed.pt", tmp_path / "m.onnx", weights="float16") == tmp_path / "m.pt"
     assert MugSession(tmp_path / "m.onnx").step == 7  # all the steps the weights had

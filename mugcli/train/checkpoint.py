@@ -81,6 +81,36 @@ def load_model(path: Path, assets, device="cpu") -> tuple[MugNet, dict]:
     return model, ck
 
 
+def average_models(paths: list[Path], assets, device="cpu") -> tuple[MugNet, dict]:
+    """The network whose weights are the mean of those of several checkpoints of one architecture (a "model soup":
+    runs fine-tuned from one network; `mug export A.pt B.pt ...`) and the last one's checkpoint dict, its step the
+    largest of theirs (their own plus base steps) and "averaged" their paths. The graph constants (buffers) must be
+    the same in all; a different MugConfig is an error."""
+    model, ck = load_model(Path(paths[0]), assets, device)
+    if len(paths) == 1:
+        return model, ck
+    first = model.state_dict()
+    buffers = {n for n, _ in model.named_buffers()} & set(first)  # the persistent ones
+    total = {k: v.double() for k, v in first.items() if v.is_floating_point() and k not in buffers}
+    steps = [ck["step"] + ck.get("base_steps", 0)]
+    for path in paths[1:]:
+        other, ck = load_model(Path(path), assets, device)
+        if other.cfg != model.cfg:
+            raise MugError(f"{path}: another network than {paths[0]} (its configuration differs); average "
+                           "checkpoints of one architecture only")
+        state = other.state_dict()
+        for k in buffers:
+            if not torch.equal(state[k], first[k]):
+                raise MugError(f"{path}: its graph constant {k} differs from {paths[0]}'s; average checkpoints made "
+                               "with the same body assets")
+        for k in total:
+            total[k] += state[k].double()
+        steps.append(ck["step"] + ck.get("base_steps", 0))
+    model.load_state_dict({k: (total[k] / len(paths)).to(v.dtype) if k in total else v for k, v in first.items()})
+    ck = dict(ck, step=max(steps), base_steps=0, averaged=[str(p) for p in paths])
+    return model, ck
+
+
 def resume_stage(path: Path, key: str, module, opt, device: str, name: str) -> tuple[int, float, bool]:
     """A pretraining stage's checkpoint (person.py, depth.py): loads `module` (and, unless the stage is done,
     its optimizer) from `path` when it exists. Returns (step, seconds spent, done)."""

@@ -36,10 +36,12 @@ def default_weights_path(out: Path) -> Path:
     return out.with_suffix(".pt")
 
 
-def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None, *, weights_out: Path | None = None,
-                      mirror: bool = True, drop_pose_gcn: bool = True, weights: str = "int8") -> Path:
+def export_checkpoint(checkpoint: Path | list[Path], out: Path, assets: Path | None = None, *,
+                      weights_out: Path | None = None, mirror: bool = True, drop_pose_gcn: bool = True,
+                      weights: str = "int8") -> Path:
     """A training checkpoint -> the ONNX network with its metadata at `out`, plus its weights (no optimizer) at
-    `weights_out` (default_weights_path(out) if None) for `mug train --init` elsewhere. mirror: the lifter's pose
+    `weights_out` (default_weights_path(out) if None) for `mug train --init` elsewhere. Several checkpoints: their
+    weights averaged (checkpoint.average_models; metadata mug.averaged_from). mirror: the lifter's pose
     averaged with that of the mirrored 2D pose (model.py); drop_pose_gcn: without the GCN pose branches when their
     heads are zero (the same outputs, ~20x faster on a CPU); weights: the ONNX file's WEIGHT_FORMATS. Returns the
     weights' path."""
@@ -47,15 +49,18 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None, *
     from ..body import DEFAULT_ASSETS, load_body_assets
     from ..models import file_sha256
     from . import surgery
-    from .checkpoint import load_model, write_torch
+    from .checkpoint import average_models, write_torch
 
     assets = assets or DEFAULT_ASSETS
+    sources = [Path(p) for p in checkpoint] if isinstance(checkpoint, (list, tuple)) else [Path(checkpoint)]
     weights_out = default_weights_path(out) if weights_out is None else Path(weights_out)
-    paths = [Path(p).resolve() for p in (checkpoint, out, weights_out)]
-    if len(set(paths)) < 3:  # e.g. `mug export run/ckpt.pt --out run/ckpt.onnx`: the weights would replace ckpt.pt
-        raise MugError(f"{checkpoint}, {out}, {weights_out}: the checkpoint, the ONNX file and the weights must be "
-                       "three files; pass another --out or --weights-out")
-    model, ck = load_model(Path(checkpoint), load_body_assets(assets))
+    paths = {p.resolve() for p in sources}
+    if len(paths) < len(sources) or {Path(out).resolve(), weights_out.resolve()} & paths \
+            or Path(out).resolve() == weights_out.resolve():
+        # e.g. `mug export run/ckpt.pt --out run/ckpt.onnx`: the weights would replace ckpt.pt
+        raise MugError(f"{', '.join(map(str, sources))}, {out}, {weights_out}: the checkpoints, the ONNX file and the "
+                       "weights must be different files; pass another --out or --weights-out")
+    model, ck = average_models(sources, load_body_assets(assets))
     if mirror and model.person is not None:
         model.cfg = replace(model.cfg, mirror_average=True)
     if drop_pose_gcn and model.person is not None and model.cfg.pose_gcn and surgery.pose_heads_zero(model):
@@ -63,7 +68,9 @@ def export_checkpoint(checkpoint: Path, out: Path, assets: Path | None = None, *
     # mug.step: all optimizer steps the weights had (the run's own, its --init's and its pretraining stages'), so a run
     # from --init that only trains stages is not reported as step 0.
     steps = ck["step"] + ck.get("base_steps", 0)
-    export_onnx(model, out, trained=steps > 0, step=steps, assets_sha256=file_sha256(assets), weights=weights)
+    export_onnx(model, out, trained=steps > 0, step=steps, assets_sha256=file_sha256(assets), weights=weights,
+                averaged_from=[p.name if p.parent.name in ("", ".") else f"{p.parent.name}/{p.name}" for p in sources]
+                if len(sources) > 1 else None)
     # The same weights without optimizer state: `mug train --init` resumes from them on a fresh machine. Parameters
     # in float16 (half the size in git; load_state_dict casts them back), the constant graph operators (buffers) exact.
     buffers = {n for n, _ in model.named_buffers()}
@@ -230,7 +237,8 @@ def u8_weights(m) -> int:
     return len(done)
 
 
-def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str, weights: str = "float32") -> None:
+def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str, weights: str = "float32",
+                averaged_from: list[str] | None = None) -> None:
     """Write the network as ONNX with a variable number of people, and its metadata (a network with the scene depth
     module also takes scene_id (P,) int64: which image of a batch each person is in, so that one call serves
     several images: runtime.MugSession.run_many):
@@ -274,7 +282,8 @@ def export_onnx(model, path, *, trained: bool, step: int, assets_sha256: str, we
     meta = {"mug.joint_names": ",".join(JOINT_NAMES), "mug.feature_dim": str(cfg.feature_dim),
             "mug.num_coarse": str(cfg.num_coarse), "mug.trained": "1" if trained else "0", "mug.step": str(step),
             "mug.body_assets_sha256": assets_sha256, "mug.whole_pose": cfg.whole_pose, "mug.config": str(asdict(cfg)),
-            "mug.weights": weights, **({ROW_SCALES_KEY: "row"} if weights == "int8" else {})}
+            "mug.weights": weights, **({ROW_SCALES_KEY: "row"} if weights == "int8" else {}),
+            **({"mug.averaged_from": ",".join(averaged_from)} if averaged_from else {})}
     for k, v in meta.items():
         entry = m.metadata_props.add()
         entry.key, entry.value = k, v
