@@ -241,10 +241,10 @@ def movenet_windows(stage, image: np.ndarray, repeat: int) -> dict:
     """A 3:1 panorama of the photo (it, mirrored, it: 4 MoveNet windows) through the bottom-up stage's MoveNet with
     its windows in one batched call and one call each, interleaved (issue 30)."""
     pose = getattr(stage, "pose", None)
-    if pose is None or not getattr(pose, "batches", False):
-        return {}
+    if pose is None or not hasattr(pose, "batches") or pose.session.get_inputs()[0].shape[0] == 1:
+        return {}  # not MoveNet, or a model with batch 1
     wide = np.concatenate([image, image[:, ::-1], image], 1)
-    one, each = [], []
+    one, each, default = [], [], pose.batches
     try:
         for i in range(repeat + 1):
             for batches, into in ((True, one), (False, each)):
@@ -254,9 +254,9 @@ def movenet_windows(stage, image: np.ndarray, repeat: int) -> dict:
                 if i:  # the first round warms up
                     into.append(1000 * (time.perf_counter() - t))
     finally:
-        pose.batches = True
+        pose.batches = default
     return {"windows": len(multipose_windows(wide.shape[1], wide.shape[0])), "wh": [wide.shape[1], wide.shape[0]],
-            "batched_ms": med(one), "each_ms": med(each)}
+            "batched_ms": med(one), "each_ms": med(each), "default_batched": default}
 
 
 def graph_stage(recon, keypoints: Keypoints2D, camera):
@@ -702,7 +702,8 @@ def report(res: dict, quick: bool) -> None:
     if mw:
         row(f"  MoveNet, a {mw['wh'][0]}x{mw['wh'][1]} panorama of (a): {mw['windows']} windows in one batched call",
             fmt_ms(mw["batched_ms"]), "", "", None, f"one call each: {fmt_ms(mw['each_ms'])} (the same people; "
-            "tools/convert_movenet.py batch_decoder)")
+            "tools/convert_movenet.py batch_decoder); the default at these threads: "
+            + ("batched" if mw.get("default_batched", True) else "one call each"))
     row("graph + features (build_scene_graph)", wc(a, "graph"), wc(b, "graph"))
     row("MUG (MugSession.__call__)", wc(a, "mug"), wc(b, "mug"),
         notes=f"(a) {a['mug'] / max(pa, 1):.2f} ms/person; (b) {b['mug'] / max(pb, 1):.2f} ms/person")
