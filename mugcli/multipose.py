@@ -48,7 +48,8 @@ class MultiPoseEstimator:
     call sees no more than 6 people and, at 256 px, few people smaller than about a tenth of the image."""
 
     def __init__(self, model_path: str | Path = MULTIPOSE_PATH, min_pose_score: float = MULTIPOSE_MIN_SCORE,
-                 side: int = MULTIPOSE_SIDE, threads: int = DEFAULT_THREADS, refine: bool = False, tiles: int = 0):
+                 side: int = MULTIPOSE_SIDE, threads: int = DEFAULT_THREADS, refine: bool = False, tiles: int = 0,
+                 batch_windows: bool = False):
         hint = REBUILD_MOVENET if Path(model_path) == MULTIPOSE_PATH else "check the model path"
         self.session = create_session(model_path, threads, hint)
         inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
@@ -59,9 +60,10 @@ class MultiPoseEstimator:
         if side % MULTIPOSE_STRIDE or side <= 0:
             raise MugError(f"MultiPose input side {side} must be a positive multiple of {MULTIPOSE_STRIDE}")
         self.input_name, self.side, self.min_pose_score = inp.name, side, min_pose_score
-        # a free batch dimension: windows of one size read in one call (infer); with one thread a batch was slower
-        # than its calls one at a time (4 windows 98 vs 110 ms; 2 threads 87 vs 70 ms: docs/2d-stage.md)
-        self.batches = inp.shape[0] != 1 and threads > 1
+        # batch_windows and a free batch dimension: windows of one size read in one call (infer). Off by default: on
+        # 2 cores a batch was no faster than its calls one at a time (within 5 %, either way) and 10 % slower on one
+        # thread (docs/2d-stage.md)
+        self.batches = batch_windows and inp.shape[0] != 1
         self.refine = refine  # a second call on a crop about each person found (refine_people)
         self.tiles = tiles  # also an n x n grid of overlapping tiles (0: none)
         self.one_call = MULTIPOSE_ONE_CALL  # run: the widest image read in one call first (0: windows only)

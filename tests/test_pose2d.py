@@ -437,12 +437,12 @@ def test_the_shipped_multipose_reads_a_wide_input(tmp_path):
 
 
 def test_the_shipped_multipose_reads_a_photos_windows_in_one_call():
-    """The shipped model batches (tools/convert_movenet.py batch_decoder): a panorama's windows and the refinement
-    crops go through one call each, with the people that calls one window at a time find, to the bit."""
+    """The shipped model batches (tools/convert_movenet.py batch_decoder): with batch_windows a panorama's windows and
+    the refinement crops go through one call each, with the people that calls one window at a time find, to the bit."""
     from mugcli.multipose import MULTIPOSE_PATH, MultiPoseEstimator
 
-    assert not MultiPoseEstimator(MULTIPOSE_PATH, threads=1).batches  # one thread: one call each was faster
-    est = MultiPoseEstimator(MULTIPOSE_PATH, threads=2, refine=True)
+    assert not MultiPoseEstimator(MULTIPOSE_PATH, threads=1).batches  # off by default (no faster, measured)
+    est = MultiPoseEstimator(MULTIPOSE_PATH, threads=1, refine=True, batch_windows=True)
     assert est.batches
     img = cv2.imread(str(Path(__file__).resolve().parents[1] / "examples" / "astronaut.jpg"))
     wide = np.concatenate([img, img[:, ::-1], img], 1)  # 3:1, wider than one call reads: 4 windows
