@@ -173,6 +173,14 @@ def test_mupots_pose_classes_by_joint_angle():
             for g in j]
     by = _summary(rows, "ours")["pa_by_pose_mm"]
     assert {k: v["persons"] for k, v in by.items()} == {"hip flexed": 1, "knee bent": 1, "neither": 1}
+    # the seated left thigh points 450 mm toward the camera (-z): counted, right when predicted so, wrong when mirrored
+    from mugcli.train.eval_mupots import depth_direction_pct
+
+    right = depth_direction_pct(j * 1000, j * 1000)
+    assert right["thigh"] == {"limbs": 1, "right_pct": 100.0} and right["upper arm"]["limbs"] == 0
+    flipped = j * 1000 * [1, 1, -1]
+    assert depth_direction_pct(flipped, j * 1000)["thigh"]["right_pct"] == 0.0
+    assert depth_direction_pct(j * 1000, j * 1000, np.array([True, False]))["thigh"]["limbs"] == 0
 
 
 @pytest.mark.skipif(not (MUPOTS / "mupots_odd_sequences.npz").is_file(), reason="../shared MuPoTS-3D absent")

@@ -40,6 +40,8 @@ BONES = {"thigh": ("hip", "knee"), "shin": ("knee", "ankle"), "upper arm": ("sho
 ROUTES = ("h36m17", "coco17")
 FLEXED_DEG = 120.0  # PA-MPJPE also of the people whose hip (shoulder-hip-knee) or knee angle is below this (sitting,
 # crouching, a knee raised) against the rest
+LIMB_DZ_MM = 200.0  # a limb's depth direction (its far end nearer or farther than its near one) is counted where
+# its ends differ by more than this in the ground truth's depth
 ORDER_GAPS_MM = (250.0, 500.0)  # depth order also by the pair's true depth gap: under 250 mm, 250-500, 500 and more
 
 
@@ -73,6 +75,24 @@ def joint_angle(j: np.ndarray, a: str, b: str, c: str) -> np.ndarray:
         cos = (u * v).sum(-1) / np.maximum(np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1), 1e-9)
         out.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
     return np.minimum(*out)
+
+
+def depth_direction_pct(pred: np.ndarray, gt: np.ndarray, people: np.ndarray | None = None) -> dict:
+    """Of the limbs (BONES, both sides) whose ends differ by more than LIMB_DZ_MM in the ground truth's depth (camera
+    z), the share whose direction (which end is nearer) the prediction gets right, %, and how many; people: a (N,)
+    mask of the people to count (None: all)."""
+    at = {n: i for i, n in enumerate(LIMBS)}
+    keep = np.ones(len(gt), bool) if people is None else people
+    out = {}
+    def dz(j, a, b):
+        return np.concatenate([j[keep, at[f"{s}_{b}"], 2] - j[keep, at[f"{s}_{a}"], 2] for s in ("left", "right")])
+
+    for name, (a, b) in BONES.items():
+        dz_g, dz_p = dz(gt, a, b), dz(pred, a, b)
+        m = np.abs(dz_g) > LIMB_DZ_MM
+        right = (np.sign(dz_g[m]) == np.sign(dz_p[m])).mean() if m.any() else np.nan
+        out[name] = {"limbs": int(m.sum()), "right_pct": float(100 * right)}
+    return out
 
 
 def _mid_hip(j):
@@ -204,6 +224,8 @@ def _summary(rows: list, joints: str) -> dict:
         "bones_mm": {b: {"ours": float(np.median(bones_p[b])), "truth": float(np.median(bones_g[b])),
                          "ratio_median": float(np.median(bones_p[b] / bones_g[b]))} for b in bones_p},
         "per_sequence_pa_mm": {f"TS{s}": float(pa[seq_of == s].mean()) for s in seqs},
+        "depth_direction": depth_direction_pct(pred, gt),
+        "depth_direction_hip_flexed": depth_direction_pct(pred, gt, pose_class["hip flexed"]),
         "pa_by_pose_mm": {k: {"persons": int(m.sum()), "pa_mpjpe_mm": float(pa[m].mean()) if m.any() else float("nan")}
                           for k, m in pose_class.items()},
     }
@@ -238,6 +260,10 @@ def format_mupots(m: dict) -> list[str]:
             "Per sequence PA-MPJPE: " + ", ".join(f"{k} {v:.1f}" for k, v in s["per_sequence_pa_mm"].items()),
             f"PA-MPJPE by the true pose (hip or knee angle under {FLEXED_DEG:.0f} degrees): " + ", ".join(
                 f"{k} {v['pa_mpjpe_mm']:.1f} ({v['persons']})" for k, v in s["pa_by_pose_mm"].items()),
+            f"Limbs whose ends differ by more than {LIMB_DZ_MM:.0f} mm in depth, which end is nearer right (all / hip "
+            "flexed): " + ", ".join(f"{b} {v['right_pct']:.1f} % of {v['limbs']} / "
+                                    f"{s['depth_direction_hip_flexed'][b]['right_pct']:.1f} %"
+                                    for b, v in s["depth_direction"].items()),
             "Depth order by the pair's true depth gap (mm): " + ", ".join(
                 f"{k}: {v['order_pct']:.1f} % of {v['pairs']}" for k, v in s["depth_order_by_gap_mm"].items()),
             *([] if "aligned" not in m else [
