@@ -54,10 +54,8 @@ def export_checkpoint(checkpoint: Path | list[Path], out: Path, assets: Path | N
     assets = assets or DEFAULT_ASSETS
     sources = [Path(p) for p in checkpoint] if isinstance(checkpoint, (list, tuple)) else [Path(checkpoint)]
     weights_out = default_weights_path(out) if weights_out is None else Path(weights_out)
-    paths = {p.resolve() for p in sources}
-    if len(paths) < len(sources) or {Path(out).resolve(), weights_out.resolve()} & paths \
-            or Path(out).resolve() == weights_out.resolve():
-        # e.g. `mug export run/ckpt.pt --out run/ckpt.onnx`: the weights would replace ckpt.pt
+    files = [p.resolve() for p in (*sources, Path(out), weights_out)]
+    if len(set(files)) < len(files):  # e.g. `mug export run/ckpt.pt --out run/ckpt.onnx`: the weights replace ckpt.pt
         raise MugError(f"{', '.join(map(str, sources))}, {out}, {weights_out}: the checkpoints, the ONNX file and the "
                        "weights must be different files; pass another --out or --weights-out")
     model, ck = average_models(sources, load_body_assets(assets))
@@ -69,8 +67,7 @@ def export_checkpoint(checkpoint: Path | list[Path], out: Path, assets: Path | N
     # from --init that only trains stages is not reported as step 0.
     steps = ck["step"] + ck.get("base_steps", 0)
     export_onnx(model, out, trained=steps > 0, step=steps, assets_sha256=file_sha256(assets), weights=weights,
-                averaged_from=[p.name if p.parent.name in ("", ".") else f"{p.parent.name}/{p.name}" for p in sources]
-                if len(sources) > 1 else None)
+                averaged_from=["/".join(p.parts[-2:]) for p in sources] if len(sources) > 1 else None)
     # The same weights without optimizer state: `mug train --init` resumes from them on a fresh machine. Parameters
     # in float16 (half the size in git; load_state_dict casts them back), the constant graph operators (buffers) exact.
     buffers = {n for n, _ in model.named_buffers()}
