@@ -1,7 +1,7 @@
 """The per-image numpy work after the network, stage by stage, on photo (a) of bench_pipeline.py (4 people, one of
 them seated): the placement (align.place), the seated legs (align.sit), the upsampling (BodyAssets.upsample),
-result.json (export.result_to_json + json_bytes) and the bytes of the OBJ files (export.result_files). Medians of
-5 rounds of N calls, ms, one process, models loaded.
+result.json (export.result_to_json + json_bytes) and the bytes of the OBJ and GLB files (export.result_files).
+Medians of 5 rounds of N calls, ms, one process, models loaded.
 
     python benchmarks/bench_numpy_stages.py [--threads 2] [--rounds 5]
 
@@ -76,9 +76,14 @@ def main() -> None:
     def obj_files():
         return sum(len(bytes(f)) for f in export.result_files(result, assets.faces, "obj").values())
     rows["OBJ files (all bytes)"] = per_call_ms(obj_files, 10, args.rounds)
+
+    def glb_files():
+        return sum(len(bytes(f)) for f in export.result_files(result, assets.faces, "glb").values())
+    rows["GLB files (all bytes)"] = per_call_ms(glb_files, 20, args.rounds)
+    glb_bytes = glb_files()
     seated = int(np.sum(calls["sit"][1][2])) if "sit" in calls else 0
     print(f"photo (a): {len(result.people)} people, {seated} seated; result.json "
-          f"{len(export.json_bytes(export.result_to_json(result, names)))} bytes")
+          f"{len(export.json_bytes(export.result_to_json(result, names)))} bytes; GLB files {glb_bytes} bytes")
     for k, v in rows.items():
         print(f"{k:24s} {v:7.3f} ms")
     print(f"{'sum':24s} {sum(rows.values()):7.3f} ms")

@@ -15,7 +15,8 @@ Measured on (a) one 640x480 JPEG with 4 people and (b) the 15 photos of ../share
     of the folder runs and of a folder of --copies hard-linked copies of the 15 (memory must not grow with the folder);
   - the MUG network alone for K = 1 ... 64 people (scenes made of the real 2D people of the 15 photos, tiled);
   - the paper's 2D stage as a yardstick: HRNet-W32 256x192 (benchmarks/hrnet_yardstick.py, random weights, cached in
-    cache/hrnet_w32.onnx) on the 4 person crops of photo (a), against our whole per-image pipeline on that photo.
+    cache/hrnet_w32.onnx) on the 4 person crops of photo (a), against our whole per-image pipeline on that photo and
+    against a whole `mug infer` run (start-up included) over a folder of --copies-a copies of it, per image.
 Photo (a): no photo of the 15 has 4 people in its ground truth (at most 3), so (a) is a composite: mhp/10084.jpg and
 mhp/10112.jpg (2 + 2 people in MHP's ground truth) each fitted into one 320x480 half, saved as a JPEG (quality 95).
 The machine may be shared: the load average is recorded at the start and the end.
@@ -492,6 +493,8 @@ def main():
     ap.add_argument("--json-out", type=Path, default=None)
     ap.add_argument("--data", type=Path, default=DATA, help="the 15 photos (recursive)")
     ap.add_argument("--copies", type=int, default=200, help="size of the big folder for the memory check")
+    ap.add_argument("--copies-a", type=int, default=60, help="copies of photo (a) in the folder that is timed against "
+                    "HRNet-W32 on the same people")
     ap.add_argument("--mug", type=Path, default=Path(sys.executable).with_name("mug"))
     ap.add_argument("--from-json", type=Path, default=None, help="print the table of an earlier --json-out, no run")
     args = ap.parse_args()
@@ -666,6 +669,24 @@ def main():
         shutil.rmtree(tmp / "big_out", ignore_errors=True)
         print(f"{args.copies} copies: {r['wall_s']:.1f} s", flush=True)
 
+        # 5b. a folder of copies of photo (a): the "whole folder run on the same people" as HRNet's below
+        same = tmp / "same"
+        same.mkdir()
+        for i in range(args.copies_a):
+            try:
+                os.link(photo_a, same / f"{i:04d}.jpg")
+            except OSError:
+                shutil.copyfile(photo_a, same / f"{i:04d}.jpg")
+        runs = []
+        for _ in range(rep_folder):
+            runs.append(check(run_child([str(args.mug), "infer", str(same), "--out", str(tmp / "same_out"),
+                                         "--format", "glb", "--threads", th, "--overwrite"]), "folder of (a)"))
+            shutil.rmtree(tmp / "same_out", ignore_errors=True)
+        engine = [SUMMARY.search(r["stderr"]) for r in runs]
+        res["same_a"] = {"images": args.copies_a, "wall_s": med([r["wall_s"] for r in runs]),
+                         "engine_s": med([float(m.group(1)) for m in engine]) if all(engine) else None}
+        print(f"{args.copies_a} copies of (a): {res['same_a']['wall_s']:.1f} s", flush=True)
+
         # 6. HRNet-W32 on the crops of photo (a)
         kp_a = a["keypoints"]
         boxes = kp_a.box_xyxy[np.isfinite(kp_a.box_xyxy).all(1)]
@@ -743,6 +764,13 @@ def report(res: dict, quick: bool) -> None:
         ours < hr["batch_ms"], f"crops {hr['people']}; per person {', '.join(f'{x:.0f}' for x in hr['per_person_ms'])}"
         f" ms (sum {fmt_ms(hr['per_person_sum_ms'])}); random input {fmt_ms(hr['random_input_batch_ms'])}; "
         f"crop prep {fmt_ms(hr['crop_ms'])}; network only, no detector")
+    same = res.get("same_a")
+    if same:  # the whole folder run (start-up included) over HRNet-W32 alone on the same people, image by image
+        per = 1000 * same["wall_s"] / same["images"]
+        row(f"folder of {same['images']} copies of (a), whole process, GLB, over HRNet-W32 on the same people",
+            f"{per:.1f} ms an image = {per / hr['batch_ms']:.2f}x", "", "<= 0.15x", per / hr["batch_ms"] <= 0.15,
+            f"HRNet-W32 {hr['batch_ms']:.0f} ms an image (its 4 crops in one batch, no detector); "
+            + (f"engine alone {1000 * same['engine_s'] / same['images']:.1f} ms an image" if same["engine_s"] else ""))
     row("process start: `python -c pass`", fmt_ms(imp["pass"]), "")
     row("process: `python -c 'import mugcli.cli'`", fmt_ms(imp["mugcli.cli"]), "",
         notes="; ".join(f"import {m} {imp[m] - imp['pass']:.0f} ms" for m in ("numpy", "cv2", "onnxruntime",

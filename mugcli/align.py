@@ -63,7 +63,10 @@ def _transforms(joints: np.ndarray, params: np.ndarray):
     R = np.broadcast_to(np.eye(3), shape + (NUM_JOINTS, 3, 3)).copy()
     t = np.zeros(shape + (NUM_JOINTS, 3))
     for k, (pivot, carried) in enumerate(SEGMENTS):
-        Rs = rodrigues(params[..., 3 + 3 * k: 6 + 3 * k])[..., None, :, :]
+        w = params[..., 3 + 3 * k: 6 + 3 * k]
+        if not w.any():  # no rotation: this segment moves nothing (sit turns the legs alone)
+            continue
+        Rs = rodrigues(w)[..., None, :, :]
         c = (np.einsum("...ij,...j->...i", R[..., pivot, :, :], joints[..., pivot, :]) + t[..., pivot, :])[..., None, :]
         idx = list(carried)
         R[..., idx, :, :] = Rs @ R[..., idx, :, :]
@@ -76,9 +79,10 @@ def _move(points: np.ndarray, R, t, joint: np.ndarray) -> np.ndarray:
     return np.einsum("...kij,...kj->...ki", R[..., joint, :, :], points) + t[..., joint, :]
 
 
-def posed_joints(joints: np.ndarray, params: np.ndarray) -> np.ndarray:
-    """(..., J, 3) root-relative joints moved by the segment rotations of params, plus the root offset."""
-    R, t = _transforms(joints, params)
+def posed_joints(joints: np.ndarray, params: np.ndarray, motion=None) -> np.ndarray:
+    """(..., J, 3) root-relative joints moved by the segment rotations of params, plus the root offset (motion:
+    _transforms(joints, params) when the caller has it)."""
+    R, t = _transforms(joints, params) if motion is None else motion
     return _move(joints, R, t, np.arange(NUM_JOINTS)) + params[..., None, :3]
 
 
@@ -95,10 +99,11 @@ def vertex_bones(nearest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pose_vertices(vertices: np.ndarray, joints: np.ndarray, params: np.ndarray, prox: np.ndarray,
-                  dist: np.ndarray) -> np.ndarray:
+                  dist: np.ndarray, motion=None) -> np.ndarray:
     """(N, Vc, 3) root-relative coarse vertices moved with their bones (blended from the proximal joint's motion
-    over the first BLEND of the bone); the root offset params[:, :3] goes to the root, not here."""
-    R, t = _transforms(joints, params)
+    over the first BLEND of the bone); the root offset params[:, :3] goes to the root, not here (motion:
+    _transforms(joints, params) when the caller has it)."""
+    R, t = _transforms(joints, params) if motion is None else motion
     axis = joints[:, dist] - joints[:, prox]
     s = np.einsum("nvd,nvd->nv", vertices - joints[:, prox], axis) / np.maximum((axis ** 2).sum(-1), 1e-12)
     w = np.where(prox == dist, 1.0, np.clip(s / BLEND, 0.0, 1.0))[..., None]
@@ -182,15 +187,40 @@ PLACE_HUBER = 0.05
 PLACE_TOL = 1e-9  # the iterations stop once no person's cost falls by more than this share of it
 
 
-def _place_residuals(params, rel, z0, uv, weight, size, camera: Camera) -> np.ndarray:
-    """(..., 2 J + 2) residuals of params (..., 4) = [x, y, log depth factor, log scale]; the rest broadcast."""
-    root = np.concatenate([params[..., :2], (z0 * np.exp(params[..., 2]))[..., None]], -1)
-    cam = np.exp(params[..., 3])[..., None, None] * rel + root[..., None, :]
+def _place_project(params, rel, z0, camera: Camera):
+    """The people's joints in the camera for params (N, 4) = [x, y, log depth factor, log scale]: the projections
+    (N, J, 2) px and what their derivatives need: the camera-frame joints (N, J, 3), the clamped depth z (N, J),
+    whether the clamp held it (N, J), the scale (N,) and the root depth (N,)."""
+    scale, zr = np.exp(params[:, 3]), z0 * np.exp(params[:, 2])
+    cam = scale[:, None, None] * rel
+    cam[..., 0] += params[:, :1]
+    cam[..., 1] += params[:, 1:2]
+    cam[..., 2] += zr[:, None]
+    clamped = cam[..., 2] < 1e-3
     z = np.maximum(cam[..., 2], 1e-3)
-    proj = np.stack([camera.fx * cam[..., 0] / z + camera.cx, camera.fy * cam[..., 1] / z + camera.cy], -1)
-    r2d = (proj - uv) * (weight / size[..., None])[..., None]
-    prior = np.stack([np.sqrt(PLACE_PRIOR_DEPTH) * params[..., 2], np.sqrt(PLACE_PRIOR_SCALE) * params[..., 3]], -1)
-    return np.concatenate([r2d.reshape(r2d.shape[:-2] + (-1,)), prior], -1)
+    proj = np.empty(cam.shape[:-1] + (2,))
+    proj[..., 0] = camera.fx * cam[..., 0] / z + camera.cx
+    proj[..., 1] = camera.fy * cam[..., 1] / z + camera.cy
+    return proj, cam, z, clamped, scale, zr
+
+
+def _place_jacobian(p, rel, camera: Camera) -> np.ndarray:
+    """(N, J, 2, 4) derivatives of the projections over the params, from _place_project's output p."""
+    proj, cam, z, clamped, scale, zr = p[:6]
+    f = np.array([camera.fx, camera.fy])
+    dz = np.where(clamped, 0.0, 1.0)[..., None]                     # the clamped depth moves with nothing
+    xy_over_z = cam[..., :2] / z[..., None]                          # (N, J, 2)
+    jac = np.zeros(proj.shape + (4,))
+    jac[..., 0, 0] = camera.fx / z
+    jac[..., 1, 1] = camera.fy / z
+    jac[..., 2] = -f * xy_over_z * dz * (zr[:, None, None] / z[..., None])
+    jac[..., 3] = f * scale[:, None, None] * (rel[..., :2] - xy_over_z * dz * rel[..., 2:3]) / z[..., None]
+    return jac
+
+
+def _pick(mask: np.ndarray, new: tuple, old: tuple) -> tuple:
+    """Per person (mask (N,) bool) the arrays of `new`, else those of `old` (tuples of arrays, person first)."""
+    return tuple(np.where(mask.reshape((-1,) + (1,) * (x.ndim - 1)), x, y) for x, y in zip(new, old))
 
 
 def place(joints_rel: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.ndarray, camera: Camera,
@@ -203,8 +233,9 @@ def place(joints_rel: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.n
     the network's, which keeps the order between people; each is clipped to +-PLACE_MAX_LOG. Residuals: the seen
     joints' (score >= PLACE_MIN_SCORE) reprojection in units of the person's 2D size (the diagonal of their extent),
     weighted by sqrt(score), Huber beyond PLACE_HUBER (IRLS). A person with fewer than 3 seen joints keeps its
-    roots row and scale 1. Gauss-Newton, numerical Jacobian, all people at once; at most `iterations` steps, fewer
-    once no one's cost falls by more than PLACE_TOL of it."""
+    roots row and scale 1. Gauss-Newton with the Jacobian in closed form, all people at once (each step's
+    projection is the next one's linearisation point); at most `iterations` steps, fewer once no one's cost falls by
+    more than PLACE_TOL of it."""
     n = len(roots)
     if n == 0 or iterations <= 0:
         return np.asarray(roots, np.float64), np.ones(n)
@@ -216,35 +247,45 @@ def place(joints_rel: np.ndarray, roots: np.ndarray, xy: np.ndarray, score: np.n
     ok = seen.sum(1) >= 3
     pts[~ok] = 0.0
     size = np.maximum(np.linalg.norm(np.nanmax(pts, 1) - np.nanmin(pts, 1), axis=-1), 1.0)
+    base_px = base / size[:, None]                                   # (N, J) a pixel's weight in the cost
+    prior_w = np.sqrt([PLACE_PRIOR_DEPTH, PLACE_PRIOR_SCALE])
     z0 = np.maximum(roots[:, 2], 1e-2)
     params = np.zeros((n, 4))
     params[:, :2] = roots[:, :2]
-    steps = np.concatenate([np.zeros((1, 4)), 1e-5 * np.eye(4)])
 
     def robust(p):
-        r = _place_residuals(p, rel, z0, uv, base, size, camera)
-        e = np.linalg.norm(r[:, :-2].reshape(n, -1, 2), axis=-1)
+        """The Huber cost at params p, the IRLS weights, and the projection (the next step's linearisation)."""
+        pr = _place_project(p, rel, z0, camera)
+        d = pr[0] - uv                                               # (N, J, 2) px
+        e = np.sqrt((d ** 2).sum(-1)) * base_px
         cost = np.where(e < PLACE_HUBER, e ** 2, 2 * PLACE_HUBER * e - PLACE_HUBER ** 2).sum(-1)
-        cost = cost + (r[:, -2:] ** 2).sum(-1)
-        return cost, base * np.sqrt(np.minimum(1.0, PLACE_HUBER / np.maximum(e, 1e-12)))
+        cost = cost + ((prior_w * p[:, 2:]) ** 2).sum(-1)
+        return cost, base * np.sqrt(np.minimum(1.0, PLACE_HUBER / np.maximum(e, 1e-12))), pr + (d,)
 
-    cost, weight = robust(params)
+    cost, weight, at = robust(params)
     for _ in range(iterations):
         before = cost
-        trial = params[:, None] + steps[None]
-        rr = _place_residuals(trial, rel[:, None], z0[:, None], uv[:, None], weight[:, None], size[:, None], camera)
-        jac = np.swapaxes((rr[:, 1:] - rr[:, :1]) / 1e-5, 1, 2)
-        h = np.swapaxes(jac, 1, 2) @ jac + 1e-6 * np.eye(4)
-        delta = np.linalg.solve(h, np.einsum("nrp,nr->np", jac, rr[:, 0])[..., None])[..., 0]
+        w = (weight / size[:, None])[..., None]                      # (N, J, 1)
+        jac = (_place_jacobian(at, rel, camera) * w[..., None]).reshape(n, -1, 4)   # (N, 2 J, 4)
+        res = (at[-1] * w).reshape(n, -1)
+        h = np.einsum("nri,nrj->nij", jac, jac) + 1e-6 * np.eye(4)
+        g = np.einsum("nri,nr->ni", jac, res)
+        h[:, 2, 2] += prior_w[0] ** 2                                # the priors' rows: sqrt(w) x log
+        h[:, 3, 3] += prior_w[1] ** 2
+        g[:, 2:] += prior_w ** 2 * params[:, 2:]
+        delta = np.linalg.solve(h, g[..., None])[..., 0]
         moved = False
         for alpha in (1.0, 0.5, 0.25):  # a step is taken only where it lowers the cost
             cand = params - alpha * delta
             cand[:, 2:] = np.clip(cand[:, 2:], -PLACE_MAX_LOG, PLACE_MAX_LOG)
-            new_cost, new_weight = robust(cand)
+            new_cost, new_weight, new_at = robust(cand)
             better = (new_cost < cost) & ok
             params = np.where(better[:, None], cand, params)
             cost, weight = np.where(better, new_cost, cost), np.where(better[:, None], new_weight, weight)
-            delta = np.where(better[:, None], 0.0, delta)
+            at = new_at if better.all() else _pick(better, new_at, at)
+            # no smaller step for whoever took this one, nor for whoever sits at its minimum already (the step
+            # changes its cost by rounding alone)
+            delta = np.where((better | (np.abs(new_cost - before) <= PLACE_TOL * before))[:, None], 0.0, delta)
             moved |= bool(better.any())
             if not delta[ok].any():  # everyone who can move took a step
                 break
@@ -311,6 +352,7 @@ def sit(vertices: np.ndarray, joints: np.ndarray, seated: np.ndarray, nearest_jo
     prox, dist = vertex_bones(nearest_joints)
     vertices = np.asarray(vertices)
     out_v, out_j = vertices.copy(), j.copy()
-    out_v[seated] = pose_vertices(vertices[seated].astype(np.float64), j[seated], params[seated], prox, dist)
-    out_j[seated] = posed_joints(j[seated], params[seated])
+    motion = _transforms(j[seated], params[seated])
+    out_v[seated] = pose_vertices(vertices[seated].astype(np.float64), j[seated], params[seated], prox, dist, motion)
+    out_j[seated] = posed_joints(j[seated], params[seated], motion)
     return out_v, out_j

@@ -13,15 +13,13 @@ clip (frame / fps), so every track's file plays in step with the clip and with t
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import MugError
-from .export import AXES, _pad4, bounds
-
-_FLOAT, _UINT = 5126, 5125
+from .export import AXES, bounds
+from .gltf import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, glb_header, glb_indices, pad4
 
 
 @dataclass(frozen=True)
@@ -59,7 +57,7 @@ class _Glb:
         if stride:  # required where several vertex accessors share the view
             v["byteStride"] = stride
         self.doc["bufferViews"].append(v)
-        self.blobs.append(_pad4(data, b"\0"))
+        self.blobs.append(pad4(data, b"\0"))
         self.offset += len(self.blobs[-1])
         return len(self.doc["bufferViews"]) - 1
 
@@ -76,11 +74,8 @@ class _Glb:
         self.doc["buffers"] = [{"byteLength": self.offset}]
         if not self.doc["animations"]:
             del self.doc["animations"]
-        js = _pad4(json.dumps(self.doc, separators=(",", ":")).encode(), b" ")
         binary = b"".join(self.blobs)
-        total = 12 + 8 + len(js) + 8 + len(binary)
-        return b"".join([b"glTF", np.array([2, total], "<u4").tobytes(), np.array([len(js)], "<u4").tobytes(),
-                         b"JSON", js, np.array([len(binary)], "<u4").tobytes(), b"BIN\0", binary])
+        return glb_header(self.doc, len(binary)) + binary
 
 
 def export_mesh_animation(anim: TrackAnimation, axes: str = "opengl") -> bytes:
@@ -94,31 +89,31 @@ def export_mesh_animation(anim: TrackAnimation, axes: str = "opengl") -> bytes:
     n = len(times)
     g = _Glb()
     g.doc["nodes"].append({"name": anim.name, "translation": roots[0].tolist(), "children": list(range(1, n + 1))})
-    faces = g.accessor(g.view(np.ascontiguousarray(anim.faces, "<u4").tobytes(), 34963), _UINT, anim.faces.size,
-                       "SCALAR")
-    pos_view = g.view(poses.tobytes(), 34962, 12)
+    idx, ctype = glb_indices(anim.faces, poses.shape[1])
+    faces = g.accessor(g.view(idx.tobytes(), ELEMENT_ARRAY_BUFFER), ctype, anim.faces.size, "SCALAR")
+    pos_view = g.view(poses.tobytes(), ARRAY_BUFFER, 12)
     stride = poses.shape[1] * 12
     for i in range(n):
-        pos = g.accessor(pos_view, _FLOAT, poses.shape[1], "VEC3", i * stride, *bounds(poses[i]))
+        pos = g.accessor(pos_view, FLOAT, poses.shape[1], "VEC3", i * stride, *bounds(poses[i]))
         g.doc["meshes"].append({"name": f"{anim.name}_{i:05d}", "primitives": [{"attributes": {"POSITION": pos},
                                                                                "indices": faces, "mode": 4}]})
         g.doc["nodes"].append({"name": f"{anim.name}_{i:05d}", "mesh": i, "scale": [1.0 if i == 0 else 0.0] * 3})
     if n > 1:
         time_view = g.view(times.tobytes())
-        t_all = g.accessor(time_view, _FLOAT, n, "SCALAR", 0, [float(times[0])], [float(times[-1])])
-        root_out = g.accessor(g.view(roots.tobytes()), _FLOAT, n, "VEC3")
+        t_all = g.accessor(time_view, FLOAT, n, "SCALAR", 0, [float(times[0])], [float(times[-1])])
+        root_out = g.accessor(g.view(roots.tobytes()), FLOAT, n, "VEC3")
         # scale keyframes: [0, 1, 0] at times[i-1: i+2] (the first [1, 0], the last [0, 1]); the value before the
         # first keyframe is the first one's, so each mesh is hidden until its time, then shown until the next one's
         steps = np.array([[1, 1, 1], [0, 0, 0], [1, 1, 1], [0, 0, 0]], "<f4")  # shared: [1,0] at 0, [0,1,0] at 12
         step_view = g.view(steps.tobytes())
-        first = g.accessor(step_view, _FLOAT, 2, "VEC3")
-        middle = g.accessor(step_view, _FLOAT, 3, "VEC3", 12) if n > 2 else None
-        last = g.accessor(step_view, _FLOAT, 2, "VEC3", 12)
+        first = g.accessor(step_view, FLOAT, 2, "VEC3")
+        middle = g.accessor(step_view, FLOAT, 3, "VEC3", 12) if n > 2 else None
+        last = g.accessor(step_view, FLOAT, 2, "VEC3", 12)
         samplers = [{"input": t_all, "output": root_out, "interpolation": "LINEAR"}]
         channels = [{"sampler": 0, "target": {"node": 0, "path": "translation"}}]
         for i in range(n):
             lo, hi = max(i - 1, 0), min(i + 2, n)
-            ins = g.accessor(time_view, _FLOAT, hi - lo, "SCALAR", lo * 4, [float(times[lo])], [float(times[hi - 1])])
+            ins = g.accessor(time_view, FLOAT, hi - lo, "SCALAR", lo * 4, [float(times[lo])], [float(times[hi - 1])])
             out = first if i == 0 else last if i == n - 1 else middle
             samplers.append({"input": ins, "output": out, "interpolation": "STEP"})
             channels.append({"sampler": len(samplers) - 1, "target": {"node": i + 1, "path": "scale"}})

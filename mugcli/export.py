@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import MugError
+from .gltf import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, glb_header, glb_indices, pad4
 
 SEEN_SCORE = 0.3
 """result.json's joints_seen: a joint scored this or more in the 2D was seen; the rest of the mesh is inferred
@@ -149,16 +150,12 @@ def _ply_faces(f: np.ndarray) -> bytes:
     return rec.tobytes()
 
 
-def _pad4(data: bytes, fill: bytes) -> bytes:
-    return data + fill * (-len(data) % 4)
-
-
 def export_scene_glb(meshes: list[tuple[str, np.ndarray, np.ndarray]]) -> bytes:
     """[(name, vertices, faces), ...] (at least one) -> binary glTF 2.0 with a named node and mesh per person.
 
-    Written with numpy: float32 positions (with their min/max, which glTF requires) and uint32 indices in one buffer,
-    triangles, no materials. trimesh's exporter gives the same file contents but its import alone costs ~1 s (it pulls
-    in scipy), more than the rest of a one-photo run (benchmarks/bench_pipeline.py)."""
+    Written with numpy: float32 positions (with their min/max, which glTF requires) and 16-bit indices where they fit
+    (glb_indices) in one buffer, triangles, no materials. trimesh's exporter gives the same geometry but its import
+    alone costs ~1 s (it pulls in scipy), more than the rest of a one-photo run (benchmarks/bench_pipeline.py)."""
     return b"".join(scene_glb_parts(meshes))
 
 
@@ -177,13 +174,14 @@ def scene_glb_parts(meshes: list[tuple[str, np.ndarray, np.ndarray]]) -> Iterato
         v = np.ascontiguousarray(v, "<f4").reshape(-1, 3)
         if not np.isfinite(v).all():
             raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
-        for nbytes, target in ((v.nbytes, 34962), (4 * np.size(f), 34963)):  # ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER
+        idx, ctype = glb_indices(f, len(v))
+        for nbytes, target in ((v.nbytes, ARRAY_BUFFER), (idx.nbytes, ELEMENT_ARRAY_BUFFER)):
             views.append({"buffer": 0, "byteOffset": offset, "byteLength": nbytes, "target": target})
             offset += nbytes + (-nbytes % 4)
         lo, hi = bounds(v) if len(v) else ([0.0] * 3, [0.0] * 3)
-        accessors.append({"bufferView": len(views) - 2, "componentType": 5126, "count": len(v), "type": "VEC3",
+        accessors.append({"bufferView": len(views) - 2, "componentType": FLOAT, "count": len(v), "type": "VEC3",
                           "min": lo, "max": hi})
-        accessors.append({"bufferView": len(views) - 1, "componentType": 5125, "count": int(np.size(f)),
+        accessors.append({"bufferView": len(views) - 1, "componentType": ctype, "count": int(np.size(f)),
                           "type": "SCALAR"})
         gmeshes.append({"name": name, "primitives": [{"attributes": {"POSITION": len(accessors) - 2},
                                                        "indices": len(accessors) - 1, "mode": 4}]})
@@ -191,13 +189,10 @@ def scene_glb_parts(meshes: list[tuple[str, np.ndarray, np.ndarray]]) -> Iterato
     doc = {"asset": {"version": "2.0", "generator": "mugcli"}, "scene": 0,
            "scenes": [{"nodes": list(range(len(nodes)))}], "nodes": nodes, "meshes": gmeshes,
            "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": offset}]}
-    js = _pad4(json.dumps(doc, separators=(",", ":")).encode(), b" ")
-    total = 12 + 8 + len(js) + 8 + offset
-    yield b"".join([b"glTF", np.array([2, total], "<u4").tobytes(), np.array([len(js)], "<u4").tobytes(), b"JSON",
-                    js, np.array([offset], "<u4").tobytes(), b"BIN\0"])
+    yield glb_header(doc, offset)
     for _, v, f in meshes:
-        yield _pad4(np.ascontiguousarray(v, "<f4").tobytes(), b"\0")
-        yield _pad4(np.ascontiguousarray(f, "<u4").tobytes(), b"\0")
+        yield pad4(np.ascontiguousarray(v, "<f4").tobytes(), b"\0")
+        yield pad4(glb_indices(f, len(v))[0].tobytes(), b"\0")
 
 
 def export_glb(vertices: np.ndarray, faces: np.ndarray) -> bytes:

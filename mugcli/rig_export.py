@@ -17,12 +17,12 @@ Blender, bvhio and our own BVH reader (train/bvh.py).
 """
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
 
 from .errors import MugError
+from .gltf import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, UNSIGNED_BYTE, glb_header, glb_indices, pad4
 from .rig import BodyParams, RigAssets, Track, forward_kinematics, matrix_to_quat, rest_body, skin
 
 # Anny's rest frame (x left of the subject, y behind, z up) -> glTF's (y up, the subject facing +z)
@@ -70,10 +70,6 @@ def exact_rest_vertices(rig: RigAssets, rest_vertices: np.ndarray, vertices: np.
     return rest
 
 
-def _pad4(data: bytes, fill: bytes) -> bytes:
-    return data + fill * (-len(data) % 4)
-
-
 class _Glb:
     """A growing glTF document and its binary buffer."""
 
@@ -89,7 +85,7 @@ class _Glb:
         if target:
             view["target"] = target
         self.doc["bufferViews"].append(view)
-        self.blobs.append(_pad4(data, b"\0"))
+        self.blobs.append(pad4(data, b"\0"))
         self.offset += len(self.blobs[-1])
         n = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[kind]
         acc = {"bufferView": len(self.doc["bufferViews"]) - 1, "componentType": ctype,
@@ -112,11 +108,8 @@ class _Glb:
     def bytes(self) -> bytes:
         doc = {k: v for k, v in self.doc.items() if v != []}
         doc["buffers"] = [{"byteLength": self.offset}]
-        js = _pad4(json.dumps(doc, separators=(",", ":")).encode(), b" ")
         binary = b"".join(self.blobs)
-        total = 12 + 8 + len(js) + 8 + len(binary)
-        return b"".join([b"glTF", np.array([2, total], "<u4").tobytes(), np.array([len(js)], "<u4").tobytes(),
-                         b"JSON", js, np.array([len(binary)], "<u4").tobytes(), b"BIN\0", binary])
+        return glb_header(doc, len(binary)) + binary
 
 
 def _camera_node(g: _Glb, camera) -> None:
@@ -150,11 +143,12 @@ def write_rigged_glb(rig: RigAssets, faces: np.ndarray, tracks: list[Track], cam
         raise MugError(f"rigged GLB: an animation needs fps > 0, got {fps}")
     g = _Glb()
     _camera_node(g, camera)
-    faces_acc = g.accessor(np.asarray(faces, "<u4").ravel(), 5125, "SCALAR", 34963)
+    faces_acc = g.accessor(*glb_indices(np.asarray(faces).ravel(), len(rig.vertices_mean)), "SCALAR",
+                           ELEMENT_ARRAY_BUFFER)
     w = rig.skin_weights.astype("<f4")
     joints_acc = None
     anim = {"channels": [], "samplers": []} if T > 1 else None
-    time_acc = g.accessor((np.arange(T) / fps).astype("<f4"), 5126, "SCALAR", minmax=True) if T > 1 else None
+    time_acc = g.accessor((np.arange(T) / fps).astype("<f4"), FLOAT, "SCALAR", minmax=True) if T > 1 else None
     for p, tr in enumerate(tracks):
         rot, pos, rest_rot, rest_pos, rest, skinning = _globals(rig, tr)
         lrot, lpos = _locals(rig, rot, pos)
@@ -173,13 +167,14 @@ def write_rigged_glb(rig: RigAssets, faces: np.ndarray, tracks: list[Track], cam
         ibm[:, :3, :3] = np.swapaxes(rest_rot, -1, -2)
         ibm[:, :3, 3] = -np.einsum("bji,bj->bi", rest_rot, rest_pos)
         ibm[:, 3, 3] = 1.0
-        ibm_acc = g.accessor(np.swapaxes(ibm, -1, -2).astype("<f4"), 5126, "MAT4")  # column-major
+        ibm_acc = g.accessor(np.swapaxes(ibm, -1, -2).astype("<f4"), FLOAT, "MAT4")  # column-major
         g.doc["skins"].append({"name": tr.name, "inverseBindMatrices": ibm_acc, "joints": bones,
                                "skeleton": len(g.doc["nodes"]) - 1})
         if joints_acc is None:
-            joints_acc = g.accessor(np.where(w > 0, rig.skin_indices, 0).astype("u1"), 5121, "VEC4", 34962)
-            weights_acc = g.accessor(w, 5126, "VEC4", 34962)
-        pos_acc = g.accessor(verts.astype("<f4"), 5126, "VEC3", 34962, minmax=True)
+            joints_acc = g.accessor(np.where(w > 0, rig.skin_indices, 0).astype("u1"), UNSIGNED_BYTE, "VEC4",
+                                    ARRAY_BUFFER)
+            weights_acc = g.accessor(w, FLOAT, "VEC4", ARRAY_BUFFER)
+        pos_acc = g.accessor(verts.astype("<f4"), FLOAT, "VEC3", ARRAY_BUFFER, minmax=True)
         g.doc["meshes"].append({"name": tr.name, "primitives": [{
             "attributes": {"POSITION": pos_acc, "JOINTS_0": joints_acc, "WEIGHTS_0": weights_acc},
             "indices": faces_acc, "mode": 4}]})
@@ -196,7 +191,7 @@ def write_rigged_glb(rig: RigAssets, faces: np.ndarray, tracks: list[Track], cam
 
 
 def _channel(g: _Glb, anim: dict, time_acc: int, node: int, path: str, values: np.ndarray, kind: str) -> None:
-    anim["samplers"].append({"input": time_acc, "output": g.accessor(values, 5126, kind), "interpolation": "LINEAR"})
+    anim["samplers"].append({"input": time_acc, "output": g.accessor(values, FLOAT, kind), "interpolation": "LINEAR"})
     anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": node, "path": path}})
 
 

@@ -103,6 +103,31 @@ def test_glb_is_a_valid_gltf_with_a_named_node_per_person():
     np.testing.assert_allclose(scene.geometry["person_01"].vertices, TET_V + 1, rtol=1e-6)
 
 
+def test_glb_indices_are_16_bit_where_they_fit_and_32_bit_past_them():
+    """Anny's 13,718 vertices take unsigned 16-bit indices (a third of the file less); a mesh of more than 65,535
+    vertices takes 32-bit ones; both read back as the same triangles, and the Khronos validator finds nothing."""
+    import json as js
+    import struct
+
+    from tests.rig_helpers import validate_glb
+
+    big_v = np.random.default_rng(0).standard_normal((70_000, 3)).astype(np.float32)
+    big_f = np.array([[0, 1, 69_999], [2, 3, 4]])
+    for v, f, ctype in ((TET_V, TET_F, 5123), (big_v, big_f, 5125)):
+        data = export_scene([("person_00", v, f)], "glb")
+        jlen = struct.unpack_from("<I", data, 12)[0]
+        doc = js.loads(data[20:20 + jlen])
+        acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["indices"]]
+        assert acc["componentType"] == ctype and acc["count"] == f.size
+        assert doc["bufferViews"][acc["bufferView"]]["byteLength"] == f.size * (2 if ctype == 5123 else 4)
+        mesh = trimesh.load(io.BytesIO(data), file_type="glb", process=False).geometry["person_00"]
+        np.testing.assert_array_equal(mesh.faces, f)
+        np.testing.assert_allclose(mesh.vertices, v, rtol=1e-6)
+        if ctype == 5123:  # the big one has unused vertices: the validator warns of those, rightly
+            report = validate_glb(data)
+            assert report is None or (report["errors"], report["warnings"]) == (0, 0), report
+
+
 def test_result_json_says_what_was_seen_and_who_was_left_out():
     from mugcli.camera import make_camera
     from mugcli.export import result_to_json

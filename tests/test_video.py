@@ -30,7 +30,7 @@ def read_accessor(doc, binary, i) -> np.ndarray:
     a = doc["accessors"][i]
     v = doc["bufferViews"][a["bufferView"]]
     width = {"SCALAR": 1, "VEC3": 3}[a["type"]]
-    dtype = {5126: "<f4", 5125: "<u4"}[a["componentType"]]
+    dtype = {5126: "<f4", 5125: "<u4", 5123: "<u2"}[a["componentType"]]
     start = v["byteOffset"] + a.get("byteOffset", 0)
     return np.frombuffer(binary, dtype, a["count"] * width, start).reshape(a["count"], width)
 
