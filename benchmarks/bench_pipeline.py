@@ -266,7 +266,7 @@ def graph_stage(recon, keypoints: Keypoints2D, camera):
     kp = Keypoints2D(keypoints.xy[keep], keypoints.score[keep], keypoints.person_score[keep],
                      keypoints.box_xyxy[keep])
     graph = build_scene_graph(kp.xy, kp.score, camera.width, camera.height, recon.assets, recon.epsilon_px,
-                              recon.inter, recon.net.whole_pose, camera=camera)
+                              recon.inter, recon.net.whole_pose, camera=camera, mesh=recon.net.reads_mesh)
     return kp, graph, int((~keep).sum())
 
 
@@ -403,7 +403,7 @@ def mug_one(recon, pool, k: int, repeat: int) -> dict:
     xy, sc, w, h = tiled_scene(pool, k)
     camera = make_camera(w, h)
     build = partial(build_scene_graph, xy, sc, w, h, recon.assets, recon.epsilon_px, recon.inter,
-                    recon.net.whole_pose, camera=camera)
+                    recon.net.whole_pose, camera=camera, mesh=recon.net.reads_mesh)  # as Reconstructor._prepare
     graph = build()
     ms, cpu = timed(partial(recon.net, graph), repeat, warmup=3)
     return {"ms": ms, "cpu_ms": cpu, "ms_per_person": ms / k, "graph_ms": time_ms(build, max(3, repeat // 2), warmup=1),

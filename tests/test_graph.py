@@ -122,6 +122,29 @@ def test_inter_human_edges_root_pairs_and_epsilon():
     assert len(edges.inter_human_edges(xy, present, 200.0, "full")) == NUM_JOINTS * (NUM_JOINTS - 1) + 2
 
 
+def test_inter_human_edges_are_every_close_pair_of_seen_joints_in_order():
+    """Against the plain definition (every pair of joints of different people, both seen, closer than epsilon, plus
+    every pair of roots, row-major), on random scenes: crowds, far apart, ties on integer pixels, nobody seen."""
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        n = int(rng.integers(0, 9))
+        spread = float(rng.choice([40.0, 300.0, 1000.0]))
+        xy = rng.uniform(0, spread, (n, NUM_JOINTS, 2)) + rng.uniform(0, 1000 - spread, (n, 1, 2))
+        if trial % 3 == 0:
+            xy = np.round(xy)
+        present = rng.random((n, NUM_JOINTS)) < rng.choice([0.0, 0.6, 1.0])
+        eps = float(rng.choice([0.0, 25.0, 60.0, 3000.0]))
+        flat, ok = xy.reshape(-1, 2), present.reshape(-1)
+        person = np.repeat(np.arange(n), NUM_JOINTS)
+        d = np.linalg.norm(flat[:, None] - flat[None], axis=-1)
+        pairs = (d < eps) & ok[:, None] & ok[None] & (person[:, None] < person[None])
+        pa, pb = np.triu_indices(n, k=1)
+        pairs[pa * NUM_JOINTS + ROOT, pb * NUM_JOINTS + ROOT] = True
+        got = edges.inter_human_edges(xy, present, eps, "full")
+        assert got.dtype == np.int64 and got.shape[1:] == (2,)
+        np.testing.assert_array_equal(got, np.argwhere(pairs))
+
+
 def test_scaled_laplacian_of_a_path():
     a = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], np.float32)
     lap = edges.scaled_laplacian(a)

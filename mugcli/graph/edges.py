@@ -17,6 +17,8 @@ scatter-add is slow, and the epsilon edges of a crowd are many (91,413 for 64 pe
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..joints import NUM_JOINTS, ROOT, SKELETON_EDGES
@@ -54,7 +56,9 @@ def joint_to_mesh(nearest_joints: np.ndarray) -> np.ndarray:
 def inter_human_edges(xy_frame: np.ndarray, present: np.ndarray, epsilon_px: float, mode: str = "full") -> np.ndarray:
     """(E, 2) int64 node pairs (i < j) joining different people.
 
-    xy_frame: (N, J, 2) joint positions in the 1000-px frame; present: (N, J) bool.
+    xy_frame: (N, J, 2) joint positions in the 1000-px frame; present: (N, J) bool. Only people whose seen joints'
+    boxes lie within epsilon of each other are compared joint by joint: 64 people in a grid 20-28 -> 1.4 ms
+    against every pair of the scene's joints, the same edges (tests/test_graph.py).
     """
     if mode not in INTER_MODES:
         raise ValueError(f"inter-human mode {mode!r}: use one of {INTER_MODES}")
@@ -62,17 +66,25 @@ def inter_human_edges(xy_frame: np.ndarray, present: np.ndarray, epsilon_px: flo
     if n < 2 or mode == "none":
         return np.zeros((0, 2), np.int64)
     pa, pb = np.triu_indices(n, k=1)
+    j = NUM_JOINTS
+    keys = [(pa * j + ROOT) * (n * j) + pb * j + ROOT]  # every pair of roots; a node pair (a, b) is a * (n J) + b
     if mode == "full" and epsilon_px > 0:
-        flat = xy_frame.reshape(-1, 2)
-        ok = present.reshape(-1)
-        person = np.repeat(np.arange(n), NUM_JOINTS)
-        dx, dy = flat[:, 0, None] - flat[None, :, 0], flat[:, 1, None] - flat[None, :, 1]
-        d = np.sqrt(dx * dx + dy * dy)  # np.linalg.norm's arithmetic (the same bits), without its (n, n, 2) array
-        pairs = (d < epsilon_px) & (ok[:, None] & ok[None]) & (person[:, None] < person[None])
-    else:
-        pairs = np.zeros((n * NUM_JOINTS, n * NUM_JOINTS), bool)
-    pairs[pa * NUM_JOINTS + ROOT, pb * NUM_JOINTS + ROOT] = True
-    return np.argwhere(pairs).astype(np.int64)  # row-major: sorted and unique, as np.unique(axis=0) gave
+        # only people whose seen joints' boxes lie within epsilon of each other can have a pair closer than it
+        ok = np.asarray(present, bool)
+        seen = np.where(ok[..., None], xy_frame, np.nan)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a person with no joint seen: NaN box, no pairs
+            lo, hi = np.nanmin(seen, 1), np.nanmax(seen, 1)
+        near = ((lo[pb] - hi[pa] < epsilon_px) & (lo[pa] - hi[pb] < epsilon_px)).all(-1)
+        ca, cb = pa[near], pb[near]
+        a, b = xy_frame[ca], xy_frame[cb]                               # (P, J, 2)
+        dx, dy = a[:, :, None, 0] - b[:, None, :, 0], a[:, :, None, 1] - b[:, None, :, 1]
+        d = np.sqrt(dx * dx + dy * dy)  # np.linalg.norm's arithmetic (the same bits), without its (..., 2) array
+        p, ja, jb = np.nonzero((d < epsilon_px) & ok[ca][:, :, None] & ok[cb][:, None, :])
+        keys.append((ca[p] * j + ja) * (n * j) + cb[p] * j + jb)
+    keys = np.sort(np.concatenate(keys))  # sorted and unique: row-major, as np.argwhere of the pair matrix gave
+    keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]  # (np.unique hashes: 5x slower here)
+    return np.stack([keys // (n * j), keys % (n * j)], 1).astype(np.int64)
 
 
 def scene_joint_adjacency(num_people: int, inter_edges: np.ndarray) -> np.ndarray:
