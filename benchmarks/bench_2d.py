@@ -40,6 +40,7 @@ sys.path.insert(0, str(REPO))
 
 from mugcli.constants import STAGES  # noqa: E402
 from mugcli.images import read_image  # noqa: E402
+from mugcli.multipose import MultiPoseEstimator  # noqa: E402
 from mugcli.stage2d import Stage2D  # noqa: E402
 
 # COCO-17 index of each dataset joint, -1 when COCO has no such joint.
@@ -164,6 +165,8 @@ def main(argv=None) -> int:
     ap.add_argument("--mp-tiles", type=int, default=0, help="bottom-up: also an n x n grid of tiles")
     ap.add_argument("--mp-windows", action="store_true", help="bottom-up: wide images through their square windows "
                     "only (before 2026-12-25), not first one call on the whole image (multipose.MULTIPOSE_ONE_CALL)")
+    ap.add_argument("--multipose-model", type=Path, help="bottom-up: this MoveNet MultiPose file instead of the "
+                    "shipped one (e.g. benchmarks/movenet_int8.py's)")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"no data at {args.data}")
@@ -171,6 +174,9 @@ def main(argv=None) -> int:
     stage = Stage2D(args.detector_model, args.pose_model, min_score=args.min_score, max_people=args.max_people,
                       tiles=not args.no_tiles, second_pass=not args.no_second_pass, threads=args.threads,
                       stage=args.stage, refine=args.refine, multipose_tiles=args.mp_tiles)
+    if args.multipose_model is not None and stage.stage == "bottom-up":
+        stage.pose = MultiPoseEstimator(args.multipose_model, min_pose_score=stage.pose.min_pose_score,
+                                        threads=args.threads, refine=args.refine, tiles=args.mp_tiles)
     if args.mp_windows and hasattr(stage.pose, "one_call"):
         stage.pose.one_call = 0.0
     print(f"{'folder':10s} {'images':>6s} {'GT':>4s} {'found':>5s} {'recall':>7s} {'pred':>5s} {'FP':>4s} "
