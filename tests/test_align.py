@@ -220,3 +220,22 @@ def test_sit_of_some_people_is_each_seated_one_alone(assets):
     np.testing.assert_array_equal(j3[1], j1[0])
     np.testing.assert_array_equal(v3[0], vv[0])
     np.testing.assert_array_equal(j3[0], jj[0])
+
+
+def test_the_placements_jacobian_is_the_projections_derivative():
+    """align._place_jacobian (closed form) against central differences of align._place_project, for random people
+    and parameters, with one joint behind the camera's clamp (its depth derivative zero there)."""
+    rng = np.random.default_rng(5)
+    rel = rng.normal(0, 0.4, (3, NUM_JOINTS, 3))
+    z0 = np.array([3.0, 6.0, 0.35])
+    rel[2, 4, 2] = -0.5  # a joint behind the camera: the clamp at 1e-3 m holds its depth
+    params = np.column_stack([rng.normal(0, 0.5, (3, 2)), [0.1, -0.2, 0.0], [0.05, 0.0, -0.1]])
+    jac = A._place_jacobian(A._place_project(params, rel, z0, CAM), rel, CAM)
+    assert jac.shape == (3, NUM_JOINTS, 2, 4) and A._place_project(params, rel, z0, CAM)[3][2, 4]
+    h = 1e-6
+    for k in range(4):
+        dp = np.zeros(4)
+        dp[k] = h
+        up, down = (A._place_project(params + s * dp, rel, z0, CAM)[0] for s in (1, -1))
+        num = (up - down) / (2 * h)
+        np.testing.assert_allclose(jac[..., k], num, rtol=1e-5, atol=1e-3)
