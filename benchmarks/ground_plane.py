@@ -5,7 +5,8 @@ route. Each frame's people are scaled about the camera centre (their projections
 lie on one plane: its normal the mean "up" of the people (mid-ankle -> mid-shoulder or mid-hip -> mid-shoulder of
 the network's joints, or, as an oracle, of the ground truth's), the scales' geometric mean kept at 1 (the network's
 overall size kept); `--weight w` applies s**w. Prints root depth error and depth order for each variant, and how
-far the ground truth's own mid-ankles lie from such a plane (per sequence). Evaluation only.
+far the ground truth's own mid-ankles lie from such a plane (per sequence), and how well the feet alone order
+pairs (feet_cue: the lower ankle in the image nearer). Evaluation only.
 
     python benchmarks/ground_plane.py [--model mugcli/models/mug.onnx] [--every 5]
 """
@@ -50,6 +51,32 @@ def on_one_ground(pred: np.ndarray, up_from: np.ndarray, frames: list[list[int]]
     return out
 
 
+def feet_cue(pred: np.ndarray, gt: np.ndarray, frames: list[list[int]]) -> None:
+    """Pairs ordered by their feet: the person whose lower ankle lies lower in the image is the nearer (a camera
+    above the ground, both standing on it). The ankles' image heights are the ground truth's own (y / z of its 3D
+    joints, which project to its 2D): the cue at its best. By the pair's true depth gap, against the network; then
+    the network's order with the feet's wherever the network puts the pair closer than t mm."""
+    zp, zg = mid(pred, "hip")[:, 2], mid(gt, "hip")[:, 2]
+    low = np.maximum(gt[:, IX["left_ankle"], 1] / gt[:, IX["left_ankle"], 2],
+                     gt[:, IX["right_ankle"], 1] / gt[:, IX["right_ankle"], 2])
+    pairs = np.array([(a, b) for ks in frames for i, a in enumerate(ks) for b in ks[i + 1:]])
+    a, b = pairs[:, 0], pairs[:, 1]
+    truth, net, feet = zg[a] < zg[b], zp[a] < zp[b], low[a] > low[b]
+    gap, pgap = np.abs(zg[a] - zg[b]), np.abs(zp[a] - zp[b])
+    buckets = [(0, 250), (250, 500), (500, np.inf)]
+    print("depth order of pairs by their true gap (mm): the network / the feet (the ground truth's ankles) / both, "
+          "the feet where the network's gap < t")
+    for t in (0, 100, 200, 400):
+        both = np.where(pgap < t, feet, net)
+        cells = [f"{lo}-{hi}: {100 * np.mean(both[(gap >= lo) & (gap < hi)] == truth[(gap >= lo) & (gap < hi)]):.1f} %"
+                 for lo, hi in buckets]
+        print(f"  t = {t} mm{' (the network alone)' if t == 0 else ''}: all {100 * np.mean(both == truth):.1f} % of "
+              f"{len(pairs)}; " + ", ".join(cells))
+    cells = [f"{lo}-{hi}: {100 * np.mean(feet[(gap >= lo) & (gap < hi)] == truth[(gap >= lo) & (gap < hi)]):.1f} % "
+             f"of {int(((gap >= lo) & (gap < hi)).sum())}" for lo, hi in buckets]
+    print(f"  the feet alone: all {100 * np.mean(feet == truth):.1f} %; " + ", ".join(cells))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", type=Path, default=None)
@@ -78,6 +105,7 @@ def main() -> None:
                   f"{scores(on_one_ground(pred, pred, frames, base, weight), gt, frames)}")
     oracle = on_one_ground(pred, gt, frames, "ankle", 1.0)
     print(f"one ground, the ground truth's up (oracle): {scores(oracle, gt, frames)}")
+    feet_cue(pred, gt, frames)
     print("the ground truth's mid-ankles off one plane (normal: their mean up), per frame max - min, median:")
     seq = np.array([r["seq"] for r in rows])
     for s in sorted(set(seq)):
