@@ -51,11 +51,13 @@ def on_one_ground(pred: np.ndarray, up_from: np.ndarray, frames: list[list[int]]
     return out
 
 
-def feet_cue(pred: np.ndarray, gt: np.ndarray, frames: list[list[int]]) -> None:
+def feet_cue(pred: np.ndarray, gt: np.ndarray, frames: list[list[int]], occ: np.ndarray | None = None) -> None:
     """Pairs ordered by their feet: the person whose lower ankle lies lower in the image is the nearer (a camera
     above the ground, both standing on it). The ankles' image heights are the ground truth's own (y / z of its 3D
     joints, which project to its 2D): the cue at its best. By the pair's true depth gap, against the network; then
-    the network's order with the feet's wherever the network puts the pair closer than t mm."""
+    the network's order with the feet's wherever the network puts the pair closer than t mm. occ: (N, 12) the ground
+    truth's occlusion flags: also who hides whom (the one whose occluded joints lie inside the other's 2D box is
+    behind), the network deciding where the flags tie."""
     zp, zg = mid(pred, "hip")[:, 2], mid(gt, "hip")[:, 2]
     low = np.maximum(gt[:, IX["left_ankle"], 1] / gt[:, IX["left_ankle"], 2],
                      gt[:, IX["right_ankle"], 1] / gt[:, IX["right_ankle"], 2])
@@ -75,6 +77,26 @@ def feet_cue(pred: np.ndarray, gt: np.ndarray, frames: list[list[int]]) -> None:
     cells = [f"{lo}-{hi}: {100 * np.mean(feet[(gap >= lo) & (gap < hi)] == truth[(gap >= lo) & (gap < hi)]):.1f} % "
              f"of {int(((gap >= lo) & (gap < hi)).sum())}" for lo, hi in buckets]
     print(f"  the feet alone: all {100 * np.mean(feet == truth):.1f} %; " + ", ".join(cells))
+    if occ is None:
+        return
+    # who hides whom: a's occluded joints inside b's 2D box (of its limb joints) against b's inside a's
+    uv = gt[..., :2] / gt[..., 2:]
+    lo2, hi2 = uv.min(1), uv.max(1)
+
+    def hidden_by(p, q):
+        inside = ((uv[p] > lo2[q][:, None]) & (uv[p] < hi2[q][:, None])).all(-1)
+        return (occ[p] & inside).sum(1)
+
+    ha, hb = hidden_by(a, b), hidden_by(b, a)
+    decided = ha != hb
+    hides = hb > ha  # b has more joints hidden behind a's body: a is nearer
+    for name, sel in (("under 250 mm apart", gap < 250), ("all", np.ones_like(gap, bool))):
+        d = sel & decided
+        both = np.where(decided, hides, net)
+        print(f"  who hides whom (the ground truth's occlusion flags), {name}: decides "
+              f"{100 * d.sum() / sel.sum():.0f} % of {int(sel.sum())} pairs, right on "
+              f"{100 * np.mean(hides[d] == truth[d]):.1f} % of those; with the "
+              f"network's order elsewhere {100 * np.mean(both[sel] == truth[sel]):.1f} %")
 
 
 def main() -> None:
@@ -105,7 +127,7 @@ def main() -> None:
                   f"{scores(on_one_ground(pred, pred, frames, base, weight), gt, frames)}")
     oracle = on_one_ground(pred, gt, frames, "ankle", 1.0)
     print(f"one ground, the ground truth's up (oracle): {scores(oracle, gt, frames)}")
-    feet_cue(pred, gt, frames)
+    feet_cue(pred, gt, frames, np.stack([np.asarray(r["occ"], bool) for r in rows]))
     print("the ground truth's mid-ankles off one plane (normal: their mean up), per frame max - min, median:")
     seq = np.array([r["seq"] for r in rows])
     for s in sorted(set(seq)):
