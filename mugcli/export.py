@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import MugError
-from .gltf import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, glb_header, glb_indices, pad4
+from .gltf import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, glb_header, glb_index_type, glb_indices, pad4
 
 SEEN_SCORE = 0.3
 """result.json's joints_seen: a joint scored this or more in the 2D was seen; the rest of the mesh is inferred
@@ -174,8 +174,8 @@ def scene_glb_parts(meshes: list[tuple[str, np.ndarray, np.ndarray]]) -> Iterato
         v = np.ascontiguousarray(v, "<f4").reshape(-1, 3)
         if not np.isfinite(v).all():
             raise MugError("mesh has NaN or infinite coordinates; nothing written for it")
-        idx, ctype = glb_indices(f, len(v))
-        for nbytes, target in ((v.nbytes, ARRAY_BUFFER), (idx.nbytes, ELEMENT_ARRAY_BUFFER)):
+        dtype, ctype = glb_index_type(len(v))  # the sizes first: the indices are made as they are written, below
+        for nbytes, target in ((v.nbytes, ARRAY_BUFFER), (np.size(f) * np.dtype(dtype).itemsize, ELEMENT_ARRAY_BUFFER)):
             views.append({"buffer": 0, "byteOffset": offset, "byteLength": nbytes, "target": target})
             offset += nbytes + (-nbytes % 4)
         lo, hi = bounds(v) if len(v) else ([0.0] * 3, [0.0] * 3)

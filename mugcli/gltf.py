@@ -1,4 +1,5 @@
-"""Binary glTF 2.0 (GLB) building blocks shared by the mesh writers (export.py) and the rig writers (rig_export.py):
+"""Binary glTF 2.0 (GLB) building blocks shared by the mesh writers (export.py), the rig writers (rig_export.py) and
+the video's mesh animations (anim.py):
 chunk padding, the index type of a triangle list, and the container's header. Specification: the Khronos glTF 2.0
 specification, "GLB File Format Specification" and "Accessor Data Types"."""
 from __future__ import annotations
@@ -16,13 +17,17 @@ def pad4(data: bytes, fill: bytes) -> bytes:
     return data + fill * (-len(data) % 4)
 
 
+def glb_index_type(num_vertices: int) -> tuple[str, int]:
+    """The dtype and accessor componentType of a triangle list over num_vertices vertices: unsigned 16-bit where
+    every index fits under 65535 (the type's largest value, which glTF forbids in indices), else 32-bit. Anny's mesh
+    (13,718 vertices) fits: a person's GLB is a third smaller (330 against 494 KB)."""
+    return ("<u2", UNSIGNED_SHORT) if num_vertices <= 65535 else ("<u4", UNSIGNED_INT)
+
+
 def glb_indices(faces: np.ndarray, num_vertices: int) -> tuple[np.ndarray, int]:
-    """Triangle indices as glTF stores them, and their accessor's componentType: unsigned 16-bit where every index
-    fits under 65535 (the type's largest value, which glTF forbids in indices), else 32-bit. Anny's mesh (13,718
-    vertices) fits: a person's GLB is a third smaller (330 against 494 KB)."""
-    if num_vertices <= 65535:
-        return np.ascontiguousarray(faces, "<u2"), UNSIGNED_SHORT
-    return np.ascontiguousarray(faces, "<u4"), UNSIGNED_INT
+    """Triangle indices as glTF stores them (glb_index_type), and their accessor's componentType."""
+    dtype, ctype = glb_index_type(num_vertices)
+    return np.ascontiguousarray(faces, dtype), ctype
 
 
 def glb_header(doc: dict, bin_length: int) -> bytes:
