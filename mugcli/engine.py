@@ -112,10 +112,13 @@ class WorkerPool:
     def submit(self, item: tuple[Path, str]) -> Future:
         return self._pool.submit(_one, *item)
 
-    def close(self, wait: bool = True) -> None:
+    def close(self) -> None:
         """Stop: the tasks not started are dropped (the pool cancels them itself: cancelling its futures from here
-        races with its result thread), the workers finish the image in hand and exit."""
-        self._pool.shutdown(wait=wait, cancel_futures=True)
+        races with its result thread), the workers finish the image in hand and exit, and are joined. Joined here,
+        not at the interpreter's exit: the `mug` command leaves by os._exit (cli._finish), which killed the pool's
+        thread before it had told the workers to stop, and they waited for work for ever (each with its models,
+        ~200 MB, and the run's stderr, so that a caller reading it hung)."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker]", items: list, read: Callable,
@@ -209,7 +212,7 @@ def run_entries(job: app.InferJob, worker: "app.Worker | Callable[[], app.Worker
                               "run the same command again to resume (--processes 1 runs in one process)")
         finally:
             if workers is not None:
-                workers.close(wait=False)
+                workers.close()
             else:
                 for f in reads:
                     f.cancel()

@@ -3,6 +3,7 @@ failing alone, resume, and a worker that dies stopping the run with what was fin
 import multiprocessing
 import os
 import signal
+from pathlib import Path
 
 import cv2
 import pytest
@@ -100,3 +101,40 @@ def test_ctrl_c_to_the_process_group_stops_cleanly_and_resumes(folder, tmp_path)
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert again.returncode == 1 and "9 images: " in again.stderr, again.stderr  # notes.jpg fails; 9 inputs in all
     assert len(list(out.glob("*/result.json"))) == 8, again.stderr
+
+
+def _live_in_session(sid: int) -> list[int]:
+    """Processes of session sid still running (zombies, which only wait to be reaped, left out)."""
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                if os.getsid(int(p.name)) == sid and (p / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+                    out.append(int(p.name))
+            except OSError:  # gone meanwhile
+                pass
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs Linux's /proc")
+def test_a_run_with_worker_processes_leaves_none_behind(folder, tmp_path):
+    """The `mug` command leaves by os._exit: its worker processes must have been joined before. Once they were
+    not, and about one run in three left both workers (and multiprocessing's resource tracker) waiting for work
+    for ever, each holding its models and the run's stderr. Three runs, each in its own session."""
+    import subprocess
+    import sys
+    import time
+
+    for k in range(3):
+        cmd = [sys.executable, "-m", "mugcli.cli", "infer", str(folder), "--out", str(tmp_path / f"o{k}"),
+               "--processes", "2"]
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        assert p.wait(timeout=120) == 1  # notes.jpg is no photo
+        deadline = time.time() + 10
+        while _live_in_session(p.pid) and time.time() < deadline:
+            time.sleep(0.1)
+        left = _live_in_session(p.pid)
+        for pid in left:
+            os.kill(pid, signal.SIGKILL)
+        assert not left, f"run {k}: {len(left)} processes outlived it"
